@@ -1,0 +1,1 @@
+"""Subcommands of `dronesem`: one module each, with register(subparsers)."""
