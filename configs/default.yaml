@@ -132,5 +132,6 @@ sim:
   world: configs/world.yaml
   rate_hz: 240.0
   realtime: true
-  mavlink_udp: 127.0.0.1:14551
+  mavlink_udp: 127.0.0.1:14551   # the simulated flight controller also listens here
+  serial_link: runs/sim-serial   # symlink to the simulated receiver's pty (sensors.port: sim opens it)
   seed: 0
