@@ -30,6 +30,7 @@ class ProcessSpec:
 
 PROCESSES: list[ProcessSpec] = [
     # One line per process; see DESIGN.md §2.
+    ProcessSpec("sensors", "dronesem.link.sensors", critical=True, watchdog_s=3.0),
 ]
 
 
