@@ -205,7 +205,7 @@ def decode_frame(frame: bytes) -> Decoded:
     """Exactly one whole frame -> Decoded; raises CodecError saying what is wrong."""
     p = FrameParser()
     out = p.feed(frame)
-    p.flush()
+    out += p.flush()
     if len(out) != 1 or p.total_errors():
         raise CodecError(f"not exactly one valid frame ({len(out)} decoded, errors {p.errors})")
     return out[0]
@@ -295,12 +295,19 @@ class FrameParser:
             i = buf.find(SYNC, i + 1, hi)
         return False
 
-    def flush(self) -> None:
-        """End of stream (port closed): a partial frame left over counts as truncated."""
-        if len(self._buf) >= 2 and self._buf.startswith(SYNC):
-            self.errors["truncated"] += 1
-        self.errors["garbage_bytes"] += len(self._buf)
-        self._buf.clear()
+    def flush(self) -> list[Decoded]:
+        """End of stream (port closed): a partial frame left over counts as truncated,
+        and the bytes after its sync word are searched again, so a short good frame
+        that arrived behind a cut-off header is still returned."""
+        out: list[Decoded] = []
+        while self._buf:
+            if len(self._buf) >= 2 and self._buf.startswith(SYNC):
+                self.errors["truncated"] += 1
+            self.errors["garbage_bytes"] += 1
+            rest = bytes(self._buf[1:])
+            self._buf.clear()
+            out += self.feed(rest)
+        return out
 
     @property
     def pending(self) -> int:

@@ -139,7 +139,8 @@ class SensorsNode(Node):
                 pass
             self._polled_fd = None
         if self.port is not None:
-            self.parser.flush()  # a frame cut by the outage is truncated, not carried over
+            # A frame cut by the outage is truncated, not carried over to the next port.
+            self._dispatch(self.parser.flush(), time.time())
             if self._injected_port is None:
                 try:
                     self.port.close()
@@ -189,9 +190,11 @@ class SensorsNode(Node):
             return
         if not data:
             return
-        t_rx = time.time()
+        self._dispatch(self.parser.feed(data), time.time())
+
+    def _dispatch(self, decoded: list, t_rx: float) -> None:
         if self.fmt == "binary":
-            for d in self.parser.feed(data):
+            for d in decoded:
                 if d.ftype == codec.TYPE_SENSOR:
                     self._publish_sample(d.value, t_rx)
                 elif d.ftype == codec.TYPE_MAVLINK:
@@ -201,7 +204,7 @@ class SensorsNode(Node):
                     self.info["link"] = {"espnow_ok": s.espnow_ok, "espnow_fail": s.espnow_fail,
                                          "rssi_dbm": s.rssi, "at": t_rx}
         else:
-            for s in self.parser.feed(data):
+            for s in decoded:
                 self._publish_sample(s, t_rx)
         self._sync_errors()
 

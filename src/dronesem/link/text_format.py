@@ -105,8 +105,10 @@ class TextLineParser:
                 self.last_error = str(e)
         return out
 
-    def flush(self) -> None:
+    def flush(self) -> list[SensorSample]:
+        """End of stream: an unterminated last line is dropped (it may be cut short)."""
         self._buf.clear()
+        return []
 
     def total_errors(self) -> int:
         return sum(self.errors.values())

@@ -92,7 +92,7 @@ def build() -> dict:
         p = c.FrameParser()
         got = p.feed(data)
         pending = p.pending
-        p.flush()
+        got += p.flush()
         names = []
         for d in got:
             for f in frames:
