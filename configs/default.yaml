@@ -68,6 +68,9 @@ vlm:
   http_url: http://127.0.0.1:8080/v1
   http_model: smolvlm
   http_key: ""
+  http_timeout_s: 10.0
+  n_ctx: 4096
+  n_threads: 2
 
 sensors:
   port: sim                 # sim: the simulator's receiver; else /dev/ttyUSB0, COM3, loop://, ...
@@ -82,6 +85,18 @@ orchestrator:
   llm_timeout_s: 1.5
   stale_sensors_s: 0.2      # older sensors -> hover
   no_decision_hover_s: 1.5  # no valid decision this long -> hover
+  reflex_send_hz: 20.0      # a held reflex is re-sent to the vehicle this often (a new one at once)
+  max_detections: 4         # nearest objects put into the LLM input
+  context_max_chars: 200    # VLM description cut to this many characters in the LLM input
+  detections_max_age_s: 1.0 # older detections / scene / depth are left out of a decision
+  scene_max_age_s: 10.0
+  depth_max_age_s: 1.0
+  rule_stop_mm: 400         # rule policy: no motion toward a side closer than this
+  rule_slow_mm: 1500        # rule policy: full speed only beyond this clearance
+  rule_turn_rad: 0.3        # rule policy: yaw toward the side it moves to
+  rule_corridor_deg: 25.0   # rule policy: objects within this bearing block the way ahead
+  rule_prefer_front: 0.8    # rule policy: go forward if front has this share of the best clearance
+  centre_deadband_mm: 300   # vertical centring acts when |up - bottom| exceeds this
 
 llm:
   backend: llama            # llama (in process, GGUF) | http (OpenAI-compatible)
@@ -93,6 +108,7 @@ llm:
   http_url: http://127.0.0.1:8080/v1
   http_model: smollm2
   http_key: ""
+  http_extra: {}            # extra fields for the HTTP request body, e.g. {cache_prompt: true}
 
 shield:
   offsets_mm: {front: 250, back: 250, right: 250, left: 250, up: 100, down: 200}
@@ -111,6 +127,24 @@ mavlink:
   source_system: 255
   ack_timeout_s: 1.0
   retries: 3
+  source_component: 190     # MAV_COMP_ID_MISSIONPLANNER
+  target_system: 0          # 0: the system id of the first autopilot heartbeat
+  target_component: 0
+  heartbeat_hz: 1.0         # GCS HEARTBEAT rate (ArduPilot's FS_GCS_ENABLE watches it)
+  link_timeout_s: 3.0       # no autopilot heartbeat this long: state.connected is false
+  stream_hz: 10             # REQUEST_DATA_STREAM rate asked after the first heartbeat; 0: leave SRn_ alone
+  frame: body_offset_ned    # body_offset_ned (9) | body_ned (8): ArduCopter treats both as body-frame velocity, relative yaw
+  yaw_mode: relative        # relative: yaw field = heading change | rate: yaw_rate = yaw / yaw_rate_period_s
+  yaw_rate_period_s: 1.0
+  force_arm: false          # true: arm with 21196 (skips ArduPilot's pre-arm checks)
+  nogps_tilt_deg_per_mps: 10.0   # guided_nogps: tilt per m/s of wanted velocity
+  nogps_max_tilt_deg: 15.0
+  nogps_climb_mps: 2.5      # guided_nogps: climb rate at thrust 1.0 (PILOT_SPEED_UP / WPNAV_SPEED_UP)
+  rc_gain_xy: 300.0         # rc_override: PWM per m/s on roll / pitch
+  rc_gain_z: 500.0          # rc_override: PWM per m/s on throttle (1500 holds altitude in ALT_HOLD)
+  rc_gain_yaw: 150.0        # rc_override: PWM per rad on yaw
+  rc_limit_pwm: 400.0       # rc_override: largest deviation from 1500
+  rc_map: [1, 2, 3, 4]      # rc_override: channels of roll, pitch, throttle, yaw (RCMAP_*)
 
 mission:
   enabled: true
@@ -118,15 +152,36 @@ mission:
   sync_s: 30.0              # hover after take-off to synchronise (paper: 30 s)
   land_on: pad              # pad: land when the "H" pad is seen | never
   max_flight_s: 600.0
+  pad_class: landing_pad    # detector class of the "H" pad
+  pad_min_score: 0.5
+  pad_max_distance_m: 0.0   # > 0: only a pad nearer than this lands
+  pad_confirm: 3            # detections in a row before landing
+  connect_timeout_s: 30.0
+  takeoff_tolerance: 0.9    # take-off is done at this fraction of takeoff_m
+  takeoff_timeout_s: 20.0
+  climb_mps: 0.3            # guided_nogps / rc_override: climb rate of the take-off
+  hover_hz: 5.0             # set-point refresh while holding (GUID_TIMEOUT and RC_OVERRIDE_TIME are 3 s)
+  land_timeout_s: 30.0
 
 api:
   enabled: true
   host: 127.0.0.1
   port: 5000
   token: ""                 # empty: generated and printed at start
+  latency_samples: 200      # per stage, for the median and 95th percentile
+  latency_window_s: 30.0    # samples older than this are left out
+  gpu_probe: auto           # auto (nvidia-smi, else torch.cuda if loaded) | nvidia-smi | torch | off
+  exclude_topics: []        # topics the API does not subscribe to, e.g. [sim_camera]
 
 gui:
   enabled: auto             # auto (when a display exists) | on | off
+  api_url: ""               # empty: http://api.host:api.port
+  stale_s: 1.0              # a stream silent this long (and 3 periods) is shown stale
+  history_s: 30.0           # time span of the plots
+  tof_max_mm: 4000          # full scale of the ToF bars
+  log_lines: 500            # MAVLink command log length
+  width: 1500
+  height: 940
 
 sim:
   world: configs/world.yaml

@@ -1,0 +1,256 @@
+"""The paper's experiment as a sequence: connect, arm, take off, hover to
+synchronise, explore under the orchestrator, land on the "H" pad.
+
+    mission = Mission(vehicle, config)
+    mission.start()                       # blocking steps run in their own thread
+    ...in the orchestrator loop...
+    if mission.pad_seen(detections):
+        mission.request_land("landing pad seen")
+    if mission.exploring():
+        vehicle.send_velocity(vx, vy, vz, yaw)
+
+Phases: connecting -> arming -> takeoff -> sync -> explore -> landing ->
+landed; any step that fails (a refused command, a take-off that never
+reaches height) ends in "failed", after a LAND attempt when airborne.
+
+The mode is set before arming: ArduCopter's GUIDED arming checks need the
+mode, and MAV_CMD_NAV_TAKEOFF is only taken in GUIDED once armed. With
+``control: guided_nogps`` or ``rc_override`` there is no take-off command;
+the mission climbs at ``mission.climb_mps`` until the altitude reads
+``takeoff_m``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+from .vehicle import CONTROL_MODE, Vehicle, VehicleCommandError, VehicleLinkError
+
+log = logging.getLogger("dronesem.vehicle")
+
+PHASES = ("idle", "connecting", "arming", "takeoff", "sync", "explore", "landing", "landed", "failed")
+
+
+class _Stopped(Exception):
+    pass
+
+
+class Mission:
+    def __init__(self, vehicle: Vehicle, config: dict):
+        self.vehicle = vehicle
+        self.cfg = config["mission"]
+        self.control = config["mavlink"]["control"]
+        self.pad_class = str(self.cfg.get("pad_class", "landing_pad"))
+        self.pad_min_score = float(self.cfg.get("pad_min_score", 0.5))
+        self.pad_max_distance_m = float(self.cfg.get("pad_max_distance_m", 0.0))
+        self.pad_confirm = max(1, int(self.cfg.get("pad_confirm", 3)))
+        self._lock = threading.Lock()
+        self._phase = "idle"
+        self.reason = ""  # why the last phase change happened (failure text, land reason)
+        self.error: str = ""
+        self._land_reason: str | None = None
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._pad_hits = 0
+        self.explore_started: float | None = None
+        self.history: list[tuple[float, str]] = []  # (time.monotonic(), phase)
+
+    # --- public ----------------------------------------------------------------------
+    @property
+    def phase(self) -> str:
+        with self._lock:
+            return self._phase
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="mission", daemon=True)
+        self._thread.start()
+
+    def exploring(self) -> bool:
+        with self._lock:
+            return self._phase == "explore" and self._land_reason is None
+
+    def pad_seen(self, detections: Any) -> bool:
+        """True once the landing pad class was in ``pad_confirm`` detections in a
+        row (a single false positive must not land the drone); False while
+        ``mission.land_on`` is ``never``."""
+        if self.cfg.get("land_on", "pad") != "pad":
+            return False
+        if detections is None:
+            return False
+        hit = False
+        for obj in getattr(detections, "objects", []) or []:
+            if obj.class_name != self.pad_class or obj.score < self.pad_min_score:
+                continue
+            if self.pad_max_distance_m > 0:
+                d = obj.distance_m
+                if d is None and obj.center_m:
+                    d = float(obj.center_m[2]) if len(obj.center_m) > 2 else None
+                if d is None or d <= 0 or d > self.pad_max_distance_m:
+                    continue
+            hit = True
+            break
+        with self._lock:
+            self._pad_hits = self._pad_hits + 1 if hit else 0
+            return self._pad_hits >= self.pad_confirm
+
+    def request_land(self, reason: str) -> None:
+        with self._lock:
+            if self._land_reason is None:
+                self._land_reason = reason or "requested"
+                log.info("mission: land requested: %s", self._land_reason)
+        self._wake.set()
+
+    def stop(self) -> None:
+        """End the sequence thread. It does not land: a stop while airborne
+        leaves the vehicle hovering (the orchestrator or the pilot decides)."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=3.0)
+            self._thread = None
+
+    def join(self, timeout: float | None = None) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def info(self) -> dict:
+        with self._lock:
+            return {"phase": self._phase, "reason": self.reason, "land_reason": self._land_reason,
+                    "error": self.error}
+
+    # --- sequence ------------------------------------------------------------------------
+    def _set(self, phase: str, reason: str = "") -> None:
+        with self._lock:
+            self._phase = phase
+            if reason:
+                self.reason = reason
+            self.history.append((time.monotonic(), phase))
+        log.info("mission: %s%s", phase, f" ({reason})" if reason else "")
+
+    def _check(self) -> None:
+        if self._stop.is_set():
+            raise _Stopped
+
+    def _land_wanted(self) -> bool:
+        with self._lock:
+            return self._land_reason is not None
+
+    def _sleep(self, s: float) -> None:
+        self._wake.wait(max(s, 0.0))
+        self._wake.clear()
+        self._check()
+
+    def _run(self) -> None:
+        v = self.vehicle
+        airborne = False
+        try:
+            self._set("connecting")
+            timeout = float(self.cfg.get("connect_timeout_s", 30.0))
+            deadline = time.monotonic() + timeout
+            while not v.wait_heartbeat(0.2):
+                self._check()
+                if time.monotonic() > deadline:
+                    raise VehicleLinkError(f"no heartbeat from the flight controller within {timeout:.0f} s")
+            if self._land_wanted():
+                self._set("landed", "land requested before take-off")
+                return
+
+            self._set("arming")
+            v.set_mode(CONTROL_MODE[self.control])
+            v.arm()
+            airborne = True  # from here a failure tries to land
+
+            self._set("takeoff")
+            self._takeoff()
+
+            if not self._land_wanted():
+                self._set("sync")
+                self._hold(float(self.cfg["sync_s"]))
+
+            if not self._land_wanted():
+                self._set("explore")
+                self.explore_started = time.monotonic()
+                self._explore()
+
+            self._land()
+        except _Stopped:
+            log.info("mission stopped in phase %s", self.phase)
+            if airborne:
+                try:
+                    v.hover()
+                except Exception:  # the link may be gone
+                    pass
+        except (VehicleCommandError, VehicleLinkError, TimeoutError, ValueError) as e:
+            self.error = str(e)
+            log.error("mission failed in phase %s: %s", self.phase, e)
+            if airborne:
+                try:
+                    v.land()
+                except Exception as e2:
+                    log.error("emergency LAND failed too: %s", e2)
+            self._set("failed", str(e))
+
+    def _hover_period(self) -> float:
+        return 1.0 / max(float(self.cfg.get("hover_hz", 5.0)), 0.1)
+
+    def _takeoff(self) -> None:
+        v = self.vehicle
+        target = float(self.cfg["takeoff_m"])
+        reach = target * float(self.cfg.get("takeoff_tolerance", 0.9))
+        timeout = float(self.cfg.get("takeoff_timeout_s", 20.0))
+        deadline = time.monotonic() + timeout
+        if self.control == "guided":
+            v.takeoff(target)
+        climb = float(self.cfg.get("climb_mps", 0.3))
+        while v.state.alt_m < reach:
+            if self._land_wanted():
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"take-off: altitude {v.state.alt_m:.2f} m after {timeout:.0f} s, wanted {target:.2f} m")
+            if self.control != "guided":
+                v.send_velocity(0.0, 0.0, climb, 0.0)
+            self._sleep(self._hover_period() if self.control != "guided" else 0.05)
+        v.hover()
+
+    def _hold(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not self._land_wanted():
+            self.vehicle.hover()
+            self._sleep(min(self._hover_period(), end - time.monotonic()))
+
+    def _explore(self) -> None:
+        max_s = float(self.cfg.get("max_flight_s", 600.0))
+        while not self._land_wanted():
+            st = self.vehicle.state
+            if max_s > 0 and time.monotonic() - (self.explore_started or 0) > max_s:
+                self.request_land(f"max flight time {max_s:.0f} s")
+                break
+            if st.mode in ("LAND", "RTL", "SMART_RTL"):
+                # ArduPilot's own failsafe (or the pilot) took over.
+                self.request_land(f"flight controller switched to {st.mode}")
+                break
+            if not st.armed:
+                raise VehicleCommandError("explore", None, "the vehicle disarmed in flight")
+            self._sleep(0.1)
+
+    def _land(self) -> None:
+        v = self.vehicle
+        with self._lock:
+            reason = self._land_reason or "sequence end"
+        self._set("landing", reason)
+        if v.state.mode != "LAND":
+            v.land()
+        timeout = float(self.cfg.get("land_timeout_s", 30.0))
+        deadline = time.monotonic() + timeout
+        while v.state.armed:  # ArduCopter disarms on its own once landed
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"landing: still armed after {timeout:.0f} s (altitude {v.state.alt_m:.2f} m)")
+            self._sleep(0.1)
+        self._set("landed", reason)
