@@ -60,29 +60,31 @@ def encode(t: Topic, msg: msgspec.Struct) -> list[bytes]:
 
 
 def decode(t: Topic, parts: list[bytes]) -> Any:
-    """ZeroMQ frames -> message; raises MalformedMessage with the reason."""
+    """ZeroMQ frames -> message; raises MalformedMessage naming the topic and the reason."""
     try:
-        if t.encoding == "msgpack":
-            if len(parts) != 1:
-                raise MalformedMessage(f"expected 1 frame, got {len(parts)}")
-            return _decoder(t).decode(parts[0])
-        if t.encoding == "zlib-msgpack":
-            if len(parts) != 1:
-                raise MalformedMessage(f"expected 1 frame, got {len(parts)}")
-            return _decoder(t).decode(zlib.decompress(parts[0]))
-        if t.encoding == "multipart":
-            if len(parts) != 1 + len(t.blobs):
-                raise MalformedMessage(
-                    f"expected {1 + len(t.blobs)} frames (header, {', '.join(t.blobs)}), got {len(parts)}"
-                )
-            msg = _decoder(t).decode(parts[0])
-            for f, blob in zip(t.blobs, parts[1:]):
-                setattr(msg, f, blob)
-            return msg
-    except MalformedMessage:
-        raise
-    except (msgspec.DecodeError, msgspec.ValidationError, zlib.error) as e:
+        return _decode(t, parts)
+    except (MalformedMessage, msgspec.DecodeError, msgspec.ValidationError, zlib.error) as e:
         raise MalformedMessage(f"{t.name}: {e}") from None
+
+
+def _decode(t: Topic, parts: list[bytes]) -> Any:
+    if t.encoding == "msgpack":
+        if len(parts) != 1:
+            raise MalformedMessage(f"expected 1 frame, got {len(parts)}")
+        return _decoder(t).decode(parts[0])
+    if t.encoding == "zlib-msgpack":
+        if len(parts) != 1:
+            raise MalformedMessage(f"expected 1 frame, got {len(parts)}")
+        return _decoder(t).decode(zlib.decompress(parts[0]))
+    if t.encoding == "multipart":
+        if len(parts) != 1 + len(t.blobs):
+            raise MalformedMessage(
+                f"expected {1 + len(t.blobs)} frames (header, {', '.join(t.blobs)}), got {len(parts)}"
+            )
+        msg = _decoder(t).decode(parts[0])
+        for f, blob in zip(t.blobs, parts[1:]):
+            setattr(msg, f, blob)
+        return msg
     raise MalformedMessage(f"topic {t.name!r}: unknown encoding {t.encoding!r}")
 
 
@@ -197,7 +199,14 @@ class Publisher:
 # --- subscriber ---------------------------------------------------------------------------------------------
 class Subscriber:
     """One topic. ``alive``: a message within 10 periods (at least 0.5 s);
-    ``on_time``: the measured rate is at least 90 % of the expected one."""
+    ``on_time``: the measured rate is at least 90 % of the expected one.
+
+    Large streams are newest-only: a thread keeps reading the socket into a
+    one-message slot, so a consumer that is busy for a while still gets the
+    newest frame, not the oldest one left in the queue (a full ZeroMQ queue
+    drops the newest). ``sock`` is then an inproc socket that signals "new
+    message", so pollers work the same either way.
+    """
 
     def __init__(
         self,
@@ -206,34 +215,92 @@ class Subscriber:
         ctx: zmq.Context | None = None,
         address: str | None = None,
         rate_hz: float | None = None,
+        newest_only: bool | None = None,
+        hwm: int | None = None,
     ):
         self.topic = lookup_topic(name)
         self.name = name
         self.ctx = ctx or context()
-        self.sock = self.ctx.socket(zmq.SUB)
-        self.sock.setsockopt(zmq.LINGER, 0)
-        self.sock.setsockopt(zmq.RCVHWM, self.topic.hwm)
-        self.sock.setsockopt(zmq.SUBSCRIBE, b"")
+        self.newest_only = self.topic.large if newest_only is None else newest_only
+        wire = self.ctx.socket(zmq.SUB)
+        wire.setsockopt(zmq.LINGER, 0)
+        wire.setsockopt(zmq.RCVHWM, self.topic.hwm if hwm is None else hwm)
+        wire.setsockopt(zmq.SUBSCRIBE, b"")
         if address is None:
             out = self.topic.pattern == "broker"
             address = connect_address(self.topic, config, out=out)
         self.address = address
-        self.sock.connect(address)
+        wire.connect(address)
         self.expected_hz = self.topic.rate_hz if rate_hz is None else rate_hz
         self.meter = RateMeter()
         self.errors = 0
         self.last_error = ""
         self.latest: Any = None
         self.last_recv_wall: float | None = None
+        self._thread: threading.Thread | None = None
+        if self.newest_only:
+            self._slot: list[bytes] | None = None
+            self._lock = threading.Lock()
+            self._running = True
+            signal_addr = f"inproc://newest-{name}-{id(self)}"
+            self.sock = self.ctx.socket(zmq.PAIR)
+            self.sock.setsockopt(zmq.LINGER, 0)
+            self.sock.bind(signal_addr)
+            self._thread = threading.Thread(
+                target=self._pump, args=(wire, signal_addr), name=f"newest-{name}", daemon=True
+            )
+            self._thread.start()
+        else:
+            self.sock = wire
+
+    def _pump(self, wire: zmq.Socket, signal_addr: str) -> None:
+        notify = self.ctx.socket(zmq.PAIR)
+        notify.setsockopt(zmq.LINGER, 0)
+        notify.setsockopt(zmq.SNDHWM, 1)
+        notify.connect(signal_addr)
+        try:
+            while self._running:
+                if not wire.poll(50):
+                    continue
+                parts = None
+                while True:
+                    try:
+                        parts = wire.recv_multipart(zmq.NOBLOCK)
+                    except zmq.Again:
+                        break
+                with self._lock:
+                    self._slot = parts
+                try:
+                    notify.send(b"", zmq.NOBLOCK)
+                except zmq.Again:
+                    pass  # a signal is already pending
+        except zmq.ZMQError:
+            pass
+        finally:
+            wire.close(0)
+            notify.close(0)
+
+    def _recv_parts(self) -> list[bytes] | None:
+        """Next raw message without blocking (the slot for newest-only streams)."""
+        if not self.newest_only:
+            try:
+                return self.sock.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return None
+        while True:  # clear pending signals
+            try:
+                self.sock.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+        with self._lock:
+            parts, self._slot = self._slot, None
+        return parts
 
     # Raw frames, for the recorder: no decoding, no counting of errors.
     def recv_raw(self, timeout_ms: int = 0) -> list[bytes] | None:
         if timeout_ms and not self.sock.poll(timeout_ms):
             return None
-        try:
-            return self.sock.recv_multipart(zmq.NOBLOCK)
-        except zmq.Again:
-            return None
+        return self._recv_parts()
 
     def _accept(self, parts: list[bytes]) -> Any:
         try:
@@ -252,25 +319,23 @@ class Subscriber:
     def drain(self) -> list[Any]:
         """Every message waiting now, oldest first (malformed ones dropped)."""
         out = []
-        while True:
-            try:
-                parts = self.sock.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
-                return out
+        while (parts := self._recv_parts()) is not None:
             msg = self._accept(parts)
             if msg is not None:
                 out.append(msg)
+        return out
 
     def recv(self, timeout_ms: int = 1000) -> Any:
         """The next well-formed message, or None after timeout_ms."""
         deadline = time.monotonic() + timeout_ms / 1000
         while True:
+            while (parts := self._recv_parts()) is not None:
+                msg = self._accept(parts)
+                if msg is not None:
+                    return msg
             left = int((deadline - time.monotonic()) * 1000)
             if left <= 0 or not self.sock.poll(left):
                 return None
-            msg = self._accept(self.sock.recv_multipart())
-            if msg is not None:
-                return msg
 
     def recv_latest(self, timeout_ms: int = 0) -> Any:
         """Drain to the newest message; wait up to timeout_ms if none is waiting."""
@@ -299,6 +364,9 @@ class Subscriber:
         return None if self.meter.last is None else time.monotonic() - self.meter.last
 
     def close(self) -> None:
+        if self._thread is not None:
+            self._running = False
+            self._thread.join(timeout=1.0)
         self.sock.close(0)
 
 

@@ -7,6 +7,8 @@ forever; ``watchdog_s`` is the heartbeat age after which it counts as hung.
 
 from __future__ import annotations
 
+import importlib
+import os
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -34,9 +36,19 @@ PROCESSES: list[ProcessSpec] = [
 ]
 
 
-def by_name(name: str, table: list[ProcessSpec] | None = None) -> ProcessSpec:
-    table = PROCESSES if table is None else table
-    for p in table:
+def table() -> list[ProcessSpec]:
+    """PROCESSES, plus the table named by DRONESEM_EXTRA_PROCESSES ("module:attr"):
+    how tests run small processes of their own under the real supervisor."""
+    extra = os.environ.get("DRONESEM_EXTRA_PROCESSES")
+    if not extra:
+        return list(PROCESSES)
+    mod_name, attr = extra.rsplit(":", 1)
+    return list(PROCESSES) + list(getattr(importlib.import_module(mod_name), attr))
+
+
+def by_name(name: str, procs: list[ProcessSpec] | None = None) -> ProcessSpec:
+    procs = table() if procs is None else procs
+    for p in procs:
         if p.name == name:
             return p
-    raise KeyError(f"unknown process {name!r}; known: {', '.join(p.name for p in table) or '(none)'}")
+    raise KeyError(f"unknown process {name!r}; known: {', '.join(p.name for p in procs) or '(none)'}")

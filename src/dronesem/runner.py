@@ -1,0 +1,57 @@
+"""Entry point of one supervised process: ``python -m dronesem.runner NAME CONFIG_FILE``.
+
+The supervisor starts each process this way so that it is its own OS process
+with the run's config; ``dronesem run NAME`` calls :func:`run_process` directly.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib
+import logging
+import signal
+import sys
+
+import yaml
+
+from .logs import setup_logging
+from .processes import ProcessSpec, by_name
+
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """Linux: get SIGTERM when the supervisor dies, even by SIGKILL: no orphans."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def run_process(spec: ProcessSpec, config: dict) -> int:
+    mod = importlib.import_module(spec.module)
+    return int(mod.main(config) or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 2:
+        print("usage: python -m dronesem.runner NAME CONFIG_FILE", file=sys.stderr)
+        return 2
+    name, config_file = argv
+    with open(config_file) as f:
+        config = yaml.safe_load(f)
+    setup_logging(name, config["run"]["dir"], config["run"]["log_level"])
+    try:
+        spec = by_name(name)
+        return run_process(spec, config)
+    except KeyboardInterrupt:
+        return 0
+    except Exception as e:  # the supervisor logs the exit code; say why in one line first
+        logging.getLogger(f"dronesem.{name}").exception("%s failed: %s", name, e)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

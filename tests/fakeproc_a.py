@@ -1,0 +1,1 @@
+from fakeproc import main_a as main  # noqa: F401

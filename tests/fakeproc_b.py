@@ -1,0 +1,1 @@
+from fakeproc import main_b as main  # noqa: F401
