@@ -33,6 +33,10 @@ class ProcessSpec:
 PROCESSES: list[ProcessSpec] = [
     # One line per process; see DESIGN.md §2.
     ProcessSpec("sensors", "dronesem.link.sensors", critical=True, watchdog_s=3.0),
+    ProcessSpec("api", "dronesem.api.node", enabled=lambda c: c["api"]["enabled"]),
+    ProcessSpec("gui", "dronesem.gui.app", enabled=lambda c: c["gui"]["enabled"] == "on" or (
+        c["gui"]["enabled"] == "auto" and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))),
+        watchdog_s=10.0),
 ]
 
 

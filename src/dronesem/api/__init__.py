@@ -1,0 +1,2 @@
+"""The status API: a cache of the bus (``state``) served by Flask (``app``),
+run as the ``api`` process (``node``). DESIGN.md §10."""
