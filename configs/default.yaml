@@ -136,6 +136,7 @@ mavlink:
   frame: body_offset_ned    # body_offset_ned (9) | body_ned (8): ArduCopter treats both as body-frame velocity, relative yaw
   yaw_mode: relative        # relative: yaw field = heading change | rate: yaw_rate = yaw / yaw_rate_period_s
   yaw_rate_period_s: 1.0
+  progress_timeout_s: 5.0   # after an IN_PROGRESS ACK, wait this long for the final one (no re-send)
   force_arm: false          # true: arm with 21196 (skips ArduPilot's pre-arm checks)
   nogps_tilt_deg_per_mps: 10.0   # guided_nogps: tilt per m/s of wanted velocity
   nogps_max_tilt_deg: 15.0

@@ -190,6 +190,9 @@ class Vehicle:
             raise ValueError(f"mavlink.yaw_mode is {self.yaw_mode!r}; use 'relative' or 'rate'")
         self.ack_timeout_s = float(m["ack_timeout_s"])
         self.retries = int(m["retries"])
+        # After IN_PROGRESS a long action (a take-off, a calibration) may take a
+        # while; the final ACK is awaited this long after each progress update.
+        self.progress_timeout_s = float(m.get("progress_timeout_s", 5.0))
         self.heartbeat_period_s = 1.0 / max(float(m.get("heartbeat_hz", 1.0)), 1e-3)
         self.link_timeout_s = float(m.get("link_timeout_s", 3.0))
         self._transport_factory = transport_factory
@@ -443,7 +446,7 @@ class Vehicle:
                         if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
                             # The autopilot is working on it: wait on without re-sending.
                             since = ack.t + 1e-9
-                            deadline = ack.t + timeout_s
+                            deadline = ack.t + self.progress_timeout_s
                             break
                         self._acks.remove(ack)
                         return ack
