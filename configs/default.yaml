@@ -29,7 +29,7 @@ camera:
   device: 0                 # OpenCV device index (source: device)
   path: ""                  # video file or folder of frames (source: video | folder)
   fps: 30.0
-  width: 320
+  width: 320                # frames are resized to width x height (0 x 0: the source's own size)
   height: 240
   jpeg_quality: 80
   retry_s: 1.0              # a failed source is reopened this often
@@ -47,6 +47,10 @@ depth:
   affine_scale: 3.0         # metres = affine_scale * (1 - normalised) + affine_offset
   affine_offset: 0.3
   region: median            # point | median | mean | min
+  device: auto              # auto (cuda when available) | cpu | cuda | cuda:1 ...
+  dtype: float16            # float16 | float32: the published map of metres
+  tof_fov_deg: 27.0         # full angle of the front ToF beam (VL53L1X: 27)
+  tof_max_age_s: 0.5        # an older front ToF reading is not used for the fit
 
 detector:
   model: models/yolo11n.pt
@@ -55,6 +59,9 @@ detector:
   iou: 0.45
   tracker: bytetrack.yaml
   depth_wait_s: 0.25        # how long to wait for the depth of the same frame
+  depth_max_age_s: 1.0      # else the newest depth captured at most this long before the frame
+  track_max_age_s: 1.0      # a track's Kalman filter is dropped when unseen this long
+  device: auto              # auto (cuda when available) | cpu | cuda | mps ...
   rate_hz: 10.0
 
 vlm:
@@ -105,6 +112,8 @@ llm:
   n_threads: 2
   max_tokens: 48
   temperature: 0.0
+  constrain: forced         # forced (keys written for the model, numbers decoded) | grammar (GBNF)
+  example: true             # put the paper's worked example in the cached static prompt
   http_url: http://127.0.0.1:8080/v1
   http_model: smollm2
   http_key: ""
@@ -127,6 +136,7 @@ mavlink:
   source_system: 255
   ack_timeout_s: 1.0
   retries: 3
+  progress_timeout_s: 5.0   # after an IN_PROGRESS ACK, wait this long for the final one (no re-send)
   source_component: 190     # MAV_COMP_ID_MISSIONPLANNER
   target_system: 0          # 0: the system id of the first autopilot heartbeat
   target_component: 0
@@ -136,7 +146,6 @@ mavlink:
   frame: body_offset_ned    # body_offset_ned (9) | body_ned (8): ArduCopter treats both as body-frame velocity, relative yaw
   yaw_mode: relative        # relative: yaw field = heading change | rate: yaw_rate = yaw / yaw_rate_period_s
   yaw_rate_period_s: 1.0
-  progress_timeout_s: 5.0   # after an IN_PROGRESS ACK, wait this long for the final one (no re-send)
   force_arm: false          # true: arm with 21196 (skips ArduPilot's pre-arm checks)
   nogps_tilt_deg_per_mps: 10.0   # guided_nogps: tilt per m/s of wanted velocity
   nogps_max_tilt_deg: 15.0
@@ -175,7 +184,7 @@ api:
   exclude_topics: []        # topics the API does not subscribe to, e.g. [sim_camera]
 
 gui:
-  enabled: auto             # auto (when a display exists) | on | off
+  enabled: "auto"           # "auto" (when a display exists) | "on" | "off" (quoted: YAML reads bare on/off as booleans)
   api_url: ""               # empty: http://api.host:api.port
   stale_s: 1.0              # a stream silent this long (and 3 periods) is shown stale
   history_s: 30.0           # time span of the plots

@@ -57,7 +57,9 @@ def _check(default: Any, value: Any, key: str) -> Any:
         return value
     if isinstance(default, str):
         if not isinstance(value, str):
-            raise ConfigError(f"config key {key!r} must be a string, got {value!r}")
+            hint = " (YAML reads bare on/off/yes/no as booleans: quote the value)" \
+                if isinstance(value, bool) else ""
+            raise ConfigError(f"config key {key!r} must be a string, got {value!r}{hint}")
         return value
     if isinstance(default, list):
         if not isinstance(value, list):

@@ -52,14 +52,11 @@ def register(sub) -> None:
 def cmd_up(args) -> int:
     overrides = list(args.overrides)
     if args.headless:
-        overrides.append("gui.enabled=off")
+        overrides.append("gui.enabled='off'")
     config = load_config(args.config, overrides)
     run_dir = new_run_dir(config)
     config["run"]["dir"] = str(run_dir)
     setup_logging("supervisor", run_dir, config["run"]["log_level"])
-    if config["api"]["enabled"] and not config["api"]["token"]:
-        config["api"]["token"] = secrets.token_urlsafe(16)
-        print(f"API token for this run (mutating routes): {config['api']['token']}", flush=True)
     only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
     try:
         sup = Supervisor(config, run_dir, only=only)
@@ -69,6 +66,10 @@ def cmd_up(args) -> int:
     if not sup.procs:
         print("dronesem up: no process is enabled by this config (see `dronesem up --help`)")
         return 2
+    if ("api" in sup.procs or "gui" in sup.procs) and not config["api"]["token"]:
+        # One token for the run, shared by the API and the GUI through the run's config.
+        config["api"]["token"] = secrets.token_urlsafe(16)
+        print(f"API token for this run (mutating routes): {config['api']['token']}", flush=True)
     log.info("run folder %s (mode %s)", run_dir, config["mode"])
     log.info("processes: %s%s", ", ".join(sup.procs),
              f"; disabled: {', '.join(sup.disabled)}" if sup.disabled else "")

@@ -1,0 +1,163 @@
+"""The supervisor with small real processes (tests/fakeproc.py): restarts after
+SIGKILL and after a hang, publishes the table, obeys restart requests, and
+leaves no process behind on Ctrl-C."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+import fakeproc
+from dronesem.bus import Publisher, Subscriber
+from dronesem.messages import Control
+from dronesem.supervisor import Supervisor
+
+TESTS = Path(__file__).parent
+SRC = TESTS.parent / "src"
+
+
+def child_env():
+    path = os.pathsep.join([str(TESTS), str(SRC), os.environ.get("PYTHONPATH", "")])
+    return {"PYTHONPATH": path, "DRONESEM_EXTRA_PROCESSES": "fakeproc:TABLE"}
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie (exited, not yet reaped) is not a running process.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"
+    except OSError:
+        return False
+
+
+def wait_for(pred, timeout: float, step: float = 0.02):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step)
+    return pred()
+
+
+@pytest.fixture
+def supervised(bus_config):
+    cfg = bus_config
+    cfg["supervisor"].update(backoff_initial_s=0.1, backoff_max_s=1.0, grace_s=1.0, startup_s=20.0)
+    run_dir = Path(cfg["run"]["dir"])
+    sup = Supervisor(cfg, run_dir, table=fakeproc.TABLE, env=child_env())
+    sup.start()
+    th = threading.Thread(target=sup.run, daemon=True)
+    th.start()
+    # Both up and heartbeating.
+    assert wait_for(lambda: all(m.last_heartbeat for m in sup.procs.values()), 20), "no heartbeats"
+    yield sup, run_dir
+    sup.stop()
+    th.join(timeout=10)
+    for m in sup.procs.values():
+        assert m.proc is None or m.proc.poll() is not None
+
+
+def test_restarts_a_process_killed_with_sigkill_within_2_s(supervised):
+    sup, _ = supervised
+    m = sup.procs["fake_a"]
+    old = m.pid
+    os.kill(old, signal.SIGKILL)
+    t0 = time.monotonic()
+    assert wait_for(lambda: m.alive and m.pid != old, 2.0), "not restarted within 2 s"
+    assert time.monotonic() - t0 < 2.0
+    assert m.last_exit == -signal.SIGKILL
+    assert m.restarts == 1
+
+
+def test_restarts_a_hung_process_within_watchdog_plus_2_s(supervised):
+    sup, run_dir = supervised
+    m = sup.procs["fake_b"]
+    old = m.pid
+    (run_dir / "fake_b.hang").write_text("")
+    t0 = time.monotonic()
+    assert wait_for(lambda: not pid_alive(old), m.spec.watchdog_s + 2.0), "hung process not killed"
+    (run_dir / "fake_b.hang").unlink()
+    assert wait_for(lambda: m.alive and m.pid != old, 2.0)
+    assert time.monotonic() - t0 < m.spec.watchdog_s + 2.0
+    assert "watchdog" in m.reason
+
+
+def test_a_crash_is_restarted_and_its_exit_code_kept(supervised):
+    sup, run_dir = supervised
+    m = sup.procs["fake_a"]
+    old = m.pid
+    (run_dir / "fake_a.crash").write_text("")
+    assert wait_for(lambda: m.alive and m.pid != old, 3.0)
+    assert m.last_exit == 3
+    assert "exited with code 3" in m.reason
+
+
+def test_publishes_the_table_on_health_and_obeys_restart_requests(supervised, bus_config):
+    sup, _ = supervised
+    sub = Subscriber("health", bus_config)
+    table = wait_for(lambda: next((h.processes for h in sub.drain() if h.process == "supervisor"), None), 3.0)
+    assert table is not None
+    by = {p.name: p for p in table}
+    assert by["fake_a"].alive and by["fake_a"].pid == sup.procs["fake_a"].pid and by["fake_a"].critical
+    assert by["fake_b"].uptime_s > 0
+    old = sup.procs["fake_b"].pid
+    ctl = Publisher("control", bus_config)
+    m = sup.procs["fake_b"]
+    ok = wait_for(lambda: (ctl.send(Control(action="restart", target="fake_b", origin="test")),
+                           m.alive and m.pid != old)[1], 5.0, step=0.2)
+    assert ok
+    assert "requested by test" in m.reason
+    ctl.close()
+    sub.close()
+
+
+def test_ctrl_c_on_dronesem_up_leaves_no_process_behind(bus_config, tmp_path):
+    run_base = tmp_path / "runs"
+    offset = bus_config["bus"]["port_offset"]
+    env = dict(os.environ, **child_env())
+    cmd = [sys.executable, "-m", "dronesem.cli", "up", "--only", "fake_a,fake_b", "--headless",
+           "--set", f"bus.port_offset={offset}", "--set", f"run.dir={run_base}"]
+    up = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    pid_files = lambda: sorted(run_base.glob("*/fake_*.pid.*"))  # noqa: E731
+    if not wait_for(lambda: len(pid_files()) == 2, 30):
+        up.kill()
+        pytest.fail("processes did not start:\n" + up.communicate()[0])
+    pids = [int(p.name.rsplit(".", 1)[1]) for p in pid_files()]
+    assert all(pid_alive(p) for p in pids)
+    time.sleep(0.5)
+    up.send_signal(signal.SIGINT)
+    out, _ = up.communicate(timeout=20)
+    assert up.returncode == 0, out
+    assert wait_for(lambda: not any(pid_alive(p) for p in pids), 5), f"orphans left: {pids}\n{out}"
+    assert "started fake_a" in out and "all processes stopped" in out
+    run_dir = pid_files()[0].parent
+    assert (run_dir / "config.yaml").exists() and (run_dir / "dronesem.log").exists()
+
+
+def test_children_die_with_a_killed_supervisor(bus_config, tmp_path):
+    run_base = tmp_path / "runs"
+    offset = bus_config["bus"]["port_offset"]
+    env = dict(os.environ, **child_env())
+    cmd = [sys.executable, "-m", "dronesem.cli", "up", "--only", "fake_a", "--headless",
+           "--set", f"bus.port_offset={offset}", "--set", f"run.dir={run_base}"]
+    up = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    assert wait_for(lambda: list(run_base.glob("*/fake_a.pid.*")), 30)
+    pid = int(next(run_base.glob("*/fake_a.pid.*")).name.rsplit(".", 1)[1])
+    up.kill()
+    up.wait()
+    assert wait_for(lambda: not pid_alive(pid), 5), "child survived its supervisor"
+
+
+def test_only_rejects_unknown_names(bus_config):
+    with pytest.raises(ValueError, match="unknown process nope"):
+        Supervisor(bus_config, Path(bus_config["run"]["dir"]), table=fakeproc.TABLE, only=["nope"])
