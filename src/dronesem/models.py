@@ -28,6 +28,14 @@ class ModelMissing(FileNotFoundError):
         self.path = path
 
 
+class ModelLoadError(RuntimeError):
+    """The weights are there but cannot be loaded (corrupt, wrong format)."""
+
+    def __init__(self, role: str, message: str):
+        super().__init__(message)
+        self.role = role
+
+
 @dataclass(frozen=True)
 class Role:
     name: str

@@ -33,6 +33,11 @@ class ProcessSpec:
 PROCESSES: list[ProcessSpec] = [
     # One line per process; see DESIGN.md §2.
     ProcessSpec("sensors", "dronesem.link.sensors", critical=True, watchdog_s=3.0),
+    ProcessSpec("camera", "dronesem.perception.camera_node", critical=True, watchdog_s=5.0),
+    # One model step is one heartbeat gap: Depth Anything takes ~1 s at 518 px on 2 cores.
+    ProcessSpec("depth", "dronesem.perception.depth_node", enabled=lambda c: c["depth"]["enabled"],
+                watchdog_s=30.0),
+    ProcessSpec("detector", "dronesem.perception.detector_node", watchdog_s=15.0),
     ProcessSpec("api", "dronesem.api.node", enabled=lambda c: c["api"]["enabled"]),
     ProcessSpec("gui", "dronesem.gui.app", enabled=lambda c: c["gui"]["enabled"] == "on" or (
         c["gui"]["enabled"] == "auto" and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))),

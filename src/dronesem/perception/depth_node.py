@@ -1,0 +1,254 @@
+"""The `depth` process: Depth Anything V2 on the newest frame, in metres.
+
+Paper §Depth Estimation: the model's relative inverse depth is min-max
+normalised to [0, 1]; DESIGN.md §5: metres come from one place
+(``depth_metric``), fitted per frame to the front ToF reading (default) or an
+affine map from the config, and the message says which (``kind``,
+``conversion``). The map is published at the frame's size so a bounding box in
+frame pixels indexes it directly.
+
+Stand-in (DESIGN.md §8): with no weights and ``mode: sim``, the simulator's
+depth buffer for the same frame_id, marked ``standin`` and
+``conversion="ground-truth"``. Outside the simulator a missing model stops the
+process at start with one line naming the path and how to get it.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .. import models
+from ..bus import Publisher, SubMaster, Subscriber
+from ..messages import Depth, Frame, SimFrame
+from ..node import Node
+from . import depth_metric
+from .calibration import load_camera
+
+DTYPES = ("float16", "float32")
+
+
+def decode_jpeg(frame: Frame) -> np.ndarray:
+    """Frame -> H x W x 3 uint8 BGR; ValueError when the bytes are no JPEG."""
+    img = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"frame {frame.frame_id}: {len(frame.jpeg)} bytes do not decode as JPEG")
+    return img
+
+
+def pick_device(name: str) -> str:
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return name
+
+
+class DepthAnything:
+    """Depth Anything V2 from a transformers save_pretrained folder."""
+
+    def __init__(self, path: str | Path, input_size: int, device: str = "cpu"):
+        import torch
+        from transformers import AutoImageProcessor, DepthAnythingForDepthEstimation
+
+        self.torch = torch
+        self.path = Path(path)
+        self.device = device
+        self.input_size = int(input_size)
+        try:
+            self.processor = AutoImageProcessor.from_pretrained(str(self.path))
+            self.model = DepthAnythingForDepthEstimation.from_pretrained(str(self.path)).to(device).eval()
+        except Exception as e:  # transformers raises OSError, ValueError, KeyError... for a bad folder
+            first = str(e).splitlines()[0] if str(e) else ""
+            raise models.ModelLoadError(
+                "depth", f"depth model {self.path} cannot be loaded as Depth Anything: "
+                f"{type(e).__name__}: {first}"
+            ) from e
+
+    def __call__(self, bgr: np.ndarray) -> np.ndarray:
+        """Raw relative inverse depth (larger = nearer), float32, at the image's size."""
+        torch = self.torch
+        h, w = bgr.shape[:2]
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        s = self.input_size
+        # The processor keeps the aspect ratio and rounds to multiples of the
+        # patch size; ``size`` sets the short side (the paper's 518 by default).
+        inputs = self.processor(images=rgb, return_tensors="pt", size={"height": s, "width": s})
+        pixel_values = inputs["pixel_values"].to(self.device)
+        with torch.inference_mode():
+            pred = self.model(pixel_values=pixel_values).predicted_depth  # (1, h', w')
+            pred = torch.nn.functional.interpolate(
+                pred[:, None], size=(h, w), mode="bilinear", align_corners=False
+            )[0, 0]
+        return pred.float().cpu().numpy()
+
+
+class DepthNode(Node):
+    name = "depth"
+
+    def __init__(
+        self,
+        config: dict,
+        *,
+        depth: Publisher | None = None,
+        sm: SubMaster | None = None,
+        sim_sub: Subscriber | None = None,
+        **kw,
+    ):
+        self.rate_hz = float(config["depth"]["rate_hz"])
+        super().__init__(config, **kw)
+        d = config["depth"]
+        self.cfg = d
+        if d["dtype"] not in DTYPES:
+            raise ValueError(f"depth.dtype {d['dtype']!r} is not one of {', '.join(DTYPES)}")
+        if d["conversion"] not in ("tof-fit", "affine"):
+            raise ValueError(f"depth.conversion {d['conversion']!r}: use tof-fit or affine")
+        self._depth_pub, self._sm, self._sim_sub = depth, sm, sim_sub
+        self.model: DepthAnything | None = None
+        self.standin = False
+        self.sim_frames: collections.OrderedDict[int, SimFrame] = collections.OrderedDict()
+        self.last_key: tuple | None = None
+        self.processed = 0
+        self.last_ms = 0.0
+        self.last_conversion = ""
+        self._cam_key: tuple | None = None
+        self._cam = None
+
+    # --- setup -----------------------------------------------------------------------------
+    def setup(self) -> None:
+        st = models.status(self.config, "depth")
+        if st.present:
+            device = pick_device(self.cfg["device"])
+            self.log.info("loading depth model %s on %s", st.path, device)
+            self.model = DepthAnything(st.path, self.cfg["input_size"], device)
+            self.info["model"] = {"role": "depth", "path": st.path, "standin": False, "device": device}
+        elif st.in_use == "standin":
+            self.standin = True
+            self.log.warning("%s", st.line)
+            self.info["model"] = {"role": "depth", "path": st.path, "standin": True, "why": st.line}
+        else:
+            models.stop_on_missing(self, "depth")
+        self.pub = self.publisher("depth", self._depth_pub)
+        topics = ["frames", "sensors"]
+        self.sm = self.submaster(topics, self._sm)
+        if self.standin:
+            self.sim_sub = self.subscriber("sim_camera", self._sim_sub)
+
+    # --- metres, in one place -------------------------------------------------------------
+    def front_tof_m(self) -> float | None:
+        sub = self.sm.subs["sensors"]
+        msg = sub.latest
+        if msg is None:
+            return None
+        age = sub.age_s()
+        if age is None or age > float(self.cfg["tof_max_age_s"]):
+            return None
+        mm = msg.tof_mm.front
+        return None if mm is None else mm / 1000.0
+
+    def to_metres(self, raw: np.ndarray, frame: Frame) -> depth_metric.MetricDepth:
+        norm = depth_metric.normalise(raw)
+        scale, offset = float(self.cfg["affine_scale"]), float(self.cfg["affine_offset"])
+        if self.cfg["conversion"] == "affine":
+            return depth_metric.affine(norm, scale, offset)
+        h, w = norm.shape
+        box = depth_metric.tof_beam_box(self.camera_for(frame).K, w, h, float(self.cfg["tof_fov_deg"]))
+        md = depth_metric.tof_fit(norm, self.front_tof_m(), box, fallback=(scale, offset))
+        if md.note:
+            self.count_error("tof_fallback", f"depth scale not fitted ({md.note}): affine map used")
+        return md
+
+    def camera_for(self, frame: Frame):
+        key = (frame.width, frame.height, tuple(frame.intrinsics) if frame.intrinsics else None)
+        if key != self._cam_key:
+            self._cam = load_camera(self.config, frame.width, frame.height, frame.intrinsics)
+            self._cam_key = key
+        return self._cam
+
+    # --- loop -------------------------------------------------------------------------------
+    def _take_sim(self) -> None:
+        for m in self.sim_sub.drain():
+            self.sim_frames[m.frame_id] = m
+            while len(self.sim_frames) > 16:
+                self.sim_frames.popitem(last=False)
+
+    def step(self) -> None:
+        self.sm.update(0)
+        if self.standin:
+            self._take_sim()
+        frame = self.sm["frames"]
+        if frame is None:
+            return
+        key = (frame.frame_id, frame.src_stamp)
+        if key == self.last_key:
+            return
+        t0 = time.perf_counter()
+        msg = self.standin_depth(frame) if self.standin else self.model_depth(frame)
+        if msg is None:
+            return
+        self.last_key = key
+        self.last_ms = (time.perf_counter() - t0) * 1000
+        self.pub.send(msg)
+        self.processed += 1
+        self.info["depth"] = {
+            "frames": self.processed, "ms": round(self.last_ms, 1), "kind": msg.kind,
+            "conversion": msg.conversion, "note": self.last_conversion if self.last_conversion != msg.conversion else "",
+        }
+
+    def _message(self, frame: Frame, metres: np.ndarray, kind: str, conversion: str, standin: bool) -> Depth:
+        dtype = self.cfg["dtype"]
+        data = np.ascontiguousarray(metres, dtype=dtype)
+        return Depth(
+            frame_id=frame.frame_id, width=data.shape[1], height=data.shape[0], dtype=dtype,
+            scale=1.0, kind=kind, conversion=conversion, standin=standin, data=data.tobytes(),
+            src_stamp=frame.src_stamp,
+        )
+
+    def model_depth(self, frame: Frame) -> Depth | None:
+        try:
+            img = decode_jpeg(frame)
+        except ValueError as e:
+            self.count_error("decode", str(e))
+            return None
+        assert self.model is not None
+        raw = self.model(img)
+        md = self.to_metres(raw, frame)
+        self.last_conversion = md.note or md.conversion
+        return self._message(frame, md.metres, md.kind, md.conversion, False)
+
+    def standin_depth(self, frame: Frame) -> Depth | None:
+        sim = self.sim_frames.get(frame.frame_id)
+        if sim is None:
+            return None  # the render for this frame has not arrived (or was dropped)
+        n = sim.width * sim.height * 4
+        if len(sim.depth) != n:
+            self.count_error("sim_depth", f"sim frame {sim.frame_id}: depth has {len(sim.depth)} bytes, expected {n}")
+            return None
+        gt = np.frombuffer(sim.depth, np.float32).reshape(sim.height, sim.width)
+        if (sim.width, sim.height) != (frame.width, frame.height):
+            gt = cv2.resize(gt, (frame.width, frame.height), interpolation=cv2.INTER_NEAREST)
+        md = depth_metric.from_ground_truth(gt)
+        return self._message(frame, md.metres, md.kind, md.conversion, True)
+
+
+def depth_map(msg: Depth) -> np.ndarray:
+    """Depth message -> H x W float32 metres (or normalised, for kind "relative")."""
+    arr = np.frombuffer(msg.data, dtype=np.dtype(msg.dtype))
+    if arr.size != msg.width * msg.height:
+        raise ValueError(
+            f"depth frame {msg.frame_id}: {arr.size} values for {msg.width}x{msg.height}"
+        )
+    return arr.reshape(msg.height, msg.width).astype(np.float32) * np.float32(msg.scale)
+
+
+def main(config: dict) -> int:
+    node = DepthNode(config)
+    try:
+        return node.run()
+    except (models.ModelMissing, models.ModelLoadError) as e:
+        node.log.error("%s", e)
+        return 2

@@ -1,0 +1,371 @@
+"""The `detector` process: YOLO with persistent track ids, 3D boxes, a Kalman
+filter per track (paper §Object Detection, §3D Bounding Box Estimation).
+
+Per frame: ultralytics ``model.track(persist=True)`` (its own tracker,
+ByteTrack by default) gives boxes, scores, classes and track ids; each box is
+placed in 3D at the region depth (median by default) of the depth map of the
+same frame, or, when that depth does not come within ``detector.depth_wait_s``,
+the newest depth captured at most ``detector.depth_max_age_s`` before the frame
+(``depth_frame_id`` says which one was used); a Kalman filter per track id
+smooths it; its 8 corners are projected with P for drawing.
+
+Stand-in (DESIGN.md §8): with no weights and ``mode: sim``, boxes come from
+the simulator's segmentation mask and object list for the same frame_id
+(class names, true sizes), marked ``standin``; the 3D and Kalman code path is
+the same.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import models
+from ..bus import Publisher, SubMaster, Subscriber
+from ..config import resolve_path
+from ..messages import Depth, DetectedObject, Detections, Frame, SimFrame
+from ..node import Node
+from . import depth_metric
+from .calibration import Calibration, load_camera
+from .depth_node import decode_jpeg, depth_map, pick_device
+from .geometry import Box3D, box_corners, estimate_box, project
+from .kalman import Tracks3D
+from .priors import Priors
+
+
+@dataclass
+class Box2D:
+    """One tracked 2D detection, before 3D."""
+
+    bbox: list[float]  # [x1, y1, x2, y2] px in the frame
+    score: float
+    class_id: int
+    class_name: str
+    track_id: int | None = None
+    dims_m: list[float] | None = None  # true [h, w, l] when known (simulator ground truth)
+
+
+class Lifter:
+    """Tracked 2D boxes + a depth map -> DetectedObjects with 3D boxes, Kalman
+    state and projected corners. One instance per detector: it owns the tracks."""
+
+    def __init__(self, priors: Priors | None, region: str = "median", max_age_s: float = 1.0):
+        self.priors = priors
+        self.region = region
+        self.tracks = Tracks3D(max_age_s)
+
+    def objects(self, boxes: list[Box2D], depth: np.ndarray | None, cal: Calibration, t: float) -> list[DetectedObject]:
+        K, P = cal.K, cal.P
+        measured: dict[int, Box3D] = {}
+        per_box: list[Box3D | None] = []
+        for b in boxes:
+            box3 = None
+            if depth is not None:
+                z = depth_metric.region_value(depth, b.bbox, self.region)
+                if z is not None and math.isfinite(z) and z > 0:
+                    box3 = estimate_box(b.bbox, b.class_name, z, K, self.priors)
+                    if b.dims_m is not None:
+                        box3.dims = np.asarray(b.dims_m, dtype=np.float64)
+            per_box.append(box3)
+            if box3 is not None and b.track_id is not None:
+                measured[b.track_id] = box3
+        filters = self.tracks.step(t, measured)
+        out = []
+        for b, box3 in zip(boxes, per_box):
+            obj = DetectedObject(
+                bbox=[float(v) for v in b.bbox], score=float(b.score), class_id=int(b.class_id),
+                class_name=b.class_name, track_id=b.track_id,
+            )
+            if box3 is not None:
+                f = filters.get(b.track_id) if b.track_id is not None else None
+                shown = f.as_box() if f is not None else box3
+                obj.center_m = [float(v) for v in shown.center]
+                obj.dims_m = [float(v) for v in shown.dims]
+                obj.yaw_rad = float(shown.yaw)
+                obj.distance_m = float(box3.distance)
+                if f is not None:
+                    obj.state = [float(v) for v in f.state]
+                uv = project(box_corners(shown.center, shown.dims, shown.yaw), P)
+                # Corners behind the camera have no image (NaN): not drawable.
+                if np.all(np.isfinite(uv)):
+                    obj.corners_px = [[float(u), float(v)] for u, v in uv]
+            out.append(obj)
+        return out
+
+
+class YoloTracker:
+    """ultralytics YOLO (any YOLO .pt) with its persistent tracker."""
+
+    def __init__(self, path: str | Path, conf: float, iou: float, imgsz: int, tracker: str, device: str):
+        from ultralytics import YOLO
+
+        self.path = Path(path)
+        try:
+            self.model = YOLO(str(self.path))
+        except Exception as e:  # ultralytics raises many kinds for a bad file
+            raise models.ModelLoadError(
+                "detector", f"detector model {self.path} cannot be loaded as YOLO weights: "
+                f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+            ) from e
+        self.conf, self.iou, self.imgsz, self.device = conf, iou, imgsz, device
+        t = resolve_path(tracker)
+        # A tracker yaml given as a path; otherwise one of ultralytics' own names.
+        self.tracker = str(t) if t.is_file() else tracker
+        self.names: dict[int, str] = dict(self.model.names)
+
+    def __call__(self, bgr: np.ndarray) -> list[Box2D]:
+        r = self.model.track(
+            bgr, persist=True, conf=self.conf, iou=self.iou, imgsz=self.imgsz,
+            tracker=self.tracker, device=self.device, verbose=False,
+        )[0]
+        b = r.boxes
+        if b is None or len(b) == 0:
+            return []
+        xyxy = b.xyxy.cpu().numpy()
+        conf = b.conf.cpu().numpy()
+        cls = b.cls.cpu().numpy().astype(int)
+        ids = b.id.cpu().numpy().astype(int).tolist() if b.id is not None else [None] * len(xyxy)
+        names = r.names or self.names
+        return [
+            Box2D([float(v) for v in xyxy[i]], float(conf[i]), int(cls[i]),
+                  str(names.get(int(cls[i]), cls[i])), ids[i])
+            for i in range(len(xyxy))
+        ]
+
+
+class SimBoxes:
+    """Stand-in detector: boxes from the simulator's segmentation mask, with the
+    true class names and sizes, the object uid as the track id."""
+
+    def __init__(self, class_names: list[str], min_pixels: int = 12):
+        self.class_ids = {n: i for i, n in enumerate(class_names)}
+        self.min_pixels = min_pixels
+
+    def class_id(self, name: str) -> int:
+        if name not in self.class_ids:
+            self.class_ids[name] = len(self.class_ids)
+        return self.class_ids[name]
+
+    def __call__(self, sim: SimFrame, width: int, height: int) -> list[Box2D]:
+        n = sim.width * sim.height
+        if len(sim.seg) != n * 4:
+            raise ValueError(f"sim frame {sim.frame_id}: seg has {len(sim.seg)} bytes, expected {n * 4}")
+        seg = np.frombuffer(sim.seg, np.int32).reshape(sim.height, sim.width)
+        sx, sy = width / sim.width, height / sim.height
+        out = []
+        for obj in sim.objects:
+            ys, xs = np.nonzero(seg == obj.uid)
+            if len(xs) < self.min_pixels:
+                continue  # not in view, or a sliver
+            x1, x2 = float(xs.min()) * sx, float(xs.max() + 1) * sx
+            y1, y2 = float(ys.min()) * sy, float(ys.max() + 1) * sy
+            out.append(Box2D([x1, y1, x2, y2], 1.0, self.class_id(obj.class_name), obj.class_name,
+                             int(obj.uid), dims_m=[float(v) for v in obj.dims_m]))
+        return out
+
+
+def _key(msg) -> tuple:
+    return (msg.frame_id, msg.src_stamp)
+
+
+class DetectorNode(Node):
+    name = "detector"
+
+    def __init__(
+        self,
+        config: dict,
+        *,
+        detections: Publisher | None = None,
+        sm: SubMaster | None = None,
+        sim_sub: Subscriber | None = None,
+        **kw,
+    ):
+        self.rate_hz = float(config["detector"]["rate_hz"])
+        super().__init__(config, **kw)
+        self.cfg = config["detector"]
+        self._pub, self._sm, self._sim_sub = detections, sm, sim_sub
+        self.detector: YoloTracker | None = None
+        self.sim_boxes: SimBoxes | None = None
+        self.standin = False
+        self.depths: collections.deque[Depth] = collections.deque(maxlen=8)
+        self.sim_frames: collections.OrderedDict[int, SimFrame] = collections.OrderedDict()
+        self._cams: dict[tuple, Calibration] = {}
+        self.last_key: tuple | None = None
+        self.processed = 0
+
+    def setup(self) -> None:
+        priors = Priors.load(self.config["calibration"]["priors"])
+        self.lifter = Lifter(priors, self.config["depth"]["region"], float(self.cfg["track_max_age_s"]))
+        st = models.status(self.config, "detector")
+        if st.present:
+            device = pick_device(self.cfg["device"])
+            self.log.info("loading detector %s on %s", st.path, device)
+            self.detector = YoloTracker(
+                st.path, float(self.cfg["conf"]), float(self.cfg["iou"]), int(self.cfg["imgsz"]),
+                self.cfg["tracker"], device,
+            )
+            self.info["model"] = {"role": "detector", "path": st.path, "standin": False,
+                                  "device": device, "classes": len(self.detector.names)}
+        elif st.in_use == "standin":
+            self.standin = True
+            self.sim_boxes = SimBoxes(priors.names())
+            self.log.warning("%s", st.line)
+            self.info["model"] = {"role": "detector", "path": st.path, "standin": True, "why": st.line}
+        else:
+            models.stop_on_missing(self, "detector")
+        self.pub = self.publisher("detections", self._pub)
+        self.sm = self.submaster(["frames", "depth"], self._sm)
+        if self.standin:
+            self.sim_sub = self.subscriber("sim_camera", self._sim_sub)
+
+    # --- inputs ------------------------------------------------------------------------------
+    def _take_depth(self, msgs) -> None:
+        for m in msgs:
+            self.depths.append(m)
+
+    def _take_sim(self) -> None:
+        for m in self.sim_sub.drain():
+            self.sim_frames[m.frame_id] = m
+            while len(self.sim_frames) > 16:
+                self.sim_frames.popitem(last=False)
+
+    def _exact_depth(self, frame: Frame) -> Depth | None:
+        key = _key(frame)
+        for d in reversed(self.depths):
+            if _key(d) == key:
+                return d
+        return None
+
+    def depth_for(self, frame: Frame) -> Depth | None:
+        """The depth of this frame, waiting up to depth_wait_s while the depth
+        process is alive; else the newest one captured at most depth_max_age_s
+        before the frame; else None (the objects then have no 3D box)."""
+        d = self._exact_depth(frame)
+        if d is not None:
+            return d
+        sub = self.sm.subs["depth"]
+        wait = float(self.cfg["depth_wait_s"])
+        if wait > 0 and sub.alive:
+            deadline = time.monotonic() + wait
+            while True:
+                left_ms = int((deadline - time.monotonic()) * 1000)
+                if left_ms <= 0:
+                    break
+                m = sub.recv(left_ms)
+                if m is None:
+                    break
+                self.depths.append(m)
+                if _key(m) == _key(frame):
+                    return m
+                # The depth process works on the newest frame: once it has
+                # answered a frame captured at or after this one, this one's
+                # depth is never coming.
+                if frame.src_stamp is not None and m.src_stamp is not None and m.src_stamp >= frame.src_stamp:
+                    break
+        if not self.depths:
+            return None
+        newest = self.depths[-1]
+        if frame.src_stamp is None or newest.src_stamp is None:
+            return newest
+        age = frame.src_stamp - newest.src_stamp
+        if -float(self.cfg["depth_max_age_s"]) <= age <= float(self.cfg["depth_max_age_s"]):
+            return newest
+        return None
+
+    def camera_for(self, frame: Frame) -> Calibration:
+        key = (frame.width, frame.height, tuple(frame.intrinsics) if frame.intrinsics else None)
+        cal = self._cams.get(key)
+        if cal is None:
+            cal = load_camera(self.config, frame.width, frame.height, frame.intrinsics)
+            if len(self._cams) > 8:
+                self._cams.clear()
+            self._cams[key] = cal
+        return cal
+
+    # --- loop ------------------------------------------------------------------------------------
+    def step(self) -> None:
+        self.sm.update(0)
+        self._take_depth(self.sm.msgs["depth"])
+        if self.standin:
+            self._take_sim()
+        frame = self.sm["frames"]
+        if frame is None or _key(frame) == self.last_key:
+            return
+        msg = self.process(frame)
+        if msg is not None:
+            self.last_key = _key(frame)
+            self.pub.send(msg)
+
+    def process(self, frame: Frame) -> Detections | None:
+        t0 = time.perf_counter()
+        if self.standin:
+            sim = self.sim_frames.get(frame.frame_id)
+            if sim is None:
+                return None  # its render has not arrived yet: try again next step
+            try:
+                boxes = self.sim_boxes(sim, frame.width, frame.height)
+            except ValueError as e:
+                self.count_error("sim_seg", str(e))
+                self.last_key = _key(frame)
+                return None
+        else:
+            try:
+                img = decode_jpeg(frame)
+            except ValueError as e:
+                self.count_error("decode", str(e))
+                self.last_key = _key(frame)
+                return None
+            boxes = self.detector(img)
+        t1 = time.perf_counter()
+        depth_msg = self.depth_for(frame) if boxes else None
+        t_wait = time.perf_counter()
+        depth = None
+        if depth_msg is not None:
+            if depth_msg.kind != "metric":
+                self.count_error("relative_depth", "depth is relative (no metric conversion): no 3D boxes")
+                depth_msg = None
+            else:
+                try:
+                    depth = depth_map(depth_msg)
+                except ValueError as e:
+                    self.count_error("depth_shape", str(e))
+                    depth_msg = None
+                if depth is not None and depth.shape != (frame.height, frame.width):
+                    # A depth map of another size: scale the boxes' frame to it.
+                    depth = _resize(depth, frame.width, frame.height)
+        elif boxes:
+            self.count_error("no_depth", "no depth for this frame within depth_max_age_s: 2D boxes only")
+        t = frame.src_stamp if frame.src_stamp is not None else time.time()
+        objects = self.lifter.objects(boxes, depth, self.camera_for(frame), t)
+        t2 = time.perf_counter()
+        self.processed += 1
+        self.info["detector"] = {
+            "frames": self.processed, "objects": len(objects), "tracks": len(self.lifter.tracks),
+            "detect_ms": round((t1 - t0) * 1000, 1), "depth_wait_ms": round((t_wait - t1) * 1000, 1),
+            "lift_ms": round((t2 - t_wait) * 1000, 2),
+        }
+        return Detections(
+            frame_id=frame.frame_id, objects=objects,
+            depth_frame_id=depth_msg.frame_id if depth_msg is not None else None,
+            width=frame.width, height=frame.height, standin=self.standin, src_stamp=frame.src_stamp,
+        )
+
+
+def _resize(depth: np.ndarray, width: int, height: int) -> np.ndarray:
+    import cv2
+
+    return cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+
+
+def main(config: dict) -> int:
+    node = DetectorNode(config)
+    try:
+        return node.run()
+    except (models.ModelMissing, models.ModelLoadError) as e:
+        node.log.error("%s", e)
+        return 2
