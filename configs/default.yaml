@@ -200,3 +200,27 @@ sim:
   mavlink_udp: 127.0.0.1:14551   # the simulated flight controller also listens here
   serial_link: runs/sim-serial   # symlink to the simulated receiver's pty (sensors.port: sim opens it)
   seed: 0
+  speed: 1.0                # with realtime: simulated seconds per wall second (2.0 = twice as fast)
+  duration_s: 0.0           # stop (and write the flight report) after this many simulated s; 0 = never
+  gui: auto                 # pybullet window: auto (when a display exists) | on | off
+  sensor_hz: 100.0          # receiver's sensor frames (ToF + IMU)
+  render_fps: 0.0           # camera renders per simulated s; 0 = camera.fps
+  camera_fov_deg: 60.0      # vertical field of view; fx = fy = (height / 2) / tan(fov / 2)
+  camera_pitch_deg: 10.0    # camera tilted down, so the floor pad comes into view
+  tof_noise_mm: 10.0        # ToF noise sigma = tof_noise_mm + tof_noise_per_m * distance (MAE ~1.4 cm)
+  tof_noise_per_m: 5.0
+  accel_noise: 0.05         # IMU noise sigma, m/s^2 and rad/s
+  gyro_noise: 0.005
+  report: true              # write the flight report into run.dir when the simulator stops
+  vehicle:                  # DJI F450-sized quadcopter
+    mass_kg: 1.2
+    size_m: 0.32            # frame square: 0.45 m motor-to-motor diagonal
+    height_m: 0.12
+    tau_s: 0.35             # first-order velocity response
+    accel_max: 3.0          # m/s^2
+    speed_max: 2.0          # m/s horizontal
+    climb_max: 1.5          # m/s
+    yaw_rate_max: 1.57      # rad/s
+    setpoint_timeout_s: 3.0 # GUIDED: no new set-point this long -> stop and hover
+    takeoff_speed: 0.5
+    land_speed: 0.5
