@@ -167,6 +167,7 @@ mission:
   pad_max_distance_m: 0.0   # > 0: only a pad nearer than this lands
   pad_confirm: 3            # detections in a row before landing
   connect_timeout_s: 30.0
+  takeoff: auto             # auto: MAV_CMD_NAV_TAKEOFF in GUIDED, else climb | command | climb
   takeoff_tolerance: 0.9    # take-off is done at this fraction of takeoff_m
   takeoff_timeout_s: 20.0
   climb_mps: 0.3            # guided_nogps / rc_override: climb rate of the take-off

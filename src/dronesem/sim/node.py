@@ -1,0 +1,280 @@
+"""The ``sim`` process: world, vehicle, flight controller, receiver and camera.
+
+``Simulation`` is the whole simulator without any bus: ``tick()`` advances
+physics by one step of ``1 / sim.rate_hz`` and fires what falls due in
+simulated time (the flight controller's streams, sensor samples at
+``sim.sensor_hz``, link status at 1 Hz, camera renders at the camera rate), so
+its behaviour does not depend on how fast it is stepped. ``SimNode`` paces it:
+in real time (``sim.realtime: true``, scaled by ``sim.speed``) or as fast as
+it goes (``realtime: false``), publishes the renders on ``sim_camera`` and
+writes the flight report when it stops.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..config import resolve_path
+from ..node import Node
+from . import report as rep
+from .camera import Camera
+from .flight_controller import FlightController, UdpLink, parse_hostport
+from .receiver import Receiver, TofModel, serial_link_path
+from .vehicle import Vehicle, VehicleParams
+from .world import World, load_floor_plan
+
+log = logging.getLogger("dronesem.sim")
+
+
+def want_gui(config: dict) -> bool:
+    g = str(config["sim"]["gui"]).lower()
+    if g in ("on", "true", "yes"):
+        return True
+    if g in ("off", "false", "no"):
+        return False
+    if config.get("gui", {}).get("enabled") == "off":
+        return False
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux")
+
+
+class Simulation:
+    def __init__(self, config: dict, *, gui: bool = False, camera: bool = True, receiver: bool = True,
+                 udp: bool = True):
+        import pybullet as p
+
+        self.p = p
+        self.config = config
+        sc = config["sim"]
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        if gui:
+            p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=self.client)
+        self.dt = 1.0 / float(sc["rate_hz"])
+        p.setGravity(0, 0, 0, physicsClientId=self.client)  # the copter holds itself up; nothing else moves
+        p.setTimeStep(self.dt, physicsClientId=self.client)
+        self.rng = np.random.default_rng(int(sc["seed"]))
+        self.plan = load_floor_plan(sc["world"])
+        self.world = World(self.plan, self.client)
+        self.world.build()
+        ground = {self.world.floor} | ({self.world.pad_uid} if self.world.pad_uid is not None else set())
+        sx, sy, syaw = self.plan.start
+        self.vehicle = Vehicle(self.client, (sx, sy, math.radians(syaw)), VehicleParams.from_config(sc["vehicle"]),
+                               is_ground=lambda uid: uid in ground, name_of=self.world.name_of)
+        self.fc = FlightController(self.vehicle, home_xy=(sx, sy))
+        self.udp: UdpLink | None = None
+        if udp:
+            host, port = parse_hostport(sc["mavlink_udp"])
+            self.udp = self.fc.add_link(UdpLink(host, port))
+        self.tof = TofModel(self.client, self.rng, sc["tof_noise_mm"], sc["tof_noise_per_m"])
+        self.receiver = Receiver(self.fc, serial_link_path(config), self.rng) if receiver else None
+        cam = config["camera"]
+        self.camera = Camera(self.world, cam["width"], cam["height"], sc["camera_fov_deg"],
+                             sc["camera_pitch_deg"]) if camera else None
+        fps = float(sc["render_fps"]) or float(cam["fps"])
+        self.frame_period = 1.0 / fps
+        self.sensor_period = 1.0 / float(sc["sensor_hz"])
+        self.t = 0.0
+        self.ticks = 0
+        self._next_sensor = 0.0
+        self._next_link = 0.0
+        self._next_frame = 0.0
+        self.log = rep.FlightLog()
+        self.frames = 0
+        self.render_s = 0.0
+        self.last_tof: list[int] = [0] * 6
+        self.closed = False
+
+    # --- stepping -------------------------------------------------------------------------------
+    def poll_links(self) -> None:
+        if self.udp is not None:
+            for m in self.udp.poll():
+                self.fc.handle(m, self.udp)
+        if self.receiver is not None:
+            self.receiver.poll()
+
+    def tick(self, render: bool = True):
+        """One physics step; returns a SimFrame when a render fell due (else None)."""
+        self.poll_links()
+        v, p = self.vehicle, self.p
+        self.fc.update(self.t)
+        v.step(self.dt, self.t)
+        p.stepSimulation(physicsClientId=self.client)
+        self.t += self.dt
+        self.ticks += 1
+        v.after_step(self.t)
+        frame = None
+        if self.t + 1e-9 >= self._next_sensor:
+            self._next_sensor += self.sensor_period
+            self._sample()
+        if self.t + 1e-9 >= self._next_link:
+            self._next_link += 1.0
+            if self.receiver is not None:
+                self.receiver.link_status()
+        if self.camera is not None and self.t + 1e-9 >= self._next_frame:
+            self._next_frame += self.frame_period
+            if render:
+                t0 = time.perf_counter()
+                frame = self.camera.frame(v.state.pos, v.state.yaw, time.time(), hide_uid=v.uid)
+                self.render_s += time.perf_counter() - t0
+                self.frames += 1
+        return frame
+
+    def _sample(self) -> None:
+        v, st = self.vehicle, self.vehicle.state
+        raw, _ = self.tof.read(st.pos, st.yaw)
+        acc, gyr = v.imu()
+        sc = self.config["sim"]
+        acc = [a + float(self.rng.normal(0.0, sc["accel_noise"])) for a in acc]
+        gyr = [g + float(self.rng.normal(0.0, sc["gyro_noise"])) for g in gyr]
+        if self.receiver is not None:
+            self.receiver.send_sample(self.t, raw, acc, gyr)
+        self.last_tof = raw
+        self.log.add(self.t, st.pos[0], st.pos[1], v.altitude, st.yaw, self.plan.room_at(st.pos[0], st.pos[1]),
+                     v.phase, self.fc.mode, self.fc.armed, v.airborne, raw)
+
+    def run_for(self, seconds: float, render: bool = False) -> list:
+        frames = []
+        end = self.t + seconds
+        while self.t + 1e-9 < end:
+            f = self.tick(render=render)
+            if f is not None:
+                frames.append(f)
+        return frames
+
+    # --- the report -------------------------------------------------------------------------------
+    def collisions(self) -> list[dict]:
+        return [{"t": round(c.t, 3), "name": c.name, "uid": c.uid, "position": list(c.position)}
+                for c in self.vehicle.collisions]
+
+    def report(self, extra: dict | None = None) -> dict:
+        st = self.vehicle.state
+        received = {}
+        for _, link, kind in self.fc.received:
+            received[kind] = received.get(kind, 0) + 1
+        ex = {"commands_received": received, "hover_timeouts": self.vehicle.hover_timeouts,
+              "statustexts": self.fc.statustexts[-20:]}
+        ex.update(extra or {})
+        return rep.build_report(
+            self.log, offsets_mm=self.config["shield"]["offsets_mm"], collisions=self.collisions(),
+            pad=self.plan.pad, final_phase=self.vehicle.phase, final_xy=(float(st.pos[0]), float(st.pos[1])),
+            world=str(self.config["sim"]["world"]), extra=ex,
+        )
+
+    def save_report(self, run_dir: Path, extra: dict | None = None) -> tuple[dict, dict]:
+        r = self.report(extra)
+        files = rep.save(r, self.log, self.plan, self.config["shield"]["offsets_mm"], run_dir)
+        return r, files
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        if self.receiver is not None:
+            self.receiver.close()
+        if self.udp is not None:
+            self.udp.close()
+        self.world.close()
+        try:
+            self.p.disconnect(physicsClientId=self.client)
+        except Exception:  # pybullet raises a bare error when already disconnected
+            pass
+
+
+class SimNode(Node):
+    name = "sim"
+    rate_hz = None  # paced in step() against simulated time
+
+    def __init__(self, config: dict, *, camera_pub=None, gui: bool | None = None, **kw):
+        super().__init__(config, **kw)
+        self._camera_pub = camera_pub
+        self._gui = want_gui(config) if gui is None else gui
+        self.sim: Simulation | None = None
+        self.report: dict | None = None
+        self.report_files: dict | None = None
+
+    def setup(self) -> None:
+        sc = self.config["sim"]
+        self.sim = Simulation(self.config, gui=self._gui)
+        self.pub = self.publisher("sim_camera", self._camera_pub)
+        self.realtime = bool(sc["realtime"])
+        self.speed = max(1e-3, float(sc["speed"]))
+        self.duration = float(sc["duration_s"])
+        self.t0 = time.monotonic()
+        self.sim_t0 = 0.0
+        self.slips = 0
+        self._start_wall = self.t0
+        self._next_info = 0.0
+        s = self.sim
+        self.info["sim"] = {
+            "world": sc["world"], "serial_link": str(serial_link_path(self.config)),
+            "pty": s.receiver.slave_name if s.receiver else None,
+            "mavlink_udp": f"{parse_hostport(sc['mavlink_udp'])[0]}:{s.udp.port}" if s.udp else None,
+            "gui": self._gui, "realtime": self.realtime, "speed": self.speed,
+        }
+        self.log.info("simulator up: world %s, receiver pty %s -> %s, MAVLink UDP %s",
+                      sc["world"], self.info["sim"]["serial_link"], self.info["sim"]["pty"],
+                      self.info["sim"]["mavlink_udp"])
+
+    def _publish(self, frame) -> None:
+        if frame is not None:
+            self.pub.send(frame)
+
+    def step(self) -> None:
+        s = self.sim
+        if self.realtime:
+            target = self.sim_t0 + (time.monotonic() - self.t0) * self.speed
+            n = 0
+            while s.t + s.dt <= target and n < 240:
+                self._publish(s.tick())
+                n += 1
+            if target - s.t > 0.25:
+                # Too slow to keep up: let simulated time slip rather than run a burst.
+                self.slips += 1
+                self.sim_t0 = s.t
+                self.t0 = time.monotonic()
+            else:
+                wait = (s.t + s.dt - target) / self.speed
+                if wait > 0:
+                    time.sleep(min(wait, 0.01))
+        else:
+            for _ in range(24):
+                self._publish(s.tick())
+        now = time.monotonic()
+        wall = now - self._start_wall
+        if now >= self._next_info:
+            self._next_info = now + 0.5
+            v = s.vehicle
+            self.info["state"] = {
+                "t": round(s.t, 2), "rtf": round(s.t / wall, 3) if wall > 0 else None,
+                "pos": [round(float(x), 2) for x in v.state.pos], "yaw_deg": round(math.degrees(v.state.yaw), 1),
+                "phase": v.phase, "mode": s.fc.mode, "armed": s.fc.armed, "collisions": len(v.collisions),
+                "room": s.plan.room_at(v.state.pos[0], v.state.pos[1]), "slips": self.slips,
+                "frames": s.frames, "render_ms": round(1000 * s.render_s / s.frames, 1) if s.frames else None,
+            }
+        if self.duration > 0 and s.t >= self.duration:
+            self.stop()
+
+    def teardown(self) -> None:
+        s = self.sim
+        if s is None:
+            return
+        try:
+            if self.config["sim"]["report"]:
+                wall = time.monotonic() - self._start_wall
+                extra = {"realtime_factor": round(s.t / wall, 3) if wall > 0 else None}
+                run_dir = resolve_path(self.config["run"]["dir"])
+                self.report, self.report_files = s.save_report(run_dir, extra)
+                print(rep.format_report(self.report), flush=True)
+                self.log.info("flight report written to %s", self.report_files["report"])
+        finally:
+            s.close()
+
+
+def main(config: dict) -> int:
+    return SimNode(config).run()

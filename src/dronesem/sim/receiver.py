@@ -1,0 +1,178 @@
+"""The simulated ESP32 receiver: the far end of a pseudo-terminal.
+
+The real ``sensors`` process opens the pty's slave end (through the symlink
+``sim.serial_link``) exactly as it opens the USB serial port of a real
+receiver. On the master end this writes DESIGN.md §6 frames: a sensor sample
+(six ToF rays and the IMU) at ``sim.sensor_hz``, link status at 1 Hz, and the
+flight controller's MAVLink as type 0x02 frames; type 0x02 frames coming back
+are handed to the simulated flight controller, as the ESP-NOW hop and the
+sender's UART would.
+
+The ToF model: a pybullet ray along each body axis from the centre of the
+drone (the PCB sits there), 30..4000 mm, Gaussian noise whose sigma grows with
+distance (``tof_noise_mm`` + ``tof_noise_per_m`` x metres: MAE about 1.4 cm
+over 0.1..3 m, as the paper measured), 8190 when nothing is within range.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import math
+import os
+import termios
+import tty
+from pathlib import Path
+
+import numpy as np
+
+from ..config import resolve_path
+from ..link import codec
+from .flight_controller import FlightController, Link
+
+log = logging.getLogger("dronesem.sim.receiver")
+
+TOF_RANGE_M = 4.0
+SIDES = codec.TOF_ORDER  # front, back, right, left, up, down
+
+
+def serial_link_path(config: dict) -> Path:
+    """Where the symlink to the simulated receiver's pty lives (``sensors.port: sim``)."""
+    return resolve_path(config["sim"]["serial_link"])
+
+
+class TofModel:
+    def __init__(self, client: int, rng: np.random.Generator, noise_mm: float = 10.0, noise_per_m: float = 5.0):
+        import pybullet as p
+
+        self.p = p
+        self.client = client
+        self.rng = rng
+        self.noise_mm = noise_mm
+        self.noise_per_m = noise_per_m
+
+    @staticmethod
+    def directions(yaw: float) -> np.ndarray:
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([
+            [c, s, 0.0], [-c, -s, 0.0],  # front, back
+            [s, -c, 0.0], [-s, c, 0.0],  # right, left
+            [0.0, 0.0, 1.0], [0.0, 0.0, -1.0],  # up, down
+        ])
+
+    def true_ranges(self, pos: np.ndarray, yaw: float) -> np.ndarray:
+        """Metres to the first hit along each axis (inf when none within range)."""
+        d = self.directions(yaw)
+        start = np.repeat(pos[None, :], 6, axis=0)
+        end = start + d * TOF_RANGE_M
+        hits = self.p.rayTestBatch(start.tolist(), end.tolist(), physicsClientId=self.client)
+        out = np.full(6, np.inf)
+        for i, h in enumerate(hits):
+            if h[0] >= 0:
+                out[i] = h[2] * TOF_RANGE_M
+        return out
+
+    def read(self, pos: np.ndarray, yaw: float) -> tuple[list[int], np.ndarray]:
+        """Raw u16 readings in the order front, back, right, left, up, down, and the truth (m)."""
+        truth = self.true_ranges(pos, yaw)
+        raw = []
+        for r in truth:
+            if not math.isfinite(r):
+                raw.append(codec.TOF_OUT_OF_RANGE)
+                continue
+            sigma = (self.noise_mm + self.noise_per_m * r) / 1000.0
+            mm = int(round((r + self.rng.normal(0.0, sigma)) * 1000))
+            raw.append(codec.TOF_OUT_OF_RANGE if mm > codec.TOF_MAX_MM else max(0, mm))
+        return raw, truth
+
+
+class Receiver:
+    """The pty, the sensor sampling and the MAVLink relay."""
+
+    def __init__(self, fc: FlightController, link_path: Path | None, rng: np.random.Generator):
+        self.fc = fc
+        self.rng = rng
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)  # no echo, no newline translation: it is a binary link
+        os.set_blocking(self.master, False)
+        self.slave_name = os.ttyname(self.slave)
+        self.link_path = link_path
+        if link_path is not None:
+            link_path.parent.mkdir(parents=True, exist_ok=True)
+            if link_path.is_symlink() or link_path.exists():
+                link_path.unlink()
+            link_path.symlink_to(self.slave_name)
+        self.parser = codec.FrameParser()
+        self.link = fc.add_link(Link("serial", self._send_mavlink))
+        self.link.active = True  # a UART carries the FC's streams whether or not anyone listens
+        self.seq = 0
+        self.espnow_ok = 0
+        self.espnow_fail = 0
+        self.written = 0
+        self.dropped = 0
+        self.flushes = 0
+
+    def _write(self, data: bytes) -> None:
+        try:
+            n = os.write(self.master, data)
+            self.written += n
+            if n < len(data):
+                self.dropped += 1
+        except BlockingIOError:
+            # Nobody reads the port: throw the stale bytes away so that a reader
+            # who opens it later starts with fresh samples, as a USB CDC port would.
+            self.dropped += 1
+            self.flushes += 1
+            try:
+                termios.tcflush(self.slave, termios.TCIFLUSH)
+            except termios.error:
+                pass
+        except OSError as e:
+            if e.errno not in (errno.EIO, errno.EAGAIN):
+                raise
+            self.dropped += 1
+
+    def _send_mavlink(self, data: bytes) -> None:
+        for frame in codec.encode_mavlink(data):
+            self._write(frame)
+
+    def send_sample(self, t: float, tof_raw: list[int], accel: list[float], gyro: list[float]) -> None:
+        """One type 0x01 frame, as the sender stamps it (its millis())."""
+        self.seq += 1
+        self.espnow_ok += 1
+        self._write(codec.encode_sensor(self.seq, int(t * 1000), tof_raw, accel, gyro))
+
+    def link_status(self) -> None:
+        rssi = int(-42 + self.rng.normal(0.0, 2.0))
+        self._write(codec.encode_link_status(self.espnow_ok, self.espnow_fail, rssi))
+
+    def poll(self) -> int:
+        """Read what the host sent; MAVLink goes to the flight controller."""
+        n = 0
+        for _ in range(16):
+            try:
+                chunk = os.read(self.master, 4096)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            if not chunk:
+                break
+            for d in self.parser.feed(chunk):
+                if d.ftype == codec.TYPE_MAVLINK:
+                    self.fc.feed(self.link, d.value)
+                    n += 1
+        return n
+
+    def close(self) -> None:
+        if self.link_path is not None:
+            try:
+                if self.link_path.is_symlink() and os.readlink(self.link_path) == self.slave_name:
+                    self.link_path.unlink()
+            except OSError:
+                pass
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
