@@ -32,6 +32,8 @@ class ProcessSpec:
 
 PROCESSES: list[ProcessSpec] = [
     # One line per process; see DESIGN.md §2.
+    # First: it creates the serial link the sensors process opens (sensors retries until then).
+    ProcessSpec("sim", "dronesem.sim.node", enabled=sim_mode, critical=True, watchdog_s=10.0),
     ProcessSpec("sensors", "dronesem.link.sensors", critical=True, watchdog_s=3.0),
     ProcessSpec("camera", "dronesem.perception.camera_node", critical=True, watchdog_s=5.0),
     # One model step is one heartbeat gap: Depth Anything takes ~1 s at 518 px on 2 cores.
