@@ -193,3 +193,31 @@ def test_takeoff_timeout_fails_and_lands(bus_config, fake):
     finally:
         m.stop()
         v.close()
+
+
+def test_takeoff_by_climb_in_guided(bus_config, fake):
+    cfg = cfg_for(bus_config, takeoff="climb", climb_mps=0.8)
+    v = Vehicle(cfg, url=fake.link.url)
+    v.connect(timeout_s=3.0)
+    m = Mission(v, cfg)
+    try:
+        m.start()
+        wait_phase(m, "sync", timeout=5.0)
+        m.request_land("test")
+        wait_phase(m, "landed")
+    finally:
+        m.stop()
+        v.close()
+    assert mavlink.MAV_CMD_NAV_TAKEOFF not in [c.command for c in fake.of_type("COMMAND_LONG")]
+    ups = [t for t in fake.of_type("SET_POSITION_TARGET_LOCAL_NED") if t.vz == pytest.approx(-0.8)]
+    assert ups  # climbing is negative z
+
+
+def test_bad_mission_settings_are_refused_on_the_ground(bus_config):
+    v = Vehicle(cfg_for(bus_config), url="udpout:127.0.0.1:9")
+    with pytest.raises(ValueError, match="mission.takeoff"):
+        Mission(v, cfg_for(bus_config, takeoff="jump"))
+    with pytest.raises(ValueError, match="mission.land_on"):
+        Mission(v, cfg_for(bus_config, land_on="sometimes"))
+    with pytest.raises(ValueError, match="mission.takeoff_m"):
+        Mission(v, cfg_for(bus_config, takeoff_m=0.0))

@@ -173,6 +173,19 @@ def test_set_mode_falls_back_to_set_mode_message(connected):
     assert v.state.mode == "ALT_HOLD"
 
 
+def test_set_mode_message_refused(connected):
+    v, fake = connected
+    fake.ignore.add(mavlink.MAV_CMD_DO_SET_MODE)
+    fake.set_mode_result = mavlink.MAV_RESULT_FAILED
+    with pytest.raises(VehicleCommandError) as e:
+        v.set_mode("GUIDED_NOGPS")
+    assert e.value.result_name == "FAILED" and "GUIDED_NOGPS" in str(e.value)
+    assert fake.mode_name() == "STABILIZE"
+    log = v.command_log()
+    assert [(c["command"], c["result"], c["tries"]) for c in log] == [
+        ("set_mode(GUIDED_NOGPS)", "TIMEOUT", 3), ("set_mode(GUIDED_NOGPS)", "FAILED", 1)]
+
+
 def test_state_kept_from_telemetry(connected):
     v, fake = connected
     fake.alt = 0.7

@@ -136,6 +136,7 @@ class FakeCopter:
         self.unsupported: set[int] = set()
         self.in_progress: set[int] = set()
         self.in_progress_s = 0.3
+        self.set_mode_result: int | None = None  # None: SET_MODE unanswered (old firmware)
         self._dropped: set[int] = set()
         self._pending: list[tuple[float, int]] = []
         self._stop = threading.Event()
@@ -238,7 +239,10 @@ class FakeCopter:
         if t == "COMMAND_LONG":
             self._command(m)
         elif t == "SET_MODE":
-            self.mode = int(m.custom_mode)
+            if self.set_mode_result in (None, mavlink.MAV_RESULT_ACCEPTED):
+                self.mode = int(m.custom_mode)
+            if self.set_mode_result is not None:  # ArduPilot: ACK with the message id as command
+                self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, self.set_mode_result)
         elif t == "SET_POSITION_TARGET_LOCAL_NED" and self.mode == MODES["GUIDED"]:
             if not (m.type_mask & 0b111000):  # velocity used
                 self.vel_ned = (m.vx, m.vy, m.vz)

@@ -15,9 +15,10 @@ reaches height) ends in "failed", after a LAND attempt when airborne.
 
 The mode is set before arming: ArduCopter's GUIDED arming checks need the
 mode, and MAV_CMD_NAV_TAKEOFF is only taken in GUIDED once armed. With
-``control: guided_nogps`` or ``rc_override`` there is no take-off command;
-the mission climbs at ``mission.climb_mps`` until the altitude reads
-``takeoff_m``.
+``control: guided_nogps`` or ``rc_override`` (``mission.takeoff: auto``)
+there is no take-off command; the mission climbs at ``mission.climb_mps``
+until the altitude reads ``takeoff_m``. ``takeoff: command`` sends
+MAV_CMD_NAV_TAKEOFF in any mode, ``takeoff: climb`` climbs in any mode.
 """
 
 from __future__ import annotations
@@ -47,6 +48,16 @@ class Mission:
         self.pad_min_score = float(self.cfg.get("pad_min_score", 0.5))
         self.pad_max_distance_m = float(self.cfg.get("pad_max_distance_m", 0.0))
         self.pad_confirm = max(1, int(self.cfg.get("pad_confirm", 3)))
+        # Wrong settings fail here, on the ground, not half-way up.
+        self.takeoff_how = self.cfg.get("takeoff", "auto")
+        if self.takeoff_how not in ("auto", "command", "climb"):
+            raise ValueError(f"mission.takeoff is {self.takeoff_how!r}; use auto, command or climb")
+        if self.control not in CONTROL_MODE:
+            raise ValueError(f"mavlink.control is {self.control!r}; use one of {', '.join(CONTROL_MODE)}")
+        if self.cfg.get("land_on", "pad") not in ("pad", "never"):
+            raise ValueError(f"mission.land_on is {self.cfg.get('land_on')!r}; use pad or never")
+        if float(self.cfg["takeoff_m"]) <= 0:
+            raise ValueError("mission.takeoff_m must be above 0 m")
         self._lock = threading.Lock()
         self._phase = "idle"
         self.reason = ""  # why the last phase change happened (failure text, land reason)
@@ -206,7 +217,9 @@ class Mission:
         reach = target * float(self.cfg.get("takeoff_tolerance", 0.9))
         timeout = float(self.cfg.get("takeoff_timeout_s", 20.0))
         deadline = time.monotonic() + timeout
-        if self.control == "guided":
+        how = self.takeoff_how
+        use_command = how == "command" or (how == "auto" and self.control == "guided")
+        if use_command:
             v.takeoff(target)
         climb = float(self.cfg.get("climb_mps", 0.3))
         while v.state.alt_m < reach:
@@ -214,9 +227,9 @@ class Mission:
                 return
             if time.monotonic() > deadline:
                 raise TimeoutError(f"take-off: altitude {v.state.alt_m:.2f} m after {timeout:.0f} s, wanted {target:.2f} m")
-            if self.control != "guided":
+            if not use_command:
                 v.send_velocity(0.0, 0.0, climb, 0.0)
-            self._sleep(self._hover_period() if self.control != "guided" else 0.05)
+            self._sleep(0.05 if use_command else self._hover_period())
         v.hover()
 
     def _hold(self, seconds: float) -> None:

@@ -45,7 +45,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from .transport import Transport, TransportError, open_transport
+from .transport import Transport, open_transport
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402  (after the env set-up)
 
@@ -216,6 +216,7 @@ class Vehicle:
         self._last_ack: Ack | None = None
         self._acks: deque[Ack] = deque(maxlen=32)
         self._statustext: deque[str] = deque(maxlen=8)
+        self._command_log: deque[dict] = deque(maxlen=100)
         self._rx = 0
         self._tx = 0
         self._streams_requested = False
@@ -228,10 +229,7 @@ class Vehicle:
         VehicleLinkError and leaves the link open, so a late flight controller
         still connects; call ``close()`` to give up."""
         if self._thread is None:
-            try:
-                self.transport = open_transport(self.config, self.url, self.ctx, self._transport_factory)
-            except TransportError:
-                raise
+            self.transport = open_transport(self.config, self.url, self.ctx, self._transport_factory)
             self.mav = mavlink.MAVLink(
                 _Writer(self), srcSystem=int(self.mcfg["source_system"]),
                 srcComponent=int(self.mcfg.get("source_component", GCS_COMPONENT)),
@@ -432,10 +430,25 @@ class Vehicle:
                 ack = self._wait_ack(cmd, sent, timeout_s)
                 if ack is None:
                     continue
+                self._log_command(name, ack.result, attempt + 1)
                 if ack.result == mavlink.MAV_RESULT_ACCEPTED:
                     return ack
                 raise VehicleCommandError(name, ack.result)
+        self._log_command(name, None, retries + 1)
         raise VehicleCommandError(name, None, f"no COMMAND_ACK after {retries + 1} tries of {timeout_s:.2f} s")
+
+    def _log_command(self, name: str, result: int | None, tries: int) -> None:
+        entry = {"t": time.time(), "command": name,
+                 "result": "TIMEOUT" if result is None else RESULT_NAMES.get(result, str(result)),
+                 "tries": tries}
+        with self._cond:
+            self._command_log.append(entry)
+        (log.info if result == 0 else log.warning)("%s -> %s (%d tries)", name, entry["result"], tries)
+
+    def command_log(self) -> list[dict]:
+        """The latest commands with their results, oldest first (for the GUI / API)."""
+        with self._cond:
+            return list(self._command_log)
 
     def _wait_ack(self, cmd: int, since: float, timeout_s: float) -> Ack | None:
         deadline = since + timeout_s
@@ -481,14 +494,26 @@ class Vehicle:
             if e.result not in (None, mavlink.MAV_RESULT_UNSUPPORTED):
                 raise
             log.info("%s: %s; falling back to the SET_MODE message", label, e.result_name)
+        # ArduPilot answers SET_MODE with a COMMAND_ACK whose command is the
+        # message id (11); old firmware answers nothing, so the heartbeat decides.
+        sent = time.monotonic()
         self._send(self.mav.set_mode_encode(self._target[0], mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, num))
-        deadline = time.monotonic() + self.ack_timeout_s * (self.retries + 1)
+        deadline = sent + self.ack_timeout_s * (self.retries + 1)
         with self._cond:
             while self._custom_mode != num:
+                for ack in self._acks:
+                    if ack.command == mavlink.MAVLINK_MSG_ID_SET_MODE and ack.t >= sent:
+                        self._acks.remove(ack)
+                        if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+                            self._log_command(label, ack.result, 1)
+                            raise VehicleCommandError(label, ack.result, "SET_MODE message")
+                        break
                 left = deadline - time.monotonic()
                 if left <= 0:
+                    self._log_command(label, None, 1)
                     raise VehicleCommandError(label, None, f"heartbeat still reports mode {MODE_NAMES.get(self._custom_mode, self._custom_mode)}")
                 self._cond.wait(min(left, 0.1))
+        self._log_command(label, mavlink.MAV_RESULT_ACCEPTED, 1)
 
     def takeoff(self, alt_m: float) -> None:
         alt = _finite("takeoff altitude", alt_m)
