@@ -40,6 +40,10 @@ PROCESSES: list[ProcessSpec] = [
     ProcessSpec("depth", "dronesem.perception.depth_node", enabled=lambda c: c["depth"]["enabled"],
                 watchdog_s=30.0),
     ProcessSpec("detector", "dronesem.perception.detector_node", watchdog_s=15.0),
+    # The LLM runs in a worker thread, so heartbeats keep coming during a slow first decision.
+    ProcessSpec("orchestrator", "dronesem.decide.orchestrator", critical=True, watchdog_s=10.0),
+    # One SmolVLM call on a CPU can take many seconds; the step blocks for it.
+    ProcessSpec("vlm", "dronesem.vlm.process", enabled=lambda c: c["vlm"]["enabled"], watchdog_s=60.0),
     ProcessSpec("api", "dronesem.api.node", enabled=lambda c: c["api"]["enabled"]),
     ProcessSpec("gui", "dronesem.gui.app", enabled=lambda c: c["gui"]["enabled"] == "on" or (
         c["gui"]["enabled"] == "auto" and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))),

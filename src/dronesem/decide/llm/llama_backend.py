@@ -1,0 +1,292 @@
+"""llama.cpp in process (llama-cpp-python), GGUF weights.
+
+The prompt is ``static + J_k + chat suffix``. The static part (instructions and
+the worked example) is evaluated once at load; each decision keeps the model's
+KV cache up to the longest prefix it shares with the previous prompt and
+evaluates only the rest, so a decision pays for J_k and the answer.
+
+Two ways to constrain the answer to ``{"output":{"vx":..,"vy":..,"vz":..,"yaw":..}}``:
+
+- ``forced`` (default): the keys and punctuation are written by this code and
+  evaluated as one batch each; the model only decodes the numbers, one token
+  at a time, with every token that cannot continue a number (``-?d(.d{1,2})?``)
+  masked out. About 4 decode steps per number instead of 33 for the whole
+  object. Needs single-character digit, minus and dot tokens (checked at load).
+- ``grammar``: llama.cpp's own GBNF sampler over the whole object (output.GBNF);
+  used when ``llm.constrain: grammar`` or when the vocabulary does not allow
+  ``forced``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..output import GBNF, KEYS, PREFIX
+from . import prompt as prompt_mod
+from .base import BackendError, LlmBackend, LlmReply
+
+log = logging.getLogger("dronesem.llm")
+
+SENTINEL = "\u0000J_K\u0000"
+CHATML = (
+    "{% for message in messages %}{{'<|im_start|>' + message['role'] + '\n' + message['content']"
+    " + '<|im_end|>' + '\n'}}{% endfor %}{% if add_generation_prompt %}{{ '<|im_start|>assistant\n' }}{% endif %}"
+)
+# The text between the numbers, after each key's number.
+LITERALS = tuple(f',"{k}":' for k in KEYS[1:]) + ("}}",)
+
+
+class LlamaCppBackend(LlmBackend):
+    name = "llama"
+
+    def __init__(
+        self,
+        model_path: str | Path,
+        *,
+        n_ctx: int = 2048,
+        n_threads: int = 2,
+        max_tokens: int = 48,
+        temperature: float = 0.0,
+        constrain: str = "forced",
+        example: bool = True,
+        seed: int = 0,
+        flash_attn: bool = True,
+    ):
+        if constrain not in ("forced", "grammar"):
+            raise ValueError(f"llm.constrain must be forced or grammar, got {constrain!r}")
+        self.model_path = Path(model_path)
+        self.n_ctx, self.n_threads = n_ctx, n_threads
+        self.max_tokens, self.temperature = max_tokens, temperature
+        self.constrain = constrain
+        self.example = example
+        self.seed = seed
+        self.flash_attn = flash_attn
+        self.llm = None
+        self.lock = threading.Lock()  # one decision at a time: the KV cache is shared state
+        self.static_tokens: list[int] = []
+        self.suffix_tokens: list[int] = []
+        self.load_ms = 0.0
+        self.warm_ms = 0.0
+
+    @classmethod
+    def from_config(cls, config: dict) -> "LlamaCppBackend":
+        from .locate import resolve_llm_path
+
+        c = config["llm"]
+        return cls(
+            resolve_llm_path(config), n_ctx=c["n_ctx"], n_threads=c["n_threads"],
+            max_tokens=c["max_tokens"], temperature=c["temperature"], constrain=c["constrain"],
+            example=c["example"],
+        )
+
+    # --- loading ---------------------------------------------------------------------------------
+    def load(self) -> None:
+        from llama_cpp import Llama, LlamaGrammar
+
+        if not self.model_path.is_file():
+            raise BackendError(f"LLM weights not found: {self.model_path}; set llm.model to a GGUF file")
+        t0 = time.perf_counter()
+        try:
+            self.llm = Llama(
+                model_path=str(self.model_path), n_ctx=self.n_ctx, n_threads=self.n_threads,
+                n_threads_batch=self.n_threads, seed=self.seed, verbose=False,
+                flash_attn=self.flash_attn,
+            )
+        except (ValueError, RuntimeError) as e:
+            raise BackendError(f"llama.cpp cannot load {self.model_path.name}: {e}") from None
+        self.load_ms = (time.perf_counter() - t0) * 1000
+        self.grammar = LlamaGrammar.from_string(GBNF, verbose=False)
+        self._split_prompt()
+        if self.constrain == "forced" and not self._prepare_forced():
+            log.warning("the vocabulary of %s has no single-character digits; using the GBNF grammar",
+                        self.model_path.name)
+            self.constrain = "grammar"
+        t0 = time.perf_counter()
+        self._sync(self.static_tokens)
+        self.warm_ms = (time.perf_counter() - t0) * 1000
+        log.info("LLM %s loaded in %.0f ms; %d static prompt tokens cached in %.0f ms (%s)",
+                 self.model_path.name, self.load_ms, len(self.static_tokens), self.warm_ms, self.constrain)
+
+    def _template(self) -> str:
+        tpl = (self.llm.metadata or {}).get("tokenizer.chat_template") or ""
+        return tpl or CHATML
+
+    def _split_prompt(self) -> None:
+        from llama_cpp.llama_chat_format import Jinja2ChatFormatter
+
+        llm = self.llm
+        eos = llm.detokenize([llm.token_eos()]).decode("utf-8", "ignore") if llm.token_eos() >= 0 else ""
+        bos = llm.detokenize([llm.token_bos()]).decode("utf-8", "ignore") if llm.token_bos() >= 0 else ""
+        fmt = Jinja2ChatFormatter(self._template(), eos_token=eos, bos_token=bos)
+        text = fmt(messages=prompt_mod.messages(SENTINEL, example=self.example)).prompt
+        if SENTINEL not in text:
+            raise BackendError("the model's chat template drops the user message; set llm.model to another GGUF")
+        static, suffix = text.split(SENTINEL, 1)
+        # A template that writes the BOS text itself must not get a second BOS.
+        add_bos = not (bos and static.startswith(bos))
+        self.static_tokens = self._tok(static, special=True, add_bos=add_bos)
+        self.suffix_tokens = self._tok(suffix, special=True)
+        self.prefix_tokens = self._tok(PREFIX)
+
+    def _tok(self, text: str, special: bool = False, add_bos: bool = False) -> list[int]:
+        if not text:
+            return []
+        return list(self.llm.tokenize(text.encode("utf-8"), add_bos=add_bos, special=special))
+
+    def _prepare_forced(self) -> bool:
+        def single(ch: str) -> int | None:
+            t = self._tok(ch)
+            if len(t) == 1:
+                return t[0]
+            # SentencePiece vocabularies put a word-start marker before a lone piece.
+            if len(t) == 2 and self.llm.detokenize([t[0]]).strip() == b"":
+                return t[1]
+            return None
+
+        digits = [single(str(d)) for d in range(10)]
+        minus, dot = single("-"), single(".")
+        if None in digits or minus is None or dot is None:
+            return False
+        lits = [self._tok_continuation(lit) for lit in LITERALS]
+        if any(not t for t in lits):
+            return False
+        self.digit_ids = np.array(digits, dtype=np.int64)
+        self.minus_id, self.dot_id = minus, dot
+        self.literal_tokens = lits
+        self.char_of = {minus: "-", dot: "."} | {t: str(i) for i, t in enumerate(digits)}
+        return True
+
+    def _tok_continuation(self, text: str) -> list[int]:
+        """Tokens of text as it continues a sequence (no word-start marker)."""
+        t = self._tok(text)
+        if t and self.llm.detokenize([t[0]]).strip() == b"" and len(t) > 1 and not text[0].isspace():
+            t = t[1:]
+        return t
+
+    # --- the KV cache ------------------------------------------------------------------------------
+    def _sync(self, tokens: list[int]) -> int:
+        """Make the context hold exactly ``tokens``: keep the cached common prefix,
+        evaluate the rest. Returns how many tokens were evaluated."""
+        llm = self.llm
+        have = llm.n_tokens
+        n = 0
+        if have:
+            cached = llm.input_ids[:have]
+            m = min(have, len(tokens))
+            diff = np.nonzero(cached[:m] != np.asarray(tokens[:m], dtype=cached.dtype))[0]
+            n = int(diff[0]) if diff.size else m
+        n = min(n, len(tokens) - 1)  # the last token is evaluated again for fresh logits
+        if n < have:
+            llm._ctx.kv_cache_seq_rm(-1, n, -1)
+            llm.n_tokens = n
+        rest = tokens[n:]
+        if rest:
+            llm.eval(rest)
+        return len(rest)
+
+    def _logits(self) -> np.ndarray:
+        import llama_cpp
+
+        ptr = llama_cpp.llama_get_logits_ith(self.llm.ctx, -1)
+        return np.ctypeslib.as_array(ctypes.cast(ptr, ctypes.POINTER(ctypes.c_float)), shape=(self.llm.n_vocab(),))
+
+    # --- decisions ------------------------------------------------------------------------------------
+    def prompt_tokens(self, dynamic: str) -> list[int]:
+        return self.static_tokens + self._tok(dynamic) + self.suffix_tokens
+
+    def count_tokens(self, text: str) -> int:
+        return len(self._tok(text))
+
+    def decide(self, dynamic: str) -> LlmReply:
+        if self.llm is None:
+            raise BackendError("LLM not loaded")
+        with self.lock:
+            t0 = time.perf_counter()
+            if self.constrain == "forced":
+                reply = self._decide_forced(dynamic)
+            else:
+                reply = self._decide_grammar(dynamic)
+            reply.ms = (time.perf_counter() - t0) * 1000
+            return reply
+
+    def _decide_forced(self, dynamic: str) -> LlmReply:
+        tokens = self.prompt_tokens(dynamic) + self.prefix_tokens
+        evaluated = self._sync(tokens)
+        text = [PREFIX]
+        decoded = 0
+        digits = set(self.digit_ids.tolist())
+        for i in range(len(KEYS)):
+            term = self.literal_tokens[i][0]
+            num = ""
+            state = "start"  # start, sign, int, dot, dec1, dec2
+            while True:
+                if state == "start":
+                    allowed = [self.minus_id, *digits]
+                elif state in ("sign", "dot"):
+                    allowed = list(digits)
+                elif state == "int":
+                    allowed = [self.dot_id, term]
+                elif state == "dec1":
+                    allowed = [*digits, term]
+                else:
+                    break  # two decimals: the number is complete
+                logits = self._logits()
+                ids = np.asarray(allowed)
+                if self.temperature > 0:
+                    z = logits[ids] / self.temperature
+                    p = np.exp(z - z.max())
+                    tok = int(np.random.choice(ids, p=p / p.sum()))
+                else:
+                    tok = int(ids[int(np.argmax(logits[ids]))])
+                if tok == term:
+                    break
+                decoded += 1
+                num += self.char_of[tok]
+                self.llm.eval([tok])
+                if tok == self.minus_id:
+                    state = "sign"
+                elif tok == self.dot_id:
+                    state = "dot"
+                else:
+                    state = {"start": "int", "sign": "int", "dot": "dec1", "dec1": "dec2"}[state]
+            if num.endswith(".") or num in ("", "-"):
+                num += "0"
+            text.append(num + LITERALS[i])
+            if i < len(KEYS) - 1:
+                self.llm.eval(self.literal_tokens[i])
+        return LlmReply(
+            text="".join(text), ms=0.0, prompt_tokens=len(tokens), evaluated_tokens=evaluated,
+            output_tokens=decoded, extra={"constrain": "forced"},
+        )
+
+    def _decide_grammar(self, dynamic: str) -> LlmReply:
+        tokens = self.prompt_tokens(dynamic)
+        evaluated = self._sync(tokens)
+        out = self.llm.create_completion(
+            prompt=tokens, max_tokens=self.max_tokens, temperature=self.temperature,
+            grammar=self.grammar, top_k=1 if self.temperature <= 0 else 40, repeat_penalty=1.0,
+        )
+        text = out["choices"][0]["text"]
+        usage = out.get("usage", {})
+        return LlmReply(
+            text=text, ms=0.0, prompt_tokens=len(tokens), evaluated_tokens=evaluated,
+            output_tokens=int(usage.get("completion_tokens", 0)), extra={"constrain": "grammar"},
+        )
+
+    def describe(self) -> dict:
+        return {
+            "backend": self.name, "path": str(self.model_path), "model": self.model_path.name,
+            "constrain": self.constrain, "static_tokens": len(self.static_tokens),
+            "load_ms": round(self.load_ms), "warm_ms": round(self.warm_ms), "standin": False,
+        }
+
+    def close(self) -> None:
+        if self.llm is not None:
+            self.llm.close() if hasattr(self.llm, "close") else None
+            self.llm = None

@@ -1,0 +1,44 @@
+"""The static instructions (the paper's Ollama modelfile, cut to what a small
+model needs). They never change between decisions, so backends keep them in
+the model's cache and each decision pays only for J_k and the answer."""
+
+from __future__ import annotations
+
+SYSTEM = """You pilot a small indoor drone. Each message is JSON:
+- detections: objects seen by the camera with name, distance ahead in m, dimensions [h,w,l] in m, orientation in deg and direction.
+- response.Context: a description of the scene.
+- response.sensor_data: free space around the drone in mm per side, after the safety margin.
+- response.IMU: acceleration m/s2 and rotation rad/s.
+Priorities: sensors 50%, detections 30%, scene 20%.
+Rules, most important first:
+1. If any clearance is 30 mm or less, move away from that side toward the greatest clearance.
+2. Move toward the side with the greatest clearance; do not fly toward a close object. Yaw toward the free side before advancing.
+3. Keep Up Clearance about equal to Bottom Clearance.
+4. Slow down near objects.
+Answer with JSON only: {"output":{"vx":m/s forward,"vy":m/s right,"vz":m/s up,"yaw":rad, positive right}}. Limits: |vx|,|vy| 0.5, |vz| 0.3."""
+
+# One worked example: the paper's scene (right is roomier than left and a table
+# is ahead, so the drone moves right).
+EXAMPLE_INPUT = (
+    '{"detections":[{"Name of the detected object":"table","How much further is the object":1.99,'
+    '"dimensions":[1.34,0.69,1.76],"orientation":102.0,"direction":"ahead"},'
+    '{"Name of the detected object":"sofa","How much further is the object":3.61,'
+    '"dimensions":[0.5,0.46,0.5],"orientation":104.9,"direction":"ahead left"}],'
+    '"response":{"Context where the detected objects are":"A living room with a sofa, a chair and a table.",'
+    '"sensor_data":{"Left Clearance":1243,"Right Clearance":1911,"Front Clearance":3592,'
+    '"Back Clearance":1531,"Up Clearance":1833,"Bottom Clearance":1627},'
+    '"IMU":{"accel_mps2":[-0.11,0.08,-0.04],"gyro_rps":[-0.02,-0.19,-0.09]}}}'
+)
+EXAMPLE_OUTPUT = '{"output":{"vx":0.0,"vy":0.5,"vz":0.0,"yaw":0.14}}'
+
+
+def messages(dynamic: str, example: bool = True) -> list[dict]:
+    """The chat: system instructions, the worked example, then J_k."""
+    out = [{"role": "system", "content": SYSTEM}]
+    if example:
+        out += [
+            {"role": "user", "content": EXAMPLE_INPUT},
+            {"role": "assistant", "content": EXAMPLE_OUTPUT},
+        ]
+    out.append({"role": "user", "content": dynamic})
+    return out

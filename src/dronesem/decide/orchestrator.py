@@ -1,0 +1,470 @@
+"""The orchestrator process: protective shield, structured input, decisions,
+commands (paper: Central Large Language Model for Decision-Making; DESIGN §7).
+
+The loop blocks on its subscriptions for a few milliseconds at a time, so a
+sensors message is handled as soon as it arrives:
+
+- every sensors message goes through the shield: a reflex (an adjusted reading
+  at or below ``shield.reflex_mm``) is published on ``commands`` with source
+  "reflex" and sent to the vehicle at once, overriding any decision;
+- at ``orchestrator.decision_hz`` a decision is made from J_k: by the LLM
+  (``policy: llm``) in a worker thread, so the reflex never waits for a model,
+  or by the rule policy (``policy: rule``). An LLM answer later than
+  ``llm_timeout_s``, or one that does not parse, is replaced by the rule policy
+  (source "fallback");
+- failsafes: sensors older than ``stale_sensors_s`` or no valid decision for
+  ``no_decision_hover_s`` -> hover (source "hover");
+- control messages: hover (hold until resume), resume, land;
+- the landing pad seen -> the mission lands.
+
+Every command is clamped to ``limits:`` before it is published or sent, and
+commands reach the vehicle only while the mission is exploring.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from ..messages import Command
+from ..node import Node
+from . import output, rule_policy, shield
+from .structured_input import StructuredInput, build
+
+log = logging.getLogger("dronesem.orchestrator")
+
+INPUT_TOPICS = ("detections", "scene", "sensors", "depth", "telemetry", "control")
+
+
+@dataclass
+class _Job:
+    seq: int
+    j: StructuredInput
+    objects: list
+    started: float  # time.monotonic()
+
+
+@dataclass
+class _Result:
+    job: _Job
+    reply: Any = None  # LlmReply
+    error: str = ""
+
+
+class _LlmWorker:
+    """Loads the backend and answers jobs in its own thread (the model's C code
+    releases the GIL, so the node's loop keeps running meanwhile)."""
+
+    def __init__(self, backend, on_loaded=None):
+        self.backend = backend
+        self.jobs: queue.Queue[_Job | None] = queue.Queue(maxsize=1)
+        self.results: queue.Queue[_Result] = queue.Queue()
+        self.loaded = threading.Event()
+        self.load_error = ""
+        self.busy_since: float | None = None
+        self.on_loaded = on_loaded
+        self.thread = threading.Thread(target=self._run, name="llm-worker", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.backend.load()
+        except Exception as e:  # any load failure means: rule policy, said in the info
+            self.load_error = f"{type(e).__name__}: {e}"
+            log.error("LLM backend failed to load, decisions use the rule policy: %s", e)
+        self.loaded.set()
+        if self.on_loaded:
+            self.on_loaded()
+        if self.load_error:
+            return
+        while True:
+            job = self.jobs.get()
+            if job is None:
+                return
+            try:
+                reply = self.backend.decide(job.j.text)
+                self.results.put(_Result(job, reply=reply))
+            except Exception as e:
+                self.results.put(_Result(job, error=f"{type(e).__name__}: {e}"))
+            finally:
+                self.busy_since = None
+
+    @property
+    def ready(self) -> bool:
+        return self.loaded.is_set() and not self.load_error
+
+    def submit(self, job: _Job) -> bool:
+        if not self.ready or self.busy_since is not None:
+            return False
+        self.busy_since = job.started
+        try:
+            self.jobs.put_nowait(job)
+        except queue.Full:
+            self.busy_since = None
+            return False
+        return True
+
+    def stop(self) -> None:
+        try:
+            self.jobs.put_nowait(None)
+        except queue.Full:
+            pass
+        self.thread.join(timeout=2.0)
+        try:
+            self.backend.close()
+        except Exception:
+            pass
+
+
+class Orchestrator(Node):
+    name = "orchestrator"
+    rate_hz = None  # step blocks on the sockets for a few ms
+
+    def __init__(self, config: dict, *, ctx=None, health=None, sm=None, commands=None,
+                 vehicle=None, mission=None, backend=None, connect_vehicle: bool = True):
+        super().__init__(config, ctx=ctx, health=health)
+        self.oc = config["orchestrator"]
+        self.scfg = config["shield"]
+        self.limits = config["limits"]
+        self.policy = self.oc["policy"]
+        if self.policy not in ("llm", "rule"):
+            raise ValueError(f"orchestrator.policy must be llm or rule, got {self.policy!r}")
+        self.sm = self.submaster(INPUT_TOPICS, sm)
+        self.pub = self.publisher("commands", commands)
+        self.vehicle = vehicle
+        self.mission = mission
+        self._connect_vehicle = connect_vehicle and vehicle is None
+        self.backend = backend
+        self.worker: _LlmWorker | None = None
+
+        self.latest: dict[str, Any] = {}
+        self.arrived: dict[str, float] = {}  # topic -> time.monotonic() of the newest message
+        self.adjusted: dict[str, int | None] = {}
+        self.reflex_active = False
+        self._reflex_last_send = 0.0
+        self._reflex_last_cmd: tuple | None = None
+        self.hold = ""  # why the drone is held in hover ("" when not)
+        self.hold_source = ""
+        self._hold_last_send = 0.0
+        self.operator_hover = False
+        self.landing = False
+        self.last_valid_decision = time.monotonic()
+        self.next_decision = time.monotonic()
+        self._job_seq = 0
+        self._late_job: int | None = None  # a job already replaced by a fallback
+        self.counts = {"reflex": 0, "llm": 0, "fallback": 0, "rule": 0, "hover": 0, "land": 0,
+                       "not_exploring": 0}
+        self.last_llm_ms: float | None = None
+
+    # --- set-up ------------------------------------------------------------------------------------
+    def setup(self) -> None:
+        if self._connect_vehicle:
+            self._open_vehicle()
+        if self.policy == "llm":
+            if self.backend is None:
+                from .llm import make_backend
+
+                try:
+                    self.backend = make_backend(self.config)
+                except Exception as e:
+                    self.info["llm"] = {"standin": True, "policy": "rule",
+                                        "why": f"{type(e).__name__}: {e}"}
+                    log.error("no LLM backend (%s); decisions use the rule policy", e)
+            if self.backend is not None:
+                self.info["llm"] = {**self.backend.describe(), "loading": True}
+                self.worker = _LlmWorker(self.backend, on_loaded=self._on_loaded)
+        else:
+            self.info["llm"] = {"policy": "rule", "standin": False, "why": "orchestrator.policy: rule"}
+        self.info["policy"] = self.policy
+        self.last_valid_decision = time.monotonic()
+
+    def _on_loaded(self) -> None:
+        if self.worker and self.worker.load_error:
+            self.info["llm"] = {**self.backend.describe(), "standin": True, "policy": "rule",
+                                "why": self.worker.load_error}
+        else:
+            self.info["llm"] = {**self.backend.describe(), "loading": False}
+
+    def _open_vehicle(self) -> None:
+        from ..vehicle import Mission, Vehicle
+
+        try:
+            self.vehicle = Vehicle(self.config, ctx=self.ctx)
+            self.vehicle.connect(timeout_s=0)
+        except Exception as e:
+            self.count_error("vehicle", f"MAVLink link not opened: {e}")
+            self.info["vehicle"] = {"error": str(e)}
+            self.vehicle = None
+            return
+        if self.mission is None and self.config["mission"]["enabled"]:
+            self.mission = Mission(self.vehicle, self.config)
+            self.mission.start()
+
+    def teardown(self) -> None:
+        if self.worker is not None:
+            self.worker.stop()
+        if self._connect_vehicle:
+            if self.mission is not None:
+                self.mission.stop()
+            if self.vehicle is not None:
+                self.vehicle.close()
+
+    # --- the loop --------------------------------------------------------------------------------------
+    def step(self) -> None:
+        self.sm.update(5)
+        now = time.monotonic()
+        for t in INPUT_TOPICS:
+            if self.sm.updated[t]:
+                self.arrived[t] = now
+                self.latest[t] = self.sm.msgs[t][-1]
+        for c in self.sm.msgs["control"]:
+            self._control(c.action, c.origin)
+        for s in self.sm.msgs["sensors"]:
+            self.on_sensors(s)
+        if self.sm.updated["detections"]:
+            self._check_pad(self.latest["detections"])
+        self._collect_result(now)
+        self._tick(now)
+        if self.mission is not None:
+            try:
+                self.info["mission"] = self.mission.info()
+            except Exception:
+                pass
+        self.info["counts"] = dict(self.counts)
+
+    # --- layer 2: the reflex ---------------------------------------------------------------------------
+    def on_sensors(self, s) -> None:
+        self.adjusted = shield.adjust(s.tof_mm, self.scfg["offsets_mm"])
+        r = shield.reflex(self.adjusted, float(self.scfg["reflex_mm"]), float(self.scfg["reflex_speed"]),
+                          float(self.limits["vz"]), float(self.oc["centre_deadband_mm"]))
+        if r is None:
+            if self.reflex_active:
+                # The last decision predates the reflex: hover until a new one comes.
+                self.reflex_active = False
+                self._reflex_last_cmd = None
+                self._send_hover("reflex cleared, waiting for a new decision", "hover", force=True)
+                self.next_decision = time.monotonic()
+            return
+        self.reflex_active = True
+        self.counts["reflex"] += 1
+        cmd = self._command(r.vx, r.vy, r.vz, 0.0, "reflex", r.reason, src=[s.src_stamp])
+        now = time.monotonic()
+        key = (round(cmd.vx, 3), round(cmd.vy, 3), round(cmd.vz, 3))
+        # A new or changed reflex goes out at once; a held one at reflex_send_hz,
+        # so a slow radio is not flooded at the sensor rate.
+        if key != self._reflex_last_cmd or now - self._reflex_last_send >= 1.0 / float(self.oc["reflex_send_hz"]):
+            self._to_vehicle(cmd)
+            self._reflex_last_cmd, self._reflex_last_send = key, now
+        self.pub.send(cmd)
+
+    # --- decisions -------------------------------------------------------------------------------------
+    def _fresh(self, topic: str, max_age_s: float, now: float):
+        t = self.arrived.get(topic)
+        if t is None or now - t > max_age_s:
+            return None
+        return self.latest.get(topic)
+
+    def _inputs(self, now: float) -> tuple[StructuredInput, list]:
+        det = self._fresh("detections", float(self.oc["detections_max_age_s"]), now)
+        scene = self._fresh("scene", float(self.oc["scene_max_age_s"]), now)
+        depth = self._fresh("depth", float(self.oc["depth_max_age_s"]), now)
+        j = build(self.latest.get("sensors"), det, scene, depth, self.config)
+        return j, (list(det.objects) if det is not None else [])
+
+    def sensors_age(self, now: float) -> float | None:
+        t = self.arrived.get("sensors")
+        return None if t is None else now - t
+
+    def _tick(self, now: float) -> None:
+        age = self.sensors_age(now)
+        if age is None or age > float(self.oc["stale_sensors_s"]):
+            what = "no sensors yet" if age is None else f"sensors stale ({age * 1000:.0f} ms old)"
+            self._send_hover(what, "hover")
+            self.last_valid_decision = now  # hovering is the decision; do not also count it missing
+            return
+        if self.landing:
+            return
+        if self.operator_hover:
+            self._send_hover("operator hover", "hover")
+            return
+        if self.reflex_active:
+            self.last_valid_decision = now  # the reflex is in charge; it is not a missing decision
+            return
+        if now >= self.next_decision:
+            self.next_decision = now + 1.0 / float(self.oc["decision_hz"])
+            self._decide(now)
+        if now - self.last_valid_decision > float(self.oc["no_decision_hover_s"]):
+            self._send_hover(f"no valid decision for {now - self.last_valid_decision:.1f} s", "hover")
+
+    def _decide(self, now: float) -> None:
+        j, objects = self._inputs(now)
+        if self.policy == "rule":
+            self._publish_rule(j, objects, "rule", "")
+            return
+        w = self.worker
+        if w is None or (w.loaded.is_set() and w.load_error):
+            why = "no LLM backend" if w is None else "LLM unavailable"
+            self._publish_rule(j, objects, "fallback", why)
+            return
+        if not w.loaded.is_set():
+            self._publish_rule(j, objects, "fallback", "LLM loading")
+            return
+        if w.busy_since is not None:
+            late = now - w.busy_since
+            if late > float(self.oc["llm_timeout_s"]) and self._late_job != self._job_seq:
+                self._late_job = self._job_seq
+                self._publish_rule(j, objects, "fallback", f"LLM late ({late * 1000:.0f} ms)")
+            return
+        self._job_seq += 1
+        w.submit(_Job(self._job_seq, j, objects, now))
+
+    def _collect_result(self, now: float) -> None:
+        if self.worker is None:
+            return
+        while True:
+            try:
+                res = self.worker.results.get_nowait()
+            except queue.Empty:
+                return
+            self._handle_result(res, now)
+
+    def _handle_result(self, res: _Result, now: float) -> None:
+        job = res.job
+        elapsed = now - job.started
+        if res.error:
+            self.count_error("llm", f"LLM call failed: {res.error}")
+            j, objects = self._inputs(now)
+            self._publish_rule(j, objects, "fallback", f"LLM error: {res.error}"[:120])
+            return
+        reply = res.reply
+        self.last_llm_ms = reply.ms
+        self.info["last_llm"] = {"ms": round(reply.ms, 1), "prompt_tokens": reply.prompt_tokens,
+                                 "evaluated_tokens": reply.evaluated_tokens,
+                                 "output_tokens": reply.output_tokens}
+        if self.landing or self.reflex_active or self.operator_hover:
+            return  # the world moved on while the model thought
+        if elapsed > float(self.oc["llm_timeout_s"]):
+            if self._late_job != job.seq:
+                j, objects = self._inputs(now)
+                self._publish_rule(j, objects, "fallback", f"LLM late ({elapsed * 1000:.0f} ms)",
+                                   raw=reply.text, llm_ms=reply.ms)
+            self.count_error("llm_late")
+            return
+        try:
+            v = output.parse(reply.text, self.limits)
+        except output.OutputError as e:
+            self.count_error("llm_invalid", f"invalid LLM output: {e}")
+            j, objects = self._inputs(now)
+            self._publish_rule(j, objects, "fallback", f"invalid LLM output: {e}"[:120],
+                               raw=reply.text, llm_ms=reply.ms)
+            return
+        reason = "llm" + (" (clamped)" if v.clamped else "")
+        cmd = self._command(v.vx, v.vy, v.vz, v.yaw, "llm", reason, src=job.j.src_stamps,
+                            llm_ms=reply.ms, raw=reply.text)
+        self._accept(cmd)
+
+    def _publish_rule(self, j: StructuredInput, objects: list, source: str, why: str,
+                      raw: str | None = None, llm_ms: float | None = None) -> None:
+        d = rule_policy.decide(j.adjusted, objects, self.config)
+        reason = f"{why}; {d.reason}" if why else d.reason
+        cmd = self._command(d.vx, d.vy, d.vz, d.yaw, source, reason, src=j.src_stamps,
+                            llm_ms=llm_ms, raw=raw)
+        self._accept(cmd)
+
+    def _accept(self, cmd: Command) -> None:
+        self.counts[cmd.source] = self.counts.get(cmd.source, 0) + 1
+        self.last_valid_decision = time.monotonic()
+        self.hold = ""
+        self._to_vehicle(cmd)
+        self.pub.send(cmd)
+
+    # --- hover, land, control ----------------------------------------------------------------------
+    def _send_hover(self, reason: str, source: str, force: bool = False) -> None:
+        now = time.monotonic()
+        period = 1.0 / float(self.oc["decision_hz"])
+        if not force and self.hold == reason and now - self._hold_last_send < period:
+            return
+        if self.hold != reason:
+            log.info("hover: %s", reason)
+        self.hold, self._hold_last_send = reason, now
+        self.counts[source] = self.counts.get(source, 0) + 1
+        cmd = self._command(0.0, 0.0, 0.0, 0.0, source, reason, src=[])
+        if self.vehicle is not None and self._exploring():
+            try:
+                self.vehicle.hover()
+            except Exception as e:
+                self.count_error("vehicle", f"hover not sent: {e}")
+        self.pub.send(cmd)
+
+    def _control(self, action: str, origin: str) -> None:
+        if action == "hover":
+            self.operator_hover = True
+            self._send_hover("operator hover", "hover", force=True)
+        elif action == "resume":
+            self.operator_hover = False
+            self.last_valid_decision = self.next_decision = time.monotonic()
+            log.info("resume (from %s)", origin or "?")
+        elif action == "land":
+            self._land(f"operator land ({origin or '?'})")
+        # "restart" is the supervisor's
+
+    def _land(self, reason: str) -> None:
+        if self.landing:
+            return
+        self.landing = True
+        self.counts["land"] += 1
+        log.info("land: %s", reason)
+        if self.mission is not None:
+            self.mission.request_land(reason)
+        elif self.vehicle is not None:
+            try:
+                self.vehicle.land()
+            except Exception as e:
+                self.count_error("vehicle", f"LAND failed: {e}")
+        self.pub.send(self._command(0.0, 0.0, 0.0, 0.0, "land", reason, src=[]))
+
+    def _check_pad(self, det) -> None:
+        if self.mission is None or self.landing:
+            return
+        try:
+            if self.mission.pad_seen(det):
+                self._land("landing pad seen")
+        except Exception as e:
+            self.count_error("mission", f"pad check failed: {e}")
+
+    # --- commands ----------------------------------------------------------------------------------------
+    def _command(self, vx, vy, vz, yaw, source: str, reason: str, src: list, llm_ms=None, raw=None) -> Command:
+        v = output.clamp(vx, vy, vz, yaw, self.limits)  # never a command outside the limits
+        stamps = [t for t in src if t]
+        e2e = (time.time() - min(stamps)) * 1000 if stamps else None
+        return Command(vx=v.vx, vy=v.vy, vz=v.vz, yaw=v.yaw, source=source, reason=reason,
+                       llm_ms=None if llm_ms is None else round(llm_ms, 2),
+                       e2e_ms=None if e2e is None else round(e2e, 2), raw=raw,
+                       src_stamp=min(stamps) if stamps else None)
+
+    def _exploring(self) -> bool:
+        if self.mission is None:
+            return True
+        try:
+            return bool(self.mission.exploring())
+        except Exception:
+            return False
+
+    def _to_vehicle(self, cmd: Command) -> None:
+        if self.vehicle is None:
+            return
+        if not self._exploring():
+            self.counts["not_exploring"] += 1
+            return
+        try:
+            self.vehicle.send_velocity(cmd.vx, cmd.vy, cmd.vz, cmd.yaw)
+        except Exception as e:
+            self.count_error("vehicle", f"command not sent: {e}")
+
+
+def main(config: dict) -> int:
+    return Orchestrator(config).run()

@@ -1,0 +1,143 @@
+"""The LLM's answer: its schema, a grammar that forces it, and the parser that
+validates and clamps whatever text actually came back.
+
+The paper's output is ``{"output": {"vx": float, "vy": float, "vz": float,
+"yaw": float}}``: m/s in the body frame (forward, right, up) and the heading
+change in rad, positive to the right. Nothing reaches the vehicle without
+passing ``clamp`` against the ``limits:`` section.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+
+KEYS = ("vx", "vy", "vz", "yaw")
+
+# For servers that take a JSON schema (OpenAI response_format, llama-server, Ollama, vLLM).
+SCHEMA: dict = {
+    "type": "object",
+    "properties": {
+        "output": {
+            "type": "object",
+            "properties": {k: {"type": "number"} for k in KEYS},
+            "required": list(KEYS),
+            "additionalProperties": False,
+        }
+    },
+    "required": ["output"],
+    "additionalProperties": False,
+}
+
+# The same shape as a llama.cpp grammar, tighter than the schema: no whitespace
+# and at most two decimals, because every character the model writes is a
+# decode step (a generic JSON number lets a small model ramble 16 digits).
+GBNF = r'''root ::= "{\"output\":{\"vx\":" num ",\"vy\":" num ",\"vz\":" num ",\"yaw\":" num "}}"
+num ::= "-"? [0-9] ("." [0-9] [0-9]?)?
+'''
+
+# What the grammar makes the model start with; prefilling it saves decode steps.
+PREFIX = '{"output":{"vx":'
+
+
+class OutputError(ValueError):
+    """The model's text is not a valid command; the message says what is wrong."""
+
+
+@dataclass
+class Velocity:
+    vx: float
+    vy: float
+    vz: float
+    yaw: float
+    clamped: bool = False  # a value was outside the limits and was cut
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.vx, self.vy, self.vz, self.yaw)
+
+
+def _limit(value: float, bound: float) -> float:
+    return max(-bound, min(bound, value))
+
+
+def clamp(vx: float, vy: float, vz: float, yaw: float, limits: dict) -> Velocity:
+    """Cut each value to its limit; a non-finite value becomes 0 (no motion)."""
+    bounds = (float(limits["vxy"]), float(limits["vxy"]), float(limits["vz"]), float(limits["yaw"]))
+    out, cut = [], False
+    for v, b in zip((vx, vy, vz, yaw), bounds):
+        v = float(v)
+        if not math.isfinite(v):
+            out.append(0.0)
+            cut = True
+            continue
+        c = _limit(v, b)
+        cut = cut or c != v
+        out.append(c)
+    return Velocity(*out, clamped=cut)
+
+
+def _first_object(text: str) -> str | None:
+    """The first balanced {...} in text (models sometimes wrap JSON in prose)."""
+    start = text.find("{")
+    while start != -1:
+        depth, in_str, esc = 0, False, False
+        for i in range(start, len(text)):
+            ch = text[i]
+            if in_str:
+                if esc:
+                    esc = False
+                elif ch == "\\":
+                    esc = True
+                elif ch == '"':
+                    in_str = False
+            elif ch == '"':
+                in_str = True
+            elif ch == "{":
+                depth += 1
+            elif ch == "}":
+                depth -= 1
+                if depth == 0:
+                    return text[start:i + 1]
+        start = text.find("{", start + 1)
+    return None
+
+
+def _reject_constant(name: str):
+    raise OutputError(f"non-finite number {name} in the output")
+
+
+def parse(text: str | None, limits: dict) -> Velocity:
+    """Text -> clamped Velocity, or OutputError saying what is wrong."""
+    if text is None or not str(text).strip():
+        raise OutputError("empty output")
+    text = str(text)
+    blob = _first_object(text)
+    if blob is None:
+        raise OutputError(f"no complete JSON object in the output: {text[:60]!r}")
+    try:
+        data = json.loads(blob, parse_constant=_reject_constant)
+    except OutputError:
+        raise
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise OutputError(f"output is not valid JSON ({e.msg if hasattr(e, 'msg') else e})") from None
+    if not isinstance(data, dict):
+        raise OutputError("output is not a JSON object")
+    inner = data.get("output", data if all(k in data for k in KEYS) else None)
+    if not isinstance(inner, dict):
+        raise OutputError('missing the "output" object')
+    values = []
+    for k in KEYS:
+        if k not in inner:
+            raise OutputError(f'"output" has no {k!r}')
+        v = inner[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise OutputError(f"{k} is not a number: {v!r}"[:80])
+        try:
+            fv = float(v)
+        except OverflowError:  # an integer with hundreds of digits: clamp it like any huge value
+            fv = math.copysign(1e308, v)
+        if not math.isfinite(fv):
+            raise OutputError(f"{k} is not finite: {v!r}")
+        values.append(fv)
+    return clamp(*values, limits)

@@ -1,0 +1,109 @@
+"""The protective shield (paper: Protective Shield via ToF Sensor; DESIGN §7).
+
+Layer 1 subtracts a fixed offset per side from every ToF reading before any
+policy sees it, so a clearance of 0 means "at the edge of the envelope", not
+"touching". Layer 2 is the reflex: when any adjusted reading is at or below
+``shield.reflex_mm`` the drone moves away from that side. The paper left layer
+2 to the LLM's instructions; here it is also deterministic code that runs on
+every sensors message and overrides any decision, so it never waits for a model.
+
+Sides are the ToF names of the sensors message (front, back, right, left, up,
+down); the body frame is vx forward, vy right, vz up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..messages import TOF_SIDES, Tof
+
+# Unit vector (vx, vy, vz) pointing from the drone toward each side.
+SIDE_DIRECTION: dict[str, tuple[float, float, float]] = {
+    "front": (1.0, 0.0, 0.0),
+    "back": (-1.0, 0.0, 0.0),
+    "right": (0.0, 1.0, 0.0),
+    "left": (0.0, -1.0, 0.0),
+    "up": (0.0, 0.0, 1.0),
+    "down": (0.0, 0.0, -1.0),
+}
+OPPOSITE = {"front": "back", "back": "front", "right": "left", "left": "right", "up": "down", "down": "up"}
+HORIZONTAL = ("front", "back", "right", "left")
+
+
+def adjust(tof: Tof, offsets_mm: dict[str, int]) -> dict[str, int | None]:
+    """Layer 1: readings minus the side's offset, floored at 0; None stays None
+    (no valid reading is not the same as "far away")."""
+    out: dict[str, int | None] = {}
+    for side in TOF_SIDES:
+        raw = getattr(tof, side)
+        out[side] = None if raw is None else max(0, int(raw) - int(offsets_mm.get(side, 0)))
+    return out
+
+
+def centring_vz(adjusted: dict[str, int | None], deadband_mm: float, vz_max: float,
+                gain_per_mm: float = 0.001) -> float:
+    """Vertical centring (up ≈ bottom): climb when there is more room above than
+    below, descend otherwise; nothing inside the deadband or without both readings."""
+    up, down = adjusted.get("up"), adjusted.get("down")
+    if up is None or down is None:
+        return 0.0
+    diff = (up - down) / 2.0
+    if abs(up - down) <= deadband_mm:
+        return 0.0
+    return max(-vz_max, min(vz_max, gain_per_mm * diff))
+
+
+@dataclass
+class Reflex:
+    vx: float
+    vy: float
+    vz: float
+    sides: list[str]  # the sides at or inside the reflex distance
+    reason: str
+
+
+def reflex(adjusted: dict[str, int | None], reflex_mm: float, speed: float, vz_max: float,
+           deadband_mm: float = 300.0) -> Reflex | None:
+    """Layer 2. None when no side is at or below ``reflex_mm``.
+
+    Per axis: one side tight -> move away from it; both sides tight -> move
+    toward the roomier one (away from the nearer). If the horizontal result
+    cancels out (e.g. tight front and back with equal readings), move toward the
+    side with the greatest horizontal clearance. Vertically the drone moves away
+    from a tight ceiling or floor, and otherwise keeps centring (up ≈ bottom).
+    """
+    tight = [s for s in TOF_SIDES if adjusted.get(s) is not None and adjusted[s] <= reflex_mm]
+    if not tight:
+        return None
+    v = [0.0, 0.0, 0.0]
+    for a, b in (("front", "back"), ("right", "left"), ("up", "down")):
+        ta, tb = a in tight, b in tight
+        if ta and tb:
+            ra, rb = adjusted[a], adjusted[b]
+            if ra == rb:
+                continue
+            away_from = a if ra < rb else b
+        elif ta:
+            away_from = a
+        elif tb:
+            away_from = b
+        else:
+            continue
+        d = SIDE_DIRECTION[OPPOSITE[away_from]]
+        for i in range(3):
+            v[i] += d[i]
+    if v[0] == 0.0 and v[1] == 0.0 and any(s in HORIZONTAL for s in tight):
+        candidates = [(adjusted[s], s) for s in HORIZONTAL if adjusted.get(s) is not None and s not in tight]
+        if candidates:
+            best = max(candidates)[1]
+            d = SIDE_DIRECTION[best]
+            v[0], v[1] = d[0], d[1]
+    norm = (v[0] ** 2 + v[1] ** 2) ** 0.5
+    vx = speed * v[0] / norm if norm else 0.0
+    vy = speed * v[1] / norm if norm else 0.0
+    if v[2]:
+        vz = min(speed, vz_max) * (1.0 if v[2] > 0 else -1.0)
+    else:
+        vz = centring_vz(adjusted, deadband_mm, vz_max)
+    reason = "reflex: " + ", ".join(f"{s} {adjusted[s]} mm" for s in tight) + f" <= {reflex_mm:g} mm"
+    return Reflex(vx=vx, vy=vy, vz=vz, sides=tight, reason=reason)

@@ -1,0 +1,175 @@
+"""J_k, the LLM's input, in the paper's structured form (Approach for
+Structured Inputting).
+
+The paper found that raw values make a small model vague, so every value has a
+human-readable key::
+
+    {"detections": [{"Name of the detected object": "sofa",
+                     "How much further is the object": 3.61,   # m
+                     "dimensions": [0.5, 0.46, 0.5],           # m, [h, w, l]
+                     "orientation": 104.9,                     # deg
+                     "direction": "ahead"}],                   # ours: where it is
+     "response": {"Context where the detected objects are": "<VLM text>",
+                  "sensor_data": {"Left Clearance": 993, ..., "Bottom Clearance": 1427},  # mm
+                  "IMU": {"accel_mps2": [...], "gyro_rps": [...]},
+                  "depth_ahead_m": [left, centre, right]}}    # when metric depth is there
+
+Clearances are in mm after the shield offsets (layer 1). The text is compact
+JSON with rounded numbers: every character is prompt tokens the model pays for
+on each decision.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..messages import Depth, DetectedObject, Detections, Scene, Sensors
+from . import shield
+
+# The paper's key for each ToF side, in the paper's order.
+CLEARANCE_KEYS = (
+    ("left", "Left Clearance"),
+    ("right", "Right Clearance"),
+    ("front", "Front Clearance"),
+    ("back", "Back Clearance"),
+    ("up", "Up Clearance"),
+    ("down", "Bottom Clearance"),
+)
+NAME = "Name of the detected object"
+DISTANCE = "How much further is the object"
+CONTEXT = "Context where the detected objects are"
+
+
+def object_distance_m(obj: DetectedObject) -> float | None:
+    if obj.distance_m is not None and math.isfinite(obj.distance_m):
+        return float(obj.distance_m)
+    c = obj.center_m
+    if len(c) == 3 and all(math.isfinite(v) for v in c) and any(c):
+        return float(math.sqrt(c[0] ** 2 + c[1] ** 2 + c[2] ** 2))
+    return None
+
+
+def bearing_deg(obj: DetectedObject) -> float | None:
+    """Angle of the object's centre from the optical axis, positive to the right."""
+    x, _, z = (obj.center_m + [0.0, 0.0, 0.0])[:3]
+    if z <= 0 and x == 0:
+        return None
+    return math.degrees(math.atan2(x, z))
+
+
+def direction_word(obj: DetectedObject, ahead_deg: float = 15.0) -> str:
+    b = bearing_deg(obj)
+    if b is None:
+        return "unknown"
+    if abs(b) <= ahead_deg:
+        return "ahead"
+    side = "right" if b > 0 else "left"
+    return f"ahead {side}" if abs(b) <= 45.0 else side
+
+
+def _r(v: float | None, nd: int) -> float | None:
+    if v is None or not math.isfinite(v):
+        return None
+    r = round(float(v), nd)
+    return int(r) if nd == 0 else (r + 0.0)  # +0.0 turns -0.0 into 0.0
+
+
+def detection_entry(obj: DetectedObject) -> dict:
+    d = object_distance_m(obj)
+    return {
+        NAME: obj.class_name,
+        DISTANCE: _r(d, 2),
+        "dimensions": [_r(v, 2) for v in obj.dims_m],
+        "orientation": _r(math.degrees(obj.yaw_rad), 1),
+        "direction": direction_word(obj),
+    }
+
+
+def depth_ahead_m(depth: Depth | None) -> list[float | None] | None:
+    """Median metric depth in the left, centre and right thirds of the middle
+    band of the image, or None when the map is not metric."""
+    if depth is None or depth.kind != "metric" or not depth.data:
+        return None
+    try:
+        a = np.frombuffer(depth.data, dtype=np.dtype(depth.dtype)).reshape(depth.height, depth.width)
+    except (TypeError, ValueError):
+        return None
+    h, w = a.shape
+    band = a[h // 3: max(h // 3 + 1, 2 * h // 3)].astype(np.float32) * float(depth.scale)
+    out: list[float | None] = []
+    for i in range(3):
+        part = band[:, i * w // 3:(i + 1) * w // 3]
+        good = part[np.isfinite(part) & (part > 0)]
+        out.append(_r(float(np.median(good)), 2) if good.size else None)
+    return out
+
+
+@dataclass
+class StructuredInput:
+    data: dict
+    text: str
+    adjusted: dict[str, int | None]
+    src_stamps: list[float] = field(default_factory=list)
+
+    @property
+    def oldest_src_stamp(self) -> float | None:
+        return min(self.src_stamps) if self.src_stamps else None
+
+
+def build(
+    sensors: Sensors | None,
+    detections: Detections | None,
+    scene: Scene | None,
+    depth: Depth | None,
+    config: dict,
+) -> StructuredInput:
+    """J_k from the newest messages (any may be None: the key stays, empty)."""
+    oc = config["orchestrator"]
+    offsets = config["shield"]["offsets_mm"]
+    stamps: list[float] = []
+
+    adjusted: dict[str, int | None] = {s: None for s in ("front", "back", "right", "left", "up", "down")}
+    accel: list | None = None
+    gyro: list | None = None
+    if sensors is not None:
+        adjusted = shield.adjust(sensors.tof_mm, offsets)
+        accel = [_r(v, 2) for v in sensors.accel_mps2]
+        gyro = [_r(v, 2) for v in sensors.gyro_rps]
+        if sensors.src_stamp:
+            stamps.append(sensors.src_stamp)
+
+    objs: list[DetectedObject] = []
+    if detections is not None:
+        objs = list(detections.objects)
+        if detections.src_stamp:
+            stamps.append(detections.src_stamp)
+    objs.sort(key=lambda o: (object_distance_m(o) is None, object_distance_m(o) or 0.0))
+    objs = objs[: int(oc["max_detections"])]
+
+    context = ""
+    if scene is not None:
+        context = " ".join(scene.description.split())[: int(oc["context_max_chars"])]
+        if scene.src_stamp:
+            stamps.append(scene.src_stamp)
+
+    response: dict = {
+        CONTEXT: context,
+        "sensor_data": {key: adjusted[side] for side, key in CLEARANCE_KEYS},
+        "IMU": {"accel_mps2": accel, "gyro_rps": gyro},
+    }
+    ahead = depth_ahead_m(depth)
+    if ahead is not None:
+        response["depth_ahead_m"] = ahead
+        if depth.src_stamp:
+            stamps.append(depth.src_stamp)
+    data = {"detections": [detection_entry(o) for o in objs], "response": response}
+    text = dumps(data)
+    return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps)
+
+
+def dumps(data: dict) -> str:
+    return json.dumps(data, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
