@@ -1,0 +1,143 @@
+"""The vehicle layer and the mission against the project's simulated ArduCopter
+(dronesem.sim: pybullet body + MAVLink flight controller) over real UDP.
+
+Two independent implementations of the frame conventions meet here: climbing
+must raise the simulated body, "forward" must move it along its heading and a
+positive yaw must turn it clockwise seen from above.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import socket
+import threading
+import time
+
+import pytest
+
+pytest.importorskip("pybullet")
+
+from dronesem.messages import DetectedObject, Detections  # noqa: E402
+from dronesem.vehicle import Mission, Vehicle  # noqa: E402
+
+SPEED = 4.0  # simulated seconds per wall second
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class SimRunner:
+    """Steps dronesem.sim.node.Simulation in a thread at SPEED x real time."""
+
+    def __init__(self, config: dict):
+        from dronesem.sim.node import Simulation
+
+        self.sim = Simulation(config, gui=False, camera=False, receiver=False, udp=True)
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        while not self._stop.is_set():
+            with self.lock:
+                self.sim.tick(render=False)
+                ahead = self.sim.t / SPEED - (time.monotonic() - t0)
+            if ahead > 0:
+                time.sleep(min(ahead, 0.01))
+
+    def start(self) -> "SimRunner":
+        self._thread.start()
+        return self
+
+    def read(self):
+        with self.lock:
+            v = self.sim.vehicle
+            return v.altitude, tuple(v.state.pos), v.state.yaw, self.sim.fc.armed, self.sim.fc.mode
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(3.0)
+        try:
+            self.sim.close()
+        except Exception:
+            pass
+
+
+@pytest.fixture
+def sim_setup(bus_config):
+    cfg = copy.deepcopy(bus_config)
+    port = free_udp_port()
+    cfg["sim"]["mavlink_udp"] = f"127.0.0.1:{port}"
+    cfg["sim"]["report"] = False
+    cfg["mavlink"].update({"ack_timeout_s": 0.5, "retries": 3, "stream_hz": 0})
+    cfg["mission"].update({"sync_s": 0.3, "takeoff_m": 1.0, "pad_confirm": 1, "connect_timeout_s": 5.0,
+                           "takeoff_timeout_s": 10.0, "land_timeout_s": 10.0})
+    runner = SimRunner(cfg).start()
+    yield cfg, runner, f"udpout:127.0.0.1:{port}"
+    runner.stop()
+
+
+def test_mission_flies_the_simulated_arducopter(sim_setup):
+    cfg, runner, url = sim_setup
+    v = Vehicle(cfg, url=url)
+    v.connect(timeout_s=5.0)
+    m = Mission(v, cfg)
+    try:
+        m.start()
+        deadline = time.monotonic() + 10
+        while m.phase != "explore" and time.monotonic() < deadline:
+            assert m.phase != "failed", m.error
+            time.sleep(0.02)
+        assert m.phase == "explore", m.phase
+        alt, pos0, yaw0, armed, mode = runner.read()
+        assert armed and mode == 4 and alt > 0.85
+        assert v.state.alt_m == pytest.approx(alt, abs=0.15)
+
+        # Climb (vz up), then forward, then a turn to the right, each for ~1 s of sim time.
+        for _ in range(5):
+            v.send_velocity(0.0, 0.0, 0.3, 0.0)
+            time.sleep(0.05)
+        time.sleep(0.3)
+        alt2, _, _, _, _ = runner.read()
+        assert alt2 > alt + 0.1, (alt, alt2)
+
+        _, pos1, yaw1, _, _ = runner.read()
+        for _ in range(5):
+            v.send_velocity(0.4, 0.0, 0.0, 0.0)
+            time.sleep(0.05)
+        time.sleep(0.3)
+        _, pos2, _, _, _ = runner.read()
+        dx, dy = pos2[0] - pos1[0], pos2[1] - pos1[1]
+        along = dx * math.cos(yaw1) + dy * math.sin(yaw1)  # sim yaw: CCW from +x (east)
+        across = -dx * math.sin(yaw1) + dy * math.cos(yaw1)
+        assert along > 0.15 and abs(across) < 0.5 * along, (along, across)
+
+        v.hover()
+        _, _, yaw_a, _, _ = runner.read()
+        v.send_velocity(0.0, 0.0, 0.0, 0.6)  # turn right once (relative yaw)
+        time.sleep(0.6)
+        _, _, yaw_b, _, _ = runner.read()
+        turn = math.atan2(math.sin(yaw_b - yaw_a), math.cos(yaw_b - yaw_a))
+        assert turn == pytest.approx(-0.6, abs=0.15)  # right = clockwise = CCW angle decreases
+
+        pad = Detections(frame_id=1, objects=[DetectedObject(
+            bbox=[0, 0, 9, 9], score=0.9, class_id=0, class_name="landing_pad", distance_m=1.0)])
+        assert m.pad_seen(pad)
+        m.request_land("landing pad seen")
+        deadline = time.monotonic() + 10
+        while m.phase != "landed" and time.monotonic() < deadline:
+            assert m.phase != "failed", m.error
+            time.sleep(0.02)
+        assert m.phase == "landed"
+        alt3, _, _, armed3, mode3 = runner.read()
+        assert not armed3 and mode3 == 9 and alt3 < 0.1
+    finally:
+        m.stop()
+        v.close()
