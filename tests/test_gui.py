@@ -19,7 +19,9 @@ from dronesem.gui.api_client import ApiClient, api_url
 from dronesem.gui.app import display_problem
 from dronesem.gui.window import MainWindow, mavlink_line, truncate
 from dronesem.gui.worker import BusWorker, colourise_depth, prepare_batch
-from dronesem.messages import Command, Depth, Frame, Health, ProcessState, Scene, Sensors, Tof
+from dronesem.messages import (
+    Command, Depth, Frame, Health, MavlinkBytes, ProcessState, Scene, Sensors, Tof,
+)
 from dronesem.processes import by_name
 
 TOKEN = "gui-test-token"
@@ -101,6 +103,21 @@ def test_api_url_from_config(bus_config):
     assert api_url(cfg) == "http://127.0.0.1:5123"
 
 
+def test_mavlink_tx_is_decoded_by_pymavlink(window):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    enc = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    sp = enc.set_position_target_local_ned_encode(
+        0, 1, 1, mav.MAV_FRAME_BODY_OFFSET_NED, 0b0000010111000111, 0, 0, 0, 0.3, -0.1, 0.0,
+        0, 0, 0, 0, 0.2).pack(enc)
+    hb = enc.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(enc)
+    window.on_batch(prepare_batch({"mavlink_tx": [MavlinkBytes(data=sp + hb, stamp=1.0),
+                                                  MavlinkBytes(data=b"not mavlink")]}))
+    text = window.mav_log.toPlainText()
+    assert "SET_POSITION_TARGET_LOCAL_NED" in text and "vx=0.3" in text and "vy=-0.1" in text
+    assert "HEARTBEAT" not in text and "1 heartbeats" in window.log_tabs.tabText(1)
+
+
 # --- panels from the worker's signal -----------------------------------------------------------
 def test_every_panel_updates_from_a_batch(window):
     window.on_batch(sample.batch())
@@ -126,6 +143,7 @@ def test_every_panel_updates_from_a_batch(window):
     assert window.procs.item(rows["camera"], 1).text() == "alive"
     assert set(window.restart_buttons) == set(rows)
     assert all(v is None for v in window.stale.values())
+    assert "SET_POSITION_TARGET_LOCAL_NED" in window.mav_log.toPlainText()
 
 
 def test_a_stopped_stream_is_shown_stale(window, qtbot):

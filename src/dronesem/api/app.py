@@ -164,7 +164,12 @@ class SystemSampler:
         self._procs: dict[int, Any] = {}
         self._gpu: tuple[float, list] | None = None
         self._lock = threading.Lock()
+        self._since = time.monotonic()
         psutil.cpu_percent(None)
+
+    # The first CPU figure of a process is measured over this long (psutil
+    # reports 0.0 for a first call), so no request answers with a made-up 0.
+    warmup_s = 0.1
 
     def _proc(self, pid: int):
         p = self._procs.get(pid)
@@ -176,6 +181,16 @@ class SystemSampler:
     def sample(self, pids: dict[str, int]) -> dict[str, Any]:
         ps = self.psutil
         with self._lock:
+            new = False
+            for pid in set(pids.values()):
+                if pid not in self._procs:
+                    try:
+                        self._proc(pid)
+                        new = True
+                    except (ps.NoSuchProcess, ps.AccessDenied):
+                        pass
+            if new or time.monotonic() - self._since < self.warmup_s:
+                time.sleep(self.warmup_s)
             vm = ps.virtual_memory()
             procs = []
             for name, pid in sorted(pids.items()):

@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 
 from ..messages import (
-    Command, Depth, DetectedObject, Detections, Frame, Health, ProcessState, Scene, Sensors, Tof,
+    Command, Depth, DetectedObject, Detections, Frame, Health, MavlinkBytes, ProcessState, Scene,
+    Sensors, Tof,
 )
 
 FRAME = Path(__file__).resolve().parents[3] / "tests" / "data" / "frames" / "frame_000.jpg"
@@ -133,6 +134,30 @@ def commands(now: float) -> list[Command]:
     return out
 
 
+def mavlink(cmds: list[Command]) -> list[MavlinkBytes]:
+    """The packets the vehicle layer sends for ``cmds`` (body-frame velocity,
+    MAVLink's z down), plus a GCS heartbeat a second, as real MAVLink 2 bytes."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    enc = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    ignore_pos_acc_yaw = 0b0000_0101_1100_0111  # velocity and yaw rate only
+    out, last_hb = [], 0.0
+    for c in cmds:
+        data = b""
+        if c.stamp - last_hb >= 1.0:
+            data += enc.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(enc)
+            last_hb = c.stamp
+        if c.source == "land":
+            data += enc.command_long_encode(1, 1, mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0).pack(enc)
+        else:
+            data += enc.set_position_target_local_ned_encode(
+                0, 1, 1, mav.MAV_FRAME_BODY_OFFSET_NED, ignore_pos_acc_yaw, 0, 0, 0,
+                c.vx, c.vy, -c.vz, 0, 0, 0, 0, c.yaw).pack(enc)
+        out.append(MavlinkBytes(data=data, stamp=c.stamp))
+    return out
+
+
 def health(now: float) -> list[Health]:
     pid0 = os.getpid()
     table = [
@@ -170,10 +195,11 @@ def batch(now: float | None = None) -> dict:
                   src_stamp=now - 0.035, intrinsics=[FX, FY, CX, CY])
     scene = Scene(description=DESCRIPTION, frame_id=1190, stamp=now - 0.4, src_stamp=now - 1.3,
                   vlm_ms=850.0)
+    cmds = commands(now)
     return prepare_batch({
         "frames": [frame], "detections": [detections(now)], "depth": [depth(now)],
-        "scene": [scene], "sensors": sensors_history(now), "commands": commands(now),
-        "health": health(now),
+        "scene": [scene], "sensors": sensors_history(now), "commands": cmds,
+        "health": health(now), "mavlink_tx": mavlink(cmds),
     })
 
 

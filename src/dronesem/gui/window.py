@@ -11,11 +11,12 @@ from PyQt6.QtCore import Qt, QTimer
 from PyQt6.QtGui import QColor, QFont, QPalette
 from PyQt6.QtWidgets import (
     QAbstractItemView, QApplication, QGridLayout, QGroupBox, QHBoxLayout, QHeaderView, QLabel, QMainWindow,
-    QPlainTextEdit, QPushButton, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget,
+    QPlainTextEdit, QPushButton, QTableWidget, QTableWidgetItem, QTabWidget, QVBoxLayout, QWidget,
 )
 
 from ..api.state import BusState
 from ..messages import TOF_SIDES, Health
+from .worker import GUI_TOPICS
 from .widgets import BirdsEyeView, CameraView, DepthView, TimePlot, TofBars
 
 VLM_CHARS = 50  # the paper: Truncate(desc, 50)
@@ -84,6 +85,18 @@ def apply_theme() -> None:
     app.setProperty("dronesem_theme", True)
 
 
+def mavlink_packet_line(stamp: float, name: str, fields: dict) -> str:
+    t = datetime.fromtimestamp(stamp or time.time()).strftime("%H:%M:%S.%f")[:-3]
+    parts = []
+    for k, v in fields.items():
+        if isinstance(v, float):
+            v = f"{v:.3g}"
+        elif isinstance(v, (list, bytes, bytearray)):
+            continue
+        parts.append(f"{k}={v}")
+    return f"{t} {name} " + " ".join(parts)
+
+
 class MainWindow(QMainWindow):
     def __init__(self, config: dict, api=None, health_pub=None, parent=None):
         super().__init__(parent)
@@ -92,8 +105,7 @@ class MainWindow(QMainWindow):
         self.health_pub = health_pub
         g = config["gui"]
         self.stale_s = float(g["stale_s"])
-        self.state = BusState(config, topics=("frames", "detections", "depth", "scene", "sensors",
-                                              "commands", "health"))
+        self.state = BusState(config, topics=GUI_TOPICS)
         self.last_seen: dict[str, float] = {}  # stream -> monotonic time of its newest message
         self.batches = 0
         apply_theme()
@@ -145,6 +157,17 @@ class MainWindow(QMainWindow):
         self.log.setMaximumBlockCount(int(cfg["gui"]["log_lines"]))
         self.log.setFont(QFont("monospace", 8))
         self.log.setLineWrapMode(QPlainTextEdit.LineWrapMode.NoWrap)
+        self.mav_log = QPlainTextEdit()
+        self.mav_log.setReadOnly(True)
+        self.mav_log.setMaximumBlockCount(int(cfg["gui"]["log_lines"]))
+        self.mav_log.setFont(QFont("monospace", 8))
+        self.mav_log.setLineWrapMode(QPlainTextEdit.LineWrapMode.NoWrap)
+        self.mav_log.setPlaceholderText("MAVLink packets on mavlink_tx (bridge mode), decoded by pymavlink; "
+                                        "heartbeats counted, not listed")
+        self.mav_heartbeats = 0
+        self.log_tabs = QTabWidget()
+        self.log_tabs.addTab(self.log, "commands by source")
+        self.log_tabs.addTab(self.mav_log, "MAVLink out (decoded)")
         self.latency = QTableWidget(0, 4)
         self.latency.setHorizontalHeaderLabels(["stage", "median ms", "p95 ms", "n"])
         self._table_style(self.latency)
@@ -172,7 +195,7 @@ class MainWindow(QMainWindow):
         self.g_tof = self._group("ToF (shield envelope shaded) and IMU", self.tof, self.imu, self.tof_plot,
                                  stretch=[5, 0, 4])
         self.g_llm = self._group("LLM response", self.llm_text)
-        self.g_log = self._group("MAVLink commands", self.log)
+        self.g_log = self._group("MAVLink commands", self.log_tabs)
         self.g_lat = self._group("Latency per stage", self.latency, self.latency_plot, stretch=[3, 2])
         buttons = QWidget()
         bl = QHBoxLayout(buttons)
@@ -271,6 +294,12 @@ class MainWindow(QMainWindow):
                 if c.raw is not None:
                     self.llm_text.setPlainText(
                         f"[{c.source}] {c.raw}" + (f"\n\nreason: {c.reason}" if c.reason else ""))
+        for stamp, name, fields in batch.get("_mavlink", ()):
+            if name == "HEARTBEAT":
+                self.mav_heartbeats += 1
+                self.log_tabs.setTabText(1, f"MAVLink out (decoded, {self.mav_heartbeats} heartbeats)")
+                continue
+            self.mav_log.appendPlainText(mavlink_packet_line(stamp, name, fields))
         if "health" in batch:
             if any(h.process == "supervisor" and h.processes is not None for h in batch["health"]):
                 self.last_seen["supervisor"] = mono

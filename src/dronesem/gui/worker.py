@@ -10,6 +10,7 @@ the plots see every sensor sample.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from typing import Any
 
@@ -22,7 +23,34 @@ from ..topics import TOPICS
 
 log = logging.getLogger("dronesem.gui")
 
-GUI_TOPICS = ("frames", "detections", "depth", "scene", "sensors", "commands", "health")
+GUI_TOPICS = ("frames", "detections", "depth", "scene", "sensors", "commands", "health", "mavlink_tx")
+
+_mav = None
+
+
+def decode_mavlink(msgs) -> list[tuple[float, str, dict]]:
+    """The MAVLink packets inside MavlinkBytes messages, decoded by pymavlink:
+    (stamp, message name, fields). Bytes that do not parse are skipped."""
+    global _mav
+    if _mav is None:
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import ardupilotmega
+
+        _mav = ardupilotmega
+    out = []
+    for m in msgs:
+        parser = _mav.MAVLink(None)
+        parser.robust_parsing = True
+        try:
+            packets = parser.parse_buffer(bytes(m.data)) or []
+        except _mav.MAVError:
+            continue
+        for pkt in packets:
+            if pkt.get_type() == "BAD_DATA":
+                continue
+            fields = {k: v for k, v in pkt.to_dict().items() if k != "mavpackettype"}
+            out.append((m.stamp, pkt.get_type(), fields))
+    return out
 
 
 def decode_frame(msg) -> np.ndarray | None:
@@ -76,6 +104,8 @@ def prepare_batch(pending: dict[str, list[Any]]) -> dict[str, Any]:
         d = colourise_depth(out["depth"][-1])
         if d is not None:
             out["_depth"] = d
+    if "mavlink_tx" in out:
+        out["_mavlink"] = decode_mavlink(out["mavlink_tx"])
     return out
 
 
