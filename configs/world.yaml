@@ -16,7 +16,7 @@
 # objects:  furniture and people, {class, room (for the report), x, y, yaw,
 #           dims: [h, w, l] (true height, width, length), shape: box | cylinder,
 #           color: [r, g, b] 0..1}. `l` runs along the object's own x axis (its
-#           yaw), `w` across it; a cylinder's diameter is `w`. `class` is the
+#           yaw), `w` across it; a cylinder (w = l) has the diameter `w`. `class` is the
 #           detector's class name (the priors' names in configs/priors.yaml).
 # landing_pad: the "H" panel on the floor, {room, x, y, size, yaw}.
 
@@ -66,7 +66,7 @@ objects:
   - {class: sofa, room: 2, x: 6.0, y: 0.55, yaw: 0, dims: [0.85, 0.9, 2.0], shape: box, color: [0.25, 0.30, 0.60]}
   - {class: table, room: 2, x: 6.0, y: 1.9, yaw: 0, dims: [0.45, 0.6, 1.1], shape: box, color: [0.55, 0.35, 0.20]}
   - {class: chair, room: 2, x: 7.4, y: 2.0, yaw: 180, dims: [0.9, 0.5, 0.5], shape: box, color: [0.50, 0.32, 0.18]}
-  - {class: person, room: 2, x: 7.3, y: 3.3, yaw: 200, dims: [1.7, 0.5, 0.3], shape: cylinder, color: [0.80, 0.55, 0.45]}
+  - {class: person, room: 2, x: 7.3, y: 3.3, yaw: 200, dims: [1.7, 0.5, 0.3], shape: box, color: [0.80, 0.55, 0.45]}
   # kitchen
   - {class: table, room: 3, x: 10.0, y: 2.0, yaw: 0, dims: [0.75, 0.9, 1.4], shape: box, color: [0.70, 0.55, 0.35]}
   - {class: chair, room: 3, x: 10.0, y: 1.1, yaw: 90, dims: [0.9, 0.45, 0.45], shape: box, color: [0.40, 0.25, 0.10]}
@@ -80,6 +80,6 @@ objects:
   - {class: potted plant, room: 5, x: 3.5, y: 7.5, yaw: 0, dims: [0.8, 0.4, 0.4], shape: cylinder, color: [0.20, 0.55, 0.30]}
   # guest room
   - {class: bed, room: 6, x: 11.0, y: 6.8, yaw: 90, dims: [0.6, 1.5, 2.0], shape: box, color: [0.70, 0.75, 0.85]}
-  - {class: person, room: 6, x: 8.6, y: 7.4, yaw: -30, dims: [1.75, 0.5, 0.3], shape: cylinder, color: [0.75, 0.50, 0.40]}
+  - {class: person, room: 6, x: 8.6, y: 7.4, yaw: -30, dims: [1.75, 0.5, 0.3], shape: box, color: [0.75, 0.50, 0.40]}
 
 landing_pad: {room: 6, x: 10.0, y: 5.6, size: 1.0, yaw: 0}

@@ -70,7 +70,7 @@ class Camera:
         rgba = np.asarray(rgba, np.uint8).reshape(self.height, self.width, 4)
         depth = linearise_depth(np.asarray(depth, np.float32).reshape(self.height, self.width))
         seg = np.asarray(seg, np.int32).reshape(self.height, self.width)
-        return np.ascontiguousarray(rgba[:, :, :3]), depth, seg, [*eye, yaw]
+        return np.ascontiguousarray(rgba[:, :, :3]), depth, seg, [float(v) for v in (*eye, yaw)]
 
     def frame(self, pos: np.ndarray, yaw: float, stamp: float, hide_uid: int | None = None) -> SimFrame:
         rgb, depth, seg, pose = self.render(pos, yaw)
@@ -82,8 +82,8 @@ class Camera:
             b = self._objects.get(uid)
             if b is None or n < self.min_pixels:
                 continue
-            objects.append(SimObject(uid=uid, class_name=b.class_name, dims_m=list(b.dims),
-                                     center_world=list(b.center), yaw_world=b.yaw_rad))
+            objects.append(SimObject(uid=int(uid), class_name=b.class_name, dims_m=[float(v) for v in b.dims],
+                                     center_world=[float(v) for v in b.center], yaw_world=float(b.yaw_rad)))
         self.frame_id += 1
         return SimFrame(
             frame_id=self.frame_id, width=self.width, height=self.height, intrinsics=list(self.K),

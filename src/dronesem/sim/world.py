@@ -232,6 +232,9 @@ def parse_floor_plan(data: dict, source: str = "") -> FloorPlan:
         shape = o.get("shape", "box")
         if shape not in SHAPES:
             raise WorldError(f"{w}: shape must be one of {', '.join(SHAPES)}, got {shape!r}")
+        if shape == "cylinder" and abs(dims[1] - dims[2]) > 1e-6:
+            raise WorldError(f"{w}: a cylinder is round: its w and l must be equal (got {dims[1]} and {dims[2]}); "
+                             "use shape: box for other footprints")
         room = o.get("room")
         x, y = _num(o, "x", w), _num(o, "y", w)
         if room is None:
