@@ -35,10 +35,10 @@ def free_udp_port() -> int:
 class SimRunner:
     """Steps dronesem.sim.node.Simulation in a thread at SPEED x real time."""
 
-    def __init__(self, config: dict):
+    def __init__(self, config: dict, receiver: bool = False, udp: bool = True):
         from dronesem.sim.node import Simulation
 
-        self.sim = Simulation(config, gui=False, camera=False, receiver=False, udp=True)
+        self.sim = Simulation(config, gui=False, camera=False, receiver=receiver, udp=udp)
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -141,3 +141,42 @@ def test_mission_flies_the_simulated_arducopter(sim_setup):
     finally:
         m.stop()
         v.close()
+
+
+def test_bridge_through_the_sensors_process_and_the_simulated_receiver(bus_config, tmp_path):
+    """url: bridge end to end: Vehicle -> mavlink_tx -> sensors process -> pty ->
+    simulated ESP32 receiver -> flight controller, and back as telemetry."""
+    from dronesem.link.sensors import SensorsNode
+
+    cfg = copy.deepcopy(bus_config)
+    cfg["sensors"]["port"] = "sim"
+    cfg["sim"]["serial_link"] = str(tmp_path / "sim-serial")
+    cfg["sim"]["report"] = False
+    cfg["mavlink"].update({"url": "bridge", "ack_timeout_s": 0.5, "retries": 4, "stream_hz": 0})
+    runner = SimRunner(cfg, receiver=True, udp=False).start()
+    node = SensorsNode(cfg)
+    th = threading.Thread(target=node.run, daemon=True)
+    th.start()
+    v = Vehicle(cfg)
+    try:
+        v.connect(timeout_s=10.0)
+        v.set_mode("GUIDED")
+        v.arm()
+        v.takeoff(0.6)
+        deadline = time.monotonic() + 5
+        while v.state.alt_m < 0.5 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        alt, _, _, armed, mode = runner.read()
+        assert armed and mode == 4 and alt > 0.5, (alt, armed, mode)
+        assert v.state.alt_m == pytest.approx(alt, abs=0.15)
+        v.land()
+        deadline = time.monotonic() + 6
+        while v.state.armed and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not v.state.armed and v.state.mode == "LAND"
+        assert [c["result"] for c in v.command_log()] == ["ACCEPTED"] * 4
+    finally:
+        v.close()
+        node.stop()
+        th.join(3.0)
+        runner.stop()
