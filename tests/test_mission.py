@@ -174,6 +174,7 @@ def test_rc_override_mission_climbs_in_alt_hold(bus_config, fake):
     rc = fake.of_type("RC_CHANNELS_OVERRIDE")
     assert any(r.chan3_raw == 1900 for r in rc)  # 0.8 m/s up * 500 PWM per m/s
     assert any(r.chan3_raw == 1500 for r in rc)  # the hover
+    assert rc[-1].chan3_raw == 0  # released to the radio once landed
 
 
 def test_takeoff_timeout_fails_and_lands(bus_config, fake):

@@ -336,3 +336,14 @@ def test_command_before_connect_is_an_error(bus_config):
         v.arm()
     with pytest.raises(ValueError):
         v.takeoff(float("nan"))
+
+
+def test_data_streams_requested_after_first_heartbeat(bus_config, udp_fake):
+    v = Vehicle(fast(bus_config, stream_hz=7), url=udp_fake.link.url)
+    v.connect(timeout_s=3.0)
+    try:
+        req = udp_fake.wait_for("REQUEST_DATA_STREAM", timeout=3.0)[0]
+    finally:
+        v.close()
+    assert (req.target_system, req.req_message_rate, req.start_stop) == (1, 7, 1)
+    assert req.req_stream_id == mavlink.MAV_DATA_STREAM_ALL

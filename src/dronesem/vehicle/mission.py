@@ -68,6 +68,7 @@ class Mission:
         self._thread: threading.Thread | None = None
         self._pad_hits = 0
         self.explore_started: float | None = None
+        self.link_lost = False
         self.history: list[tuple[float, str]] = []  # (time.monotonic(), phase)
 
     # --- public ----------------------------------------------------------------------
@@ -134,7 +135,7 @@ class Mission:
     def info(self) -> dict:
         with self._lock:
             return {"phase": self._phase, "reason": self.reason, "land_reason": self._land_reason,
-                    "error": self.error}
+                    "error": self.error, "link_lost": self.link_lost}
 
     # --- sequence ------------------------------------------------------------------------
     def _set(self, phase: str, reason: str = "") -> None:
@@ -240,8 +241,18 @@ class Mission:
 
     def _explore(self) -> None:
         max_s = float(self.cfg.get("max_flight_s", 600.0))
+        warned = False
         while not self._land_wanted():
             st = self.vehicle.state
+            if not st.connected and not warned:
+                # ArduPilot's GCS failsafe (FS_GCS_ENABLE) acts on its side; here we say so.
+                warned = True
+                log.warning("mission: no heartbeat from the flight controller for %.1f s",
+                            st.heartbeat_age_s or 0.0)
+            elif st.connected:
+                warned = False
+            with self._lock:
+                self.link_lost = not st.connected
             if max_s > 0 and time.monotonic() - (self.explore_started or 0) > max_s:
                 self.request_land(f"max flight time {max_s:.0f} s")
                 break
@@ -266,4 +277,7 @@ class Mission:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"landing: still armed after {timeout:.0f} s (altitude {v.state.alt_m:.2f} m)")
             self._sleep(0.1)
+        if self.control == "rc_override":
+            # Only now: released channels with no transmitter would be a radio failsafe.
+            v.release_rc()
         self._set("landed", reason)

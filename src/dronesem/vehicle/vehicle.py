@@ -219,7 +219,8 @@ class Vehicle:
         self._command_log: deque[dict] = deque(maxlen=100)
         self._rx = 0
         self._tx = 0
-        self._streams_requested = False
+        self._streams_asked: float | None = None  # monotonic time of the last REQUEST_DATA_STREAM
+        self._att_time: float | None = None
         self.listeners: list[Callable[[Any], None]] = []  # called with each decoded message (I/O thread)
 
     # --- link ----------------------------------------------------------------------
@@ -309,8 +310,8 @@ class Vehicle:
             if now >= next_hb:
                 self._send_heartbeat()
                 next_hb = max(next_hb + self.heartbeat_period_s, now)
-                if self._hb_time is not None and not self._streams_requested:
-                    self._request_streams()
+                if self._hb_time is not None and self._streams_due(now):
+                    self._request_streams(now)
             try:
                 data = self.transport.read(min(0.05, max(next_hb - time.monotonic(), 0.001)))
             except Exception as e:  # a failing link must not kill the thread
@@ -348,6 +349,7 @@ class Vehicle:
                 self._cond.notify_all()
             elif t == "ATTITUDE":
                 self._att = (float(f["roll"]), float(f["pitch"]), float(f["yaw"]))
+                self._att_time = time.monotonic()
             elif t == "LOCAL_POSITION_NED":
                 self._alt["local"] = -float(f["z"])  # NED z is down
             elif t == "GLOBAL_POSITION_INT":
@@ -390,11 +392,19 @@ class Vehicle:
         except Exception as e:
             log.debug("heartbeat send failed: %s", e)
 
-    def _request_streams(self) -> None:
+    def _streams_due(self, now: float) -> bool:
+        if int(self.mcfg.get("stream_hz", 10)) <= 0:
+            return False
+        if self._streams_asked is None:
+            return True
+        # Ask again when attitude stopped coming (the autopilot rebooted, or a
+        # request was lost on the radio), at most every 5 s.
+        quiet = self._att_time is None or now - self._att_time > 5.0
+        return quiet and now - self._streams_asked > 5.0
+
+    def _request_streams(self, now: float) -> None:
         hz = int(self.mcfg.get("stream_hz", 10))
-        self._streams_requested = True
-        if hz <= 0:
-            return
+        self._streams_asked = now
         ts, tc = self._target
         # ArduPilot streams by its SRn_ parameters; asking keeps a fresh board
         # (SRn_ all zero on USB) talking. Old firmware (APM 2.8) knows only this.
