@@ -146,25 +146,33 @@ def test_slow_stream_is_alive_but_not_on_time(bus_config):
     sub.close()
 
 
-def test_large_stream_keeps_only_the_newest(bus_config):
+def test_large_stream_keeps_only_the_newest_and_a_bounded_queue(bus_config):
     pub = Publisher("frames", bus_config)
     sm = SubMaster(["frames"], bus_config)
     for _ in range(50):
         pub.send(sample("frames"))
         if sm.update(20):
             break
-    before = sm.subs["frames"].meter.count
-    for i in range(200):
+    # A consumer busy for 100 frames gets the newest one, not a backlog.
+    for i in range(100):
         f = sample("frames")
         f.frame_id = 1000 + i
         pub.send(f)
-    time.sleep(0.2)
+    time.sleep(0.3)
     sm.update(100)
-    # One message per update, among the newest: the high-water mark bounds the
-    # queue, so a slow consumer never works through a backlog.
     assert len(sm.msgs["frames"]) == 1
-    assert sm["frames"].frame_id >= 1199 - 10
-    assert sm.subs["frames"].meter.count - before < 20
+    assert sm["frames"].frame_id == 1099
+    # A consumer that stops reading holds at most a bounded queue.
+    hwm = topic("frames").hwm
+    before = sm.subs["frames"].meter.count
+    for i in range(3 * hwm):
+        f = sample("frames")
+        f.frame_id = 5000 + i
+        pub.send(f)
+    time.sleep(0.5)
+    sm.update(100)
+    queued = sm.subs["frames"].meter.count - before
+    assert queued <= 2 * hwm + 50, queued
     pub.close()
     sm.close()
 

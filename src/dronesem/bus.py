@@ -23,6 +23,7 @@ from typing import Any, Iterable
 
 import msgspec
 import zmq
+from isal import isal_zlib
 
 from .topics import TOPICS, Topic, topic as lookup_topic
 
@@ -51,7 +52,9 @@ def encode(t: Topic, msg: msgspec.Struct) -> list[bytes]:
     if t.encoding == "msgpack":
         return [_encoder.encode(msg)]
     if t.encoding == "zlib-msgpack":
-        return [zlib.compress(_encoder.encode(msg), 1)]
+        # ISA-L's fastest level writes standard zlib streams in ~2 us where
+        # zlib's own deflate set-up alone costs ~20 us per 200-byte sample.
+        return [isal_zlib.compress(_encoder.encode(msg), 0)]
     if t.encoding == "multipart":
         blobs = [getattr(msg, f) for f in t.blobs]
         header = msgspec.structs.replace(msg, **{f: b"" for f in t.blobs})
@@ -111,6 +114,20 @@ def connect_address(t: Topic, config: dict | None, out: bool = False) -> str:
     return f"tcp://{host}:{port_of(t, config, out)}"
 
 
+def bind(sock: zmq.Socket, address: str, wait_s: float = 1.0) -> None:
+    """Bind, waiting a moment when the port is still held by a socket just
+    closed in this process (ZeroMQ releases it asynchronously)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            sock.bind(address)
+            return
+        except zmq.ZMQError as e:
+            if e.errno != zmq.EADDRINUSE or time.monotonic() >= deadline:
+                raise
+            time.sleep(0.05)
+
+
 def context() -> zmq.Context:
     return zmq.Context.instance()
 
@@ -162,14 +179,14 @@ class Publisher:
         self.sock.setsockopt(zmq.SNDHWM, max(self.topic.hwm, 10))
         if address is not None:
             self.address = address
-            self.sock.bind(address)
+            bind(self.sock, address)
         elif self.topic.pattern == "broker":
             self.address = connect_address(self.topic, config)
             self.sock.connect(self.address)
         else:
             self.address = bind_address(self.topic, config)
             try:
-                self.sock.bind(self.address)
+                bind(self.sock, self.address)
             except zmq.ZMQError as e:
                 self.sock.close(0)
                 raise OSError(
@@ -201,11 +218,10 @@ class Subscriber:
     """One topic. ``alive``: a message within 10 periods (at least 0.5 s);
     ``on_time``: the measured rate is at least 90 % of the expected one.
 
-    Large streams are newest-only: a thread keeps reading the socket into a
-    one-message slot, so a consumer that is busy for a while still gets the
-    newest frame, not the oldest one left in the queue (a full ZeroMQ queue
-    drops the newest). ``sock`` is then an inproc socket that signals "new
-    message", so pollers work the same either way.
+    Large streams are newest-only: their queue (``hwm`` messages, several
+    seconds of the stream) is drained on every read and only the newest kept,
+    so a consumer that was busy for a while gets the newest frame, not a
+    backlog, and the queue stays bounded.
     """
 
     def __init__(
@@ -215,86 +231,33 @@ class Subscriber:
         ctx: zmq.Context | None = None,
         address: str | None = None,
         rate_hz: float | None = None,
-        newest_only: bool | None = None,
         hwm: int | None = None,
     ):
         self.topic = lookup_topic(name)
         self.name = name
         self.ctx = ctx or context()
-        self.newest_only = self.topic.large if newest_only is None else newest_only
-        wire = self.ctx.socket(zmq.SUB)
-        wire.setsockopt(zmq.LINGER, 0)
-        wire.setsockopt(zmq.RCVHWM, self.topic.hwm if hwm is None else hwm)
-        wire.setsockopt(zmq.SUBSCRIBE, b"")
+        self.sock = self.ctx.socket(zmq.SUB)
+        self.sock.setsockopt(zmq.LINGER, 0)
+        self.sock.setsockopt(zmq.RCVHWM, self.topic.hwm if hwm is None else hwm)
+        self.sock.setsockopt(zmq.SUBSCRIBE, b"")
         if address is None:
             out = self.topic.pattern == "broker"
             address = connect_address(self.topic, config, out=out)
         self.address = address
-        wire.connect(address)
+        self.sock.connect(address)
         self.expected_hz = self.topic.rate_hz if rate_hz is None else rate_hz
         self.meter = RateMeter()
         self.errors = 0
         self.last_error = ""
         self.latest: Any = None
         self.last_recv_wall: float | None = None
-        self._thread: threading.Thread | None = None
-        if self.newest_only:
-            self._slot: list[bytes] | None = None
-            self._lock = threading.Lock()
-            self._running = True
-            signal_addr = f"inproc://newest-{name}-{id(self)}"
-            self.sock = self.ctx.socket(zmq.PAIR)
-            self.sock.setsockopt(zmq.LINGER, 0)
-            self.sock.bind(signal_addr)
-            self._thread = threading.Thread(
-                target=self._pump, args=(wire, signal_addr), name=f"newest-{name}", daemon=True
-            )
-            self._thread.start()
-        else:
-            self.sock = wire
-
-    def _pump(self, wire: zmq.Socket, signal_addr: str) -> None:
-        notify = self.ctx.socket(zmq.PAIR)
-        notify.setsockopt(zmq.LINGER, 0)
-        notify.setsockopt(zmq.SNDHWM, 1)
-        notify.connect(signal_addr)
-        try:
-            while self._running:
-                if not wire.poll(50):
-                    continue
-                parts = None
-                while True:
-                    try:
-                        parts = wire.recv_multipart(zmq.NOBLOCK)
-                    except zmq.Again:
-                        break
-                with self._lock:
-                    self._slot = parts
-                try:
-                    notify.send(b"", zmq.NOBLOCK)
-                except zmq.Again:
-                    pass  # a signal is already pending
-        except zmq.ZMQError:
-            pass
-        finally:
-            wire.close(0)
-            notify.close(0)
+        self._rcvtimeo = -1
 
     def _recv_parts(self) -> list[bytes] | None:
-        """Next raw message without blocking (the slot for newest-only streams)."""
-        if not self.newest_only:
-            try:
-                return self.sock.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
-                return None
-        while True:  # clear pending signals
-            try:
-                self.sock.recv(zmq.NOBLOCK)
-            except zmq.Again:
-                break
-        with self._lock:
-            parts, self._slot = self._slot, None
-        return parts
+        try:
+            return self.sock.recv_multipart(zmq.NOBLOCK)
+        except zmq.Again:
+            return None
 
     # Raw frames, for the recorder: no decoding, no counting of errors.
     def recv_raw(self, timeout_ms: int = 0) -> list[bytes] | None:
@@ -328,13 +291,21 @@ class Subscriber:
     def recv(self, timeout_ms: int = 1000) -> Any:
         """The next well-formed message, or None after timeout_ms."""
         deadline = time.monotonic() + timeout_ms / 1000
+        left = max(int(timeout_ms), 0)
         while True:
-            while (parts := self._recv_parts()) is not None:
-                msg = self._accept(parts)
-                if msg is not None:
-                    return msg
+            # A receive timeout instead of poll(): pyzmq builds a Poller per poll() call.
+            if left != self._rcvtimeo:
+                self.sock.setsockopt(zmq.RCVTIMEO, left)
+                self._rcvtimeo = left
+            try:
+                parts = self.sock.recv_multipart()
+            except zmq.Again:
+                return None
+            msg = self._accept(parts)
+            if msg is not None:
+                return msg
             left = int((deadline - time.monotonic()) * 1000)
-            if left <= 0 or not self.sock.poll(left):
+            if left <= 0:
                 return None
 
     def recv_latest(self, timeout_ms: int = 0) -> Any:
@@ -364,9 +335,6 @@ class Subscriber:
         return None if self.meter.last is None else time.monotonic() - self.meter.last
 
     def close(self) -> None:
-        if self._thread is not None:
-            self._running = False
-            self._thread.join(timeout=1.0)
         self.sock.close(0)
 
 
@@ -446,8 +414,8 @@ class Broker:
                 s.setsockopt(zmq.LINGER, 0)
             a_in, a_out = bind_address(t, config), bind_address(t, config, out=True)
             try:
-                front.bind(a_in)
-                back.bind(a_out)
+                bind(front, a_in)
+                bind(back, a_out)
             except zmq.ZMQError as e:
                 front.close(0)
                 back.close(0)

@@ -15,7 +15,7 @@ from typing import Iterable, Iterator
 import msgpack
 import zmq
 
-from .bus import Subscriber, bind_address, decode, encode
+from .bus import Subscriber, bind, bind_address, decode, encode
 from .topics import TOPICS, Topic
 
 FORMAT = "dronesem-log"
@@ -34,7 +34,7 @@ class Recorder:
         self.path = Path(path)
         self.names = list(topics) if topics else list(TOPICS)
         # Keep everything: the recorder must not drop frames of large streams.
-        self.subs = {n: Subscriber(n, config, ctx, newest_only=False, hwm=10000) for n in self.names}
+        self.subs = {n: Subscriber(n, config, ctx, hwm=10000) for n in self.names}
         self.poller = zmq.Poller()
         for s in self.subs.values():
             self.poller.register(s.sock, zmq.POLLIN)
@@ -133,7 +133,7 @@ class Player:
             s = self.ctx.socket(zmq.PUB)
             s.setsockopt(zmq.LINGER, 0)
             s.setsockopt(zmq.SNDHWM, 10000)
-            s.bind(bind_address(t, config, out=t.pattern == "broker"))
+            bind(s, bind_address(t, config, out=t.pattern == "broker"))
             self.socks[n] = s
         self.sent = {n: 0 for n in self.names}
         self._stop = threading.Event()
