@@ -141,6 +141,9 @@ def test_every_panel_updates_from_a_batch(window):
     assert set(rows) == {"camera", "depth", "detector", "vlm", "sensors", "orchestrator", "sim", "api"}
     assert window.procs.item(rows["sim"], 1).text() == "DOWN"
     assert window.procs.item(rows["camera"], 1).text() == "alive"
+    window.on_batch({"health": [Health(process="supervisor", pid=1, processes=[
+        ProcessState(name="sim", pid=None, alive=False, enabled=False)])]})
+    assert window.procs.item(window.proc_rows["sim"], 1).text() == "off"
     assert set(window.restart_buttons) == set(rows)
     assert all(v is None for v in window.stale.values())
     assert "SET_POSITION_TARGET_LOCAL_NED" in window.mav_log.toPlainText()

@@ -367,7 +367,8 @@ class MainWindow(QMainWindow):
             i = self.proc_rows[r["name"]]
             hb = r.get("last_heartbeat_age_s")
             rates = ", ".join(f"{t} {v:.3g}" for t, v in r.get("rate_hz", {}).items())
-            cells = (r["name"], "alive" if r["alive"] else "DOWN",
+            off = not r.get("enabled", True)
+            cells = (r["name"], "alive" if r["alive"] else ("off" if off else "DOWN"),
                      "" if r["pid"] is None else str(r["pid"]), str(r.get("restarts", 0)),
                      "" if r.get("last_exit") is None else str(r["last_exit"]),
                      f"{r.get('uptime_s') or 0:.0f}", "" if hb is None else f"{hb:.1f}", "", rates)
@@ -380,7 +381,8 @@ class MainWindow(QMainWindow):
                     self.procs.setItem(i, j, item)
                 item.setText(v)
                 if j == 1:
-                    item.setBackground(QColor(40, 130, 60) if r["alive"] else QColor(170, 40, 40))
+                    item.setBackground(QColor(40, 130, 60) if r["alive"] else (
+                        QColor(70, 72, 78) if off else QColor(170, 40, 40)))
                     item.setForeground(QColor(255, 255, 255))
             info = r.get("info", {})
             model = info.get("model") if isinstance(info, dict) else None
