@@ -10,23 +10,24 @@ void receiver_init(receiver_t *r, uint32_t now) {
     r->next_status_ms = now + RECEIVER_STATUS_PERIOD_MS;
 }
 
-static void queue_frame(receiver_t *r, uint8_t type, const uint8_t *payload, uint8_t len) {
-    uint8_t frame[DF_MAX_FRAME];
-    size_t n = df_encode(type, payload, len, frame);
+/* Call with the lock held. */
+static void queue_frame(receiver_t *r, const uint8_t *frame, size_t n) {
     if (!df_ring_push(&r->to_usb, frame, n)) r->usb_frames_dropped++;
 }
 
 void receiver_on_espnow_recv(receiver_t *r, const uint8_t *data, size_t len, int8_t rssi) {
+    /* Frame it (CRC included) outside the lock: the critical section stays a copy. */
+    uint8_t frame[DF_MAX_FRAME];
+    size_t n = 0;
+    if (len == 1 + DF_SENSOR_LEN && data[0] == DF_TYPE_SENSOR)
+        n = df_encode(DF_TYPE_SENSOR, data + 1, DF_SENSOR_LEN, frame);
+    else if (len >= 2 && len <= DF_ESPNOW_MAX && data[0] == DF_TYPE_MAVLINK)
+        n = df_encode(DF_TYPE_MAVLINK, data + 1, (uint8_t)(len - 1), frame);
     rhal_lock();
     r->rssi = rssi;
     r->rx_packets++;
-    if (len == 1 + DF_SENSOR_LEN && data[0] == DF_TYPE_SENSOR) {
-        queue_frame(r, DF_TYPE_SENSOR, data + 1, DF_SENSOR_LEN);
-    } else if (len >= 2 && len <= DF_ESPNOW_MAX && data[0] == DF_TYPE_MAVLINK) {
-        queue_frame(r, DF_TYPE_MAVLINK, data + 1, (uint8_t)(len - 1));
-    } else {
-        r->rx_bad_packets++;
-    }
+    if (n) queue_frame(r, frame, n);
+    else r->rx_bad_packets++;
     rhal_unlock();
 }
 
@@ -61,13 +62,15 @@ void receiver_step(receiver_t *r, uint32_t now) {
 
     if ((int32_t)(now - r->next_status_ms) >= 0) {
         df_link_status_t st;
-        uint8_t p[DF_LINK_STATUS_LEN];
+        uint8_t frame[DF_LINK_STATUS_LEN + DF_OVERHEAD];
         rhal_lock();
         st.espnow_ok = r->espnow_ok;
         st.espnow_fail = r->espnow_fail;
         st.rssi = r->rssi;
-        df_link_status_pack(&st, p);
-        queue_frame(r, DF_TYPE_LINK_STATUS, p, DF_LINK_STATUS_LEN);
+        rhal_unlock();
+        size_t fl = df_encode_link_status(&st, frame);
+        rhal_lock();
+        queue_frame(r, frame, fl);
         rhal_unlock();
         r->next_status_ms += RECEIVER_STATUS_PERIOD_MS;
         if ((int32_t)(now - r->next_status_ms) >= 0) r->next_status_ms = now + RECEIVER_STATUS_PERIOD_MS;
