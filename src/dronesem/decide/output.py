@@ -119,8 +119,8 @@ def parse(text: str | None, limits: dict) -> Velocity:
         data = json.loads(blob, parse_constant=_reject_constant)
     except OutputError:
         raise
-    except (json.JSONDecodeError, RecursionError) as e:
-        raise OutputError(f"output is not valid JSON ({e.msg if hasattr(e, 'msg') else e})") from None
+    except (ValueError, RecursionError) as e:  # JSONDecodeError, or an integer past Python's digit limit
+        raise OutputError(f"output is not valid JSON ({getattr(e, 'msg', e)})") from None
     if not isinstance(data, dict):
         raise OutputError("output is not a JSON object")
     inner = data.get("output", data if all(k in data for k in KEYS) else None)
@@ -136,7 +136,7 @@ def parse(text: str | None, limits: dict) -> Velocity:
         try:
             fv = float(v)
         except OverflowError:  # an integer with hundreds of digits: clamp it like any huge value
-            fv = math.copysign(1e308, v)
+            fv = 1e308 if v > 0 else -1e308
         if not math.isfinite(fv):
             raise OutputError(f"{k} is not finite: {v!r}")
         values.append(fv)

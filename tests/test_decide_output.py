@@ -1,0 +1,67 @@
+import math
+
+import pytest
+
+from dronesem.decide import output
+from dronesem.decide.output import OutputError, parse
+
+LIMITS = {"vxy": 0.5, "vz": 0.3, "yaw": math.pi}
+
+
+def test_valid_output():
+    v = parse('{"output": {"vx": 0.2, "vy": -0.1, "vz": 0.05, "yaw": -0.14}}', LIMITS)
+    assert v.as_tuple() == (0.2, -0.1, 0.05, -0.14) and not v.clamped
+
+
+def test_integers_and_prose_around_the_json():
+    v = parse('Sure! {"output":{"vx":0,"vy":1,"vz":0,"yaw":0}} hope this helps', LIMITS)
+    assert v.as_tuple() == (0.0, 0.5, 0.0, 0.0) and v.clamped
+
+
+@pytest.mark.parametrize("text", [
+    "", "   ", None, "garbage", "move right please", "{", '{"output": {"vx": 0.1, "vy"',
+    '{"output": {"vx": 0.1, "vy": 0.2, "vz": 0.0}}',  # yaw missing
+    '{"output": [0.1, 0.2, 0.0, 0.0]}', '[1, 2, 3]', '{"out": {"vx": 1}}',
+    '{"output": {"vx": "fast", "vy": 0, "vz": 0, "yaw": 0}}',
+    '{"output": {"vx": true, "vy": 0, "vz": 0, "yaw": 0}}',
+    '{"output": {"vx": null, "vy": 0, "vz": 0, "yaw": 0}}',
+    '{"output": {"vx": NaN, "vy": 0, "vz": 0, "yaw": 0}}',
+    '{"output": {"vx": Infinity, "vy": 0, "vz": 0, "yaw": 0}}',
+    '{"output": {"vx": -Infinity, "vy": 0, "vz": 0, "yaw": 0}}',
+    '{"output": {"vx": 1e400, "vy": 0, "vz": 0, "yaw": 0}}',  # overflows to inf
+    "\x00\xff{\x01}",
+])
+def test_garbage_partial_and_nonfinite_are_rejected(text):
+    with pytest.raises(OutputError):
+        parse(text, LIMITS)
+
+
+def test_huge_numbers_are_clamped():
+    v = parse('{"output": {"vx": 1e300, "vy": -1e300, "vz": 99, "yaw": -12345}}', LIMITS)
+    assert v.as_tuple() == (0.5, -0.5, 0.3, -math.pi) and v.clamped
+    big = "9" * 400
+    v = parse('{"output": {"vx": %s, "vy": -%s, "vz": 0, "yaw": 0}}' % (big, big), LIMITS)
+    assert v.as_tuple()[:2] == (0.5, -0.5)
+
+
+def test_extra_keys_are_ignored():
+    v = parse('{"output": {"vx": 0.1, "vy": 0.0, "vz": 0.0, "yaw": 0.0, "arm": false, "land": true},'
+              ' "thoughts": "x"}', LIMITS)
+    assert v.as_tuple() == (0.1, 0.0, 0.0, 0.0)
+
+
+def test_clamp_never_passes_a_nonfinite_value():
+    v = output.clamp(float("nan"), float("inf"), -float("inf"), 7.0, LIMITS)
+    assert v.as_tuple() == (0.0, 0.0, 0.0, math.pi) and v.clamped
+
+
+def test_grammar_and_schema_describe_the_same_keys():
+    for k in output.KEYS:
+        assert f'\\"{k}\\":' in output.GBNF
+    assert output.SCHEMA["properties"]["output"]["required"] == list(output.KEYS)
+    assert output.GBNF.startswith('root ::= "' + output.PREFIX.replace('"', '\\"'))
+
+
+def test_integer_past_the_digit_limit_is_rejected_not_raised():
+    with pytest.raises(OutputError):
+        parse('{"output": {"vx": %s, "vy": 0, "vz": 0, "yaw": 0}}' % ("9" * 5000), LIMITS)
