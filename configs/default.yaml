@@ -59,7 +59,7 @@ detector:
   iou: 0.45
   tracker: bytetrack.yaml
   depth_wait_s: 0.25        # how long to wait for the depth of the same frame
-  depth_max_age_s: 1.0      # else the newest depth captured at most this long before the frame
+  depth_max_age_s: 1.0      # else the depth captured nearest in time, if at most this far from the frame
   track_max_age_s: 1.0      # a track's Kalman filter is dropped when unseen this long
   device: auto              # auto (cuda when available) | cpu | cuda | mps ...
   rate_hz: 10.0

@@ -60,17 +60,16 @@ def depth_anything(root: Path) -> Path:
     backbone = Dinov2Config(
         hidden_size=32, num_hidden_layers=4, num_attention_heads=2, intermediate_size=64,
         patch_size=14, image_size=518, out_features=["stage1", "stage2", "stage3", "stage4"],
-        reshape_hidden_states=False,
+        reshape_hidden_states=False, initializer_range=0.2,
     )
     cfg = DepthAnythingConfig(
         backbone_config=backbone, reassemble_hidden_size=32, neck_hidden_sizes=[8, 16, 32, 32],
         fusion_hidden_size=16, head_hidden_size=8, patch_size=14, depth_estimation_type="relative",
+        # The default 0.02 leaves a random map flat to 1e-7; 0.2 gives it a range, as a
+        # trained model's has, so normalisation and the ToF fit see real structure.
+        initializer_range=0.2,
     )
     model = DepthAnythingForDepthEstimation(cfg).eval()
-    # Random weights end in a ReLU that is ~0 everywhere; a positive head bias
-    # gives a map with a range, as a trained model's is.
-    with torch.no_grad():
-        model.head.conv3.bias.fill_(1.0)
     # The preprocessing of depth-anything/Depth-Anything-V2-Small-hf.
     proc = DPTImageProcessor(
         do_resize=True, size={"height": 518, "width": 518}, keep_aspect_ratio=True,

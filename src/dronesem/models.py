@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.resources
 import importlib.util
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -224,5 +225,9 @@ def stop_on_missing(node, role: str) -> None:
     except ModelMissing as e:
         node.info["model"] = {"role": role, "path": str(e.path) if e.path else None,
                               "standin": False, "error": str(e)}
-        node.heartbeat(force=True)
+        # The health socket was connected moments ago and a PUB drops what it sends
+        # before the connection is up: say it a few times before exiting.
+        for _ in range(4):
+            node.heartbeat(force=True)
+            time.sleep(0.15)
         raise

@@ -5,8 +5,8 @@ Per frame: ultralytics ``model.track(persist=True)`` (its own tracker,
 ByteTrack by default) gives boxes, scores, classes and track ids; each box is
 placed in 3D at the region depth (median by default) of the depth map of the
 same frame, or, when that depth does not come within ``detector.depth_wait_s``,
-the newest depth captured at most ``detector.depth_max_age_s`` before the frame
-(``depth_frame_id`` says which one was used); a Kalman filter per track id
+the depth captured nearest in time to the frame, at most
+``detector.depth_max_age_s`` apart (``depth_frame_id`` says which one was used); a Kalman filter per track id
 smooths it; its 8 corners are projected with P for drawing.
 
 Stand-in (DESIGN.md §8): with no weights and ``mode: sim``, boxes come from
@@ -183,12 +183,13 @@ class DetectorNode(Node):
         detections: Publisher | None = None,
         sm: SubMaster | None = None,
         sim_sub: Subscriber | None = None,
+        depth_sub: Subscriber | None = None,
         **kw,
     ):
         self.rate_hz = float(config["detector"]["rate_hz"])
         super().__init__(config, **kw)
         self.cfg = config["detector"]
-        self._pub, self._sm, self._sim_sub = detections, sm, sim_sub
+        self._pub, self._sm, self._sim_sub, self._depth_sub = detections, sm, sim_sub, depth_sub
         self.detector: YoloTracker | None = None
         self.sim_boxes: SimBoxes | None = None
         self.standin = False
@@ -219,7 +220,10 @@ class DetectorNode(Node):
         else:
             models.stop_on_missing(self, "detector")
         self.pub = self.publisher("detections", self._pub)
-        self.sm = self.submaster(["frames", "depth"], self._sm)
+        self.sm = self.submaster(["frames"], self._sm)
+        # Its own subscriber, drained every step: a SubMaster keeps only the newest
+        # message of a large stream, and the depth of an older frame may be the match.
+        self.depth_sub = self.subscriber("depth", self._depth_sub)
         if self.standin:
             self.sim_sub = self.subscriber("sim_camera", self._sim_sub)
 
@@ -243,12 +247,12 @@ class DetectorNode(Node):
 
     def depth_for(self, frame: Frame) -> Depth | None:
         """The depth of this frame, waiting up to depth_wait_s while the depth
-        process is alive; else the newest one captured at most depth_max_age_s
-        before the frame; else None (the objects then have no 3D box)."""
+        process is alive; else the one captured nearest in time to the frame, if
+        at most depth_max_age_s apart; else None (the objects then have no 3D box)."""
         d = self._exact_depth(frame)
         if d is not None:
             return d
-        sub = self.sm.subs["depth"]
+        sub = self.depth_sub
         wait = float(self.cfg["depth_wait_s"])
         if wait > 0 and sub.alive:
             deadline = time.monotonic() + wait
@@ -269,12 +273,15 @@ class DetectorNode(Node):
                     break
         if not self.depths:
             return None
-        newest = self.depths[-1]
-        if frame.src_stamp is None or newest.src_stamp is None:
-            return newest
-        age = frame.src_stamp - newest.src_stamp
-        if -float(self.cfg["depth_max_age_s"]) <= age <= float(self.cfg["depth_max_age_s"]):
-            return newest
+        if frame.src_stamp is None:
+            return self.depths[-1]
+        # The depth captured nearest in time to this frame, if near enough.
+        best = min(
+            (d for d in self.depths if d.src_stamp is not None),
+            key=lambda d: abs(frame.src_stamp - d.src_stamp), default=None,
+        )
+        if best is not None and abs(frame.src_stamp - best.src_stamp) <= float(self.cfg["depth_max_age_s"]):
+            return best
         return None
 
     def camera_for(self, frame: Frame) -> Calibration:
@@ -290,7 +297,7 @@ class DetectorNode(Node):
     # --- loop ------------------------------------------------------------------------------------
     def step(self) -> None:
         self.sm.update(0)
-        self._take_depth(self.sm.msgs["depth"])
+        self._take_depth(self.depth_sub.drain())
         if self.standin:
             self._take_sim()
         frame = self.sm["frames"]

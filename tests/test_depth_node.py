@@ -1,0 +1,215 @@
+"""The depth process end to end over real sockets, on the recorded frames,
+with a tiny Depth Anything V2 built and saved here in the real format."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import tiny_models
+from dronesem.bus import Broker, Publisher, Subscriber
+from dronesem.config import load_config
+from dronesem.messages import Frame, Sensors, SimFrame, Tof
+from dronesem.perception import depth_metric, depth_node
+from dronesem.perception.calibration import load_camera
+from dronesem.perception.depth_node import DepthAnything, DepthNode, depth_map
+
+FRAMES = sorted((Path(__file__).parent / "data" / "frames").glob("*.jpg"))
+
+
+@pytest.fixture(scope="session")
+def depth_model(tmp_path_factory) -> Path:
+    return tiny_models.depth_anything(tmp_path_factory.mktemp("models"))
+
+
+def _with(config: dict, *sets: str) -> dict:
+    return load_config(overrides=[f"bus.port_offset={config['bus']['port_offset']}",
+                                  f"run.dir={config['run']['dir']}", *sets])
+
+
+def _frame(k: int, stamp: float | None = None, intrinsics=None) -> Frame:
+    return Frame(frame_id=k, width=320, height=240, jpeg=FRAMES[k % len(FRAMES)].read_bytes(),
+                 src_stamp=time.time() if stamp is None else stamp, intrinsics=intrinsics)
+
+
+class Running:
+    """A node in a thread with the test's publishers, stopped on exit."""
+
+    def __init__(self, node, duration_s: float = 20.0):
+        self.node = node
+        self.th = threading.Thread(target=node.run, kwargs={"duration_s": duration_s}, daemon=True)
+
+    def __enter__(self):
+        self.th.start()
+        return self.node
+
+    def __exit__(self, *exc):
+        self.node.stop()
+        self.th.join(10)
+
+
+def _feed_until(pub_frames, sub_depth, make_frame, extra=None, timeout_s=20.0, want=1):
+    """Publish frames until ``want`` depth messages came back (the node may still be loading)."""
+    got = []
+    k = 0
+    deadline = time.monotonic() + timeout_s
+    while len(got) < want and time.monotonic() < deadline:
+        if extra:
+            extra()
+        pub_frames.send(make_frame(k))
+        k += 1
+        m = sub_depth.recv(300)
+        if m is not None:
+            got.append(m)
+    return got
+
+
+def test_model_wrapper_runs_real_inference(depth_model):
+    m = DepthAnything(depth_model, input_size=266)
+    a = cv2.imread(str(FRAMES[0]))
+    raw = m(a)
+    assert raw.shape == (240, 320) and raw.dtype == np.float32
+    assert np.isfinite(raw).all() and raw.max() > raw.min()
+    raw2 = m(cv2.flip(a, 1))
+    assert not np.allclose(raw, raw2)
+    # input_size drives the processor's resize (short side, multiple of 14).
+    px = m.processor(images=cv2.cvtColor(a, cv2.COLOR_BGR2RGB), return_tensors="pt", size={"height": 266, "width": 266})
+    assert px["pixel_values"].shape[-2] == 266 and px["pixel_values"].shape[-1] % 14 == 0
+
+
+def test_depth_process_fits_metres_to_the_front_tof(bus_config, depth_model):
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={depth_model}", "depth.rate_hz=20.0")
+    frames, sensors = Publisher("frames", cfg), Publisher("sensors", cfg)
+    sub = Subscriber("depth", cfg)
+
+    def tof():
+        sensors.send(Sensors(tof_mm=Tof(front=1500), accel_mps2=[0, 0, 9.8], gyro_rps=[0, 0, 0]))
+
+    with Running(DepthNode(cfg)) as node:
+        got = _feed_until(frames, sub, lambda k: _frame(k, stamp=1000.0 + k), extra=tof, want=2)
+    for s in (frames, sensors, sub):
+        s.close()
+    assert len(got) >= 2
+    m = got[-1]
+    assert m.kind == "metric" and m.conversion == "tof-fit" and not m.standin
+    assert (m.width, m.height, m.dtype, m.scale) == (320, 240, "float16", 1.0)
+    assert m.src_stamp == 1000.0 + m.frame_id, "src_stamp is the frame's capture time"
+    metres = depth_map(m)
+    assert metres.shape == (240, 320) and np.isfinite(metres).all()
+    # The fit makes the map equal the ToF reading at the median of its beam.
+    box = depth_metric.tof_beam_box(load_camera(cfg, 320, 240).K, 320, 240, 27.0)
+    beam = depth_metric.region_value(metres, box, "median")
+    assert beam == pytest.approx(1.5, abs=0.01)
+    assert node.info["model"] == {"role": "depth", "path": str(depth_model), "standin": False, "device": "cpu"}
+    assert node.info["depth"]["conversion"] == "tof-fit"
+    assert "tof_fallback" not in node.errors
+
+
+def test_without_tof_the_affine_map_is_used_and_counted(bus_config, depth_model):
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={depth_model}", "depth.rate_hz=20.0",
+                "depth.affine_scale=2.0", "depth.affine_offset=0.5", "depth.dtype=float32")
+    frames, sub = Publisher("frames", cfg), Subscriber("depth", cfg)
+    with Running(DepthNode(cfg)) as node:
+        got = _feed_until(frames, sub, _frame)
+    frames.close()
+    sub.close()
+    assert got, "a depth message"
+    m = got[-1]
+    assert m.conversion == "affine" and m.kind == "metric" and m.dtype == "float32"
+    metres = depth_map(m)
+    # metres = 2 (1 - n) + 0.5 with n min-max normalised: exactly [0.5, 2.5].
+    assert metres.min() == pytest.approx(0.5, abs=1e-5) and metres.max() == pytest.approx(2.5, abs=1e-5)
+    assert node.errors.get("tof_fallback", 0) >= 1
+
+
+def test_configured_affine_needs_no_tof(bus_config, depth_model):
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={depth_model}", "depth.conversion=affine")
+    frames, sub = Publisher("frames", cfg), Subscriber("depth", cfg)
+    with Running(DepthNode(cfg)) as node:
+        got = _feed_until(frames, sub, _frame)
+    frames.close()
+    sub.close()
+    assert got and got[-1].conversion == "affine"
+    assert "tof_fallback" not in node.errors
+
+
+def test_standin_in_sim_is_the_ground_truth_of_the_same_frame(bus_config, tmp_path):
+    cfg = _with(bus_config, "mode=sim", f"depth.model={tmp_path / 'absent'}", "depth.rate_hz=20.0")
+    frames, sim, sub = Publisher("frames", cfg), Publisher("sim_camera", cfg), Subscriber("depth", cfg)
+    h, w = 120, 160  # the simulator renders at half the frame size
+    truth = {}
+
+    def make(k):
+        fid = 500 + k
+        gt = (np.linspace(0.5, 4.0, w, dtype=np.float32)[None, :] + np.float32(k) * 0.01).repeat(h, 0)
+        truth[fid] = gt
+        sim.send(SimFrame(frame_id=fid, width=w, height=h, intrinsics=[100.0, 100.0, 80.0, 60.0],
+                          rgb=np.zeros((h, w, 3), np.uint8).tobytes(), depth=gt.tobytes(),
+                          seg=np.full((h, w), -1, np.int32).tobytes()))
+        time.sleep(0.02)  # the render reaches the depth process before the camera frame
+        return _frame(fid, intrinsics=[200.0, 200.0, 160.0, 120.0])
+
+    with Running(DepthNode(cfg)) as node:
+        got = _feed_until(frames, sub, make, want=2)
+    for s in (frames, sim, sub):
+        s.close()
+    assert got
+    m = got[-1]
+    assert m.standin and m.conversion == "ground-truth" and m.kind == "metric"
+    assert (m.width, m.height) == (320, 240)
+    expect = cv2.resize(truth[m.frame_id], (320, 240), interpolation=cv2.INTER_NEAREST)
+    np.testing.assert_allclose(depth_map(m), expect, rtol=1e-3)
+    assert node.info["model"]["standin"] is True
+    assert "weights not found" in node.info["model"]["why"]
+
+
+def test_missing_model_outside_sim_is_one_line_and_on_health(bus_config, tmp_path, caplog):
+    missing = tmp_path / "no-depth-here"
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={missing}")
+    broker = Broker(cfg)
+    health = Subscriber("health", cfg)
+    try:
+        time.sleep(0.2)  # the health subscription reaches the broker
+        with caplog.at_level(logging.ERROR, logger="dronesem.depth"):
+            rc = depth_node.main(cfg)
+        assert rc == 2
+        errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+        assert len(errors) == 1 and "\n" not in errors[0]
+        assert str(missing) in errors[0] and "scripts/fetch_models.py" in errors[0]
+        reported = None
+        deadline = time.monotonic() + 3
+        while reported is None and time.monotonic() < deadline:
+            h = health.recv(300)
+            if h is not None and h.process == "depth" and "error" in h.info.get("model", {}):
+                reported = h
+        assert reported is not None
+        assert str(missing) in reported.info["model"]["error"]
+    finally:
+        health.close()
+        broker.close()
+
+
+def test_a_broken_model_folder_is_one_line(bus_config, tmp_path, caplog):
+    bad = tmp_path / "broken"
+    bad.mkdir()
+    (bad / "config.json").write_text('{"model_type": "depth_anything", "backbone_config": 7}')
+    (bad / "model.safetensors").write_bytes(b"not safetensors")
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={bad}")
+    with caplog.at_level(logging.ERROR, logger="dronesem.depth"):
+        assert depth_node.main(cfg) == 2
+    errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1 and "\n" not in errors[0]
+    assert str(bad) in errors[0] and "cannot be loaded" in errors[0]
+
+
+def test_bad_settings_fail_at_start(bus_config, depth_model):
+    with pytest.raises(ValueError, match="depth.dtype"):
+        DepthNode(_with(bus_config, "depth.dtype=int8"))
+    with pytest.raises(ValueError, match="depth.conversion"):
+        DepthNode(_with(bus_config, "depth.conversion=magic"))
