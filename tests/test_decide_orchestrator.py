@@ -1,0 +1,263 @@
+"""The orchestrator node end to end over real ZeroMQ sockets, with a fake
+vehicle object injected in place of the MAVLink layer."""
+
+import contextlib
+import threading
+import time
+
+import pytest
+
+from dronesem.bus import Broker, Publisher, Subscriber
+from dronesem.decide.llm.base import LlmBackend, LlmReply
+from dronesem.decide.orchestrator import Orchestrator
+from dronesem.messages import Control, DetectedObject, Detections, Sensors, Tof
+
+CLEAR = dict(front=3000, back=2000, right=1800, left=1500, up=1200, down=1100)
+
+
+class FakeVehicle:
+    def __init__(self):
+        self.calls: list[tuple] = []
+        self.lock = threading.Lock()
+
+    def send_velocity(self, vx, vy, vz_up, yaw):
+        with self.lock:
+            self.calls.append(("velocity", vx, vy, vz_up, yaw))
+
+    def hover(self):
+        with self.lock:
+            self.calls.append(("hover",))
+
+    def land(self):
+        with self.lock:
+            self.calls.append(("land",))
+
+    def of(self, kind):
+        with self.lock:
+            return [c for c in self.calls if c[0] == kind]
+
+
+class FakeMission:
+    def __init__(self, exploring=True):
+        self._exploring = exploring
+        self.land_reasons = []
+
+    def exploring(self):
+        return self._exploring and not self.land_reasons
+
+    def pad_seen(self, det):
+        return any(o.class_name == "landing_pad" for o in det.objects)
+
+    def request_land(self, reason):
+        self.land_reasons.append(reason)
+
+    def info(self):
+        return {"phase": "explore" if self._exploring else "sync"}
+
+
+def sensors(**tof):
+    return Sensors(tof_mm=Tof(**{**CLEAR, **tof}), accel_mps2=[0.0, 0.0, 9.81], gyro_rps=[0.0, 0.0, 0.0],
+                   src_stamp=time.time())
+
+
+@contextlib.contextmanager
+def running(config, **kw):
+    node = Orchestrator(config, connect_vehicle=False, **kw)
+    t = threading.Thread(target=node.run, kwargs={"duration_s": 30}, daemon=True)
+    t.start()
+    try:
+        yield node
+    finally:
+        node.stop()
+        t.join(5)
+        assert not t.is_alive()
+
+
+def wait_for(sub, pred, feed=None, timeout=5.0):
+    """Receive commands until pred(cmd); call feed() between tries (keeps sensors coming)."""
+    deadline = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < deadline:
+        if feed:
+            feed()
+        c = sub.recv(20)
+        if c is not None:
+            seen.append(c)
+            if pred(c):
+                return c
+    raise AssertionError(f"no matching command in {timeout} s; got sources {[c.source for c in seen][-20:]}")
+
+
+@pytest.fixture
+def io(bus_config):
+    pub = Publisher("sensors", bus_config)
+    sub = Subscriber("commands", bus_config)
+    yield pub, sub
+    pub.close()
+    sub.close()
+
+
+@pytest.mark.parametrize("side,axis,sign", [("front", 0, -1), ("left", 1, +1), ("up", 2, -1)])
+def test_reflex_command_at_once(bus_config, io, side, axis, sign):
+    bus_config["orchestrator"]["policy"] = "rule"
+    pub, sub = io
+    veh = FakeVehicle()
+    raw = {"front": 250, "back": 250, "right": 250, "left": 250, "up": 100, "down": 200}[side] + 20
+    with running(bus_config, vehicle=veh):
+        c = wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(**{side: raw})))
+        v = (c.vx, c.vy, c.vz)
+        assert v[axis] * sign > 0, (side, v)
+        assert side in c.reason and c.e2e_ms is not None and c.e2e_ms >= 0
+        time.sleep(0.05)
+        sent = veh.of("velocity")
+        assert sent and any(s[1 + axis] * sign > 0 for s in sent)
+
+
+def test_rule_decisions_then_stale_sensors_hover(bus_config, io):
+    bus_config["orchestrator"].update(policy="rule", decision_hz=10.0)
+    pub, sub = io
+    veh = FakeVehicle()
+    with running(bus_config, vehicle=veh) as node:
+        c = wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
+        assert c.vx > 0  # front is the roomiest
+        assert c.e2e_ms is not None
+        # stop the sensors: within stale_sensors_s (0.2 s) the drone hovers
+        t0 = time.monotonic()
+        c = wait_for(sub, lambda c: c.source == "hover", timeout=2.0)
+        assert "stale" in c.reason and (c.vx, c.vy, c.vz, c.yaw) == (0, 0, 0, 0)
+        assert time.monotonic() - t0 < 1.0
+        assert veh.of("hover")
+        assert node.counts["hover"] >= 1
+
+
+def test_commands_reach_the_vehicle_only_while_exploring(bus_config, io):
+    bus_config["orchestrator"].update(policy="rule", decision_hz=20.0)
+    pub, sub = io
+    veh = FakeVehicle()
+    with running(bus_config, vehicle=veh, mission=FakeMission(exploring=False)) as node:
+        wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
+        wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(front=260)))
+        assert veh.calls == []
+        assert node.counts["not_exploring"] >= 2
+
+
+def test_control_hover_resume_land(bus_config, io):
+    bus_config["orchestrator"].update(policy="rule", decision_hz=20.0)
+    pub, sub = io
+    broker = Broker(bus_config)
+    ctl = Publisher("control", bus_config)
+    veh = FakeVehicle()
+    mission = FakeMission()
+    try:
+        with running(bus_config, vehicle=veh, mission=mission):
+            feed = lambda: pub.send(sensors())  # noqa: E731
+            wait_for(sub, lambda c: c.source == "rule", feed=feed)
+            sent = [False]
+
+            def hover_feed():
+                feed()
+                if not sent[0]:
+                    ctl.send(Control(action="hover", origin="test"))
+            c = wait_for(sub, lambda c: c.source == "hover", feed=hover_feed)
+            assert "operator" in c.reason
+            # held: no rule decision while hovering
+            end = time.monotonic() + 0.3
+            while time.monotonic() < end:
+                feed()
+                c = sub.recv(20)
+                if c is not None:
+                    assert c.source in ("hover", "reflex"), c.source
+            ctl.send(Control(action="resume", origin="test"))
+            wait_for(sub, lambda c: c.source == "rule", feed=feed)
+            ctl.send(Control(action="land", origin="test"))
+            c = wait_for(sub, lambda c: c.source == "land", feed=feed)
+            assert mission.land_reasons and "operator" in mission.land_reasons[0]
+    finally:
+        ctl.close()
+        broker.close()
+
+
+def test_landing_pad_requests_land(bus_config, io):
+    bus_config["orchestrator"]["policy"] = "rule"
+    pub, sub = io
+    det = Publisher("detections", bus_config)
+    mission = FakeMission()
+    pad = Detections(frame_id=1, objects=[DetectedObject(bbox=[0, 0, 9, 9], score=0.9, class_id=80,
+                                                         class_name="landing_pad", center_m=[0, 0.5, 1.5])])
+    try:
+        with running(bus_config, vehicle=FakeVehicle(), mission=mission):
+            c = wait_for(sub, lambda c: c.source == "land",
+                         feed=lambda: (pub.send(sensors()), det.send(pad)))
+            assert c.reason == "landing pad seen" and mission.land_reasons == ["landing pad seen"]
+    finally:
+        det.close()
+
+
+class ScriptedBackend(LlmBackend):
+    name = "scripted"
+
+    def __init__(self, text, delay_s=0.0):
+        self.text, self.delay_s = text, delay_s
+        self.inputs = []
+
+    def load(self):
+        pass
+
+    def decide(self, dynamic):
+        self.inputs.append(dynamic)
+        time.sleep(self.delay_s)
+        return LlmReply(text=self.text, ms=self.delay_s * 1000, prompt_tokens=10, evaluated_tokens=5,
+                        output_tokens=3)
+
+    def describe(self):
+        return {"backend": self.name, "standin": False}
+
+
+def test_llm_decision_is_clamped_and_published(bus_config, io):
+    bus_config["orchestrator"]["decision_hz"] = 10.0
+    pub, sub = io
+    veh = FakeVehicle()
+    backend = ScriptedBackend('{"output":{"vx":3.0,"vy":-0.2,"vz":0.0,"yaw":0.1}}')
+    with running(bus_config, vehicle=veh, backend=backend) as node:
+        c = wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors()))
+        assert (c.vx, c.vy, c.yaw) == (0.5, -0.2, 0.1) and "clamped" in c.reason
+        assert c.raw == backend.text and c.llm_ms is not None and c.e2e_ms is not None
+        assert '"Left Clearance":1250' in backend.inputs[0]  # J_k after the shield offsets
+        assert node.info["llm"]["backend"] == "scripted"
+        time.sleep(0.05)
+        assert ("velocity", 0.5, -0.2, 0.0, 0.1) in veh.calls
+
+
+def test_invalid_llm_output_falls_back_to_the_rule_policy(bus_config, io):
+    bus_config["orchestrator"]["decision_hz"] = 10.0
+    pub, sub = io
+    with running(bus_config, vehicle=FakeVehicle(), backend=ScriptedBackend('{"output": {"vx": NaN')):
+        c = wait_for(sub, lambda c: c.source == "fallback" and "invalid" in c.reason,
+                     feed=lambda: pub.send(sensors()))
+        assert c.vx > 0 and c.raw == '{"output": {"vx": NaN'
+
+
+def test_late_llm_falls_back_and_reflex_does_not_wait(bus_config, io):
+    bus_config["orchestrator"].update(decision_hz=10.0, llm_timeout_s=0.2, no_decision_hover_s=5.0)
+    pub, sub = io
+    backend = ScriptedBackend('{"output":{"vx":0.1,"vy":0,"vz":0,"yaw":0}}', delay_s=1.0)
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend):
+        c = wait_for(sub, lambda c: c.source == "fallback" and "late" in c.reason,
+                     feed=lambda: pub.send(sensors()))
+        # the model is still busy; a reflex comes out at once anyway
+        t0 = time.monotonic()
+        wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(left=260)))
+        assert time.monotonic() - t0 < 0.5
+
+
+def test_llm_policy_with_a_real_tiny_model(bus_config, io, tmp_path):
+    from dronesem.decide.llm.llama_backend import LlamaCppBackend
+    from dronesem.decide.llm.tiny_gguf import write_tiny_llama
+
+    bus_config["orchestrator"].update(decision_hz=5.0, llm_timeout_s=20.0, no_decision_hover_s=30.0)
+    backend = LlamaCppBackend(write_tiny_llama(tmp_path / "tiny.gguf"), n_ctx=4096, example=False)
+    pub, sub = io
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
+        c = wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors()), timeout=30)
+        assert c.raw.startswith('{"output":{"vx":') and c.llm_ms > 0
+        assert node.info["last_llm"]["evaluated_tokens"] < node.info["last_llm"]["prompt_tokens"]
