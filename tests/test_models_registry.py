@@ -112,3 +112,73 @@ def test_dronesem_models_json(tmp_path, capsys):
     assert roles["depth"]["in_use"] == "standin" and roles["depth"]["present"] is False
     assert roles["depth"]["path"] == str(tmp_path / "x")
     assert roles["llm"]["present"] is True
+
+
+# --- scripts/fetch_models.py ----------------------------------------------------------------------
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "fetch_models.py"
+
+
+def _fetch(args, **env):
+    import os
+    import subprocess
+    import sys
+
+    e = dict(os.environ, HF_HUB_OFFLINE="1", **env)
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True,
+                          timeout=120, env=e)
+
+
+def _paths(tmp_path):
+    return ["--set", f"detector.model={tmp_path / 'y.pt'}", "--set", f"depth.model={tmp_path / 'd'}",
+            "--set", f"vlm.model={tmp_path / 'v.gguf'}", "--set", f"vlm.mmproj={tmp_path / 'm.gguf'}"]
+
+
+def test_fetch_offline_says_so_in_one_line_per_file_and_leaves_nothing(tmp_path):
+    r = _fetch([*_paths(tmp_path), "--yolo-url", "http://127.0.0.1:9/yolo11n.pt"])
+    assert r.returncode == 1
+    errs = [ln for ln in r.stderr.splitlines() if ln.startswith("fetch_models:")]
+    assert len(errs) == 4, r.stderr
+    assert "HF_HUB_OFFLINE is set" in r.stderr and "depth-anything/Depth-Anything-V2-Small-hf" in r.stderr
+    assert str(tmp_path / "y.pt") in r.stderr
+    assert list(tmp_path.iterdir()) == [], "no half-written files"
+
+
+def test_fetch_downloads_atomically_and_keeps_what_is_there(tmp_path):
+    import http.server
+    import threading
+
+    payload = b"\x80\x02fake-weights" * 200
+    srv_dir = tmp_path / "srv"
+    srv_dir.mkdir()
+    (srv_dir / "yolo11n.pt").write_bytes(payload)
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def __init__(self, *a, **k):
+            super().__init__(*a, directory=str(srv_dir), **k)
+
+        def log_message(self, *a):
+            pass
+
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    th = threading.Thread(target=srv.serve_forever, daemon=True)
+    th.start()
+    try:
+        url = f"http://127.0.0.1:{srv.server_address[1]}/yolo11n.pt"
+        out = tmp_path / "out"
+        args = ["--only", "detector", "--set", f"detector.model={out / 'y.pt'}", "--yolo-url", url]
+        r = _fetch(args)
+        assert r.returncode == 0, r.stderr
+        assert (out / "y.pt").read_bytes() == payload
+        assert [p.name for p in out.iterdir()] == ["y.pt"]
+        r = _fetch(args)
+        assert r.returncode == 0 and "is there" in r.stdout
+    finally:
+        srv.shutdown()
+        srv.server_close()
+
+
+def test_fetch_list_fetches_nothing(tmp_path):
+    r = _fetch([*_paths(tmp_path), "--list"])
+    assert r.returncode == 0
+    assert "Depth-Anything-V2-Small-hf" in r.stdout and str(tmp_path / "d") in r.stdout
+    assert "missing" in r.stdout and list(tmp_path.iterdir()) == []
