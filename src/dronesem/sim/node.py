@@ -230,7 +230,7 @@ class SimNode(Node):
         if self.realtime:
             target = self.sim_t0 + (time.monotonic() - self.t0) * self.speed
             n = 0
-            while s.t + s.dt <= target and n < 240:
+            while s.t + s.dt <= target and n < 240 and not self._done():
                 self._publish(s.tick())
                 n += 1
             if target - s.t > 0.25:
@@ -244,6 +244,8 @@ class SimNode(Node):
                     time.sleep(min(wait, 0.01))
         else:
             for _ in range(24):
+                if self._done():
+                    break
                 self._publish(s.tick())
         now = time.monotonic()
         wall = now - self._start_wall
@@ -257,8 +259,11 @@ class SimNode(Node):
                 "room": s.plan.room_at(v.state.pos[0], v.state.pos[1]), "slips": self.slips,
                 "frames": s.frames, "render_ms": round(1000 * s.render_s / s.frames, 1) if s.frames else None,
             }
-        if self.duration > 0 and s.t >= self.duration:
+        if self._done():
             self.stop()
+
+    def _done(self) -> bool:
+        return self.duration > 0 and self.sim.t + 1e-9 >= self.duration
 
     def teardown(self) -> None:
         s = self.sim

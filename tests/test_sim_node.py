@@ -1,0 +1,65 @@
+"""The sim process: paced in real time or as fast as possible, same behaviour; report on stop."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pybullet")
+
+from dronesem.bus import Subscriber  # noqa: E402
+from dronesem.sim import report as rep  # noqa: E402
+from dronesem.sim.node import SimNode  # noqa: E402
+
+
+def configure(cfg, tmp_path, name, **sim):
+    cfg = json.loads(json.dumps(cfg))
+    run = tmp_path / name
+    cfg["run"]["dir"] = str(run)
+    cfg["sim"].update({"serial_link": str(run / "serial"), "mavlink_udp": "127.0.0.1:0", "gui": "off", **sim})
+    cfg["camera"].update({"width": 80, "height": 60})
+    return cfg, run
+
+
+def test_realtime_and_fast_give_the_same_flight(bus_config, tmp_path):
+    logs = {}
+    for name, realtime, speed in (("fast", False, 1.0), ("paced", True, 4.0)):
+        cfg, run = configure(bus_config, tmp_path, name, realtime=realtime, speed=speed, duration_s=2.0)
+        node = SimNode(cfg)
+        t0 = time.monotonic()
+        assert node.run() == 0
+        wall = time.monotonic() - t0
+        logs[name] = (run / rep.LOG_NAME).read_text()
+        report = json.loads((run / rep.REPORT_NAME).read_text())
+        assert report["duration_s"] == pytest.approx(2.0, abs=0.02)
+        assert (run / rep.TOF_PLOT).exists() and (run / rep.PATH_PLOT).exists()
+        assert not (run / "serial").exists()  # the symlink goes with the process
+        if realtime:
+            assert wall > 2.0 / speed * 0.9  # it was paced, not run flat out
+    assert logs["fast"] == logs["paced"]
+
+
+def test_publishes_camera_and_reports_state(bus_config, tmp_path):
+    cfg, run = configure(bus_config, tmp_path, "pub", realtime=True, speed=1.0, duration_s=0.0)
+    node = SimNode(cfg)
+    sub = Subscriber("sim_camera", cfg)
+    import threading
+
+    th = threading.Thread(target=node.run, daemon=True)
+    th.start()
+    got = None
+    deadline = time.monotonic() + 15
+    while got is None and time.monotonic() < deadline:
+        got = sub.recv(timeout_ms=200)
+    time.sleep(0.6)
+    state = dict(node.info.get("state", {}))
+    node.stop()
+    th.join(15)
+    sub.close()
+    assert got is not None and got.width == 80
+    assert state["phase"] == "ground" and state["room"] == 1
+    assert node.info["sim"]["serial_link"] == str(Path(cfg["sim"]["serial_link"]))
+    assert node.report is not None and (run / rep.REPORT_NAME).exists()
