@@ -116,6 +116,14 @@ def node_on(bus_config, url: str, **kw) -> SensorsNode:
     return SensorsNode(bus_config, **kw)
 
 
+def test_bad_format_is_a_config_error(bus_config):
+    from dronesem.config import ConfigError
+
+    bus_config["sensors"]["format"] = "csv"
+    with pytest.raises(ConfigError, match="sensors.format must be 'binary'"):
+        SensorsNode(bus_config)
+
+
 def test_port_url_sim_and_plain(bus_config, tmp_path):
     bus_config["sensors"]["port"] = "sim"
     bus_config["sim"]["serial_link"] = str(tmp_path / "sim-serial")
@@ -286,7 +294,7 @@ def test_link_status_and_outage_on_health(bus_config, tmp_path):
                 sub.drain()
                 msg = recv_while(sub, lambda: second.write(sample_frame(next(seq))), what="sample after reopen")
                 assert msg.tof_mm.front == 1243
-                assert node.info["port"]["open"] is True and node.info["port"]["reopens"] == 2
+                assert node.info["port"]["open"] is True and node.info["port"]["opens"] == 2
                 assert node.errors.get("link_truncated", 0) >= 1
             finally:
                 second.close()
@@ -314,7 +322,7 @@ def test_repointed_link_is_followed(bus_config, tmp_path):
             while msg.tof_mm.front != 555:
                 msg = sub.recv(2000)
                 assert msg is not None
-            assert node.info["port"]["reopens"] == 2
+            assert node.info["port"]["opens"] == 2
             os.close(old_master)
             os.close(old_slave)
     finally:

@@ -25,7 +25,7 @@ import serial
 import zmq
 
 from ..bus import Publisher, Subscriber
-from ..config import resolve_path
+from ..config import ConfigError, resolve_path
 from ..messages import Sensors, Telemetry, Tof
 from ..node import Node
 from . import codec
@@ -61,7 +61,8 @@ class SensorsNode(Node):
         cfg = config["sensors"]
         fmt = cfg["format"]
         if fmt not in ("binary", "text"):
-            raise ValueError(f"sensors.format must be 'binary' or 'text', got {fmt!r}")
+            raise ConfigError(f"sensors.format must be 'binary' (DESIGN §6 frames) or 'text' "
+                              f"(the paper's text lines), got {fmt!r}")
         self.fmt = fmt
         self.url = port_url(config)
         self.baud = int(cfg["baud"])
@@ -84,7 +85,7 @@ class SensorsNode(Node):
         self._poller.register(self.sub_mavlink.sock, zmq.POLLIN)
         self._polled_fd: int | None = None
         self.samples = 0
-        self.info["port"] = {"url": self.url, "format": fmt, "open": False, "reopens": 0,
+        self.info["port"] = {"url": self.url, "format": fmt, "open": False, "opens": 0,
                              "down_s": 0.0, "last_error": "not opened yet"}
         self.info["link"] = None
 
@@ -110,12 +111,12 @@ class SensorsNode(Node):
             return
         self.port = port
         self._port_target = _link_target(self.url)
-        if pinfo["reopens"]:
+        if pinfo["opens"]:
             self.log.info("serial port %s open again after %.1f s down", self.url,
                           time.time() - (self._down_since or time.time()))
         else:
-            self.log.info("serial port %s open (%s frames)", self.url, self.fmt)
-        pinfo["reopens"] += 1
+            self.log.info("serial port %s open (%s format)", self.url, self.fmt)
+        pinfo["opens"] += 1
         pinfo.update(open=True, down_s=0.0, last_error="", opened_at=time.time())
         self._down_since = None
         fd = _fileno(port)
