@@ -28,12 +28,15 @@ class ProcessSpec:
     enabled: Callable[[dict], bool] = field(default=always)
     critical: bool = False
     watchdog_s: float = 5.0
+    # Time it may take to stop after SIGINT (None: supervisor.grace_s).
+    grace_s: float | None = None
 
 
 PROCESSES: list[ProcessSpec] = [
     # One line per process; see DESIGN.md §2.
     # First: it creates the serial link the sensors process opens (sensors retries until then).
-    ProcessSpec("sim", "dronesem.sim.node", enabled=sim_mode, critical=True, watchdog_s=10.0),
+    ProcessSpec("sim", "dronesem.sim.node", enabled=sim_mode, critical=True, watchdog_s=10.0,
+                grace_s=15.0),  # writes the flight report and its plots on the way out
     ProcessSpec("sensors", "dronesem.link.sensors", critical=True, watchdog_s=3.0),
     ProcessSpec("camera", "dronesem.perception.camera_node", critical=True, watchdog_s=5.0),
     # One model step is one heartbeat gap: Depth Anything takes ~1 s at 518 px on 2 cores.

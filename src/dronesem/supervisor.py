@@ -229,7 +229,8 @@ class Supervisor:
                     m.proc.send_signal(sig)
                 except ProcessLookupError:
                     pass
-            deadline = time.monotonic() + grace_s
+            wait = max([grace_s] + [m.spec.grace_s or 0.0 for m in live]) if sig == signal.SIGINT else grace_s
+            deadline = time.monotonic() + wait
             while time.monotonic() < deadline and any(m.proc.poll() is None for m in live):
                 time.sleep(0.02)
             live = [m for m in live if m.proc.poll() is None]
