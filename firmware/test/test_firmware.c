@@ -154,11 +154,27 @@ static void test_vectors(const char *path) {
 static uint32_t rng = 12345;
 static uint32_t rnd(void) { rng = rng * 1103515245u + 12345u; return rng >> 8; }
 
+typedef struct {
+    const uint16_t *expect;
+    int n, matched;
+    uint32_t extra; /* valid frames that were not sent as good ones (none expected in practice) */
+} fuzz_ctx_t;
+
+static void fuzz_cb(void *vctx, uint8_t type, const uint8_t *payload, uint8_t len) {
+    fuzz_ctx_t *c = (fuzz_ctx_t *)vctx;
+    df_sensor_t s;
+    if (type == DF_TYPE_SENSOR && len == DF_SENSOR_LEN && c->matched < c->n) {
+        df_sensor_unpack(payload, &s);
+        if (s.sender_seq == c->expect[c->matched]) { c->matched++; return; }
+    }
+    c->extra++;
+}
+
 static void test_parser_fuzz(void) {
     /* Good frames interleaved with garbage (sync bytes included) and damaged frames:
      * every good frame comes out, in order. */
     static uint8_t stream[200000];
-    static uint8_t expect_seq[4000];
+    static uint16_t expect_seq[4000];
     size_t n = 0;
     int ngood = 0;
     for (int i = 0; i < 3000 && n < sizeof stream - 600; i++) {
@@ -181,31 +197,24 @@ static void test_parser_fuzz(void) {
         default:
             memcpy(stream + n, f, fl);
             n += fl;
-            expect_seq[ngood++] = (uint8_t)i;
+            expect_seq[ngood++] = (uint16_t)i;
         }
     }
     df_parser_t p;
     df_parser_init(&p);
-    static frames_t out;
-    memset(&out, 0, sizeof out);
+    fuzz_ctx_t ctx = {expect_seq, ngood, 0, 0};
     for (size_t pos = 0; pos < n;) {
         size_t k = 1 + rnd() % 300;
         if (k > n - pos) k = n - pos;
-        df_parser_feed(&p, stream + pos, k, collect, &out);
+        df_parser_feed(&p, stream + pos, k, fuzz_cb, &ctx);
         pos += k;
     }
-    df_parser_flush(&p, collect, &out);
-    /* out holds at most 512: compare what it holds as a subsequence check of good frames */
-    int j = 0;
-    for (int k = 0; k < out.n && j < ngood; k++) {
-        df_sensor_t s;
-        if (out.type[k] != DF_TYPE_SENSOR) continue;
-        df_sensor_unpack(out.payload[k], &s);
-        if ((uint8_t)s.sender_seq == expect_seq[j]) j++;
-    }
-    CHECK(out.n == 512 ? j >= 400 : j == ngood);
-    CHECK(p.frames >= (uint32_t)ngood);
-    CHECK(p.bad_crc + p.truncated + p.bad_length > 0);
+    df_parser_flush(&p, fuzz_cb, &ctx);
+    CHECK(ngood > 1000);
+    printf("parser fuzz: %d good frames, %u bad CRC, %u truncated, %u garbage bytes\n", ngood, p.bad_crc, p.truncated, p.garbage_bytes);
+    CHECK_EQ(ctx.matched, ngood); /* every good frame, in order */
+    CHECK_EQ(p.frames, (uint32_t)ngood + ctx.extra);
+    CHECK(p.bad_crc > 0 && p.truncated > 0);
     CHECK(p.garbage_bytes > 0);
 }
 
