@@ -34,7 +34,9 @@ def test_initial_state_orders_size_as_w_h_l():
 
 def test_predict_uses_the_real_dt():
     tr = TrackFilter(box([0.0, 0.0, 2.0], yaw=0.0), t=5.0)
-    tr.kf.x[7:11] = [0.5, -0.2, 1.0, 0.3]
+    x = tr.kf.x
+    x[7:11] = [0.5, -0.2, 1.0, 0.3]
+    tr.kf.x = x  # filterpy's attribute, kept in the tracker's arrays
     tr.predict(5.25)
     np.testing.assert_allclose(tr.state[[0, 1, 2, 6]], [0.125, -0.05, 2.25, 0.075])
     np.testing.assert_allclose(tr.state[3:6], [0.55, 0.8, 0.6])  # sizes do not move
@@ -174,3 +176,92 @@ def test_tracks_use_each_track_own_dt():
         tracks.step(t, obs)
     np.testing.assert_allclose(tracks.tracks[1].velocity[0], 0.5, atol=0.02)
     np.testing.assert_allclose(tracks.tracks[2].velocity[0], 0.5, atol=0.05)
+
+
+def test_tracker_equals_filterpy_for_many_tracks_growing_past_capacity():
+    """Tracks3D (arrays, all tracks at once) against one plain filterpy filter per track."""
+    rng = np.random.default_rng(7)
+    tracks = Tracks3D(max_age_s=100.0, capacity=2)
+    refs: dict[int, TrackFilter] = {}
+    t = 0.0
+    for frame in range(30):
+        t += rng.uniform(0.03, 0.2)
+        ids = [i for i in range(6) if rng.random() < 0.7]  # tracks come and go
+        obs = {i: box(rng.normal([i, 0.1, 3.0], 0.1), dims=rng.normal([0.8, 0.55, 0.6], 0.02),
+                      yaw=rng.normal(0.3 * i, 0.05)) for i in ids}
+        out = tracks.step(t, obs)
+        for i, b in obs.items():
+            if i not in refs:
+                refs[i] = TrackFilter(b, t, fast=False)
+            else:
+                refs[i].predict(t)
+                refs[i].update(b)
+            np.testing.assert_allclose(out[i].state, refs[i].state, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(out[i].kf.P, refs[i].kf.P, rtol=1e-8, atol=1e-14)
+            assert out[i].hits == refs[i].hits
+    assert len(tracks) == 6 and len(tracks._store) >= 6
+    states = tracks.states(list(range(6)))
+    for i in range(6):
+        np.testing.assert_allclose(states[i], refs[i].state, rtol=1e-9, atol=1e-12)
+
+
+def test_track_kf_is_a_filterpy_filter():
+    tr = TrackFilter(box([1.0, 2.0, 3.0]), 0.0)
+    assert isinstance(tr.kf, KalmanFilter)
+    assert tr.kf.Q is kalman.Q and tr.kf.R is kalman.R and tr.kf.H is kalman.H
+    np.testing.assert_allclose(tr.kf.P, kalman.P0)
+    tr.predict(0.5)
+    np.testing.assert_allclose(np.diag(tr.kf.P)[:3], 0.0025 + 0.25 * 1.0 + 0.01)  # a + dt² d + q
+
+
+def test_step_arrays_rejects_a_repeated_id():
+    with pytest.raises(ValueError, match="twice"):
+        Tracks3D().step_arrays(0.0, [1, 1], np.zeros((2, 7)))
+
+
+# --- the whole frame: Estimator3D ----------------------------------------------------
+def test_estimator_frame(tmp_path):
+    from dronesem.perception.geometry import estimate_box, project_boxes, project, box_corners
+    from dronesem.perception.kalman import Estimator3D
+    from dronesem.perception.priors import Priors
+
+    K = np.array([[1356.29847, 0, 360.59406], [0, 1437.35719, 245.234035], [0, 0, 1.0]])
+    P = np.hstack([K, np.zeros((3, 1))])
+    priors = Priors.load("configs/priors.yaml")
+    est = Estimator3D(K, P, priors)
+    bboxes = [[100, 100, 300, 200], [400, 50, 450, 300], [10, 10, 20, 20], [500, 300, 600, 400]]
+    names = ["bed", "person", "cup", "chair"]
+    z = [2.0, 3.0, float("nan"), 1.5]
+    ids = [7, 8, 9, None]
+    f = est(0.0, bboxes, names, z, ids)
+    assert len(f) == 4 and f.valid.tolist() == [True, True, False, True]
+    b0 = estimate_box(bboxes[0], "bed", 2.0, K, priors)
+    np.testing.assert_allclose(f.centers[0], b0.center)
+    np.testing.assert_allclose(f.dims[0], b0.dims)
+    assert f.yaws[0] == pytest.approx(b0.yaw)
+    assert np.isnan(f.centers[2]).all() and np.isnan(f.states[2]).all()  # no depth
+    assert np.isnan(f.states[3]).all() and not np.isnan(f.corners_px[3]).any()  # no track id
+    assert 7 in est.tracks and 8 in est.tracks and 9 not in est.tracks
+    # A new track starts at its measurement; the corners are those of that box.
+    np.testing.assert_allclose(f.states[0][:3], b0.center)
+    np.testing.assert_allclose(f.corners_px[0], project(box_corners(b0.center, b0.dims, b0.yaw), P),
+                               rtol=1e-9)
+    f2 = est(0.1, bboxes[:2], names[:2], z[:2], ids[:2])
+    assert est.tracks.tracks[7].hits == 2
+    np.testing.assert_allclose(f2.states, est.tracks.states([7, 8]))
+    with pytest.raises(ValueError, match="one each"):
+        est(0.2, bboxes, names[:2], z, ids)
+
+
+def test_project_boxes_equals_project_of_corners():
+    from dronesem.perception.geometry import boxes_corners, project, project_boxes
+
+    rng = np.random.default_rng(2)
+    c = rng.normal([0, 0, 4], 1, (12, 3))
+    d = rng.uniform(0.1, 2, (12, 3))
+    y = rng.uniform(-3, 3, 12)
+    K = np.array([[500.0, 0, 320], [0, 510, 240], [0, 0, 1]])
+    P = K @ np.hstack([np.eye(3), [[0.1], [0.0], [0.2]]])
+    a, b = project_boxes(c, d, y, P), project(boxes_corners(c, d, y), P)
+    np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-9)
+    assert np.isnan(a).any() == np.isnan(b).any()

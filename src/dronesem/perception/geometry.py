@@ -136,40 +136,42 @@ def estimate_box(bbox: Sequence[float], class_name: str, z: float, K: np.ndarray
 
 def estimate_boxes(bboxes: np.ndarray, class_names: Sequence[str], z: np.ndarray,
                    K: np.ndarray, priors: Priors | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised estimate_box for N detections: (centers (N, 3), dims (N, 3), yaws (N,))."""
-    b = np.asarray(bboxes, dtype=np.float64).reshape(-1, 4)
-    z = np.asarray(z, dtype=np.float64).reshape(-1)
-    n = len(b)
-    x1, y1, x2, y2 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    yn = ((y1 + y2) * 0.5 - K[1, 2]) / K[1, 1]
-    xn = ((x1 + x2) * 0.5 - K[0, 2] - K[0, 1] * yn) / K[0, 0]
-    centers = np.empty((n, 3))
-    centers[:, 0] = z * xn
-    centers[:, 1] = z * yn
-    centers[:, 2] = z
-    info = [_class_info(c, priors) for c in class_names]
-    rule = np.array([i[1] for i in info])
-    bw, bh = x2 - x1, y2 - y1
-    h_img = bh * z / K[1, 1]
-    w_img = bw * z / K[0, 0]
-    dims = np.empty((n, 3))
-    dims[:, 0] = h_img
-    dims[:, 1] = w_img
-    dims[:, 2] = w_img
-    plant, person = rule == "plant", rule == "person"
-    dims[plant, 1] = dims[plant, 2] = 0.6 * h_img[plant]
-    dims[person, 1] = 0.6 * h_img[person]
-    dims[person, 2] = 0.3 * h_img[person]
-    for k, (_, r, prior) in enumerate(info):
-        if r == "prior":
-            dims[k] = prior
-    yaws = np.arctan2(centers[:, 0], z)
-    ray_only = person | np.array([i[0] in RAY_YAW_CLASSES for i in info], dtype=bool)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        elongated = (bh > 0) & (bw > ELONGATED_RATIO * bh)
-    alpha = np.where((x1 + x2) * 0.5 < K[0, 2], HALF_PI, -HALF_PI)
-    yaws = yaws + np.where(elongated & ~ray_only, alpha, 0.0)
-    return centers, dims, yaws
+    """estimate_box for N detections: (centers (N, 3), dims (N, 3), yaws (N,)).
+
+    The three are views of one (N, 7) array [x, y, z, h, w, l, yaw]. Plain float
+    arithmetic per box, one array at the end: for the handful of boxes of a frame
+    this is faster than numpy's per-call overhead on many small arrays."""
+    fx, s_, cx = float(K[0, 0]), float(K[0, 1]), float(K[0, 2])
+    fy, cy = float(K[1, 1]), float(K[1, 2])
+    rows = []
+    append = rows.append
+    b = bboxes.tolist() if isinstance(bboxes, np.ndarray) else bboxes
+    zs = z.tolist() if isinstance(z, np.ndarray) else z
+    atan2 = math.atan2
+    for (x1, y1, x2, y2), zi, name in zip(b, zs, class_names):
+        canonical, rule, prior = _class_info(name, priors)
+        yn = ((y1 + y2) * 0.5 - cy) / fy
+        x = zi * ((x1 + x2) * 0.5 - cx - s_ * yn) / fx
+        bh = y2 - y1
+        if rule == "prior":
+            h, w, l = prior
+        else:
+            h = bh * zi / fy
+            if rule == "plant":
+                w = l = 0.6 * h
+            elif rule == "person":
+                w, l = 0.6 * h, 0.3 * h
+            else:
+                w = l = (x2 - x1) * zi / fx
+        yaw = atan2(x, zi)
+        if (rule != "person" and canonical not in RAY_YAW_CLASSES and bh > 0
+                and (x2 - x1) / bh > ELONGATED_RATIO):
+            yaw += HALF_PI if (x1 + x2) * 0.5 < cx else -HALF_PI
+        append((x, zi * yn, zi, h, w, l, yaw))
+    if len(rows) != len(b):
+        raise ValueError(f"estimate_boxes: {len(b)} boxes but {len(rows)} class names or depths")
+    out = np.array(rows, dtype=np.float64).reshape(-1, 7)
+    return out[:, :3], out[:, 3:6], out[:, 6]
 
 
 def _rot_y(yaw: float) -> np.ndarray:
@@ -184,19 +186,42 @@ def box_corners(center: Sequence[float], dims: Sequence[float], yaw: float) -> n
     return local @ _rot_y(float(yaw)).T + np.asarray(center, dtype=np.float64)
 
 
+def _half_axes(dims: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rows: the box's half-axes along l, h, w, rotated by R_y(yaw), so that
+    corner k = signs[k] @ A + p."""
+    c, s = np.cos(yaws), np.sin(yaws)
+    A = np.zeros((len(yaws), 3, 3))
+    l2, h2, w2 = 0.5 * dims[:, 2], 0.5 * dims[:, 0], 0.5 * dims[:, 1]
+    # R_y(yaw) e_x = (c, 0, -s), R_y e_y = e_y, R_y e_z = (s, 0, c).
+    A[:, 0, 0] = c * l2
+    A[:, 0, 2] = -s * l2
+    A[:, 1, 1] = h2
+    A[:, 2, 0] = s * w2
+    A[:, 2, 2] = c * w2
+    return A
+
+
 def boxes_corners(centers: np.ndarray, dims: np.ndarray, yaws: np.ndarray) -> np.ndarray:
     """(N, 8, 3) corners of N boxes at once."""
     centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     dims = np.asarray(dims, dtype=np.float64).reshape(-1, 3)
     yaws = np.asarray(yaws, dtype=np.float64).reshape(-1)
-    half = 0.5 * dims[:, [2, 0, 1]]  # (l, h, w)
-    local = _SIGNS[None, :, :] * half[:, None, :]  # (N, 8, 3)
-    c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
-    out = np.empty_like(local)
-    out[..., 0] = c * local[..., 0] + s * local[..., 2]
-    out[..., 1] = local[..., 1]
-    out[..., 2] = -s * local[..., 0] + c * local[..., 2]
-    return out + centers[:, None, :]
+    return _SIGNS @ _half_axes(dims, yaws) + centers[:, None, :]
+
+
+def project_boxes(centers: np.ndarray, dims: np.ndarray, yaws: np.ndarray,
+                  P: np.ndarray) -> np.ndarray:
+    """(N, 8, 2) projected corners of N boxes: project(boxes_corners(...), P) in one pass
+    (P acts on the half-axes and the centres, not on 8 N corners)."""
+    centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    dims = np.asarray(dims, dtype=np.float64).reshape(-1, 3)
+    yaws = np.asarray(yaws, dtype=np.float64).reshape(-1)
+    P3 = P[:, :3]
+    h = _SIGNS @ (_half_axes(dims, yaws) @ P3.T) + (centers @ P3.T + P[:, 3])[:, None, :]
+    w = h[..., 2:3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = h[..., :2] / w
+    return np.where(w > 1e-9, uv, np.nan)
 
 
 def project(points: np.ndarray, P: np.ndarray) -> np.ndarray:

@@ -10,37 +10,41 @@ Noise, from the paper:
   Q = diag(0.1² I₃, 0.05² I₃, 0.1², 0.01² I₄)   position, size, yaw, velocities
   R = diag(0.05² I₃, 0.03² I₃, 0.05²)           the 7 measured terms
 The paper lists R = diag(0.05² I₃, 0.03² I₃, 0.05², 0.04²): eight entries for
-seven measured terms (there is no measured velocity). The trailing 0.04²
-belongs to no measured term and is left out, so R is 7x7 (DESIGN.md §4).
-Q is applied once per prediction, as in the paper, whatever the time step.
+seven measured terms (nothing measures a velocity). The trailing 0.04² belongs
+to no measured term and is left out, so R is 7x7 (DESIGN.md §4).
+Q is added once per prediction, as in the paper, whatever the time step.
 
-Each track owns a filterpy ``KalmanFilter`` that holds its x and P; F, Q, R
-and H are shared by all tracks (they are constants, F apart from its dt
-entries). Predict and update run as numpy code specialised to this model
-(H = [I₇ 0], F = I + dt·E): filterpy's generic ``update`` took 55 µs per call
-on the 2-core build machine, which alone would spend the whole 0.5 ms frame
-budget on 10 objects; the specialised update computes the same x and P
-(the tests check it against filterpy's own predict/update) in a fraction of
-the time. ``TrackFilter(..., fast=False)`` runs filterpy's methods instead.
+Each track is a filterpy ``KalmanFilter`` (``TrackFilter.kf``) holding its x
+and P, with F, Q, R and H shared by all tracks. The arithmetic does not go
+through filterpy's generic predict/update, which cost 9 µs + 55 µs per track
+on the 2-core build machine (10 tracks would spend the whole 0.5 ms budget of
+a frame): with F = I + dt·E, diagonal Q, R, P₀ and H = [I₇ 0], P stays block
+diagonal, one 2x2 block (value, velocity) for each of x, y, z, theta and one
+variance for each of w, h, l, so the filter is exactly seven independent
+scalar-measurement filters. ``Tracks3D`` runs them for all tracks of a frame
+at once on arrays that the tracks' ``kf.x`` and ``kf.P`` are views of. The
+tests check the result against filterpy's own predict/update;
+``TrackFilter(..., fast=False)`` runs filterpy's methods.
 
 Yaw: a box turned by pi is the same box, and the paper's ±pi/2 rule flips the
 measured yaw by pi when an elongated object crosses c_x; the yaw innovation is
-therefore taken modulo pi (in [-pi/2, pi/2)), so such a flip does not shake the
-filter.
+therefore taken modulo pi (in [-pi/2, pi/2)), so such a flip does not shake
+the filter. The state's yaw is kept in [-pi, pi).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from .geometry import Box3D
+from .geometry import Box3D, estimate_boxes, project_boxes
 
 DIM_X, DIM_Z = 11, 7
-_VEL = (0, 1, 2, 6)  # states that have a velocity ...
-_VEL_OF = (7, 8, 9, 10)  # ... and where it is
+_POS = np.array([0, 1, 2, 6])  # the values that have a velocity ...
+_VEL = np.array([7, 8, 9, 10])  # ... and their velocities
 
 Q = np.diag([0.1**2] * 3 + [0.05**2] * 3 + [0.1**2] + [0.01**2] * 4)
 # Seven measured terms; the paper's trailing 0.04² has no term to belong to (see above).
@@ -53,129 +57,326 @@ P0 = np.diag(list(np.diag(R)) + [1.0**2] * 4)
 for _a in (Q, R, H, P0):
     _a.flags.writeable = False
 
-
-def _F(dt: float) -> np.ndarray:
-    F = np.eye(DIM_X)
-    F[_VEL, _VEL_OF] = dt
-    return F
+_TWO_PI = 2 * math.pi
+_HALF_PI = math.pi / 2
 
 
-def wrap_pi(a: float) -> float:
-    """An angle in [-pi, pi)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
+def wrap_pi(a):
+    """An angle in [-pi, pi) (scalar or array)."""
+    return (a + math.pi) % _TWO_PI - math.pi
 
 
-def wrap_half_pi(a: float) -> float:
-    """An angle modulo pi, in [-pi/2, pi/2): a box's yaw is defined modulo pi."""
+def wrap_half_pi(a):
+    """An angle modulo pi, in [-pi/2, pi/2) (scalar or array): a box's yaw is defined modulo pi."""
     return (a + math.pi / 2) % math.pi - math.pi / 2
 
 
 def measurement(box: Box3D) -> np.ndarray:
+    """[x, y, z, w, h, l, theta] of a box."""
     c, d = box.center, box.dims
     return np.array([c[0], c[1], c[2], d[1], d[0], d[2], box.yaw], dtype=np.float64)
 
 
-class TrackFilter:
-    """The Kalman filter of one track; ``predict(t)`` with real time, ``update(box)``."""
+def measurements(centers: np.ndarray, dims: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """(N, 7) measurements of N boxes given as arrays (dims [h, w, l])."""
+    z = np.empty((len(yaws), DIM_Z))
+    z[:, :3] = centers
+    z[:, 3] = dims[:, 1]
+    z[:, 4] = dims[:, 0]
+    z[:, 5] = dims[:, 2]
+    z[:, 6] = yaws
+    return z
 
-    __slots__ = ("kf", "t", "t_created", "last_seen", "hits", "fast", "_F")
+
+# The filter as seven independent (value, velocity) blocks, in the order
+# x, y, z, theta, w, h, l; a size is a block whose velocity stays 0 (no process
+# noise on it, no covariance with it). _BLK maps the blocks to state indices.
+_BLK = np.array([0, 1, 2, 6, 3, 4, 5])
+_BLK_VEL = np.array([7, 8, 9, 10])
+_QA = np.diag(Q)[_BLK]  # process noise on the values
+_QD = np.concatenate([np.diag(Q)[_BLK_VEL], np.zeros(3)])  # ... on the velocities
+_RB = np.diag(R)[_BLK]
+_P0A = np.diag(P0)[_BLK]
+_P0D = np.concatenate([np.diag(P0)[_BLK_VEL], np.zeros(3)])
+# Columns of a _Store row.
+_VAL, _VELC, _A, _B, _D, _META = (slice(0, 7), slice(7, 14), slice(14, 21), slice(21, 28),
+                                  slice(28, 35), slice(35, 39))
+_NCOL = 39
+
+
+class _Store:
+    """The filters of many tracks, one row per track: per block its value, its
+    velocity and the nonzero entries of P (a: the value's variance, b: its
+    covariance with the velocity, d: the velocity's variance), then
+    t (last predict), t created, t last seen, hits."""
+
+    __slots__ = ("data",)
+
+    def __init__(self, cap: int) -> None:
+        self.data = np.zeros((cap, _NCOL))
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def grow(self, cap: int) -> None:
+        new = np.zeros((cap, _NCOL))
+        new[: len(self.data)] = self.data
+        self.data = new
+
+    def init(self, i: int, z: np.ndarray, t: float) -> None:
+        row = self.data[i]
+        row[_VAL] = z[_BLK]
+        row[3] = wrap_pi(float(row[3]))
+        row[_VELC] = 0.0
+        row[_A] = _P0A
+        row[_B] = 0.0
+        row[_D] = _P0D
+        row[_META] = (t, t, t, 1.0)
+
+
+def _predict_update(st: _Store, s: np.ndarray, dt: np.ndarray, Z: np.ndarray | None) -> None:
+    """Predict rows s of the store by dt (per row; <= 0 leaves a row where it is), then
+    fuse the measurements Z (len(s), 7) when given."""
+    G = st.data[s]
+    val, vel, a, b, d = G[:, _VAL], G[:, _VELC], G[:, _A], G[:, _B], G[:, _D]
+    moving = dt > 0.0
+    if moving.any():
+        if moving.all():
+            dtc, qa, qd = dt[:, None], _QA, _QD
+        else:
+            m = moving[:, None]
+            dtc, qa, qd = np.where(m, dt[:, None], 0.0), m * _QA, m * _QD
+        val += dtc * vel
+        a += dtc * (b + b + dtc * d) + qa
+        b += dtc * d
+        d += qd
+    if Z is not None:
+        y = Z[:, _BLK] - val
+        y[:, 3] = (y[:, 3] + _HALF_PI) % math.pi - _HALF_PI  # yaw modulo pi
+        inv_s = 1.0 / (a + _RB)
+        k1 = a * inv_s
+        k2 = b * inv_s
+        val += k1 * y
+        vel += k2 * y
+        d -= k2 * b
+        b -= k1 * b
+        a -= k1 * a
+    val[:, 3] = (val[:, 3] + math.pi) % _TWO_PI - math.pi
+    st.data[s] = G
+
+
+_T, _T0, _SEEN, _HITS = 35, 36, 37, 38  # meta columns
+
+
+def _row_state(row: np.ndarray) -> np.ndarray:
+    x = np.empty(DIM_X)
+    x[_BLK] = row[_VAL]
+    x[_BLK_VEL] = row[7:11]
+    return x
+
+
+class _TrackKF(KalmanFilter):
+    """filterpy's KalmanFilter whose x and P live in a row of a _Store: reading
+    them builds the 11-vector and the 11x11 matrix, assigning them writes the row."""
+
+    def __init__(self, store: _Store, slot: int) -> None:
+        self._store, self._slot = store, slot
+        super().__init__(dim_x=DIM_X, dim_z=DIM_Z)
+
+    @property
+    def x(self) -> np.ndarray:
+        return _row_state(self._store.data[self._slot])
+
+    @x.setter
+    def x(self, value) -> None:
+        row = self._store.data[self._slot]
+        v = np.asarray(value, dtype=np.float64).reshape(-1)
+        row[_VAL] = v[_BLK]
+        row[7:11] = v[_BLK_VEL]
+        row[11:14] = 0.0
+
+    @property
+    def P(self) -> np.ndarray:
+        row = self._store.data[self._slot]
+        M = np.zeros((DIM_X, DIM_X))
+        M[_BLK, _BLK] = row[_A]
+        M[_POS, _VEL] = M[_VEL, _POS] = row[21:25]
+        M[_VEL, _VEL] = row[28:32]
+        return M
+
+    @P.setter
+    def P(self, value) -> None:
+        # Off the blocks P is zero for this model (F, Q, R, H, P0 keep it block diagonal).
+        row = self._store.data[self._slot]
+        M = np.asarray(value, dtype=np.float64)
+        row[_A] = M[_BLK, _BLK]
+        row[21:25] = 0.5 * (M[_POS, _VEL] + M[_VEL, _POS])
+        row[25:28] = 0.0
+        row[28:32] = M[_VEL, _VEL]
+        row[32:35] = 0.0
+
+
+class TrackFilter:
+    """The Kalman filter of one track: ``predict(t)`` with real time, ``update(box)``.
+
+    ``kf`` is its filterpy KalmanFilter (x, P; shared F, Q, R, H); inside Tracks3D
+    its x and P are a row of the tracker's arrays."""
+
+    __slots__ = ("kf", "fast", "_store", "_slot", "_F")
 
     def __init__(self, box: Box3D, t: float, fast: bool = True) -> None:
-        kf = KalmanFilter(dim_x=DIM_X, dim_z=DIM_Z)
-        kf.x = np.zeros(DIM_X)
-        kf.x[:DIM_Z] = measurement(box)
-        kf.x[6] = wrap_pi(kf.x[6])
-        kf.P = P0.copy()
+        self._attach(_Store(1), 0, measurement(box), float(t), fast)
+
+    def _attach(self, store: _Store, slot: int, z: np.ndarray, t: float, fast: bool) -> None:
+        self._store, self._slot, self.fast, self._F = store, slot, fast, None
+        kf = _TrackKF(store, slot)
         kf.Q, kf.R, kf.H = Q, R, H  # shared, read-only
-        self._F = np.eye(DIM_X)  # one per track: only its dt entries change
-        kf.F = self._F
+        store.init(slot, z, t)
         self.kf = kf
-        self.t = float(t)
-        self.t_created = float(t)
-        self.last_seen = float(t)
-        self.hits = 1
-        self.fast = fast
+
+    @classmethod
+    def _attached(cls, store: _Store, slot: int, z: np.ndarray, t: float) -> "TrackFilter":
+        tr = cls.__new__(cls)
+        tr._attach(store, slot, z, t, True)
+        return tr
+
+    # --- time ---------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Time of the last prediction (s)."""
+        return float(self._store.data[self._slot, _T])
+
+    @property
+    def t_created(self) -> float:
+        return float(self._store.data[self._slot, _T0])
+
+    @property
+    def last_seen(self) -> float:
+        return float(self._store.data[self._slot, _SEEN])
+
+    @property
+    def hits(self) -> int:
+        """Number of boxes fused, the first one included."""
+        return int(self._store.data[self._slot, _HITS])
 
     def predict(self, t: float) -> None:
         """Move the state to time t (s); dt = t - the time of the last predict."""
-        dt = float(t) - self.t
+        row = self._store.data[self._slot]
+        dt = float(t) - row[_T]
         if dt <= 0.0:
             return  # same frame again, or an older one: nothing to move
-        self.t = float(t)
-        F = self._F
-        F[_VEL, _VEL_OF] = dt
-        kf = self.kf
-        if not self.fast:
-            kf.predict()
+        row[_T] = float(t)
+        if self.fast:
+            _predict_update(self._store, np.array([self._slot]), np.array([dt]), None)
             return
-        x = kf.x
-        x[0] += dt * x[7]
-        x[1] += dt * x[8]
-        x[2] += dt * x[9]
-        x[6] += dt * x[10]
-        kf.P = F @ kf.P @ F.T + Q
+        if self._F is None:
+            self._F = np.eye(DIM_X)
+        self._F[_POS, _VEL] = dt
+        self.kf.predict(F=self._F)
 
     def update(self, box: Box3D) -> None:
         """Fuse the box measured at the time of the last predict."""
         z = measurement(box)
+        row = self._store.data[self._slot]
+        row[_SEEN] = row[_T]
+        row[_HITS] += 1
+        if self.fast:
+            _predict_update(self._store, np.array([self._slot]), np.zeros(1), z[None, :])
+            return
         kf = self.kf
+        x = kf.x
         # Yaw residual modulo pi: move the measurement next to the state.
-        z[6] = kf.x[6] + wrap_half_pi(z[6] - kf.x[6])
-        self.last_seen = self.t
-        self.hits += 1
-        if not self.fast:
-            kf.update(z)
-        else:
-            P = kf.P
-            S = P[:DIM_Z, :DIM_Z] + R
-            PHt = P[:, :DIM_Z]
-            # K = P Hᵀ S⁻¹, from S Kᵀ = H P (S and P symmetric).
-            K = np.linalg.solve(S, PHt.T).T
-            kf.x = kf.x + K @ (z - kf.x[:DIM_Z])
-            P = P - K @ PHt.T
-            kf.P = 0.5 * (P + P.T)
-        kf.x[6] = wrap_pi(kf.x[6])
+        z[6] = x[6] + wrap_half_pi(z[6] - x[6])
+        kf.update(z)
+        x = kf.x
+        x[6] = wrap_pi(x[6])
+        kf.x = x
 
+    # --- results ------------------------------------------------------------------------
     @property
     def state(self) -> np.ndarray:
         """[x, y, z, w, h, l, theta, vx, vy, vz, vtheta] (a copy)."""
-        return self.kf.x.copy()
+        return _row_state(self._store.data[self._slot])
 
     @property
     def velocity(self) -> np.ndarray:
-        return self.kf.x[7:10].copy()
+        return self._store.data[self._slot, 7:10].copy()
 
     def as_box(self) -> Box3D:
-        x = self.kf.x
-        return Box3D(np.array(x[:3]), np.array((x[4], x[3], x[5])), float(x[6]), float(x[2]))
+        v = self._store.data[self._slot, :7]
+        return Box3D(v[:3].copy(), np.array((v[5], v[4], v[6])), float(v[3]), float(v[2]))
 
 
 class Tracks3D:
-    """A TrackFilter per track id: created on first sight, updated, dropped when
-    not seen for max_age_s (s)."""
+    """A TrackFilter per track id: created on first sight, updated, dropped when not
+    seen for more than max_age_s (s). All tracks of a frame are filtered at once."""
 
-    def __init__(self, max_age_s: float = 1.0, fast: bool = True) -> None:
+    def __init__(self, max_age_s: float = 1.0, capacity: int = 64) -> None:
         self.max_age_s = float(max_age_s)
-        self.fast = fast
         self.tracks: dict[int, TrackFilter] = {}
+        self._slot: dict[int, int] = {}
+        cap = max(int(capacity), 1)
+        self._store = _Store(cap)
+        self._free = list(range(cap - 1, -1, -1))
 
     def step(self, t: float, observations: dict[int, Box3D]) -> dict[int, TrackFilter]:
         """Fuse this frame's boxes (track id -> box measured at time t) and return the
         filter of each observed id; tracks last seen more than max_age_s ago are dropped."""
-        out: dict[int, TrackFilter] = {}
+        ids = list(observations)
+        if ids:
+            Z = np.array([measurement(b) for b in observations.values()])
+        else:
+            Z = np.empty((0, DIM_Z))
+        self.step_arrays(t, ids, Z)
         tracks = self.tracks
-        for tid, box in observations.items():
-            tr = tracks.get(tid)
-            if tr is None:
-                tr = tracks[tid] = TrackFilter(box, t, fast=self.fast)
+        return {tid: tracks[tid] for tid in ids}
+
+    def step_arrays(self, t: float, ids: Sequence[int], Z: np.ndarray) -> np.ndarray:
+        """As step, with the measurements as an (N, 7) array [x, y, z, w, h, l, theta]
+        (see ``measurements``); returns the (N, 11) filtered states of ids, in order."""
+        t = float(t)
+        tracks, slot, st = self.tracks, self._slot, self._store
+        n = len(ids)
+        old_rows, old_slots, new_rows = [], [], []
+        for i, tid in enumerate(ids):
+            s = slot.get(tid)
+            if s is None:
+                new_rows.append(i)
             else:
-                tr.predict(t)
-                tr.update(box)
-            out[tid] = tr
-        if len(tracks) > len(out):
-            old = [tid for tid, tr in tracks.items() if t - tr.last_seen > self.max_age_s]
-            for tid in old:
+                old_rows.append(i)
+                old_slots.append(s)
+        if len(set(ids)) != n:
+            raise ValueError("Tracks3D: a track id appears twice in one frame")
+        if old_rows:
+            s = np.array(old_slots)
+            data = st.data
+            _predict_update(st, s, t - data[s, _T], Z if len(old_rows) == n else Z[old_rows])
+            data = st.data
+            tm = np.maximum(data[s, _T], t)
+            data[s, _T] = tm
+            data[s, _SEEN] = tm
+            data[s, _HITS] += 1.0
+        for i in new_rows:
+            if not self._free:
+                cap = len(st)
+                st.grow(2 * cap)
+                self._free = list(range(2 * cap - 1, cap - 1, -1))
+            s = self._free.pop()
+            slot[ids[i]] = s
+            tracks[ids[i]] = TrackFilter._attached(st, s, np.asarray(Z[i], dtype=np.float64), t)
+        if len(tracks) > n:
+            seen = st.data[:, _SEEN]
+            for tid in [k for k, s in slot.items() if t - seen[s] > self.max_age_s]:
                 del tracks[tid]
+                self._free.append(slot.pop(tid))
+        return self.states(ids)
+
+    def states(self, ids: Sequence[int]) -> np.ndarray:
+        """(N, 11) states of the given live track ids."""
+        rows = self._store.data[[self._slot[tid] for tid in ids]]
+        out = np.empty((len(rows), DIM_X))
+        out[:, _BLK] = rows[:, _VAL]
+        out[:, _BLK_VEL] = rows[:, 7:11]
         return out
 
     def __len__(self) -> int:
@@ -185,4 +386,74 @@ class Tracks3D:
         return tid in self.tracks
 
     def clear(self) -> None:
-        self.tracks.clear()
+        for tid in list(self.tracks):
+            del self.tracks[tid]
+            self._free.append(self._slot.pop(tid))
+
+
+class Frame3D:
+    """The 3D result for the N detections of one frame, row i for detection i.
+
+    centers (N, 3), dims (N, 3) [h, w, l], yaws (N,): the boxes as measured;
+    states (N, 11): the Kalman state of each tracked detection (NaN without a
+    track id); corners_px (N, 8, 2): the corners of the filtered box (the
+    measured one without a track) projected with P, NaN where not in view.
+    Rows of detections without a usable depth (z not > 0) are NaN throughout."""
+
+    __slots__ = ("centers", "dims", "yaws", "states", "corners_px", "valid")
+
+    def __init__(self, centers, dims, yaws, states, corners_px, valid) -> None:
+        self.centers, self.dims, self.yaws = centers, dims, yaws
+        self.states, self.corners_px, self.valid = states, corners_px, valid
+
+    def __len__(self) -> int:
+        return len(self.yaws)
+
+
+class Estimator3D:
+    """2D detections + depth -> 3D boxes, Kalman-filtered per track id, and their
+    corners in the image: the whole of DESIGN.md §4 for one frame per call."""
+
+    def __init__(self, K: np.ndarray, P: np.ndarray, priors, max_age_s: float = 1.0) -> None:
+        self.K, self.P, self.priors = np.asarray(K, float), np.asarray(P, float), priors
+        self.tracks = Tracks3D(max_age_s=max_age_s)
+
+    def set_camera(self, K: np.ndarray, P: np.ndarray) -> None:
+        self.K, self.P = np.asarray(K, float), np.asarray(P, float)
+
+    def __call__(self, t: float, bboxes, class_names: Sequence[str], z,
+                 track_ids: Sequence[int | None]) -> Frame3D:
+        b = np.asarray(bboxes, dtype=np.float64).reshape(-1, 4)
+        z = np.asarray(z, dtype=np.float64).reshape(-1)
+        n = len(b)
+        if not (len(z) == len(class_names) == len(track_ids) == n):
+            raise ValueError(f"Estimator3D: {n} boxes, {len(z)} depths, {len(class_names)} "
+                             f"class names and {len(track_ids)} track ids: one each per detection")
+        valid = np.isfinite(z) & (z > 0)
+        if valid.all():
+            rows = list(range(n))
+            centers, dims, yaws = estimate_boxes(b, class_names, z, self.K, self.priors)
+        else:
+            rows = np.flatnonzero(valid).tolist()
+            c, d, y = estimate_boxes(b[rows], [class_names[i] for i in rows], z[rows], self.K,
+                                     self.priors)
+            centers, dims, yaws = np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan)
+            centers[rows], dims[rows], yaws[rows] = c, d, y
+        ids = [int(track_ids[i]) for i in rows if track_ids[i] is not None]
+        if len(ids) == n:  # every detection tracked, with a depth: the usual frame
+            states = self.tracks.step_arrays(t, ids, measurements(centers, dims, yaws))
+            corners = project_boxes(states[:, :3], states[:, [4, 3, 5]], states[:, 6], self.P)
+            return Frame3D(centers, dims, yaws, states, corners, valid)
+        id_rows = [i for i in rows if track_ids[i] is not None]
+        states = np.full((n, DIM_X), np.nan)
+        Z = measurements(centers[id_rows], dims[id_rows], yaws[id_rows]) if ids else np.empty((0, DIM_Z))
+        tracked = self.tracks.step_arrays(t, ids, Z)
+        # Draw the filtered box where there is one, the measured one elsewhere.
+        fc, fd, fy = centers.copy(), dims.copy(), yaws.copy()
+        if ids:
+            states[id_rows] = tracked
+            fc[id_rows] = tracked[:, :3]
+            fd[id_rows] = tracked[:, [4, 3, 5]]
+            fy[id_rows] = tracked[:, 6]
+        corners = project_boxes(fc, fd, fy, self.P)
+        return Frame3D(centers, dims, yaws, states, corners, valid)
