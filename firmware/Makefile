@@ -16,7 +16,13 @@ CXX ?= c++
 FAKE := -Itest/fake_arduino -Icommon
 HAVE_CXX := $(shell command -v $(CXX) >/dev/null 2>&1 && echo yes)
 
-.PHONY: test check-hal clean
+.PHONY: test check-hal parse-stdin clean
+
+# The C parser as a stdin filter, which the Python tests compare with theirs.
+parse-stdin: $(BUILD)/parse_stdin
+$(BUILD)/parse_stdin: test/parse_stdin.c common/dronesem_frame.h
+	@mkdir -p $(BUILD)
+	$(CC) $(CFLAGS) $(WARN) -Icommon -o $@ test/parse_stdin.c
 
 test: $(BUILD)/test_firmware check-hal
 	ASAN_OPTIONS=detect_leaks=0 ./$(BUILD)/test_firmware $(VECTORS)
