@@ -165,6 +165,8 @@ def test_sensors_over_pty(bus_config, pty_link):
         assert node.errors["link_garbage_bytes"] > 0
         assert node.errors.get("samples_lost", 0) >= 1  # seq base+1 never arrived
         assert node.info["port"]["open"] is True
+        wait_for(lambda: node.info["port"]["sample_hz"] > 0, what="sample rate measured")
+        assert node.info["port"]["expected_hz"] == 100.0
     sub.close()
 
 

@@ -67,6 +67,7 @@ class SensorsNode(Node):
         self.url = port_url(config)
         self.baud = int(cfg["baud"])
         self.reopen_s = float(cfg["reopen_s"])
+        self.expected_hz = float(cfg["rate_hz"])  # the sender's rate: below 90 % of it the link is "slow"
         self.pub_sensors = self.publisher("sensors", sensors_pub)
         self.pub_telemetry = self.publisher("telemetry", telemetry_pub)
         self.sub_mavlink = self.subscriber("mavlink_tx", mavlink_sub)
@@ -86,7 +87,8 @@ class SensorsNode(Node):
         self._polled_fd: int | None = None
         self.samples = 0
         self.info["port"] = {"url": self.url, "format": fmt, "open": False, "opens": 0,
-                             "down_s": 0.0, "last_error": "not opened yet"}
+                             "down_s": 0.0, "last_error": "not opened yet", "sample_hz": 0.0,
+                             "expected_hz": self.expected_hz, "on_time": False}
         self.info["link"] = None
 
     # --- port ------------------------------------------------------------------------------
@@ -128,7 +130,7 @@ class SensorsNode(Node):
         """The port failed: close it, show the outage, retry from the next step on."""
         self.count_error("port_lost", f"serial port {self.url} lost ({why}); reopening every {self.reopen_s:.1f} s")
         self._close_port()
-        self.info["port"].update(open=False, last_error=why)
+        self.info["port"].update(open=False, last_error=why, sample_hz=0.0, on_time=False)
         self._down_since = time.time()
         self._next_open = time.monotonic() + min(self.reopen_s, 0.2)
 
@@ -180,6 +182,9 @@ class SensorsNode(Node):
         now = time.monotonic()
         if now - self._last_check > self.reopen_s and self.port is not None:
             self._last_check = now
+            rate = self.pub_sensors.meter.rate()
+            self.info["port"]["sample_hz"] = round(rate, 1)
+            self.info["port"]["on_time"] = rate >= 0.9 * self.expected_hz
             if self._target_moved():
                 self._lost(f"{self.url} now points elsewhere")
 
