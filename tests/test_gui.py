@@ -74,6 +74,19 @@ def test_depth_colours_near_yellow_far_blue():
                                  kind="relative", data=b"\0" * 7)) is None
 
 
+def test_plot_decimation_keeps_spikes():
+    from dronesem.gui.widgets import decimate
+
+    ts = np.arange(3000) / 100.0
+    vs = np.full(3000, 500.0)
+    vs[1234] = 5.0  # one sample at the shield limit
+    t, v = decimate(ts, vs, 0.0, 30.0, 300)
+    assert len(t) <= 600 and v.min() == 5.0 and v.max() == 500.0
+    assert (np.diff(t) >= 0).all()
+    t, v = decimate([0.0, 1.0], [1.0, 2.0], 0.0, 30.0, 300)
+    assert t.tolist() == [0.0, 1.0] and v.tolist() == [1.0, 2.0]
+
+
 def test_gui_process_enabled_by_display(monkeypatch, bus_config):
     spec = by_name("gui")
     assert spec.critical is False

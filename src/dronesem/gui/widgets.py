@@ -333,6 +333,28 @@ class TofBars(Panel):
             p.drawText(QRectF(bar.right() + 6, y, value_w - 6, rh), Qt.AlignmentFlag.AlignVCenter, text)
 
 
+def decimate(ts, vs, t0: float, span: float, columns: int):
+    """At most two points per pixel column (each column's min and max, in
+    time order), so a 100 Hz series paints as fast as a slow one and a
+    one-sample spike (a shield breach) still shows. Arrays in, arrays out."""
+    ts, vs = np.asarray(ts, dtype=np.float64), np.asarray(vs, dtype=np.float64)
+    if len(ts) <= 2 * max(columns, 1):
+        return ts, vs
+    order = np.argsort(ts, kind="stable")  # replayed data may arrive out of order
+    ts, vs = ts[order], vs[order]
+    col = np.clip(((ts - t0) / span * columns).astype(np.int64), -1, columns)
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+    lo = np.minimum.reduceat(vs, starts)
+    hi = np.maximum.reduceat(vs, starts)
+    out_t = np.repeat(ts[starts], 2)
+    out_v = np.empty(2 * len(starts))
+    # Rising buckets go min then max, falling ones max then min, to keep the shape.
+    rising = vs[starts] <= (lo + hi) / 2
+    out_v[0::2] = np.where(rising, lo, hi)
+    out_v[1::2] = np.where(rising, hi, lo)
+    return out_t, out_v
+
+
 class TimePlot(Panel):
     """A few series over the last ``span_s`` seconds, drawn with QPainter."""
 
@@ -344,7 +366,8 @@ class TimePlot(Panel):
         self.span_s = span_s
         self.y_min = y_min
         self.threshold = threshold
-        self.series: dict[str, tuple[QColor, deque]] = {}
+        # name -> (colour, times, values)
+        self.series: dict[str, tuple[QColor, deque, deque]] = {}
         self.waiting = f"{title}: waiting for data"
         self.now: float | None = None
         self.setMinimumSize(260, 140)
@@ -354,57 +377,71 @@ class TimePlot(Panel):
             return
         if name not in self.series:
             colour = colour or QColor.fromHsv((len(self.series) * 57) % 360, 180, 250)
-            self.series[name] = (colour, deque(maxlen=4000))
-        d = self.series[name][1]
-        d.append((t, float(v)))
-        while d and d[0][0] < t - self.span_s * 1.5:
-            d.popleft()
+            self.series[name] = (colour, deque(maxlen=4000), deque(maxlen=4000))
+        _c, ts, vs = self.series[name]
+        ts.append(float(t))
+        vs.append(float(v))
+        while ts and ts[0] < t - self.span_s * 1.5:
+            ts.popleft()
+            vs.popleft()
         self.has_data = True
 
     def latest(self, name: str) -> float | None:
         s = self.series.get(name)
-        return s[1][-1][1] if s and s[1] else None
+        return s[2][-1] if s and s[2] else None
 
     def paint(self, p: QPainter, area: QRectF) -> None:
         now = self.now if self.now is not None else time.time()
-        pts = [v for _c, d in self.series.values() for t, v in d if t >= now - self.span_s]
-        if self.threshold is not None:
-            pts.append(self.threshold)
-        hi = max(pts) if pts else 1.0
-        hi = max(hi * 1.1, self.y_min + 1e-6)
-        lo = self.y_min if not pts or min(pts) >= self.y_min else min(pts)
+        t0 = now - self.span_s
         plot = area.adjusted(44, 18, -4, -14)
-
-        def pt(t, v):
-            return QPointF(plot.x() + (t - (now - self.span_s)) / self.span_s * plot.width(),
-                           plot.bottom() - (v - lo) / (hi - lo) * plot.height())
+        px, py, pw, ph = plot.x(), plot.y(), plot.width(), plot.height()
+        visible = []
+        for colour, ts, vs in self.series.values():
+            t = np.fromiter(ts, np.float64, len(ts))
+            v = np.fromiter(vs, np.float64, len(vs))
+            keep = t >= t0 - self.span_s * 0.05
+            visible.append((colour, *decimate(t[keep], v[keep], t0, self.span_s, int(pw))))
+        vals = [v for _c, _t, v in visible if len(v)]
+        hi = max(float(v.max()) for v in vals) if vals else 1.0
+        lo_data = min(float(v.min()) for v in vals) if vals else self.y_min
+        if self.threshold is not None:
+            hi = max(hi, self.threshold)
+        hi = max(hi * 1.1, self.y_min + 1e-6)
+        lo = min(self.y_min, lo_data)
+        if hi <= lo:
+            hi = lo + 1.0
 
         p.setPen(QPen(GRID, 1))
         p.drawRect(plot)
         p.setPen(DIM)
         for frac in (0.0, 0.5, 1.0):
             v = lo + (hi - lo) * frac
-            y = plot.bottom() - frac * plot.height()
+            y = plot.bottom() - frac * ph
             p.drawText(QRectF(area.x(), y - 8, 40, 16), Qt.AlignmentFlag.AlignRight, f"{v:.0f}")
-        p.drawText(QRectF(plot.x(), plot.bottom(), plot.width(), 14), Qt.AlignmentFlag.AlignLeft,
-                   f"-{self.span_s:.0f} s")
-        p.drawText(QRectF(plot.x(), plot.bottom(), plot.width(), 14), Qt.AlignmentFlag.AlignRight, "now")
+        p.drawText(QRectF(px, plot.bottom(), pw, 14), Qt.AlignmentFlag.AlignLeft, f"-{self.span_s:.0f} s")
+        p.drawText(QRectF(px, plot.bottom(), pw, 14), Qt.AlignmentFlag.AlignRight, "now")
         if self.threshold is not None and lo <= self.threshold <= hi:
+            y = plot.bottom() - (self.threshold - lo) / (hi - lo) * ph
             p.setPen(QPen(BREACH, 1, Qt.PenStyle.DashLine))
-            p.drawLine(pt(now - self.span_s, self.threshold), pt(now, self.threshold))
+            p.drawLine(QPointF(px, y), QPointF(px + pw, y))
         p.setClipRect(plot)
-        for colour, d in self.series.values():
-            poly = QPolygonF([pt(t, v) for t, v in d if t >= now - self.span_s * 1.05])
-            p.setPen(QPen(DIM if self.stale_s is not None else colour, 1.4))
-            p.drawPolyline(poly)
+        # Cosmetic pens: antialiased non-cosmetic strokes of ~1000 points cost
+        # ~20 ms each in the raster engine.
+        for colour, t, v in visible:
+            xs = (px + (t - t0) / self.span_s * pw).tolist()
+            ys = (py + ph - (v - lo) / (hi - lo) * ph).tolist()
+            pen = QPen(DIM if self.stale_s is not None else colour, 1.5)
+            pen.setCosmetic(True)
+            p.setPen(pen)
+            p.drawPolyline(QPolygonF([QPointF(a, b) for a, b in zip(xs, ys)]))
         p.setClipping(False)
         x, y = area.x() + 46, area.y() + 12
         p.setPen(FG)
         title = f"{self.title} ({self.unit})"
         p.drawText(QPointF(x, y), title)
         x += p.fontMetrics().horizontalAdvance(title) + 12
-        for name, (colour, d) in self.series.items():
-            label = f"{name} {d[-1][1]:.0f}" if d else name
+        for name, (colour, _ts, vs) in self.series.items():
+            label = f"{name} {vs[-1]:.0f}" if vs else name
             adv = p.fontMetrics().horizontalAdvance(label)
             if x + adv > area.right():  # wrap the legend inside the plot's top edge
                 x, y = area.x() + 48, y + 14

@@ -287,19 +287,26 @@ class MainWindow(QMainWindow):
                 + "\ngyro rad/s  " + "  ".join(f"{k} {v:+6.3f}" for k, v in zip("xyz", gy))
                 + ("   BREACH: " + ", ".join(self.tof.breached()) if self.tof.breached() else ""))
         if "commands" in batch:
+            # One append per batch: appending line by line costs a layout each.
+            self.log.appendPlainText("\n".join(mavlink_line(c) for c in batch["commands"]))
             for c in batch["commands"]:
-                self.log.appendPlainText(mavlink_line(c))
                 self.latency_plot.add("e2e", c.stamp or now, c.e2e_ms, QColor(90, 200, 250))
                 self.latency_plot.add("llm", c.stamp or now, c.llm_ms, QColor(250, 170, 60))
-                if c.raw is not None:
-                    self.llm_text.setPlainText(
-                        f"[{c.source}] {c.raw}" + (f"\n\nreason: {c.reason}" if c.reason else ""))
-        for stamp, name, fields in batch.get("_mavlink", ()):
-            if name == "HEARTBEAT":
-                self.mav_heartbeats += 1
-                self.log_tabs.setTabText(1, f"MAVLink out (decoded, {self.mav_heartbeats} heartbeats)")
-                continue
-            self.mav_log.appendPlainText(mavlink_packet_line(stamp, name, fields))
+            said = [c for c in batch["commands"] if c.raw is not None]
+            if said:
+                c = said[-1]
+                self.llm_text.setPlainText(
+                    f"[{c.source}] {c.raw}" + (f"\n\nreason: {c.reason}" if c.reason else ""))
+        if batch.get("_mavlink"):
+            lines = []
+            for stamp, name, fields in batch["_mavlink"]:
+                if name == "HEARTBEAT":
+                    self.mav_heartbeats += 1
+                else:
+                    lines.append(mavlink_packet_line(stamp, name, fields))
+            if lines:
+                self.mav_log.appendPlainText("\n".join(lines))
+            self.log_tabs.setTabText(1, f"MAVLink out (decoded, {self.mav_heartbeats} heartbeats)")
         if "health" in batch:
             if any(h.process == "supervisor" and h.processes is not None for h in batch["health"]):
                 self.last_seen["supervisor"] = mono
