@@ -48,7 +48,11 @@ class Mission:
         self.pad_min_score = float(self.cfg.get("pad_min_score", 0.5))
         self.pad_max_distance_m = float(self.cfg.get("pad_max_distance_m", 0.0))
         self.pad_confirm = max(1, int(self.cfg.get("pad_confirm", 3)))
+        self.pad_detect = self.cfg.get("pad_detect", "class")
+        self.last_marker = None
         # Wrong settings fail here, on the ground, not half-way up.
+        if self.pad_detect not in ("class", "marker", "either"):
+            raise ValueError(f"mission.pad_detect is {self.pad_detect!r}; use class, marker or either")
         self.takeoff_how = self.cfg.get("takeoff", "auto")
         if self.takeoff_how not in ("auto", "command", "climb"):
             raise ValueError(f"mission.takeoff is {self.takeoff_how!r}; use auto, command or climb")
@@ -88,15 +92,40 @@ class Mission:
         with self._lock:
             return self._phase == "explore" and self._land_reason is None
 
-    def pad_seen(self, detections: Any) -> bool:
-        """True once the landing pad class was in ``pad_confirm`` detections in a
-        row (a single false positive must not land the drone); False while
-        ``mission.land_on`` is ``never``."""
+    def pad_seen(self, detections: Any, frame: Any = None) -> bool:
+        """True once the landing pad was seen in ``pad_confirm`` calls in a row
+        (a single false positive must not land the drone); False while
+        ``mission.land_on`` is ``never``.
+
+        ``mission.pad_detect``: ``class`` looks for ``pad_class`` in
+        ``detections``; ``marker`` runs the "H" marker check on ``frame`` (a
+        messages.Frame, a SimFrame or an image array); ``either`` takes both.
+        A call with neither input leaves the count as it is."""
         if self.cfg.get("land_on", "pad") != "pad":
             return False
-        if detections is None:
+        use_class = self.pad_detect in ("class", "either") and detections is not None
+        use_marker = self.pad_detect in ("marker", "either") and frame is not None
+        if not use_class and not use_marker:
+            with self._lock:
+                return self._pad_hits >= self.pad_confirm
+        hit = (use_class and self._class_hit(detections)) or (use_marker and self._marker_hit(frame))
+        with self._lock:
+            self._pad_hits = self._pad_hits + 1 if hit else 0
+            return self._pad_hits >= self.pad_confirm
+
+    def _marker_hit(self, frame: Any) -> bool:
+        from .pad_marker import find_h_marker
+
+        try:
+            m = find_h_marker(frame, min_area_px=float(self.cfg.get("pad_marker_min_px", 60.0)))
+        except ValueError as e:
+            log.warning("pad marker check skipped: %s", e)
             return False
-        hit = False
+        if m is not None:
+            self.last_marker = m
+        return m is not None
+
+    def _class_hit(self, detections: Any) -> bool:
         for obj in getattr(detections, "objects", []) or []:
             if obj.class_name != self.pad_class or obj.score < self.pad_min_score:
                 continue
@@ -106,11 +135,8 @@ class Mission:
                     d = float(obj.center_m[2]) if len(obj.center_m) > 2 else None
                 if d is None or d <= 0 or d > self.pad_max_distance_m:
                     continue
-            hit = True
-            break
-        with self._lock:
-            self._pad_hits = self._pad_hits + 1 if hit else 0
-            return self._pad_hits >= self.pad_confirm
+            return True
+        return False
 
     def request_land(self, reason: str) -> None:
         with self._lock:
