@@ -139,6 +139,7 @@ def test_every_panel_updates_from_a_batch(window):
     assert len(window.camera.detections.objects) == 3
     assert window.depth.has_data and "relative" in window.depth.caption
     assert [o.class_name for o in window.bev.objects] == ["table", "chair", "bed"]
+    assert window.bev.fov_deg == pytest.approx(60.0, abs=0.1)  # from the frame's intrinsics
     shown = window.vlm.text().split(": ", 1)[1]
     assert len(shown) == 50 and window.vlm.toolTip() == sample.DESCRIPTION
     assert window.tof.breached() == ["left"]

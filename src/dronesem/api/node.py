@@ -4,6 +4,7 @@ loop, so the supervisor sees the exit and restarts it)."""
 
 from __future__ import annotations
 
+import logging
 import secrets
 import sys
 import threading
@@ -48,6 +49,8 @@ class ApiNode(Node):
         if self.control is None:
             self.control = ControlSender(self.config)
         app = create_app(self.state, self.config, self.control, token=self.token)
+        # One log line per request would flood the run's log under a polling dashboard.
+        logging.getLogger("werkzeug").setLevel(logging.WARNING)
         try:
             self.server = make_server(self.cfg["host"], self.cfg["port"], app, threaded=True)
         except OSError as e:

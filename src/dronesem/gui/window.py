@@ -3,6 +3,7 @@ signal), greyed per stream when that stream stops."""
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from datetime import datetime
@@ -262,7 +263,10 @@ class MainWindow(QMainWindow):
                 self.state.ingest(topic, m, now)
             self.last_seen[topic] = mono
         if "_frame" in batch:
-            self.camera.set_frame(batch["_frame"], batch["frames"][-1].frame_id)
+            f = batch["frames"][-1]
+            self.camera.set_frame(batch["_frame"], f.frame_id)
+            if f.intrinsics and f.intrinsics[0] > 0:  # the top view's field of view lines
+                self.bev.fov_deg = math.degrees(2 * math.atan(f.width / 2 / f.intrinsics[0]))
         if "_depth" in batch:
             rgb, caption = batch["_depth"]
             self.depth.set_depth(rgb, f"frame {batch['depth'][-1].frame_id}, {caption}")
