@@ -134,13 +134,15 @@ class _Store:
         row[_META] = (t, t, t, 1.0)
 
 
-def _predict_update(st: _Store, s: np.ndarray, dt: np.ndarray, Z: np.ndarray | None) -> None:
-    """Predict rows s of the store by dt (per row; <= 0 leaves a row where it is), then
-    fuse the measurements Z (len(s), 7) when given."""
+def _predict_update(st: _Store, s: np.ndarray, t: float | None, Z: np.ndarray | None) -> np.ndarray:
+    """Predict rows s of the store to time t (a row whose last prediction is at or after t
+    stays where it is), then fuse the measurements Z (len(s), 7); either may be None.
+    Returns the rows as written back."""
     G = st.data[s]
     val, vel, a, b, d = G[:, _VAL], G[:, _VELC], G[:, _A], G[:, _B], G[:, _D]
-    moving = dt > 0.0
-    if moving.any():
+    if t is not None:
+        dt = t - G[:, _T]
+        moving = dt > 0.0
         if moving.all():
             dtc, qa, qd = dt[:, None], _QA, _QD
         else:
@@ -150,6 +152,7 @@ def _predict_update(st: _Store, s: np.ndarray, dt: np.ndarray, Z: np.ndarray | N
         a += dtc * (b + b + dtc * d) + qa
         b += dtc * d
         d += qd
+        np.maximum(G[:, _T], t, out=G[:, _T])
     if Z is not None:
         y = Z[:, _BLK] - val
         y[:, 3] = (y[:, 3] + _HALF_PI) % math.pi - _HALF_PI  # yaw modulo pi
@@ -161,8 +164,11 @@ def _predict_update(st: _Store, s: np.ndarray, dt: np.ndarray, Z: np.ndarray | N
         d -= k2 * b
         b -= k1 * b
         a -= k1 * a
+        G[:, _SEEN] = G[:, _T]
+        G[:, _HITS] += 1.0
     val[:, 3] = (val[:, 3] + math.pi) % _TWO_PI - math.pi
     st.data[s] = G
+    return G
 
 
 _T, _T0, _SEEN, _HITS = 35, 36, 37, 38  # meta columns
@@ -265,10 +271,10 @@ class TrackFilter:
         dt = float(t) - row[_T]
         if dt <= 0.0:
             return  # same frame again, or an older one: nothing to move
-        row[_T] = float(t)
         if self.fast:
-            _predict_update(self._store, np.array([self._slot]), np.array([dt]), None)
+            _predict_update(self._store, np.array([self._slot]), float(t), None)
             return
+        row[_T] = float(t)
         if self._F is None:
             self._F = np.eye(DIM_X)
         self._F[_POS, _VEL] = dt
@@ -277,12 +283,12 @@ class TrackFilter:
     def update(self, box: Box3D) -> None:
         """Fuse the box measured at the time of the last predict."""
         z = measurement(box)
+        if self.fast:
+            _predict_update(self._store, np.array([self._slot]), None, z[None, :])
+            return
         row = self._store.data[self._slot]
         row[_SEEN] = row[_T]
         row[_HITS] += 1
-        if self.fast:
-            _predict_update(self._store, np.array([self._slot]), np.zeros(1), z[None, :])
-            return
         kf = self.kf
         x = kf.x
         # Yaw residual modulo pi: move the measurement next to the state.
@@ -347,15 +353,9 @@ class Tracks3D:
                 old_slots.append(s)
         if len(set(ids)) != n:
             raise ValueError("Tracks3D: a track id appears twice in one frame")
+        G = None
         if old_rows:
-            s = np.array(old_slots)
-            data = st.data
-            _predict_update(st, s, t - data[s, _T], Z if len(old_rows) == n else Z[old_rows])
-            data = st.data
-            tm = np.maximum(data[s, _T], t)
-            data[s, _T] = tm
-            data[s, _SEEN] = tm
-            data[s, _HITS] += 1.0
+            G = _predict_update(st, np.array(old_slots), t, Z if len(old_rows) == n else Z[old_rows])
         for i in new_rows:
             if not self._free:
                 cap = len(st)
@@ -369,6 +369,11 @@ class Tracks3D:
             for tid in [k for k, s in slot.items() if t - seen[s] > self.max_age_s]:
                 del tracks[tid]
                 self._free.append(slot.pop(tid))
+        if G is not None and len(old_rows) == n:
+            out = np.empty((n, DIM_X))
+            out[:, _BLK] = G[:, _VAL]
+            out[:, _BLK_VEL] = G[:, 7:11]
+            return out
         return self.states(ids)
 
     def states(self, ids: Sequence[int]) -> np.ndarray:

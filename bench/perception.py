@@ -1,0 +1,245 @@
+"""Per-frame time of each perception stage, with the real architectures (random
+weights: the time does not depend on them):
+
+- JPEG decode (cv2.imdecode) of a 320x240 and a 640x480 frame at quality 80;
+- YOLO11n (ultralytics, built from yolo11n.yaml) predict at imgsz 320 and 640;
+- Depth Anything V2-Small (transformers, DINOv2-small backbone) at 266 and 518 px;
+- 3D boxes + Kalman tracking (dronesem.perception.kalman.Estimator3D: back-projection,
+  size and yaw rules, one filter per track, corners projected with P) for 1, 10
+  and 50 objects, beside filterpy's generic predict/update per track for reference.
+  Target: under 0.5 ms per frame for 10 objects.
+
+Run: .venv/bin/python bench/perception.py [--quick] [--only decode,yolo,depth,3d] [--json]
+Times are the median over repeated runs (and the 90th percentile); the machine
+runs other work too, so the median is the figure to compare.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# ultralytics reads these at import: no downloads, no pip, settings in a temp folder.
+os.environ["YOLO_OFFLINE"] = "1"
+os.environ["YOLO_AUTOINSTALL"] = "0"
+os.environ["HF_HUB_OFFLINE"] = "1"
+os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="dronesem-bench-yolo-"))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import emit_json, parser, print_table  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SIZES = {320: (320, 240), 640: (640, 480)}
+CLASSES = ["chair", "couch", "person", "potted plant", "bed", "dining table", "tv", "bottle",
+           "door", "fire extinguisher"]
+
+
+def timeit(fn, n: int, warmup: int = 1) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
+def stats(ms: list[float]) -> dict:
+    s = sorted(ms)
+    return {"median_ms": round(statistics.median(s), 4), "p90_ms": round(s[int(0.9 * (len(s) - 1))], 4),
+            "runs": len(s)}
+
+
+def scene(width: int, height: int) -> np.ndarray:
+    """A recorded test frame of the project when there is one, else a synthetic room."""
+    frame = ROOT / "tests" / "data" / "frames" / "frame_000.jpg"
+    img = cv2.imread(str(frame)) if frame.exists() else None
+    if img is None:
+        rng = np.random.default_rng(0)
+        img = np.zeros((480, 640, 3), np.uint8)
+        img[:] = np.linspace(40, 200, 640, dtype=np.uint8)[None, :, None]
+        for _ in range(30):
+            x, y = int(rng.integers(0, 580)), int(rng.integers(0, 420))
+            cv2.rectangle(img, (x, y), (x + 60, y + 50), rng.integers(0, 255, 3).tolist(), -1)
+        img = cv2.add(img, rng.integers(0, 20, img.shape, dtype=np.uint8))
+    return cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
+
+
+def bench_decode(quick: bool) -> list[dict]:
+    rows = []
+    for size, (w, h) in SIZES.items():
+        jpeg = cv2.imencode(".jpg", scene(w, h), [cv2.IMWRITE_JPEG_QUALITY, 80])[1]
+        buf = np.frombuffer(jpeg.tobytes(), np.uint8)
+        ms = timeit(lambda: cv2.imdecode(buf, cv2.IMREAD_COLOR), 50 if quick else 300, warmup=5)
+        rows.append({"stage": "JPEG decode", "input": f"{w}x{h} q80 ({len(buf) // 1024} KiB)", **stats(ms)})
+    return rows
+
+
+def bench_yolo(quick: bool) -> list[dict]:
+    import torch
+    from ultralytics import YOLO
+
+    torch.manual_seed(0)
+    model = YOLO("yolo11n.yaml")  # the architecture, random weights, nothing downloaded
+    rows = []
+    for size, (w, h) in SIZES.items():
+        img = scene(w, h)
+        run = lambda: model.predict(img, imgsz=size, conf=0.25, iou=0.45, device="cpu",  # noqa: E731
+                                    verbose=False)
+        ms = timeit(run, 5 if quick else 20, warmup=2)
+        rows.append({"stage": "YOLO11n predict", "input": f"{w}x{h} frame, imgsz {size}", **stats(ms)})
+    return rows
+
+
+def bench_depth(quick: bool) -> list[dict]:
+    import torch
+    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
+
+    torch.manual_seed(0)
+    # Depth-Anything-V2-Small's sizes: DINOv2-small backbone, DPT neck and head.
+    backbone = Dinov2Config(hidden_size=384, num_hidden_layers=12, num_attention_heads=6,
+                            intermediate_size=1536, patch_size=14, image_size=518,
+                            out_indices=[3, 6, 9, 12], reshape_hidden_states=False)
+    config = DepthAnythingConfig(backbone_config=backbone, patch_size=14, fusion_hidden_size=64,
+                                 head_hidden_size=32, neck_hidden_sizes=[48, 96, 192, 384],
+                                 reassemble_factors=[4, 2, 1, 0.5], depth_estimation_type="relative")
+    model = DepthAnythingForDepthEstimation(config).eval()
+    params = sum(p.numel() for p in model.parameters()) / 1e6
+    rows = []
+    for side, n in ((266, 3 if quick else 10), (518, 2 if quick else 5)):
+        x = torch.randn(1, 3, side, side)
+
+        def run():
+            with torch.inference_mode():
+                model(pixel_values=x).predicted_depth
+
+        ms = timeit(run, n, warmup=1)
+        rows.append({"stage": "Depth Anything V2-Small", "input": f"{side}x{side} ({params:.1f} M params)",
+                     **stats(ms)})
+    return rows
+
+
+def _frames(n: int, width: int, height: int, count: int, seed: int = 0):
+    """count frames of n objects drifting across a width x height image."""
+    rng = np.random.default_rng(seed)
+    x1 = rng.uniform(0, 0.8 * width, n)
+    y1 = rng.uniform(0, 0.75 * height, n)
+    wh = np.stack([rng.uniform(0.03, 0.2, n) * width, rng.uniform(0.04, 0.25, n) * height], 1)
+    drift = rng.normal(0, 0.5, (n, 2))
+    z0 = rng.uniform(0.5, 5.0, n)
+    out = []
+    for k in range(count):
+        xy = np.stack([x1, y1], 1) + k * drift + rng.normal(0, 0.5, (n, 2))
+        bboxes = np.concatenate([xy, xy + wh], 1)
+        out.append((bboxes, z0 + rng.normal(0, 0.02, n)))
+    return out
+
+
+def bench_3d(quick: bool) -> list[dict]:
+    from filterpy.kalman import KalmanFilter
+
+    from dronesem.perception import kalman
+    from dronesem.perception.calibration import Calibration
+    from dronesem.perception.geometry import estimate_box, project
+    from dronesem.perception.kalman import Estimator3D
+    from dronesem.perception.priors import Priors
+
+    priors = Priors.load(ROOT / "configs" / "priors.yaml")
+    base = Calibration.load(ROOT / "configs" / "calibration.yaml")
+    count = 300 if quick else 2000
+    rows = []
+    for size, (w, h) in SIZES.items():
+        cal = base.scaled(w, h)
+        for n in (1, 10, 50):
+            names = [CLASSES[i % len(CLASSES)] for i in range(n)]
+            ids = list(range(n))
+            frames = _frames(n, w, h, count + 1)
+            est = Estimator3D(cal.K, cal.P, priors)
+            est(0.0, frames[0][0], names, frames[0][1], ids)
+            it = iter(enumerate(frames[1:], 1))
+
+            def run():
+                k, (bboxes, z) = next(it)
+                est(k / 30.0, bboxes, names, z, ids)
+
+            ms = timeit(run, count, warmup=0)
+            rows.append({"stage": "3D boxes + Kalman", "input": f"{n} objects, {w}x{h} K", "objects": n,
+                         "image": size, **stats(ms)})
+    # Reference: the same work with filterpy's generic KalmanFilter.predict/update per
+    # track (shared F per dt, Q, R, H) and the per-object estimator, at 320.
+    cal = base.scaled(*SIZES[320])
+    for n in (1, 10, 50):
+        names = [CLASSES[i % len(CLASSES)] for i in range(n)]
+        frames = _frames(n, *SIZES[320], (count // 4) + 1)
+        filters = []
+        for i in range(n):
+            b = estimate_box(frames[0][0][i], names[i], frames[0][1][i], cal.K, priors)
+            kf = KalmanFilter(dim_x=11, dim_z=7)
+            kf.x = np.concatenate([kalman.measurement(b), np.zeros(4)])
+            kf.P, kf.Q, kf.R, kf.H = kalman.P0.copy(), kalman.Q, kalman.R, kalman.H
+            filters.append(kf)
+        F = np.eye(11)
+        F[[0, 1, 2, 6], [7, 8, 9, 10]] = 1 / 30.0
+        it = iter(frames[1:])
+
+        def run_ref():
+            bboxes, z = next(it)
+            for i, kf in enumerate(filters):
+                b = estimate_box(bboxes[i], names[i], z[i], cal.K, priors)
+                kf.predict(F=F)
+                kf.update(kalman.measurement(b))
+                project(b.corners(), cal.P)
+
+        ms = timeit(run_ref, count // 4, warmup=0)
+        rows.append({"stage": "  reference: filterpy predict/update per track", "input": f"{n} objects, 320x240 K",
+                     "objects": n, "image": 320, "reference": "filterpy", **stats(ms)})
+    return rows
+
+
+def main() -> int:
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+    p.add_argument("--only", default="decode,yolo,depth,3d",
+                   help="comma-separated stages: decode, yolo, depth, 3d (default all)")
+    args = p.parse_args()
+    import torch
+
+    stages = {"decode": bench_decode, "yolo": bench_yolo, "depth": bench_depth, "3d": bench_3d}
+    chosen = [s.strip() for s in args.only.split(",") if s.strip()]
+    bad = [s for s in chosen if s not in stages]
+    if bad:
+        print(f"bench/perception.py: unknown stage {bad[0]!r}; choose from {', '.join(stages)}",
+              file=sys.stderr)
+        return 2
+    rows = []
+    for s in chosen:
+        rows += stages[s](args.quick)
+    inputs = {"torch_threads": torch.get_num_threads(), "torch": torch.__version__,
+              "opencv": cv2.__version__, "weights": "random (timing only)",
+              "repetitions": "quick" if args.quick else "full"}
+    print_table("dronesem perception, per frame", ["stage", "input", "median ms", "p90 ms", "runs"],
+                [[r["stage"], r["input"], f"{r['median_ms']:.3f}", f"{r['p90_ms']:.3f}", r["runs"]]
+                 for r in rows], inputs)
+    target = next((r for r in rows if r["stage"] == "3D boxes + Kalman" and r.get("objects") == 10
+                   and r.get("image") == 320), None)
+    if target is not None:
+        ok = target["median_ms"] < 0.5
+        print(f"target: 3D boxes + Kalman for 10 objects under 0.5 ms per frame: "
+              f"{target['median_ms']:.3f} ms, {'met' if ok else 'NOT met'}")
+    if args.json:
+        emit_json({"inputs": inputs, "results": rows,
+                   "target_3d_10_objects_ms": 0.5,
+                   "target_met": None if target is None else target["median_ms"] < 0.5})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
