@@ -294,3 +294,53 @@ def test_a_file_that_is_no_yolo_is_one_line(bus_config, tmp_path, caplog):
     errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
     assert len(errors) == 1 and "\n" not in errors[0]
     assert str(bad) in errors[0] and "cannot be loaded" in errors[0]
+
+
+def test_tracker_without_lap_is_one_line(monkeypatch, yolo_random):
+    real = detector_node.importlib.util.find_spec
+    monkeypatch.setattr(detector_node.importlib.util, "find_spec",
+                        lambda name, *a: None if name == "lap" else real(name, *a))
+    with pytest.raises(detector_node.models.ModelLoadError, match="pip install lap"):
+        YoloTracker(yolo_random, 0.25, 0.45, 320, "bytetrack.yaml", "cpu")
+
+
+@pytest.fixture(scope="session")
+def depth_model(tmp_path_factory) -> Path:
+    return tiny_models.depth_anything(tmp_path_factory.mktemp("models"))
+
+
+def test_camera_depth_detector_pipeline_on_recorded_frames(bus_config, yolo_confident, depth_model):
+    """The three processes on their real sockets: recorded frames in, 3D detections out."""
+    from dronesem.perception.camera_node import CameraNode
+    from dronesem.perception.depth_node import DepthNode
+
+    cfg = _with(bus_config, "mode=hardware", "camera.source=folder",
+                f"camera.path={FRAMES[0].parent}", "camera.fps=15.0",
+                f"depth.model={depth_model}", f"detector.model={yolo_confident}")
+    sub = Subscriber("detections", cfg)
+    nodes = [DetectorNode(cfg), DepthNode(cfg), CameraNode(cfg)]
+    threads = [threading.Thread(target=n.run, kwargs={"duration_s": 30.0}, daemon=True) for n in nodes]
+    for t in threads:
+        t.start()
+    got = []
+    try:
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline and len([m for m in got if m.depth_frame_id is not None]) < 3:
+            m = sub.recv(500)
+            if m is not None:
+                got.append(m)
+    finally:
+        for n in nodes:
+            n.stop()
+        for t in threads:
+            t.join(10)
+        sub.close()
+    with_depth = [m for m in got if m.depth_frame_id is not None and m.objects]
+    assert len(with_depth) >= 3
+    m = with_depth[-1]
+    assert abs(m.depth_frame_id - m.frame_id) <= 16  # depth_max_age_s = 1 s is 15 frames at 15 FPS
+    o = m.objects[0]
+    assert o.distance_m is not None and o.distance_m > 0 and len(o.state) == 11
+    # No ToF on the bus: the depth process fell back to the affine map, within its range.
+    assert 0.3 <= o.distance_m <= 3.3 + 1e-3
+    assert nodes[1].errors.get("tof_fallback", 0) >= 1

@@ -16,6 +16,7 @@ process at start with one line naming the path and how to get it.
 from __future__ import annotations
 
 import collections
+import os
 import time
 from pathlib import Path
 
@@ -52,6 +53,8 @@ class DepthAnything:
     """Depth Anything V2 from a transformers save_pretrained folder."""
 
     def __init__(self, path: str | Path, input_size: int, device: str = "cpu"):
+        # A local folder only: never let a missing file turn into a hub download.
+        os.environ.setdefault("HF_HUB_OFFLINE", "1")
         import torch
         from transformers import AutoImageProcessor, DepthAnythingForDepthEstimation
 

@@ -18,7 +18,9 @@ the same.
 from __future__ import annotations
 
 import collections
+import importlib.util
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,6 +104,14 @@ class YoloTracker:
     """ultralytics YOLO (any YOLO .pt) with its persistent tracker."""
 
     def __init__(self, path: str | Path, conf: float, iou: float, imgsz: int, tracker: str, device: str):
+        # Never reach for the network at run time (asset downloads, pip installs).
+        os.environ.setdefault("YOLO_OFFLINE", "1")
+        os.environ.setdefault("YOLO_AUTOINSTALL", "0")
+        if importlib.util.find_spec("lap") is None:
+            # ultralytics' trackers import it on the first frame and would try to pip install it.
+            raise models.ModelLoadError(
+                "detector", "the YOLO tracker needs the lap package: pip install lap==0.5.13"
+            )
         from ultralytics import YOLO
 
         self.path = Path(path)
