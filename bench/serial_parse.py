@@ -14,10 +14,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from common import emit_json, parser, print_table  # noqa: E402
 
-from dronesem.bus import encode  # noqa: E402
+from dronesem.bus import RateMeter, Subscriber, encode  # noqa: E402
+from dronesem.config import load_config  # noqa: E402
+from dronesem.link.sensors import SensorsNode  # noqa: E402
 from dronesem.link import codec  # noqa: E402
 from dronesem.link.text_format import TextLineParser, format_line  # noqa: E402
-from dronesem.messages import Sensors, Tof  # noqa: E402
 from dronesem.topics import topic  # noqa: E402
 
 TARGET = 20_000
@@ -87,27 +88,39 @@ def run_parser(stream: bytes, repeat: int) -> tuple[float, int, dict]:
     return n / best, n, errors
 
 
+class _EncodeOnly:
+    """Stands where the node's publisher would: encodes each message, sends nothing."""
+
+    def __init__(self, name: str):
+        self.topic = topic(name)
+        self.meter = RateMeter()
+
+    def send(self, msg) -> None:
+        msg.stamp = msg.stamp or time.time()
+        encode(self.topic, msg)
+        self.meter.tick()
+
+    def close(self) -> None:
+        pass
+
+
 def run_node_path(stream: bytes, repeat: int) -> tuple[float, int]:
-    """Parse + everything the sensors process does per sample before the socket."""
-    t_sensors = topic("sensors")
+    """The sensors process's own per-chunk code (parse, ToF validity, IMU decimals,
+    Sensors message, zlib(msgpack)), minus only the socket write."""
+    config = load_config()
     best = float("inf")
     n = 0
     for _ in range(repeat):
-        p = codec.FrameParser()
+        pub = _EncodeOnly("sensors")
+        node = SensorsNode(config, sensors_pub=pub, telemetry_pub=_EncodeOnly("telemetry"),
+                           mavlink_sub=Subscriber("mavlink_tx", config, address="inproc://bench-mavlink"),
+                           health=_EncodeOnly("health"))
         t0 = time.perf_counter()
-        n = 0
         for i in range(0, len(stream), CHUNK):
-            now = time.time()
-            for d in p.feed(stream[i : i + CHUNK]):
-                if d.ftype != codec.TYPE_SENSOR:
-                    continue
-                s = d.value
-                msg = Sensors(tof_mm=Tof(**s.tof_mm()), accel_mps2=list(s.accel_mps2),
-                              gyro_rps=list(s.gyro_rps), sender_seq=s.sender_seq,
-                              sender_ms=s.sender_ms, src_stamp=now, stamp=now)
-                encode(t_sensors, msg)
-                n += 1
+            node._dispatch(node.parser.feed(stream[i : i + CHUNK]), time.time())
         best = min(best, time.perf_counter() - t0)
+        n = node.samples
+        node.close()
     return n / best, n
 
 
@@ -148,7 +161,7 @@ def main() -> None:
             "frames_per_s": round(rate), "frames": n, "good_frames_lost": lost, "bytes": len(stream), "errors": errors}
     rate, n = run_node_path(clean, args.repeat)
     rows.append(["sensors path (clean)", len(clean), n, 0, f"{rate:,.0f}", f"{rate / TARGET:.1f}x",
-                 "parse + Sensors + zlib(msgpack)"])
+                 "the node's code: parse + Sensors + zlib(msgpack), no socket"])
     figures["node_path_samples_per_s"] = round(rate)
     rate, n = run_text(args.frames // 5, args.repeat)
     rows.append(["text lines (paper)", "-", n, 0, f"{rate:,.0f}", "-", "format: text (target is for frames)"])

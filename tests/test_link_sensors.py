@@ -146,8 +146,8 @@ def test_sensors_over_pty(bus_config, pty_link):
         # 0xFFFF, 8190, 29 (below 30 mm) become None; 4000 is the last valid value.
         assert first.tof_mm.right is None and first.tof_mm.left is None and first.tof_mm.up is None
         assert first.tof_mm.down == 4000
-        assert first.accel_mps2 == pytest.approx([-0.11, 0.07, 9.81], abs=1e-6)
-        assert first.gyro_rps == pytest.approx([0.01, -0.02, -0.09], abs=1e-6)
+        assert first.accel_mps2 == [-0.11, 0.07, 9.81]  # float32 shown as the decimals sent
+        assert first.gyro_rps == [0.01, -0.02, -0.09]
         assert first.sender_ms == first.sender_seq * 10
         assert first.src_stamp is not None and abs(first.src_stamp - t_write) < 2.0
         assert first.stamp >= first.src_stamp

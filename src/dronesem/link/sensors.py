@@ -16,6 +16,7 @@ reopened every ``sensors.reopen_s`` until it returns; the process never dies of 
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from pathlib import Path
@@ -220,11 +221,14 @@ class SensorsNode(Node):
             if 0 < gap < 1_000_000:  # a huge "gap" is a sender reboot, not a loss
                 self.errors["samples_lost"] = self.errors.get("samples_lost", 0) + gap
         self._last_seq = s.sender_seq
+        accel, gyro = _imu(s.accel_mps2), _imu(s.gyro_rps)
+        if not all(map(math.isfinite, accel + gyro)):
+            self.count_error("imu_nonfinite", "the sender's IMU reading is not finite (NaN/inf); check the MPU6050")
         self.pub_sensors.send(
             Sensors(
                 tof_mm=Tof(**s.tof_mm()),
-                accel_mps2=[float(v) for v in s.accel_mps2],
-                gyro_rps=[float(v) for v in s.gyro_rps],
+                accel_mps2=accel,
+                gyro_rps=gyro,
                 sender_seq=s.sender_seq,
                 sender_ms=s.sender_ms,
                 src_stamp=t_rx,
@@ -283,6 +287,12 @@ class SensorsNode(Node):
 
     def teardown(self) -> None:
         self._close_port()
+
+
+def _imu(values) -> list[float]:
+    """float32 readings as the short decimals they stand for (9.81, not 9.8100004196167):
+    7 significant digits is all a float32 holds."""
+    return [float(f"{v:.7g}") for v in values]
 
 
 def _one_line(e: BaseException) -> str:
