@@ -310,8 +310,8 @@ class Vehicle:
             if now >= next_hb:
                 self._send_heartbeat()
                 next_hb = max(next_hb + self.heartbeat_period_s, now)
-                if self._hb_time is not None and self._streams_due(now):
-                    self._request_streams(now)
+            if self._hb_time is not None and self._streams_due(now):
+                self._request_streams(now)
             try:
                 data = self.transport.read(min(0.05, max(next_hb - time.monotonic(), 0.001)))
             except Exception as e:  # a failing link must not kill the thread
