@@ -103,7 +103,9 @@ class SensorsNode(Node):
             if self._injected_port is not None:
                 port = self._injected_port
             else:
-                if "://" not in self.url and not os.path.exists(self.url):
+                # A path that is not there yet (USB unplugged, simulator not started) is
+                # reported plainly; names like COM3 are left to pyserial.
+                if "://" not in self.url and "/" in self.url and not os.path.exists(self.url):
                     raise serial.SerialException(f"{self.url} does not exist")
                 port = serial.serial_for_url(self.url, baudrate=self.baud, timeout=0, write_timeout=0.05)
         except (serial.SerialException, OSError, ValueError) as e:
