@@ -27,18 +27,29 @@ from pathlib import Path
 os.environ["YOLO_OFFLINE"] = "1"
 os.environ["YOLO_AUTOINSTALL"] = "0"
 os.environ["HF_HUB_OFFLINE"] = "1"
+os.environ.setdefault("YOLO_VERBOSE", "False")
 os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="dronesem-bench-yolo-"))
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import emit_json, parser, print_table  # noqa: E402
+from common import emit_json, parser, print_table
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = {320: (320, 240), 640: (640, 480)}
-CLASSES = ["chair", "couch", "person", "potted plant", "bed", "dining table", "tv", "bottle",
-           "door", "fire extinguisher"]
+CLASSES = [
+    "chair",
+    "couch",
+    "person",
+    "potted plant",
+    "bed",
+    "dining table",
+    "tv",
+    "bottle",
+    "door",
+    "fire extinguisher",
+]
 
 
 def timeit(fn, n: int, warmup: int = 1) -> list[float]:
@@ -54,8 +65,11 @@ def timeit(fn, n: int, warmup: int = 1) -> list[float]:
 
 def stats(ms: list[float]) -> dict:
     s = sorted(ms)
-    return {"median_ms": round(statistics.median(s), 4), "p90_ms": round(s[int(0.9 * (len(s) - 1))], 4),
-            "runs": len(s)}
+    return {
+        "median_ms": round(statistics.median(s), 4),
+        "p90_ms": round(s[int(0.9 * (len(s) - 1))], 4),
+        "runs": len(s),
+    }
 
 
 def scene(width: int, height: int) -> np.ndarray:
@@ -79,7 +93,9 @@ def bench_decode(quick: bool) -> list[dict]:
         jpeg = cv2.imencode(".jpg", scene(w, h), [cv2.IMWRITE_JPEG_QUALITY, 80])[1]
         buf = np.frombuffer(jpeg.tobytes(), np.uint8)
         ms = timeit(lambda: cv2.imdecode(buf, cv2.IMREAD_COLOR), 50 if quick else 300, warmup=5)
-        rows.append({"stage": "JPEG decode", "input": f"{w}x{h} q80 ({len(buf) // 1024} KiB)", **stats(ms)})
+        rows.append(
+            {"stage": "JPEG decode", "input": f"{w}x{h} q80 ({len(buf) // 1024} KiB)", **stats(ms)}
+        )
     return rows
 
 
@@ -92,10 +108,14 @@ def bench_yolo(quick: bool) -> list[dict]:
     rows = []
     for size, (w, h) in SIZES.items():
         img = scene(w, h)
-        run = lambda: model.predict(img, imgsz=size, conf=0.25, iou=0.45, device="cpu",  # noqa: E731
-                                    verbose=False)
+
+        def run(img=img, size=size):
+            return model.predict(img, imgsz=size, conf=0.25, iou=0.45, device="cpu", verbose=False)
+
         ms = timeit(run, 5 if quick else 20, warmup=2)
-        rows.append({"stage": "YOLO11n predict", "input": f"{w}x{h} frame, imgsz {size}", **stats(ms)})
+        rows.append(
+            {"stage": "YOLO11n predict", "input": f"{w}x{h} frame, imgsz {size}", **stats(ms)}
+        )
     return rows
 
 
@@ -105,12 +125,25 @@ def bench_depth(quick: bool) -> list[dict]:
 
     torch.manual_seed(0)
     # Depth-Anything-V2-Small's sizes: DINOv2-small backbone, DPT neck and head.
-    backbone = Dinov2Config(hidden_size=384, num_hidden_layers=12, num_attention_heads=6,
-                            intermediate_size=1536, patch_size=14, image_size=518,
-                            out_indices=[3, 6, 9, 12], reshape_hidden_states=False)
-    config = DepthAnythingConfig(backbone_config=backbone, patch_size=14, fusion_hidden_size=64,
-                                 head_hidden_size=32, neck_hidden_sizes=[48, 96, 192, 384],
-                                 reassemble_factors=[4, 2, 1, 0.5], depth_estimation_type="relative")
+    backbone = Dinov2Config(
+        hidden_size=384,
+        num_hidden_layers=12,
+        num_attention_heads=6,
+        intermediate_size=1536,
+        patch_size=14,
+        image_size=518,
+        out_indices=[3, 6, 9, 12],
+        reshape_hidden_states=False,
+    )
+    config = DepthAnythingConfig(
+        backbone_config=backbone,
+        patch_size=14,
+        fusion_hidden_size=64,
+        head_hidden_size=32,
+        neck_hidden_sizes=[48, 96, 192, 384],
+        reassemble_factors=[4, 2, 1, 0.5],
+        depth_estimation_type="relative",
+    )
     model = DepthAnythingForDepthEstimation(config).eval()
     params = sum(p.numel() for p in model.parameters()) / 1e6
     rows = []
@@ -122,8 +155,13 @@ def bench_depth(quick: bool) -> list[dict]:
                 model(pixel_values=x).predicted_depth
 
         ms = timeit(run, n, warmup=1)
-        rows.append({"stage": "Depth Anything V2-Small", "input": f"{side}x{side} ({params:.1f} M params)",
-                     **stats(ms)})
+        rows.append(
+            {
+                "stage": "Depth Anything V2-Small",
+                "input": f"{side}x{side} ({params:.1f} M params)",
+                **stats(ms),
+            }
+        )
     return rows
 
 
@@ -171,8 +209,15 @@ def bench_3d(quick: bool) -> list[dict]:
                 est(k / 30.0, bboxes, names, z, ids)
 
             ms = timeit(run, count, warmup=0)
-            rows.append({"stage": "3D boxes + Kalman", "input": f"{n} objects, {w}x{h} K", "objects": n,
-                         "image": size, **stats(ms)})
+            rows.append(
+                {
+                    "stage": "3D boxes + Kalman",
+                    "input": f"{n} objects, {w}x{h} K",
+                    "objects": n,
+                    "image": size,
+                    **stats(ms),
+                }
+            )
     # Reference: the same work with filterpy's generic KalmanFilter.predict/update per
     # track (shared F per dt, Q, R, H) and the per-object estimator, at 320.
     cal = base.scaled(*SIZES[320])
@@ -199,16 +244,27 @@ def bench_3d(quick: bool) -> list[dict]:
                 project(b.corners(), cal.P)
 
         ms = timeit(run_ref, count // 4, warmup=0)
-        rows.append({"stage": "  reference: filterpy predict/update per track", "input": f"{n} objects, 320x240 K",
-                     "objects": n, "image": 320, "reference": "filterpy", **stats(ms)})
+        rows.append(
+            {
+                "stage": "  reference: filterpy predict/update per track",
+                "input": f"{n} objects, 320x240 K",
+                "objects": n,
+                "image": 320,
+                "reference": "filterpy",
+                **stats(ms),
+            }
+        )
     return rows
 
 
 def main() -> int:
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
-    p.add_argument("--only", default="decode,yolo,depth,3d",
-                   help="comma-separated stages: decode, yolo, depth, 3d (default all)")
+    p.add_argument(
+        "--only",
+        default="decode,yolo,depth,3d",
+        help="comma-separated stages: decode, yolo, depth, 3d (default all)",
+    )
     args = p.parse_args()
     import torch
 
@@ -216,28 +272,55 @@ def main() -> int:
     chosen = [s.strip() for s in args.only.split(",") if s.strip()]
     bad = [s for s in chosen if s not in stages]
     if bad:
-        print(f"bench/perception.py: unknown stage {bad[0]!r}; choose from {', '.join(stages)}",
-              file=sys.stderr)
+        print(
+            f"bench/perception.py: unknown stage {bad[0]!r}; choose from {', '.join(stages)}",
+            file=sys.stderr,
+        )
         return 2
     rows = []
     for s in chosen:
         rows += stages[s](args.quick)
-    inputs = {"torch_threads": torch.get_num_threads(), "torch": torch.__version__,
-              "opencv": cv2.__version__, "weights": "random (timing only)",
-              "repetitions": "quick" if args.quick else "full"}
-    print_table("dronesem perception, per frame", ["stage", "input", "median ms", "p90 ms", "runs"],
-                [[r["stage"], r["input"], f"{r['median_ms']:.3f}", f"{r['p90_ms']:.3f}", r["runs"]]
-                 for r in rows], inputs)
-    target = next((r for r in rows if r["stage"] == "3D boxes + Kalman" and r.get("objects") == 10
-                   and r.get("image") == 320), None)
+    inputs = {
+        "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "opencv": cv2.__version__,
+        "weights": "random (timing only)",
+        "repetitions": "quick" if args.quick else "full",
+    }
+    print_table(
+        "dronesem perception, per frame",
+        ["stage", "input", "median ms", "p90 ms", "runs"],
+        [
+            [r["stage"], r["input"], f"{r['median_ms']:.3f}", f"{r['p90_ms']:.3f}", r["runs"]]
+            for r in rows
+        ],
+        inputs,
+    )
+    target = next(
+        (
+            r
+            for r in rows
+            if r["stage"] == "3D boxes + Kalman"
+            and r.get("objects") == 10
+            and r.get("image") == 320
+        ),
+        None,
+    )
     if target is not None:
         ok = target["median_ms"] < 0.5
-        print(f"target: 3D boxes + Kalman for 10 objects under 0.5 ms per frame: "
-              f"{target['median_ms']:.3f} ms, {'met' if ok else 'NOT met'}")
+        print(
+            f"target: 3D boxes + Kalman for 10 objects under 0.5 ms per frame: "
+            f"{target['median_ms']:.3f} ms, {'met' if ok else 'NOT met'}"
+        )
     if args.json:
-        emit_json({"inputs": inputs, "results": rows,
-                   "target_3d_10_objects_ms": 0.5,
-                   "target_met": None if target is None else target["median_ms"] < 0.5})
+        emit_json(
+            {
+                "inputs": inputs,
+                "results": rows,
+                "target_3d_10_objects_ms": 0.5,
+                "target_met": None if target is None else target["median_ms"] < 0.5,
+            }
+        )
     return 0
 
 

@@ -29,8 +29,14 @@ def test_default_file_holds_the_paper_values():
 
 
 def test_round_trip(tmp_path):
-    cal = Calibration(PAPER_K, [-0.31, 0.12, 0.001, -0.002, 0.05], [0.1, -0.2, 0.3], [0.05, 0.0, -0.1],
-                      (720, 480), meta={"rms_px": 0.21, "views": 14})
+    cal = Calibration(
+        PAPER_K,
+        [-0.31, 0.12, 0.001, -0.002, 0.05],
+        [0.1, -0.2, 0.3],
+        [0.05, 0.0, -0.1],
+        (720, 480),
+        meta={"rms_px": 0.21, "views": 14},
+    )
     path = tmp_path / "sub" / "cal.yaml"
     cal.save(path)
     back = Calibration.load(path)
@@ -56,8 +62,9 @@ def test_scaled_to_another_frame_size():
     cal = Calibration.load("configs/calibration.yaml")
     half = cal.scaled(360, 240)
     # f' = f s; c' = (c + 0.5) s - 0.5 (pixel centres, as cv2.resize maps them).
-    np.testing.assert_allclose(half.K, [[678.149235, 0, 180.04703], [0, 718.678595, 122.3670175],
-                                        [0, 0, 1]], rtol=1e-12)
+    np.testing.assert_allclose(
+        half.K, [[678.149235, 0, 180.04703], [0, 718.678595, 122.3670175], [0, 0, 1]], rtol=1e-12
+    )
     assert half.image_size == (360, 240)
     assert cal.scaled(720, 480) is cal
     np.testing.assert_allclose(half.scaled(720, 480).K, cal.K, rtol=1e-12)
@@ -68,22 +75,31 @@ def test_from_intrinsics_is_the_ideal_pinhole():
     cal = Calibration.from_intrinsics(300.0, 310.0, 160.0, 120.0, 320, 240)
     np.testing.assert_array_equal(cal.P, [[300, 0, 160, 0], [0, 310, 120, 0], [0, 0, 1, 0]])
     assert cal.image_size == (320, 240) and not cal.dist.any()
-    assert load_camera({}, 320, 240, intrinsics=[300.0, 310.0, 160.0, 120.0]).K.tolist() == cal.K.tolist()
+    assert (
+        load_camera({}, 320, 240, intrinsics=[300.0, 310.0, 160.0, 120.0]).K.tolist()
+        == cal.K.tolist()
+    )
 
 
-@pytest.mark.parametrize("text, key", [
-    ("K: [[1, 0, 0], [0, 1, 0]]\nimage_size: [720, 480]\n", "'K'"),
-    ("image_size: [720, 480]\n", "'K'"),
-    ("K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n", "'image_size'"),
-    ("K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\nrvec: [1, 2]\n", "'rvec'"),
-    ("K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\ndist: [1, 2, 3]\n", "'dist'"),
-    ("K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480.5]\n", "'image_size'"),
-    ("K: [[-1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\n", "'K'"),
-    ("K: [[a, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\n", "'K'"),
-    ("K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\nfocal: 3\n", "'focal'"),
-    ("K: [[1, 0, 0]\n", "not valid YAML"),
-    ("- 1\n", "mapping"),
-])
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ("K: [[1, 0, 0], [0, 1, 0]]\nimage_size: [720, 480]\n", "'K'"),
+        ("image_size: [720, 480]\n", "'K'"),
+        ("K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n", "'image_size'"),
+        ("K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\nrvec: [1, 2]\n", "'rvec'"),
+        (
+            "K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\ndist: [1, 2, 3]\n",
+            "'dist'",
+        ),
+        ("K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480.5]\n", "'image_size'"),
+        ("K: [[-1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\n", "'K'"),
+        ("K: [[a, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\n", "'K'"),
+        ("K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nimage_size: [720, 480]\nfocal: 3\n", "'focal'"),
+        ("K: [[1, 0, 0]\n", "not valid YAML"),
+        ("- 1\n", "mapping"),
+    ],
+)
 def test_bad_files_give_one_line_errors(tmp_path, text, key):
     path = tmp_path / "bad.yaml"
     path.write_text(text)
@@ -112,22 +128,38 @@ def _board_texture(ppm=2.0, margin=25.0):
         for j in range(COLS + 1):
             if (i + j) % 2 == 0:
                 y0, x0 = int((margin + i * SQ) * ppm), int((margin + j * SQ) * ppm)
-                tex[y0:y0 + s, x0:x0 + s] = 0
+                tex[y0 : y0 + s, x0 : x0 + s] = 0
     # Texture pixel (a, b) -> board plane (mm), origin at the first inner corner.
-    A = np.array([[1 / ppm, 0, 0.5 / ppm - (margin + SQ)], [0, 1 / ppm, 0.5 / ppm - (margin + SQ)], [0, 0, 1]])
+    A = np.array(
+        [
+            [1 / ppm, 0, 0.5 / ppm - (margin + SQ)],
+            [0, 1 / ppm, 0.5 / ppm - (margin + SQ)],
+            [0, 0, 1],
+        ]
+    )
     return tex, A
 
 
 def synth_boards(folder: Path) -> list[str]:
     tex, A = _board_texture()
     paths = []
-    poses = [(0, 0, 0), (25, 0, 0), (-25, 0, 0), (0, 25, 0), (0, -25, 0),
-             (20, 20, 10), (-20, 15, -10), (15, -20, 5)]
+    poses = [
+        (0, 0, 0),
+        (25, 0, 0),
+        (-25, 0, 0),
+        (0, 25, 0),
+        (0, -25, 0),
+        (20, 20, 10),
+        (-20, 15, -10),
+        (15, -20, 5),
+    ]
     middle = np.array([(COLS - 1) * SQ / 2, (ROWS - 1) * SQ / 2, 0.0])
     for k, (ax, ay, az) in enumerate(poses):
-        R = (cv2.Rodrigues(np.array([0, 0, math.radians(az)]))[0]
-             @ cv2.Rodrigues(np.array([0, math.radians(ay), 0]))[0]
-             @ cv2.Rodrigues(np.array([math.radians(ax), 0, 0]))[0])
+        R = (
+            cv2.Rodrigues(np.array([0, 0, math.radians(az)]))[0]
+            @ cv2.Rodrigues(np.array([0, math.radians(ay), 0]))[0]
+            @ cv2.Rodrigues(np.array([math.radians(ax), 0, 0]))[0]
+        )
         t = np.array([0.0, 0.0, 650.0 + 20 * k]) - R @ middle
         H = TRUE_K @ np.column_stack([R[:, 0], R[:, 1], t]) @ A
         img = cv2.warpPerspective(tex, H, (640, 480), flags=cv2.INTER_LINEAR, borderValue=128)
@@ -143,8 +175,21 @@ def test_calibrate_recovers_a_known_K(tmp_path, capsys):
     blank = tmp_path / "blank.png"
     cv2.imwrite(str(blank), np.full((480, 640), 200, np.uint8))
     out = tmp_path / "cal.yaml"
-    rc = cli_main(["calibrate", *paths, str(blank), "--rows", "6", "--cols", "9",
-                   "--square-mm", "25", "--out", str(out)])
+    rc = cli_main(
+        [
+            "calibrate",
+            *paths,
+            str(blank),
+            "--rows",
+            "6",
+            "--cols",
+            "9",
+            "--square-mm",
+            "25",
+            "--out",
+            str(out),
+        ]
+    )
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     assert "no 9x6 board found" in captured.err and "blank.png" in captured.err
@@ -162,7 +207,9 @@ def test_calibrate_errors_are_one_line(tmp_path, capsys):
     cv2.imwrite(str(blank), np.full((120, 160), 200, np.uint8))
     assert cli_main(["calibrate", str(blank), "--out", str(tmp_path / "c.yaml")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith("dronesem calibrate: found a 9x6 board") and "need at least 3" in err[-1]
+    assert (
+        err[-1].startswith("dronesem calibrate: found a 9x6 board") and "need at least 3" in err[-1]
+    )
     assert not (tmp_path / "c.yaml").exists()
 
     notimg = tmp_path / "notes.txt"
@@ -182,8 +229,12 @@ def test_calibrate_errors_are_one_line(tmp_path, capsys):
 def test_calibrate_as_a_command(tmp_path):
     paths = synth_boards(tmp_path)[:4]
     out = tmp_path / "cal.yaml"
-    r = subprocess.run([sys.executable, "-m", "dronesem.cli", "calibrate", *paths, "--out", str(out)],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "dronesem.cli", "calibrate", *paths, "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     assert "wrote" in r.stdout
     np.testing.assert_allclose(Calibration.load(out).K[0, 0], 800.0, rtol=0.03)

@@ -8,8 +8,8 @@ import pytest
 
 from dronesem.perception.calibration import Calibration
 from dronesem.perception.geometry import (
-    Box3D,
     EDGES,
+    Box3D,
     backproject,
     box_corners,
     boxes_corners,
@@ -44,8 +44,9 @@ def test_backproject_paper_K():
     # The principal point lies on the optical axis at every depth.
     np.testing.assert_allclose(backproject((CX, CY), 1.7, K), [0.0, 0.0, 1.7], atol=1e-15)
     # Pixel (0, 0) at z = 2: x = -2 c_x / f_x, y = -2 c_y / f_y.
-    np.testing.assert_allclose(backproject((0.0, 0.0), 2.0, K),
-                               [-0.5317326060, -0.3412290789, 2.0], rtol=1e-9)
+    np.testing.assert_allclose(
+        backproject((0.0, 0.0), 2.0, K), [-0.5317326060, -0.3412290789, 2.0], rtol=1e-9
+    )
 
 
 def test_backproject_equals_inverse_with_skew():
@@ -77,23 +78,30 @@ def test_size_rule_plant(priors):
     # Box height 0.2 f_y px at z = 2.5 m: h = 0.2 * 2.5 = 0.5 m; w = l = 0.6 h = 0.3 m.
     bbox = [100.0, 50.0, 160.0, 50.0 + 0.2 * FY]
     for name in ("potted plant", "Potted-Plant", "plant"):
-        np.testing.assert_allclose(estimate_dims(name, bbox, 2.5, K, priors), [0.5, 0.3, 0.3], rtol=1e-12)
+        np.testing.assert_allclose(
+            estimate_dims(name, bbox, 2.5, K, priors), [0.5, 0.3, 0.3], rtol=1e-12
+        )
     assert priors.rule("pottedplant") == "plant" and priors.get("potted plant") is None
 
 
 def test_size_rule_person(priors):
     # Box height 0.5 f_y px at z = 3.4 m: h = 1.7 m; w = 0.6 h = 1.02 m; l = 0.3 h = 0.51 m.
     bbox = [300.0, 10.0, 420.0, 10.0 + 0.5 * FY]
-    np.testing.assert_allclose(estimate_dims("person", bbox, 3.4, K, priors), [1.7, 1.02, 0.51], rtol=1e-12)
-    np.testing.assert_allclose(estimate_dims("Person", bbox, 3.4, K, None), [1.7, 1.02, 0.51], rtol=1e-12)
+    np.testing.assert_allclose(
+        estimate_dims("person", bbox, 3.4, K, priors), [1.7, 1.02, 0.51], rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        estimate_dims("Person", bbox, 3.4, K, None), [1.7, 1.02, 0.51], rtol=1e-12
+    )
 
 
 def test_size_rule_generic_without_prior(priors):
     # h = (y2 - y1) z / f_y = 0.1 * 4 = 0.4 m; w = l = (x2 - x1) z / f_x = 0.05 * 4 = 0.2 m.
     bbox = [200.0, 100.0, 200.0 + 0.05 * FX, 100.0 + 0.1 * FY]
     assert priors.rule("fire extinguisher") == "generic"
-    np.testing.assert_allclose(estimate_dims("fire extinguisher", bbox, 4.0, K, priors),
-                               [0.4, 0.2, 0.2], rtol=1e-12)
+    np.testing.assert_allclose(
+        estimate_dims("fire extinguisher", bbox, 4.0, K, priors), [0.4, 0.2, 0.2], rtol=1e-12
+    )
 
 
 # --- yaw ----------------------------------------------------------------------------
@@ -102,14 +110,18 @@ def test_yaw_ray_angle_for_sofa_table_and_person(priors):
     wide = box_around(CX + 0.25 * FX, CY + 0.1 * FY, 300.0, 100.0)  # 3:1, wider than 1.5
     c = [0.75, 0.3, 3.0]
     for name in ("sofa", "couch", "table", "dining table", "person"):
-        assert estimate_yaw(name, wide, c, K, priors) == pytest.approx(0.2449786631, abs=1e-10), name
+        assert estimate_yaw(name, wide, c, K, priors) == pytest.approx(0.2449786631, abs=1e-10), (
+            name
+        )
     assert estimate_yaw("couch", wide, c, K) == pytest.approx(0.2449786631, abs=1e-10)
 
 
 def test_yaw_other_classes_not_elongated_is_the_ray(priors):
     # Exactly 1.5 times as wide as tall is not "> 1.5": alpha = 0.
     bbox = box_around(CX + 0.25 * FX, CY, 150.0, 100.0)
-    assert estimate_yaw("chair", bbox, [0.75, 0.0, 3.0], K, priors) == pytest.approx(0.2449786631, abs=1e-10)
+    assert estimate_yaw("chair", bbox, [0.75, 0.0, 3.0], K, priors) == pytest.approx(
+        0.2449786631, abs=1e-10
+    )
 
 
 def test_yaw_plus_half_pi_left_of_cx(priors):
@@ -143,10 +155,14 @@ def test_yaw_minus_half_pi_at_cx_exactly(priors):
 def test_yaw_uses_the_principal_point_of_K(priors):
     # Same box, camera with c_x moved right of it: the box is now left of c_x.
     bbox = [300.0, 200.0, 500.0, 300.0]  # centre 400 > 360.59
-    assert estimate_yaw("chair", bbox, [0.1, 0.0, 2.0], K, priors) == pytest.approx(math.atan2(0.1, 2) - math.pi / 2)
+    assert estimate_yaw("chair", bbox, [0.1, 0.0, 2.0], K, priors) == pytest.approx(
+        math.atan2(0.1, 2) - math.pi / 2
+    )
     K2 = K.copy()
     K2[0, 2] = 450.0
-    assert estimate_yaw("chair", bbox, [0.1, 0.0, 2.0], K2, priors) == pytest.approx(math.atan2(0.1, 2) + math.pi / 2)
+    assert estimate_yaw("chair", bbox, [0.1, 0.0, 2.0], K2, priors) == pytest.approx(
+        math.atan2(0.1, 2) + math.pi / 2
+    )
 
 
 # --- corners and projection --------------------------------------------------------
@@ -154,10 +170,18 @@ CENTER = np.array([0.75, 0.3, 3.0])
 BED = np.array([0.6, 1.5, 2.0])  # h, w, l
 
 # R_y(pi/2) [±l/2, ±h/2, ±w/2] + p, by hand: R_y(pi/2) maps (a, b, c) to (c, b, -a).
-CORNERS_HALF_PI = np.array([
-    [1.5, 0.6, 2.0], [0.0, 0.6, 2.0], [0.0, 0.6, 4.0], [1.5, 0.6, 4.0],
-    [1.5, 0.0, 2.0], [0.0, 0.0, 2.0], [0.0, 0.0, 4.0], [1.5, 0.0, 4.0],
-])
+CORNERS_HALF_PI = np.array(
+    [
+        [1.5, 0.6, 2.0],
+        [0.0, 0.6, 2.0],
+        [0.0, 0.6, 4.0],
+        [1.5, 0.6, 4.0],
+        [1.5, 0.0, 2.0],
+        [0.0, 0.0, 2.0],
+        [0.0, 0.0, 4.0],
+        [1.5, 0.0, 4.0],
+    ]
+)
 
 
 def test_corners_yaw_zero():
@@ -175,7 +199,9 @@ def test_corners_yaw_half_pi_by_hand():
 
 def test_corners_rotation_matches_paper_matrix():
     yaw = 0.37
-    Ry = np.array([[math.cos(yaw), 0, math.sin(yaw)], [0, 1, 0], [-math.sin(yaw), 0, math.cos(yaw)]])
+    Ry = np.array(
+        [[math.cos(yaw), 0, math.sin(yaw)], [0, 1, 0], [-math.sin(yaw), 0, math.cos(yaw)]]
+    )
     local = box_corners(np.zeros(3), BED, 0.0)
     np.testing.assert_allclose(box_corners(CENTER, BED, yaw), local @ Ry.T + CENTER, atol=1e-12)
     # The edges are the box's 12 edges: 4 of each length l, h, w.
@@ -229,7 +255,9 @@ def test_estimate_boxes_matches_estimate_box(priors):
         assert yaws[i] == pytest.approx(b.yaw, abs=1e-12), names[i]
     corners = boxes_corners(centers, dims, yaws)
     for i in range(n):
-        np.testing.assert_allclose(corners[i], box_corners(centers[i], dims[i], yaws[i]), atol=1e-12)
+        np.testing.assert_allclose(
+            corners[i], box_corners(centers[i], dims[i], yaws[i]), atol=1e-12
+        )
 
 
 def test_box3d_corners_method():

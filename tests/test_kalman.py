@@ -9,7 +9,7 @@ from filterpy.kalman import KalmanFilter
 
 from dronesem.perception import kalman
 from dronesem.perception.geometry import Box3D
-from dronesem.perception.kalman import Tracks3D, TrackFilter, wrap_half_pi, wrap_pi
+from dronesem.perception.kalman import TrackFilter, Tracks3D, wrap_half_pi, wrap_pi
 
 
 def box(c, dims=(0.8, 0.55, 0.6), yaw=0.1):
@@ -62,8 +62,11 @@ def test_specialised_predict_update_equal_filterpy():
     for _ in range(40):
         dt = rng.uniform(0.02, 0.2)
         t += dt
-        b = box(rng.normal([0.4, 0.1, 3.0], 0.1), dims=rng.normal([0.8, 0.55, 0.6], 0.02),
-                yaw=rng.normal(0.1, 0.05))
+        b = box(
+            rng.normal([0.4, 0.1, 3.0], 0.1),
+            dims=rng.normal([0.8, 0.55, 0.6], 0.02),
+            yaw=rng.normal(0.1, 0.05),
+        )
         fast.predict(t)
         fast.update(b)
         ref.predict(t)
@@ -87,7 +90,9 @@ def test_converges_on_a_moving_box_with_real_dt(fast):
     for k in range(300):
         t += rng.uniform(0.05, 0.15)  # irregular frame times
         c, yaw = p0 + v * t, 0.1 + w * t
-        b = box(c + rng.normal(0, 0.05, 3), dims + rng.normal(0, 0.03, 3), yaw + rng.normal(0, 0.05))
+        b = box(
+            c + rng.normal(0, 0.05, 3), dims + rng.normal(0, 0.03, 3), yaw + rng.normal(0, 0.05)
+        )
         if tr is None:
             tr = TrackFilter(b, t, fast=fast)
             continue
@@ -187,8 +192,14 @@ def test_tracker_equals_filterpy_for_many_tracks_growing_past_capacity():
     for frame in range(30):
         t += rng.uniform(0.03, 0.2)
         ids = [i for i in range(6) if rng.random() < 0.7]  # tracks come and go
-        obs = {i: box(rng.normal([i, 0.1, 3.0], 0.1), dims=rng.normal([0.8, 0.55, 0.6], 0.02),
-                      yaw=rng.normal(0.3 * i, 0.05)) for i in ids}
+        obs = {
+            i: box(
+                rng.normal([i, 0.1, 3.0], 0.1),
+                dims=rng.normal([0.8, 0.55, 0.6], 0.02),
+                yaw=rng.normal(0.3 * i, 0.05),
+            )
+            for i in ids
+        }
         out = tracks.step(t, obs)
         for i, b in obs.items():
             if i not in refs:
@@ -221,7 +232,7 @@ def test_step_arrays_rejects_a_repeated_id():
 
 # --- the whole frame: Estimator3D ----------------------------------------------------
 def test_estimator_frame(tmp_path):
-    from dronesem.perception.geometry import estimate_box, project_boxes, project, box_corners
+    from dronesem.perception.geometry import box_corners, estimate_box, project
     from dronesem.perception.kalman import Estimator3D
     from dronesem.perception.priors import Priors
 
@@ -244,8 +255,9 @@ def test_estimator_frame(tmp_path):
     assert 7 in est.tracks and 8 in est.tracks and 9 not in est.tracks
     # A new track starts at its measurement; the corners are those of that box.
     np.testing.assert_allclose(f.states[0][:3], b0.center)
-    np.testing.assert_allclose(f.corners_px[0], project(box_corners(b0.center, b0.dims, b0.yaw), P),
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        f.corners_px[0], project(box_corners(b0.center, b0.dims, b0.yaw), P), rtol=1e-9
+    )
     f2 = est(0.1, bboxes[:2], names[:2], z[:2], ids[:2])
     assert est.tracks.tracks[7].hits == 2
     np.testing.assert_allclose(f2.states, est.tracks.states([7, 8]))

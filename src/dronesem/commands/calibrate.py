@@ -24,11 +24,21 @@ def register(subparsers) -> None:
         "--set calibration.file=FILE. At least 3 images with a board are needed; 10-20 "
         "from different angles and distances give a good K.",
     )
-    p.add_argument("images", nargs="+", metavar="IMAGE", help="chessboard photos (one camera, one size)")
-    p.add_argument("--rows", type=int, default=6, help="inner corners along the board's short side (default 6)")
-    p.add_argument("--cols", type=int, default=9, help="inner corners along the board's long side (default 9)")
-    p.add_argument("--square-mm", type=float, default=25.0, help="side of one square in mm (default 25)")
-    p.add_argument("--out", default="calibration.yaml", help="file to write (default calibration.yaml)")
+    p.add_argument(
+        "images", nargs="+", metavar="IMAGE", help="chessboard photos (one camera, one size)"
+    )
+    p.add_argument(
+        "--rows", type=int, default=6, help="inner corners along the board's short side (default 6)"
+    )
+    p.add_argument(
+        "--cols", type=int, default=9, help="inner corners along the board's long side (default 9)"
+    )
+    p.add_argument(
+        "--square-mm", type=float, default=25.0, help="side of one square in mm (default 25)"
+    )
+    p.add_argument(
+        "--out", default="calibration.yaml", help="file to write (default calibration.yaml)"
+    )
     p.set_defaults(func=handle)
 
 
@@ -44,7 +54,9 @@ def find_corners(gray: np.ndarray, cols: int, rows: int) -> np.ndarray | None:
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     found, corners = cv2.findChessboardCorners(gray, (cols, rows), flags)
     if not found:
-        found, corners = cv2.findChessboardCornersSB(gray, (cols, rows), cv2.CALIB_CB_NORMALIZE_IMAGE)
+        found, corners = cv2.findChessboardCornersSB(
+            gray, (cols, rows), cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
         if not found:
             return None
         return corners
@@ -58,13 +70,16 @@ def handle(args) -> int:
     from ..perception.calibration import Calibration
 
     if args.rows < 2 or args.cols < 2:
-        return _err(f"--rows and --cols count inner corners and must be at least 2 (got {args.rows} x {args.cols})")
+        return _err(
+            "--rows and --cols count inner corners and must be at least 2 "
+            f"(got {args.rows} x {args.cols})"
+        )
     if args.rows == args.cols:
         return _err("--rows and --cols must differ, or the board's orientation is ambiguous")
     if not args.square_mm > 0:
         return _err(f"--square-mm must be positive (got {args.square_mm})")
     objp = np.zeros((args.rows * args.cols, 3), np.float32)
-    objp[:, :2] = np.mgrid[0:args.cols, 0:args.rows].T.reshape(-1, 2) * args.square_mm
+    objp[:, :2] = np.mgrid[0 : args.cols, 0 : args.rows].T.reshape(-1, 2) * args.square_mm
     obj_pts, img_pts, used, size = [], [], [], None
     for path in args.images:
         img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
@@ -74,8 +89,10 @@ def handle(args) -> int:
         if size is None:
             size = (w, h)
         elif size != (w, h):
-            return _err(f"{path!r} is {w}x{h} px but the first image is {size[0]}x{size[1]}; "
-                        "calibrate one camera at one size")
+            return _err(
+                f"{path!r} is {w}x{h} px but the first image is {size[0]}x{size[1]}; "
+                "calibrate one camera at one size"
+            )
         corners = find_corners(img, args.cols, args.rows)
         if corners is None:
             print(f"  {path}: no {args.cols}x{args.rows} board found, skipped", file=sys.stderr)
@@ -84,23 +101,34 @@ def handle(args) -> int:
         img_pts.append(corners)
         used.append(path)
     if len(used) < 3:
-        return _err(f"found a {args.cols}x{args.rows} board (inner corners) in {len(used)} of "
-                    f"{len(args.images)} images; need at least 3: check --rows/--cols and that the "
-                    "whole board with a white border is in view")
+        return _err(
+            f"found a {args.cols}x{args.rows} board (inner corners) in {len(used)} of "
+            f"{len(args.images)} images; need at least 3: check --rows/--cols and that the "
+            "whole board with a white border is in view"
+        )
     rms, K, dist, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None)
-    cal = Calibration(K, dist.ravel()[:5], np.zeros(3), np.zeros(3), size, meta={
-        "method": "opencv calibrateCamera (Zhang)",
-        "rms_px": round(float(rms), 4),
-        "views": len(used),
-        "board": {"cols": args.cols, "rows": args.rows, "square_mm": float(args.square_mm)},
-    })
+    cal = Calibration(
+        K,
+        dist.ravel()[:5],
+        np.zeros(3),
+        np.zeros(3),
+        size,
+        meta={
+            "method": "opencv calibrateCamera (Zhang)",
+            "rms_px": round(float(rms), 4),
+            "views": len(used),
+            "board": {"cols": args.cols, "rows": args.rows, "square_mm": float(args.square_mm)},
+        },
+    )
     out = Path(args.out)
     try:
         cal.save(out)
     except OSError as e:
         return _err(f"cannot write {str(out)!r}: {e.strerror or e}")
-    print(f"calibrated from {len(used)} of {len(args.images)} images ({size[0]}x{size[1]} px), "
-          f"reprojection error {rms:.3f} px")
+    print(
+        f"calibrated from {len(used)} of {len(args.images)} images ({size[0]}x{size[1]} px), "
+        f"reprojection error {rms:.3f} px"
+    )
     print(f"  fx {K[0, 0]:.2f}  fy {K[1, 1]:.2f}  cx {K[0, 2]:.2f}  cy {K[1, 2]:.2f}")
     print(f"wrote {out}; use it with --set calibration.file={out}")
     return 0

@@ -79,12 +79,12 @@ class Calibration:
     @classmethod
     def from_intrinsics(
         cls, fx: float, fy: float, cx: float, cy: float, width: int, height: int
-    ) -> "Calibration":
+    ) -> Calibration:
         """An ideal pinhole camera (no distortion, identity pose): the simulator's camera."""
         K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         return cls(K, np.zeros(5), np.zeros(3), np.zeros(3), (width, height))
 
-    def scaled(self, width: int, height: int) -> "Calibration":
+    def scaled(self, width: int, height: int) -> Calibration:
         """This camera for frames resized to width x height.
 
         Pixel centres map as u' = (u + 0.5) s - 0.5 (what cv2.resize does), so
@@ -103,12 +103,18 @@ class Calibration:
         K[1, 1] *= sy
         K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
         K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-        return Calibration(K, self.dist.copy(), self.rvec.copy(), self.tvec.copy(),
-                           (width, height), dict(self.meta))
+        return Calibration(
+            K,
+            self.dist.copy(),
+            self.rvec.copy(),
+            self.tvec.copy(),
+            (width, height),
+            dict(self.meta),
+        )
 
     # --- file format ---------------------------------------------------------------
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Calibration":
+    def load(cls, path: str | os.PathLike) -> Calibration:
         p = resolve_path(path)
         name = str(path)
         try:
@@ -122,32 +128,58 @@ class Calibration:
             first = str(e).splitlines()[0] if str(e) else "syntax error"
             raise ConfigError(f"calibration file {name!r} is not valid YAML: {first}") from None
         if not isinstance(data, dict):
-            raise ConfigError(f"calibration file {name!r} must hold a mapping with keys K, image_size")
+            raise ConfigError(
+                f"calibration file {name!r} must hold a mapping with keys K, image_size"
+            )
         unknown = [k for k in data if k not in _KEYS]
         if unknown:
             raise ConfigError(
-                f"calibration file {name!r}: unknown key {unknown[0]!r}; known keys: {', '.join(_KEYS)}"
+                f"calibration file {name!r}: unknown key {unknown[0]!r}; "
+                f"known keys: {', '.join(_KEYS)}"
             )
         for key in ("K", "image_size"):
             if key not in data:
                 raise ConfigError(f"calibration file {name!r}: key {key!r} is missing")
-        K = _matrix(data["K"], (3, 3), "K", name, "a 3x3 list of numbers [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
-        if K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+        K = _matrix(
+            data["K"],
+            (3, 3),
+            "K",
+            name,
+            "a 3x3 list of numbers [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]",
+        )
+        if (
+            K[0, 0] <= 0
+            or K[1, 1] <= 0
+            or K[1, 0] != 0
+            or K[2, 0] != 0
+            or K[2, 1] != 0
+            or K[2, 2] != 1
+        ):
             raise ConfigError(
                 f"calibration file {name!r}: key 'K' must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
                 "with fx, fy > 0"
             )
         size = _matrix(data["image_size"], (2,), "image_size", name, "[width, height] in px")
         if size[0] <= 0 or size[1] <= 0 or size[0] != int(size[0]) or size[1] != int(size[1]):
-            raise ConfigError(f"calibration file {name!r}: key 'image_size' must be [width, height] "
-                              "as positive integers")
+            raise ConfigError(
+                f"calibration file {name!r}: key 'image_size' must be [width, height] "
+                "as positive integers"
+            )
         dist = data.get("dist", [0.0] * 5)
-        dist = _matrix(dist, None, "dist", name, "a list of 4, 5, 8, 12 or 14 numbers (k1 k2 p1 p2 [k3 ...])")
+        dist = _matrix(
+            dist, None, "dist", name, "a list of 4, 5, 8, 12 or 14 numbers (k1 k2 p1 p2 [k3 ...])"
+        )
         if dist.size not in (4, 5, 8, 12, 14):
-            raise ConfigError(f"calibration file {name!r}: key 'dist' must hold 4, 5, 8, 12 or 14 "
-                              f"numbers (OpenCV's models), got {dist.size}")
-        rvec = _matrix(data.get("rvec", [0.0] * 3), (3,), "rvec", name, "a rotation vector [rx, ry, rz] in rad")
-        tvec = _matrix(data.get("tvec", [0.0] * 3), (3,), "tvec", name, "a translation [tx, ty, tz]")
+            raise ConfigError(
+                f"calibration file {name!r}: key 'dist' must hold 4, 5, 8, 12 or 14 "
+                f"numbers (OpenCV's models), got {dist.size}"
+            )
+        rvec = _matrix(
+            data.get("rvec", [0.0] * 3), (3,), "rvec", name, "a rotation vector [rx, ry, rz] in rad"
+        )
+        tvec = _matrix(
+            data.get("tvec", [0.0] * 3), (3,), "tvec", name, "a translation [tx, ty, tz]"
+        )
         meta = data.get("meta") or {}
         if not isinstance(meta, dict):
             raise ConfigError(f"calibration file {name!r}: key 'meta' must be a mapping")
@@ -182,24 +214,36 @@ def _matrix(value, shape, key: str, name: str, want: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ConfigError(f"calibration file {name!r}: key {key!r} must be {want}, got {value!r}") from None
-    if arr.dtype == object or (shape is not None and arr.shape != shape) or (shape is None and arr.ndim != 1):
+        raise ConfigError(
+            f"calibration file {name!r}: key {key!r} must be {want}, got {value!r}"
+        ) from None
+    if (
+        arr.dtype == object
+        or (shape is not None and arr.shape != shape)
+        or (shape is None and arr.ndim != 1)
+    ):
         raise ConfigError(f"calibration file {name!r}: key {key!r} must be {want}, got {value!r}")
     if not np.all(np.isfinite(arr)):
         raise ConfigError(f"calibration file {name!r}: key {key!r} holds a non-finite number")
-    if isinstance(value, list) and any(isinstance(v, bool) for v in np.asarray(value, dtype=object).ravel()):
+    if isinstance(value, list) and any(
+        isinstance(v, bool) for v in np.asarray(value, dtype=object).ravel()
+    ):
         raise ConfigError(f"calibration file {name!r}: key {key!r} must be {want}, got {value!r}")
     return arr
 
 
-def load_camera(config: dict, width: int | None = None, height: int | None = None,
-                intrinsics: list[float] | None = None) -> Calibration:
+def load_camera(
+    config: dict,
+    width: int | None = None,
+    height: int | None = None,
+    intrinsics: list[float] | None = None,
+) -> Calibration:
     """The calibration for frames of width x height: the frame's own intrinsics when the
     source knows them (the simulator), else the configured file scaled to the frame size."""
     if intrinsics is not None:
         fx, fy, cx, cy = (float(v) for v in intrinsics)
         if width is None or height is None:
-            width, height = int(math.ceil(2 * cx)), int(math.ceil(2 * cy))
+            width, height = math.ceil(2 * cx), math.ceil(2 * cy)
         return Calibration.from_intrinsics(fx, fy, cx, cy, width, height)
     cal = Calibration.load(config["calibration"]["file"])
     if width is not None and height is not None:

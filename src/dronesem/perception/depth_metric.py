@@ -22,8 +22,8 @@ Metres come from one of:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -64,8 +64,9 @@ def normalise(raw: np.ndarray) -> np.ndarray:
     return np.clip(out, 0.0, 1.0, out=out)
 
 
-def scale_bbox(bbox: Sequence[float], from_size: tuple[int, int],
-               to_size: tuple[int, int]) -> tuple[float, float, float, float]:
+def scale_bbox(
+    bbox: Sequence[float], from_size: tuple[int, int], to_size: tuple[int, int]
+) -> tuple[float, float, float, float]:
     """A box in a frame of from_size (w, h) px, in a map of to_size (w, h) px."""
     sx, sy = to_size[0] / from_size[0], to_size[1] / from_size[1]
     x1, y1, x2, y2 = bbox
@@ -82,8 +83,12 @@ def point_value(depth: np.ndarray, u: float, v: float) -> float:
     return 0.0
 
 
-def region_value(depth: np.ndarray, bbox: Sequence[float], method: str = "median",
-                 frame_size: tuple[int, int] | None = None) -> float:
+def region_value(
+    depth: np.ndarray,
+    bbox: Sequence[float],
+    method: str = "median",
+    frame_size: tuple[int, int] | None = None,
+) -> float:
     """Z_region(b): the median (default), mean or min of the map inside the box,
     or the point value at its centre (method "point").
 
@@ -117,20 +122,32 @@ def region_value(depth: np.ndarray, bbox: Sequence[float], method: str = "median
     return float(np.min(R))
 
 
-def tof_beam_box(K: np.ndarray, width: int, height: int,
-                 fov_deg: float = 27.0) -> tuple[float, float, float, float]:
+def tof_beam_box(
+    K: np.ndarray, width: int, height: int, fov_deg: float = 27.0
+) -> tuple[float, float, float, float]:
     """Where a forward ToF beam of full angle fov_deg falls in the image: a box around
     the principal point (the sensor's offset from the camera is neglected; at 0.3 m
     and beyond it is a few pixels). 27 degrees is the VL53L1X's field of view."""
     t = math.tan(math.radians(fov_deg) / 2)
     hx, hy = K[0, 0] * t, K[1, 1] * t
     cx, cy = K[0, 2], K[1, 2]
-    return (max(cx - hx, 0.0), max(cy - hy, 0.0), min(cx + hx, float(width)), min(cy + hy, float(height)))
+    return (
+        max(cx - hx, 0.0),
+        max(cy - hy, 0.0),
+        min(cx + hx, float(width)),
+        min(cy + hy, float(height)),
+    )
 
 
-def tof_fit(normalised: np.ndarray, tof_front_m: float | None,
-            beam_box: Sequence[float], *, min_m: float = 0.05, max_m: float = 20.0,
-            fallback: tuple[float, float] | None = None) -> MetricDepth:
+def tof_fit(
+    normalised: np.ndarray,
+    tof_front_m: float | None,
+    beam_box: Sequence[float],
+    *,
+    min_m: float = 0.05,
+    max_m: float = 20.0,
+    fallback: tuple[float, float] | None = None,
+) -> MetricDepth:
     """metres = scale / n with scale fitted so that the map equals the front ToF
     reading (m) at the median of the beam region; clipped to [min_m, max_m].
 
@@ -162,8 +179,9 @@ def affine(normalised: np.ndarray, scale: float, offset: float) -> MetricDepth:
     """metres = scale (1 - n) + offset: n = 1 (nearest) is offset metres away."""
     n = np.asarray(normalised, dtype=np.float32)
     metres = (np.float32(1.0) - n) * np.float32(scale) + np.float32(offset)
-    return MetricDepth(metres.astype(np.float32, copy=False), "metric", "affine",
-                       float(scale), float(offset))
+    return MetricDepth(
+        metres.astype(np.float32, copy=False), "metric", "affine", float(scale), float(offset)
+    )
 
 
 def from_ground_truth(metres: np.ndarray) -> MetricDepth:

@@ -15,8 +15,8 @@ which is K⁻¹ exactly, without a matrix inverse per call.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -30,17 +30,44 @@ RAY_YAW_CLASSES = frozenset({"sofa", "table"})
 ELONGATED_RATIO = 1.5
 
 # Used when the caller passes no Priors: enough to resolve the paper's yaw classes.
-_BUILTIN_SYNONYMS = {"couch": "sofa", "dining table": "table", "diningtable": "table",
-                     "human": "person", "people": "person"}
+_BUILTIN_SYNONYMS = {
+    "couch": "sofa",
+    "dining table": "table",
+    "diningtable": "table",
+    "human": "person",
+    "people": "person",
+}
 
 # Corner order: signs of (l, h, w) per corner. Camera y points down, so corners
 # 0-3 (+h/2) are the bottom face and 4-7 the top face, both counter-clockwise
 # seen from above; EDGES joins them for drawing.
 _SIGNS = np.array(
-    [[1, 1, 1], [1, 1, -1], [-1, 1, -1], [-1, 1, 1],
-     [1, -1, 1], [1, -1, -1], [-1, -1, -1], [-1, -1, 1]], dtype=np.float64)
-EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
-         (0, 4), (1, 5), (2, 6), (3, 7))
+    [
+        [1, 1, 1],
+        [1, 1, -1],
+        [-1, 1, -1],
+        [-1, 1, 1],
+        [1, -1, 1],
+        [1, -1, -1],
+        [-1, -1, -1],
+        [-1, -1, 1],
+    ],
+    dtype=np.float64,
+)
+EDGES = (
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 0),
+    (4, 5),
+    (5, 6),
+    (6, 7),
+    (7, 4),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+)
 
 
 @dataclass
@@ -66,8 +93,11 @@ def _class_info(class_name: str, priors: Priors | None) -> tuple[str, str, tuple
     if priors is None:
         name = normalise_name(class_name)
         name = _BUILTIN_SYNONYMS.get(name, name)
-        rule = "plant" if name == "plant" or name == "potted plant" else (
-            "person" if name == "person" else "generic")
+        rule = (
+            "plant"
+            if name == "plant" or name == "potted plant"
+            else ("person" if name == "person" else "generic")
+        )
         return name, rule, None
     return priors._lookup(class_name)
 
@@ -88,8 +118,9 @@ def _dims(rule: str, prior, bbox, z: float, K: np.ndarray) -> tuple[float, float
     return (h, w, w)
 
 
-def estimate_dims(class_name: str, bbox: Sequence[float], z: float, K: np.ndarray,
-                  priors: Priors | None) -> np.ndarray:
+def estimate_dims(
+    class_name: str, bbox: Sequence[float], z: float, K: np.ndarray, priors: Priors | None
+) -> np.ndarray:
     """[h, w, l] in m by the four rules: class prior; plant (h from the image,
     w = l = 0.6 h); person (w = 0.6 h, l = 0.3 h); generic (h = (y2 - y1) z / f_y,
     w = l = (x2 - x1) z / f_x)."""
@@ -110,8 +141,13 @@ def _yaw(canonical: str, rule: str, bbox, x: float, z: float, cx: float) -> floa
     return theta_ray
 
 
-def estimate_yaw(class_name: str, bbox: Sequence[float], center_m: Sequence[float],
-                 K: np.ndarray, priors: Priors | None = None) -> float:
+def estimate_yaw(
+    class_name: str,
+    bbox: Sequence[float],
+    center_m: Sequence[float],
+    K: np.ndarray,
+    priors: Priors | None = None,
+) -> float:
     """theta_ray = atan2(x, z); sofa/table: theta_ray; person: theta_ray (alpha = 0);
     others: theta_ray + alpha, alpha = ±pi/2 for boxes wider than 1.5x their height
     (+ left of c_x = K[0, 2], - otherwise), 0 else."""
@@ -119,8 +155,9 @@ def estimate_yaw(class_name: str, bbox: Sequence[float], center_m: Sequence[floa
     return _yaw(canonical, rule, bbox, float(center_m[0]), float(center_m[2]), K[0, 2])
 
 
-def estimate_box(bbox: Sequence[float], class_name: str, z: float, K: np.ndarray,
-                 priors: Priors | None) -> Box3D:
+def estimate_box(
+    bbox: Sequence[float], class_name: str, z: float, K: np.ndarray, priors: Priors | None
+) -> Box3D:
     """The 3D box of one detection placed at depth z (m)."""
     x1, y1, x2, y2 = (float(v) for v in bbox)
     z = float(z)
@@ -134,8 +171,13 @@ def estimate_box(bbox: Sequence[float], class_name: str, z: float, K: np.ndarray
     return Box3D(np.array((x, y, z)), np.array(dims, dtype=np.float64), yaw, z)
 
 
-def estimate_boxes(bboxes: np.ndarray, class_names: Sequence[str], z: np.ndarray,
-                   K: np.ndarray, priors: Priors | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def estimate_boxes(
+    bboxes: np.ndarray,
+    class_names: Sequence[str],
+    z: np.ndarray,
+    K: np.ndarray,
+    priors: Priors | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """estimate_box for N detections: (centers (N, 3), dims (N, 3), yaws (N,)).
 
     The three are views of one (N, 7) array [x, y, z, h, w, l, yaw]. Plain float
@@ -164,8 +206,12 @@ def estimate_boxes(bboxes: np.ndarray, class_names: Sequence[str], z: np.ndarray
             else:
                 w = l = (x2 - x1) * zi / fx
         yaw = atan2(x, zi)
-        if (rule != "person" and canonical not in RAY_YAW_CLASSES and bh > 0
-                and (x2 - x1) / bh > ELONGATED_RATIO):
+        if (
+            rule != "person"
+            and canonical not in RAY_YAW_CLASSES
+            and bh > 0
+            and (x2 - x1) / bh > ELONGATED_RATIO
+        ):
             yaw += HALF_PI if (x1 + x2) * 0.5 < cx else -HALF_PI
         append((x, zi * yn, zi, h, w, l, yaw))
     if len(rows) != len(b):
@@ -209,8 +255,9 @@ def boxes_corners(centers: np.ndarray, dims: np.ndarray, yaws: np.ndarray) -> np
     return _SIGNS @ _half_axes(dims, yaws) + centers[:, None, :]
 
 
-def project_boxes(centers: np.ndarray, dims: np.ndarray, yaws: np.ndarray,
-                  P: np.ndarray) -> np.ndarray:
+def project_boxes(
+    centers: np.ndarray, dims: np.ndarray, yaws: np.ndarray, P: np.ndarray
+) -> np.ndarray:
     """(N, 8, 2) projected corners of N boxes: project(boxes_corners(...), P) in one pass
     (P acts on the half-axes and the centres, not on 8 N corners)."""
     centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)

@@ -35,7 +35,7 @@ the filter. The state's yaw is kept in [-pi, pi).
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -99,8 +99,14 @@ _RB = np.diag(R)[_BLK]
 _P0A = np.diag(P0)[_BLK]
 _P0D = np.concatenate([np.diag(P0)[_BLK_VEL], np.zeros(3)])
 # Columns of a _Store row.
-_VAL, _VELC, _A, _B, _D, _META = (slice(0, 7), slice(7, 14), slice(14, 21), slice(21, 28),
-                                  slice(28, 35), slice(35, 39))
+_VAL, _VELC, _A, _B, _D, _META = (
+    slice(0, 7),
+    slice(7, 14),
+    slice(14, 21),
+    slice(21, 28),
+    slice(28, 35),
+    slice(35, 39),
+)
 _NCOL = 39
 
 
@@ -228,7 +234,7 @@ class TrackFilter:
     ``kf`` is its filterpy KalmanFilter (x, P; shared F, Q, R, H); inside Tracks3D
     its x and P are a row of the tracker's arrays."""
 
-    __slots__ = ("kf", "fast", "_store", "_slot", "_F")
+    __slots__ = ("_F", "_slot", "_store", "fast", "kf")
 
     def __init__(self, box: Box3D, t: float, fast: bool = True) -> None:
         self._attach(_Store(1), 0, measurement(box), float(t), fast)
@@ -241,7 +247,7 @@ class TrackFilter:
         self.kf = kf
 
     @classmethod
-    def _attached(cls, store: _Store, slot: int, z: np.ndarray, t: float) -> "TrackFilter":
+    def _attached(cls, store: _Store, slot: int, z: np.ndarray, t: float) -> TrackFilter:
         tr = cls.__new__(cls)
         tr._attach(store, slot, z, t, True)
         return tr
@@ -355,7 +361,9 @@ class Tracks3D:
             raise ValueError("Tracks3D: a track id appears twice in one frame")
         G = None
         if old_rows:
-            G = _predict_update(st, np.array(old_slots), t, Z if len(old_rows) == n else Z[old_rows])
+            G = _predict_update(
+                st, np.array(old_slots), t, Z if len(old_rows) == n else Z[old_rows]
+            )
         for i in new_rows:
             if not self._free:
                 cap = len(st)
@@ -405,7 +413,7 @@ class Frame3D:
     measured one without a track) projected with P, NaN where not in view.
     Rows of detections without a usable depth (z not > 0) are NaN throughout."""
 
-    __slots__ = ("centers", "dims", "yaws", "states", "corners_px", "valid")
+    __slots__ = ("centers", "corners_px", "dims", "states", "valid", "yaws")
 
     def __init__(self, centers, dims, yaws, states, corners_px, valid) -> None:
         self.centers, self.dims, self.yaws = centers, dims, yaws
@@ -426,23 +434,31 @@ class Estimator3D:
     def set_camera(self, K: np.ndarray, P: np.ndarray) -> None:
         self.K, self.P = np.asarray(K, float), np.asarray(P, float)
 
-    def __call__(self, t: float, bboxes, class_names: Sequence[str], z,
-                 track_ids: Sequence[int | None]) -> Frame3D:
+    def __call__(
+        self, t: float, bboxes, class_names: Sequence[str], z, track_ids: Sequence[int | None]
+    ) -> Frame3D:
         b = np.asarray(bboxes, dtype=np.float64).reshape(-1, 4)
         z = np.asarray(z, dtype=np.float64).reshape(-1)
         n = len(b)
         if not (len(z) == len(class_names) == len(track_ids) == n):
-            raise ValueError(f"Estimator3D: {n} boxes, {len(z)} depths, {len(class_names)} "
-                             f"class names and {len(track_ids)} track ids: one each per detection")
+            raise ValueError(
+                f"Estimator3D: {n} boxes, {len(z)} depths, {len(class_names)} "
+                f"class names and {len(track_ids)} track ids: one each per detection"
+            )
         valid = np.isfinite(z) & (z > 0)
         if valid.all():
             rows = list(range(n))
             centers, dims, yaws = estimate_boxes(b, class_names, z, self.K, self.priors)
         else:
             rows = np.flatnonzero(valid).tolist()
-            c, d, y = estimate_boxes(b[rows], [class_names[i] for i in rows], z[rows], self.K,
-                                     self.priors)
-            centers, dims, yaws = np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan)
+            c, d, y = estimate_boxes(
+                b[rows], [class_names[i] for i in rows], z[rows], self.K, self.priors
+            )
+            centers, dims, yaws = (
+                np.full((n, 3), np.nan),
+                np.full((n, 3), np.nan),
+                np.full(n, np.nan),
+            )
             centers[rows], dims[rows], yaws[rows] = c, d, y
         ids = [int(track_ids[i]) for i in rows if track_ids[i] is not None]
         if len(ids) == n:  # every detection tracked, with a depth: the usual frame
@@ -451,7 +467,11 @@ class Estimator3D:
             return Frame3D(centers, dims, yaws, states, corners, valid)
         id_rows = [i for i in rows if track_ids[i] is not None]
         states = np.full((n, DIM_X), np.nan)
-        Z = measurements(centers[id_rows], dims[id_rows], yaws[id_rows]) if ids else np.empty((0, DIM_Z))
+        Z = (
+            measurements(centers[id_rows], dims[id_rows], yaws[id_rows])
+            if ids
+            else np.empty((0, DIM_Z))
+        )
         tracked = self.tracks.step_arrays(t, ids, Z)
         # Draw the filtered box where there is one, the measured one elsewhere.
         fc, fd, fy = centers.copy(), dims.copy(), yaws.copy()

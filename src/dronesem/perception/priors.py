@@ -52,14 +52,15 @@ class Priors:
         for name, target in (synonyms or {}).items():
             if not isinstance(target, str):
                 raise ConfigError(
-                    f"priors file {source!r}: key 'synonyms.{name}' must name a class, got {target!r}"
+                    f"priors file {source!r}: key 'synonyms.{name}' must name a class, "
+                    f"got {target!r}"
                 )
             self._synonyms[normalise_name(name)] = normalise_name(target)
         # Lookups run per detection per frame: cache name -> (canonical, rule, size).
         self._cache: dict[str, tuple[str, str, tuple[float, float, float] | None]] = {}
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Priors":
+    def load(cls, path: str | os.PathLike) -> Priors:
         p = resolve_path(path)
         try:
             data = yaml.safe_load(Path(p).read_text())
@@ -76,7 +77,7 @@ class Priors:
         unknown = set(data) - {"sizes_mm", "rules", "synonyms"}
         if unknown:
             raise ConfigError(
-                f"priors file {str(path)!r}: unknown key {sorted(unknown)[0]!r}; "
+                f"priors file {str(path)!r}: unknown key {min(unknown)!r}; "
                 "known keys: sizes_mm, rules, synonyms"
             )
         for key in ("sizes_mm", "rules", "synonyms"):
@@ -126,7 +127,7 @@ def _size_m(size, key: str, source: str) -> tuple[float, float, float]:
     )
     if not ok:
         raise ConfigError(
-            f"priors file {source!r}: key {key!r} must be [h, w, l] in mm (three positive numbers), "
-            f"got {size!r}"
+            f"priors file {source!r}: key {key!r} must be [h, w, l] in mm "
+            f"(three positive numbers), got {size!r}"
         )
     return (size[0] / 1000.0, size[1] / 1000.0, size[2] / 1000.0)
