@@ -86,6 +86,7 @@ class Simulation:
         self._next_frame = 0.0
         self.log = rep.FlightLog()
         self.frames = 0
+        self.frames_dropped = 0
         self.render_s = 0.0
         self.last_tof: list[int] = [0] * 6
         self.closed = False
@@ -118,7 +119,9 @@ class Simulation:
                 self.receiver.link_status()
         if self.camera is not None and self.t + 1e-9 >= self._next_frame:
             self._next_frame += self.frame_period
-            if render:
+            if not render:
+                self.frames_dropped += 1
+            else:
                 t0 = time.perf_counter()
                 frame = self.camera.frame(v.state.pos, v.state.yaw, time.time(), hide_uid=v.uid)
                 self.render_s += time.perf_counter() - t0
@@ -231,7 +234,9 @@ class SimNode(Node):
             target = self.sim_t0 + (time.monotonic() - self.t0) * self.speed
             n = 0
             while s.t + s.dt <= target and n < 240 and not self._done():
-                self._publish(s.tick())
+                # More than a frame period behind: skip the render that falls due, so
+                # physics, sensors and MAVLink stay on time (a camera drops frames too).
+                self._publish(s.tick(render=target - s.t < s.frame_period))
                 n += 1
             if target - s.t > 0.25:
                 # Too slow to keep up: let simulated time slip rather than run a burst.
@@ -257,7 +262,7 @@ class SimNode(Node):
                 "pos": [round(float(x), 2) for x in v.state.pos], "yaw_deg": round(math.degrees(v.state.yaw), 1),
                 "phase": v.phase, "mode": s.fc.mode, "armed": s.fc.armed, "collisions": len(v.collisions),
                 "room": s.plan.room_at(v.state.pos[0], v.state.pos[1]), "slips": self.slips,
-                "frames": s.frames, "render_ms": round(1000 * s.render_s / s.frames, 1) if s.frames else None,
+                "frames": s.frames, "frames_dropped": s.frames_dropped, "render_ms": round(1000 * s.render_s / s.frames, 1) if s.frames else None,
             }
         if self._done():
             self.stop()
@@ -272,7 +277,9 @@ class SimNode(Node):
         try:
             if self.config["sim"]["report"]:
                 wall = time.monotonic() - self._start_wall
-                extra = {"realtime_factor": round(s.t / wall, 3) if wall > 0 else None}
+                extra = {"realtime_factor": round(s.t / wall, 3) if wall > 0 else None,
+                         "camera_frames": s.frames, "camera_frames_dropped": s.frames_dropped,
+                         "time_slips": self.slips}
                 run_dir = resolve_path(self.config["run"]["dir"])
                 self.report, self.report_files = s.save_report(run_dir, extra)
                 print(rep.format_report(self.report), flush=True)
