@@ -132,7 +132,8 @@ def test_sim_boxes_from_the_segmentation_mask():
     seg = np.full((120, 160), -1, np.int32)
     seg[10:30, 20:60] = 4
     seg[50:100, 100:120] = 9
-    seg[0, 0] = 11  # a sliver: not a detection
+    seg[0, 0] = 11  # a speck: not a detection
+    seg[60:110, 5:7] = 12  # 100 pixels, but a sliver 2 px wide: not a detection either
     sim = SimFrame(frame_id=3, width=160, height=120, intrinsics=[100, 100, 80, 60], seg=seg.tobytes(),
                    objects=[SimObject(uid=4, class_name="table", dims_m=[0.7, 0.8, 1.2], center_world=[0, 0, 0]),
                             SimObject(uid=9, class_name="potted plant", dims_m=[0.5, 0.3, 0.3], center_world=[0, 0, 0]),

@@ -152,9 +152,11 @@ class SimBoxes:
     """Stand-in detector: boxes from the simulator's segmentation mask, with the
     true class names and sizes, the object uid as the track id."""
 
-    def __init__(self, class_names: list[str], min_pixels: int = 12):
+    def __init__(self, class_names: list[str], min_pixels: int = 20, min_side_px: float = 3.0):
         self.class_ids = {n: i for i, n in enumerate(class_names)}
         self.min_pixels = min_pixels
+        # A detector does not see a sliver of an occluded object a pixel or two wide.
+        self.min_side_px = min_side_px
 
     def class_id(self, name: str) -> int:
         if name not in self.class_ids:
@@ -172,6 +174,8 @@ class SimBoxes:
             ys, xs = np.nonzero(seg == obj.uid)
             if len(xs) < self.min_pixels:
                 continue  # not in view, or a sliver
+            if min(xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min()) < self.min_side_px:
+                continue  # measured in rendered pixels, before scaling to the frame
             x1, x2 = float(xs.min()) * sx, float(xs.max() + 1) * sx
             y1, y2 = float(ys.min()) * sy, float(ys.max() + 1) * sy
             out.append(Box2D([x1, y1, x2, y2], 1.0, self.class_id(obj.class_name), obj.class_name,
