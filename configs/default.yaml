@@ -142,6 +142,7 @@ mavlink:
   target_component: 0
   heartbeat_hz: 1.0         # GCS HEARTBEAT rate (ArduPilot's FS_GCS_ENABLE watches it)
   link_timeout_s: 3.0       # no autopilot heartbeat this long: state.connected is false
+  alt_source: auto          # auto (local, relative, rangefinder, hud: the first present) | one of them
   stream_hz: 10             # REQUEST_DATA_STREAM rate asked after the first heartbeat; 0: leave SRn_ alone
   frame: body_offset_ned    # body_offset_ned (9) | body_ned (8): ArduCopter treats both as body-frame velocity, relative yaw
   yaw_mode: relative        # relative: yaw field = heading change | rate: yaw_rate = yaw / yaw_rate_period_s

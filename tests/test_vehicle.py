@@ -347,3 +347,41 @@ def test_data_streams_requested_after_first_heartbeat(bus_config, udp_fake):
         v.close()
     assert (req.target_system, req.req_message_rate, req.start_stop) == (1, 7, 1)
     assert req.req_stream_id == mavlink.MAV_DATA_STREAM_ALL
+
+
+def test_altitude_sources_in_order(bus_config):
+    from dronesem.bus import Publisher
+    from dronesem.messages import Telemetry
+
+    pub = Publisher("telemetry", bus_config)
+    v = Vehicle(fast(bus_config, url="bridge"))
+
+    def feed(msg_type, **fields):
+        pub.send(Telemetry(msg_type=msg_type, fields=fields))
+
+    def settle(pred):
+        deadline = time.monotonic() + 3
+        while not pred(v.state) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return v.state
+
+    try:
+        v.connect(timeout_s=0)
+        # VFR_HUD is above sea level: counted from the disarmed reading.
+        st = settle(lambda st: (feed("VFR_HUD", alt=112.0), st.alt_source == "hud")[1])
+        assert st.alt_m == pytest.approx(0.0)
+        feed("HEARTBEAT", type=2, autopilot=3, base_mode=128, custom_mode=4, system_status=4)
+        settle(lambda st: st.armed)
+        st = settle(lambda st: (feed("VFR_HUD", alt=113.5), st.alt_m > 1.0)[1])
+        assert st.alt_m == pytest.approx(1.5)
+        st = settle(lambda st: (feed("DISTANCE_SENSOR", orientation=25, current_distance=120), st.alt_source == "rangefinder")[1])
+        assert st.alt_m == pytest.approx(1.2)
+        st = settle(lambda st: (feed("GLOBAL_POSITION_INT", relative_alt=1300), st.alt_source == "relative")[1])
+        assert st.alt_m == pytest.approx(1.3)
+        st = settle(lambda st: (feed("LOCAL_POSITION_NED", z=-1.4), st.alt_source == "local")[1])
+        assert st.alt_m == pytest.approx(1.4)
+    finally:
+        v.close()
+        pub.close()
+    with pytest.raises(ValueError, match="mavlink.alt_source"):
+        Vehicle(fast(bus_config, alt_source="baro"))

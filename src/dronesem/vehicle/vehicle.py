@@ -79,6 +79,9 @@ FRAMES = {
     "body_ned": mavlink.MAV_FRAME_BODY_NED,  # 8
 }
 CONTROLS = ("guided", "guided_nogps", "rc_override")
+# Altitude above the take-off point, best first: the EKF's local position, the
+# relative altitude of GLOBAL_POSITION_INT, a downward rangefinder, VFR_HUD.
+ALT_SOURCES = ("local", "relative", "rangefinder", "hud")
 CONTROL_MODE = {"guided": "GUIDED", "guided_nogps": "GUIDED_NOGPS", "rc_override": "ALT_HOLD"}
 
 GCS_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
@@ -213,6 +216,10 @@ class Vehicle:
         self._system_status = 0
         self._att = (0.0, 0.0, 0.0)
         self._alt: dict[str, float] = {}
+        self._hud_ground: float | None = None
+        self.alt_source = m.get("alt_source", "auto")
+        if self.alt_source not in ("auto", *ALT_SOURCES):
+            raise ValueError(f"mavlink.alt_source is {self.alt_source!r}; use auto or one of {', '.join(ALT_SOURCES)}")
         self._last_ack: Ack | None = None
         self._acks: deque[Ack] = deque(maxlen=32)
         self._statustext: deque[str] = deque(maxlen=8)
@@ -263,9 +270,11 @@ class Vehicle:
         self.close()
 
     def wait_heartbeat(self, timeout_s: float) -> bool:
+        """True as soon as the autopilot's heartbeat is fresh (younger than
+        ``mavlink.link_timeout_s``); False after ``timeout_s`` without one."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while self._hb_time is None:
+            while self._hb_time is None or time.monotonic() - self._hb_time >= self.link_timeout_s:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
@@ -296,7 +305,8 @@ class Vehicle:
             )
 
     def _altitude(self) -> tuple[float, str]:
-        for src in ("local", "relative", "hud"):
+        order = ALT_SOURCES if self.alt_source == "auto" else (self.alt_source,)
+        for src in order:
             if src in self._alt:
                 return self._alt[src], src
         return 0.0, ""
@@ -355,7 +365,16 @@ class Vehicle:
             elif t == "GLOBAL_POSITION_INT":
                 self._alt["relative"] = float(f["relative_alt"]) / 1000.0  # mm
             elif t == "VFR_HUD":
-                self._alt["hud"] = float(f["alt"])
+                # ArduCopter 4.x reports altitude above sea level here: it counts
+                # from where the drone stood while disarmed.
+                hud = float(f["alt"])
+                if not self._armed or self._hud_ground is None:
+                    self._hud_ground = hud
+                self._alt["hud"] = hud - self._hud_ground
+            elif t == "RANGEFINDER":
+                self._alt["rangefinder"] = float(f["distance"])  # m
+            elif t == "DISTANCE_SENSOR" and int(f.get("orientation", -1)) == mavlink.MAV_SENSOR_ROTATION_PITCH_270:
+                self._alt["rangefinder"] = float(f["current_distance"]) / 100.0  # cm, facing down
             elif t == "COMMAND_ACK":
                 ack = Ack(int(f["command"]), int(f["result"]), time.monotonic())
                 self._last_ack = ack
