@@ -69,7 +69,7 @@ def test_depth_colours_near_yellow_far_blue():
     met = np.array([[500, 4000]], np.uint16)  # mm with scale 0.001
     rgb, caption = colourise_depth(Depth(frame_id=1, width=2, height=1, dtype="uint16", scale=0.001,
                                          kind="metric", conversion="tof-fit", data=met.tobytes()))
-    assert rgb[0, 0, 1] > rgb[0, 1, 1] and "0.50-4.00 m" in caption
+    assert rgb[0, 0, 1] > rgb[0, 1, 1] and "0.50-4.00 m (tof-fit)" in caption
     assert colourise_depth(Depth(frame_id=1, width=5, height=5, dtype="float32", scale=1.0,
                                  kind="relative", data=b"\0" * 7)) is None
 

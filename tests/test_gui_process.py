@@ -51,3 +51,35 @@ def test_gui_process_heartbeats_and_stops_on_sigint(bus_config, tmp_path):
         frames.close()
         health.close()
         broker.close()
+
+
+def test_gui_screenshot_of_live_data(bus_config, tmp_path):
+    """`dronesem gui --screenshot` saves the window after collecting live data, then exits."""
+    broker = Broker(bus_config)
+    frames = Publisher("frames", bus_config)
+    out = tmp_path / "live.png"
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
+    offset = bus_config["bus"]["port_offset"]
+    proc = subprocess.Popen([sys.executable, "-m", "dronesem.cli", "gui", "--set", f"bus.port_offset={offset}",
+                             "--screenshot", str(out), "--after", "2"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    jpeg = sample.frame_jpeg()
+    try:
+        deadline = time.monotonic() + 30
+        while proc.poll() is None and time.monotonic() < deadline:
+            frames.send(Frame(frame_id=77, width=320, height=240, jpeg=jpeg))
+            time.sleep(0.05)
+        output = proc.stdout.read()
+        assert proc.wait(5) == 0, output
+        assert "screenshot saved" in output
+        import cv2
+
+        img = cv2.imread(str(out))
+        assert img is not None and img.shape[1] == bus_config["gui"]["width"]
+        camera = img[60:450, 20:580]  # the camera panel: the frame, not "waiting for frames"
+        assert camera.std() > 25, camera.std()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        frames.close()
+        broker.close()

@@ -22,7 +22,9 @@ def display_problem() -> str | None:
     return None
 
 
-def main(config: dict) -> int:
+def main(config: dict, screenshot: str | None = None, after_s: float = 10.0) -> int:
+    """Run the window until closed or signalled; with ``screenshot``, save it
+    as a PNG after ``after_s`` seconds of live data and quit."""
     why = display_problem()
     if why:
         print(f"dronesem gui: {why}", file=sys.stderr)
@@ -55,6 +57,16 @@ def main(config: dict) -> int:
     tick = QTimer()  # lets Python run its signal handlers while Qt's loop waits
     tick.timeout.connect(lambda: None)
     tick.start(200)
+    shot_ok = [True]
+    if screenshot:
+        def save():
+            win.refresh()
+            shot_ok[0] = win.grab().save(screenshot)
+            print(f"screenshot {'saved to' if shot_ok[0] else 'could not be written to'} {screenshot}",
+                  flush=True)
+            app.quit()
+
+        QTimer.singleShot(int(after_s * 1000), save)
     worker.start()
     win.show()
     try:
@@ -64,4 +76,4 @@ def main(config: dict) -> int:
         worker.wait(2000)
         client.close()
         health.close()
-    return int(rc)
+    return int(rc) if shot_ok[0] else 1

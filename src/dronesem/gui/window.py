@@ -269,7 +269,7 @@ class MainWindow(QMainWindow):
                 self.bev.fov_deg = math.degrees(2 * math.atan(f.width / 2 / f.intrinsics[0]))
         if "_depth" in batch:
             rgb, caption = batch["_depth"]
-            self.depth.set_depth(rgb, f"frame {batch['depth'][-1].frame_id}, {caption}")
+            self.depth.set_depth(rgb, f"#{batch['depth'][-1].frame_id} {caption}")
         if "detections" in batch:
             det = batch["detections"][-1]
             self.camera.set_detections(det)

@@ -74,8 +74,8 @@ def colourise_depth(msg, max_m: float = 5.0) -> tuple[np.ndarray, str] | None:
         metres = arr * float(msg.scale)
         near = 1.0 - np.clip(metres / max_m, 0.0, 1.0)
         valid = metres[finite & (metres > 0)]
-        caption = (f"metric ({msg.conversion or 'scaled'}), "
-                   f"{valid.min():.2f}-{valid.max():.2f} m" if valid.size else "metric, no valid pixels")
+        caption = (f"{valid.min():.2f}-{valid.max():.2f} m ({msg.conversion or 'metric'})"
+                   if valid.size else "metric, no valid pixels")
     else:
         lo, hi = (float(arr[finite].min()), float(arr[finite].max())) if finite.any() else (0.0, 1.0)
         near = (arr - lo) / (hi - lo) if hi > lo else np.zeros_like(arr)
@@ -84,7 +84,7 @@ def colourise_depth(msg, max_m: float = 5.0) -> tuple[np.ndarray, str] | None:
     grey = (np.clip(near, 0.0, 1.0) * 255).astype(np.uint8)
     bgr = cv2.applyColorMap(grey, cv2.COLORMAP_VIRIDIS)
     if msg.standin:
-        caption += ", stand-in"
+        caption += " stand-in"
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), caption
 
 
