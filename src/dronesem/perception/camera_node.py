@@ -57,6 +57,7 @@ class CameraNode(Node):
             "error": self.last_error,
             "failures": self.failures,
             "frames": self.frame_id,
+            "skipped": getattr(self.source, "skipped", 0),  # unreadable recorded frames
         }
 
     def _fail(self, message: str) -> None:
