@@ -180,3 +180,45 @@ def test_bridge_through_the_sensors_process_and_the_simulated_receiver(bus_confi
         node.stop()
         th.join(3.0)
         runner.stop()
+
+
+@pytest.mark.parametrize("control,takeoff", [("rc_override", "auto"), ("guided_nogps", "command")])
+def test_old_board_controls_fly_the_simulated_arducopter(sim_setup, control, takeoff):
+    """ALT_HOLD with RC overrides (climb on the throttle) and GUIDED_NOGPS with
+    attitude targets: both reach the exploration height, fly forward, land."""
+    cfg, runner, url = sim_setup
+    cfg = copy.deepcopy(cfg)
+    cfg["mavlink"]["control"] = control
+    cfg["mission"].update({"takeoff": takeoff, "climb_mps": 0.6})
+    v = Vehicle(cfg, url=url)
+    v.connect(timeout_s=5.0)
+    m = Mission(v, cfg)
+    try:
+        m.start()
+        deadline = time.monotonic() + 10
+        while m.phase != "explore" and time.monotonic() < deadline:
+            assert m.phase != "failed", m.error
+            time.sleep(0.02)
+        assert m.phase == "explore", m.phase
+        alt, pos1, yaw1, armed, mode = runner.read()
+        assert armed and mode == {"rc_override": 2, "guided_nogps": 20}[control] and alt > 0.8
+        for _ in range(8):
+            v.send_velocity(0.4, 0.0, 0.0, 0.0)
+            time.sleep(0.05)
+        v.hover()
+        time.sleep(0.2)
+        _, pos2, _, _, _ = runner.read()
+        dx, dy = pos2[0] - pos1[0], pos2[1] - pos1[1]
+        along = dx * math.cos(yaw1) + dy * math.sin(yaw1)
+        across = -dx * math.sin(yaw1) + dy * math.cos(yaw1)
+        assert along > 0.1 and abs(across) < 0.5 * along, (along, across)
+        m.request_land("test")
+        deadline = time.monotonic() + 10
+        while m.phase != "landed" and time.monotonic() < deadline:
+            assert m.phase != "failed", m.error
+            time.sleep(0.02)
+        assert m.phase == "landed"
+        assert not runner.read()[3]
+    finally:
+        m.stop()
+        v.close()
