@@ -1,7 +1,9 @@
 """The vehicle layer and the mission against the project's simulated ArduCopter
 (dronesem.sim: pybullet body + MAVLink flight controller) over real UDP.
 
-Two independent implementations of the frame conventions meet here: climbing
+The closed-loop flights are marked slow (run them with ``-m slow``); the
+bridge test runs by default. Two independent implementations of the frame
+conventions meet here: climbing
 must raise the simulated body, "forward" must move it along its heading and a
 positive yaw must turn it clockwise seen from above.
 """
@@ -84,6 +86,7 @@ def sim_setup(bus_config):
     runner.stop()
 
 
+@pytest.mark.slow
 def test_mission_flies_the_simulated_arducopter(sim_setup):
     cfg, runner, url = sim_setup
     v = Vehicle(cfg, url=url)
@@ -182,6 +185,7 @@ def test_bridge_through_the_sensors_process_and_the_simulated_receiver(bus_confi
         runner.stop()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("control,takeoff", [("rc_override", "auto"), ("guided_nogps", "command")])
 def test_old_board_controls_fly_the_simulated_arducopter(sim_setup, control, takeoff):
     """ALT_HOLD with RC overrides (climb on the throttle) and GUIDED_NOGPS with
