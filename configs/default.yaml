@@ -169,7 +169,7 @@ mission:
   pad_min_score: 0.5
   pad_max_distance_m: 0.0   # > 0: only a pad nearer than this lands
   pad_confirm: 3            # detections in a row before landing
-  connect_timeout_s: 30.0
+  connect_timeout_s: 30.0   # no heartbeat this long: the mission fails (0: wait for ever)
   takeoff: auto             # auto: MAV_CMD_NAV_TAKEOFF in GUIDED, else climb | command | climb
   takeoff_tolerance: 0.9    # take-off is done at this fraction of takeoff_m
   takeoff_timeout_s: 20.0

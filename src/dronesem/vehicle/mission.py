@@ -194,7 +194,7 @@ class Mission:
             deadline = time.monotonic() + timeout
             while not v.wait_heartbeat(0.2):
                 self._check()
-                if time.monotonic() > deadline:
+                if timeout > 0 and time.monotonic() > deadline:
                     raise VehicleLinkError(f"no heartbeat from the flight controller within {timeout:.0f} s")
             if self._land_wanted():
                 self._set("landed", "land requested before take-off")
