@@ -190,6 +190,15 @@ def test_system_reports_this_process(client, state):
     assert "rss_mb" in procs["camera"] or "error" in procs["camera"]
 
 
+def test_system_lists_only_running_processes(state):
+    now = time.time()
+    state.ingest("health", Health(process="gone", pid=999999), now - 30)
+    state.ingest("health", Health(process="here", pid=1234), now)
+    state.ingest("health", Health(process="supervisor", pid=1, processes=[
+        ProcessState(name="dead", pid=None, alive=False), ProcessState(name="here", pid=1234, alive=True)]), now)
+    assert state.pids(now) == {"here": 1234, "supervisor": 1}
+
+
 def test_nvidia_smi_parsing():
     gpus = "0, NVIDIA H100 80GB HBM3, 37, 1024, 81559, GPU-abc\n"
     apps = "GPU-abc, 4242, 900\n"

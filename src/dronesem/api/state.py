@@ -256,16 +256,21 @@ class BusState:
         with self.lock:
             return None if self.supervisor is None else round(now - self.supervisor[1], 3)
 
-    def pids(self) -> dict[str, int]:
-        """process name -> pid, from the supervisor's table, else heartbeats."""
+    def pids(self, now: float | None = None) -> dict[str, int]:
+        """process name -> pid of the running processes: the supervisor's
+        table, else recent heartbeats (a process that stopped drops out)."""
+        now = time.time() if now is None else now
         out: dict[str, int] = {}
         with self.lock:
-            for name, (h, _at) in self.health.items():
-                out[name] = h.pid
+            for name, (h, at) in self.health.items():
+                if now - at < HEARTBEAT_ALIVE_S:
+                    out[name] = h.pid
             if self.supervisor is not None:
                 for p in self.supervisor[0].processes or []:
-                    if p.pid:
+                    if p.pid and p.alive:
                         out[p.name] = p.pid
+                    elif not p.alive:
+                        out.pop(p.name, None)
         return out
 
     def model_infos(self) -> dict[str, dict[str, Any]]:

@@ -433,7 +433,13 @@ class TimePlot(Panel):
             pen = QPen(DIM if self.stale_s is not None else colour, 1.5)
             pen.setCosmetic(True)
             p.setPen(pen)
-            p.drawPolyline(QPolygonF([QPointF(a, b) for a, b in zip(xs, ys)]))
+            pts = [QPointF(a, b) for a, b in zip(xs, ys)]
+            p.drawPolyline(QPolygonF(pts))
+            if len(pts) <= 60:  # sparse events (decisions): a dot each, so one sample shows too
+                p.setBrush(pen.color())
+                for q in pts:
+                    p.drawEllipse(q, 2.0, 2.0)
+                p.setBrush(Qt.BrushStyle.NoBrush)
         p.setClipping(False)
         x, y = area.x() + 46, area.y() + 12
         p.setPen(FG)
