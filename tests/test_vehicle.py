@@ -121,6 +121,18 @@ def test_ack_lost_once_is_retried(connected):
     assert v.state.armed
 
 
+def test_info_is_json_friendly(connected):
+    import json
+
+    v, fake = connected
+    v.arm()
+    info = v.info()
+    json.dumps(info)
+    assert info["connected"] and info["url"] == fake.link.url and info["control"] == "guided"
+    assert info["commands"][-1]["command"] == "arm()" and info["commands"][-1]["result"] == "ACCEPTED"
+    assert info["system"] == [1, 1]
+
+
 def test_denied_raises_without_retry(connected):
     v, fake = connected
     fake.deny.add(mavlink.MAV_CMD_COMPONENT_ARM_DISARM)

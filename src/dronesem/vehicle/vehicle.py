@@ -474,6 +474,20 @@ class Vehicle:
             self._command_log.append(entry)
         (log.info if result == 0 else log.warning)("%s -> %s (%d tries)", name, entry["result"], tries)
 
+    def info(self, commands: int = 10) -> dict:
+        """A JSON-friendly summary for health / the API / the GUI (Node.info["vehicle"])."""
+        st = self.state
+        return {
+            "url": st.url, "control": st.control, "connected": st.connected, "armed": st.armed,
+            "mode": st.mode, "alt_m": round(st.alt_m, 3), "alt_source": st.alt_source,
+            "attitude_rad": [round(st.roll, 4), round(st.pitch, 4), round(st.yaw, 4)],
+            "heartbeat_age_s": None if st.heartbeat_age_s is None else round(st.heartbeat_age_s, 2),
+            "system": [st.target_system, st.target_component],
+            "rx": st.rx_messages, "tx": st.tx_messages, "rx_errors": st.rx_errors,
+            "statustext": list(st.statustext[-3:]),
+            "commands": self.command_log()[-commands:],
+        }
+
     def command_log(self) -> list[dict]:
         """The latest commands with their results, oldest first (for the GUI / API)."""
         with self._cond:
