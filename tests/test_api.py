@@ -199,6 +199,20 @@ def test_system_lists_only_running_processes(state):
     assert state.pids(now) == {"here": 1234, "supervisor": 1}
 
 
+def test_system_gpu_per_process(state, bus_config, control, monkeypatch):
+    import os
+
+    import dronesem.api.app as app_mod
+
+    me = os.getpid()
+    monkeypatch.setattr(app_mod, "gpu_usage", lambda probe: app_mod.parse_nvidia_smi(
+        "0, NVIDIA H100, 50, 2048, 81559, GPU-1\n", f"GPU-1, {me}, 1500\n"))
+    body = create_app(state, bus_config, control, token=TOKEN).test_client().get("/api/system").get_json()
+    assert body["gpu"][0]["name"] == "NVIDIA H100"
+    (api,) = [p for p in body["processes"] if p["name"] == "api"]
+    assert api["gpu_memory_mb"] == 1500.0
+
+
 def test_nvidia_smi_parsing():
     gpus = "0, NVIDIA H100 80GB HBM3, 37, 1024, 81559, GPU-abc\n"
     apps = "GPU-abc, 4242, 900\n"
@@ -222,7 +236,8 @@ def test_models_merges_registry_and_health(client, state):
 
 
 # --- mutating routes -------------------------------------------------------------------------
-@pytest.mark.parametrize("path", ["/api/hover", "/api/land", "/api/processes/camera/restart"])
+@pytest.mark.parametrize("path", ["/api/hover", "/api/land", "/api/resume",
+                                  "/api/processes/camera/restart"])
 def test_token_rules(client, state, control, path):
     feed_system(state)
     for headers in ({}, {"Authorization": "Bearer nope"}, {"Authorization": f"Basic {TOKEN}"},

@@ -276,7 +276,9 @@ def test_restart_hover_land_buttons_call_the_api(qtbot, bus_config, api_server):
     qtbot.waitUntil(lambda: len(sent) == 2, timeout=5000)
     qtbot.mouseClick(win.land_btn, Qt.MouseButton.LeftButton)
     qtbot.waitUntil(lambda: len(sent) == 3, timeout=5000)
-    assert [m.action for m in sent[1:]] == ["hover", "land"]
+    qtbot.mouseClick(win.resume_btn, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: len(sent) == 4, timeout=5000)
+    assert [m.action for m in sent[1:]] == ["hover", "land", "resume"]
     client.close()
 
 

@@ -217,6 +217,10 @@ class SystemSampler:
                 load = list(os.getloadavg())
             except OSError:
                 load = None
+            gpu_mem = {a["pid"]: a["memory_used_mb"] for g in self._gpu[1] for a in g.get("processes", ())}
+            for row in procs:
+                if row["pid"] in gpu_mem:
+                    row["gpu_memory_mb"] = gpu_mem[row["pid"]]
             return {
                 "cpu_percent": ps.cpu_percent(None),
                 "cpu_count": ps.cpu_count(),
@@ -408,5 +412,10 @@ def create_app(
     @authorized
     def land():
         return send_control("land")
+
+    @app.post("/api/resume")
+    @authorized
+    def resume():
+        return send_control("resume")
 
     return app

@@ -182,11 +182,15 @@ class MainWindow(QMainWindow):
         self.restart_buttons: dict[str, QPushButton] = {}
         self.hover_btn = QPushButton("HOVER")
         self.land_btn = QPushButton("LAND")
-        for b, colour in ((self.hover_btn, "#b07a10"), (self.land_btn, "#b02a2a")):
+        self.resume_btn = QPushButton("resume")
+        self.resume_btn.setToolTip("end an operator hover: the orchestrator decides again")
+        for b, colour in ((self.hover_btn, "#b07a10"), (self.land_btn, "#b02a2a"),
+                          (self.resume_btn, "#2a6a3a")):
             b.setStyleSheet(f"QPushButton {{ background: {colour}; color: white; font-weight: bold;"
                             " padding: 6px 18px; }")
         self.hover_btn.clicked.connect(lambda: self._post("/api/hover"))
         self.land_btn.clicked.connect(lambda: self._post("/api/land"))
+        self.resume_btn.clicked.connect(lambda: self._post("/api/resume"))
         self.api_status = QLabel("")
         self.api_status.setWordWrap(True)
 
@@ -203,6 +207,7 @@ class MainWindow(QMainWindow):
         bl.setContentsMargins(0, 0, 0, 0)
         bl.addWidget(self.hover_btn)
         bl.addWidget(self.land_btn)
+        bl.addWidget(self.resume_btn)
         bl.addWidget(self.api_status, 1)
         self.g_procs = self._group("Processes", self.procs, buttons, stretch=[10, 0])
 
