@@ -38,6 +38,7 @@ from common import emit_json, parser, print_table
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = {320: (320, 240), 640: (640, 480)}
+THREADS = os.cpu_count() or 1  # torch threads for the model stages (--threads)
 CLASSES = [
     "chair",
     "couch",
@@ -112,9 +113,18 @@ def bench_yolo(quick: bool) -> list[dict]:
         def run(img=img, size=size):
             return model.predict(img, imgsz=size, conf=0.25, iou=0.45, device="cpu", verbose=False)
 
-        ms = timeit(run, 5 if quick else 20, warmup=2)
+        run()
+        # ultralytics sets torch's threads to cores - 1 when it picks the CPU (1 on a
+        # 2-core machine); time it with the same threads as the other stages.
+        torch.set_num_threads(THREADS)
+        ms = timeit(run, 5 if quick else 20, warmup=1)
         rows.append(
-            {"stage": "YOLO11n predict", "input": f"{w}x{h} frame, imgsz {size}", **stats(ms)}
+            {
+                "stage": "YOLO11n predict",
+                "input": f"{w}x{h} frame, imgsz {size}",
+                "threads": torch.get_num_threads(),
+                **stats(ms),
+            }
         )
     return rows
 
@@ -123,6 +133,7 @@ def bench_depth(quick: bool) -> list[dict]:
     import torch
     from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
 
+    torch.set_num_threads(THREADS)
     torch.manual_seed(0)
     # Depth-Anything-V2-Small's sizes: DINOv2-small backbone, DPT neck and head.
     backbone = Dinov2Config(
@@ -159,6 +170,7 @@ def bench_depth(quick: bool) -> list[dict]:
             {
                 "stage": "Depth Anything V2-Small",
                 "input": f"{side}x{side} ({params:.1f} M params)",
+                "threads": torch.get_num_threads(),
                 **stats(ms),
             }
         )
@@ -258,8 +270,15 @@ def bench_3d(quick: bool) -> list[dict]:
 
 
 def main() -> int:
+    global THREADS
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=THREADS,
+        help="torch threads for YOLO and depth (default: cores)",
+    )
     p.add_argument(
         "--only",
         default="decode,yolo,depth,3d",
@@ -267,6 +286,10 @@ def main() -> int:
     )
     args = p.parse_args()
     import torch
+
+    THREADS = max(1, args.threads)
+    torch.set_num_threads(THREADS)
+    load_start = os.getloadavg()[0]
 
     stages = {"decode": bench_decode, "yolo": bench_yolo, "depth": bench_depth, "3d": bench_3d}
     chosen = [s.strip() for s in args.only.split(",") if s.strip()]
@@ -281,7 +304,8 @@ def main() -> int:
     for s in chosen:
         rows += stages[s](args.quick)
     inputs = {
-        "torch_threads": torch.get_num_threads(),
+        "torch_threads": THREADS,
+        "load_avg_1min": f"{load_start:.1f} at start, {os.getloadavg()[0]:.1f} at end",
         "torch": torch.__version__,
         "opencv": cv2.__version__,
         "weights": "random (timing only)",
@@ -289,9 +313,16 @@ def main() -> int:
     }
     print_table(
         "dronesem perception, per frame",
-        ["stage", "input", "median ms", "p90 ms", "runs"],
+        ["stage", "input", "threads", "median ms", "p90 ms", "runs"],
         [
-            [r["stage"], r["input"], f"{r['median_ms']:.3f}", f"{r['p90_ms']:.3f}", r["runs"]]
+            [
+                r["stage"],
+                r["input"],
+                r.get("threads", 1),
+                f"{r['median_ms']:.3f}",
+                f"{r['p90_ms']:.3f}",
+                r["runs"],
+            ]
             for r in rows
         ],
         inputs,
