@@ -67,9 +67,11 @@ def measure(node: SimNode, seconds: float, realtime: bool, spin: bool) -> dict:
     """Step the node for ``seconds`` of wall time; simulated s per wall s."""
     node.realtime = realtime
     s = node.sim
-    proc = psutil.Process()
-    proc.cpu_percent(None)
-    t_sim0, frames0, render0, slips0, drop0 = s.t, s.frames, s.render_s, node.slips, s.frames_dropped
+    procs = [psutil.Process()] + ([psutil.Process(node.render.proc.pid)] if node.render is not None else [])
+    for pr in procs:
+        pr.cpu_percent(None)
+    frames0, render0 = node._frames()
+    t_sim0, slips0, drop0 = s.t, node.slips, s.frames_dropped
     node.t0, node.sim_t0 = time.monotonic(), s.t
     t0 = time.monotonic()
     while time.monotonic() - t0 < seconds:
@@ -78,14 +80,15 @@ def measure(node: SimNode, seconds: float, realtime: bool, spin: bool) -> dict:
         if spin and s.vehicle.phase == "flying" and s.vehicle.cmd_yaw_rate is None:
             s.vehicle.set_yaw(rate_ccw=0.3)  # a slow turn, so that every render sees something new
     wall = time.monotonic() - t0
-    n = s.frames - frames0
+    frames1, render1 = node._frames()
+    n = frames1 - frames0
     return {
         "rtf": round((s.t - t_sim0) / wall, 3),
-        "render_ms": round(1000 * (s.render_s - render0) / n, 1) if n else None,
-        "frames_per_wall_s": round(n / wall, 1),
+        "render_ms": round(1000 * (render1 - render0) / n, 1) if n else None,
+        "frames_per_sim_s": round(n / max(1e-9, s.t - t_sim0), 1),
         "frames_dropped": s.frames_dropped - drop0,
         "slips": node.slips - slips0,
-        "cpu_pct": round(proc.cpu_percent(None), 1),
+        "cpu_pct": round(sum(pr.cpu_percent(None) for pr in procs), 1),
     }
 
 
@@ -114,7 +117,6 @@ def run_size(w: int, h: int, seconds: float, pipeline: bool, policy: str, offset
                 node.sim.vehicle.takeoff(1.0)
                 measure(node, 2.0, True, True)
             out["realtime"] = measure(node, seconds, True, not pipeline)
-            out["fast"] = measure(node, seconds / 2, False, not pipeline)
             out["sim_state"] = {"phase": node.sim.vehicle.phase, "mode": node.sim.fc.mode,
                                 "commands_received": len(node.sim.fc.received)}
         finally:
@@ -124,8 +126,20 @@ def run_size(w: int, h: int, seconds: float, pipeline: bool, policy: str, offset
                     sup.wait(60)
                 except subprocess.TimeoutExpired:
                     sup.kill()
-            node.sim.close()
+            node.teardown()
             node.close()
+        if not pipeline:
+            # As fast as it goes, rendering in line (what tests use): the headroom.
+            cfg["sim"]["realtime"] = False
+            node = SimNode(cfg, gui=False)
+            node.setup()
+            try:
+                node.sim.vehicle.start_motors()
+                node.sim.vehicle.takeoff(1.0)
+                out["fast"] = measure(node, seconds / 2, False, True)
+            finally:
+                node.teardown()
+                node.close()
     return out
 
 
@@ -143,13 +157,14 @@ def main() -> int:
     cfg = load_config()
     rows = []
     for r in results:
+        fast = r.get("fast", {})
         rows.append([r["size"], "yes" if r["pipeline"] else "no", r["physics_ms_per_tick"],
                      r["realtime"]["rtf"], r["realtime"]["slips"], r["realtime"]["cpu_pct"],
-                     r["realtime"]["render_ms"], r["realtime"]["frames_per_wall_s"], r["fast"]["rtf"], r["fast"]["render_ms"],
-                     r["sim_state"]["commands_received"]])
+                     r["realtime"]["render_ms"], r["realtime"]["frames_per_sim_s"], fast.get("rtf", "-"),
+                     fast.get("render_ms", "-"), r["sim_state"]["commands_received"]])
     print_table(
         "simulator real-time factor (simulated s / wall s)",
-        ["camera", "pipeline", "physics ms/tick", "rt factor", "slips", "sim cpu %", "render ms", "rt fps",
+        ["camera", "pipeline", "physics ms/tick", "rt factor", "slips", "sim cpu %", "render ms", "fps",
          "fast factor", "fast render ms", "MAVLink msgs in"],
         rows,
         {"rate_hz": cfg["sim"]["rate_hz"], "camera_fps": cfg["camera"]["fps"], "seconds": args.seconds,

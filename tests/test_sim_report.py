@@ -27,7 +27,7 @@ def synthetic_log() -> rep.FlightLog:
         down = 150 if phase != "flying" else 1000  # the floor during take-off/landing: no breach
         x = 1.0 + 0.1 * t
         room = 1 if x < 1.5 else 2
-        log.add(t, x, 2.0, 1.0, 0.0, room, phase, 4, True, True, [front, 2000, right, 1500, 1500, down])
+        log.add(t, i + 1, x, 2.0, 1.0, 0.0, room, phase, 4, True, True, [front, 2000, right, 1500, 1500, down])
     return log
 
 

@@ -11,6 +11,8 @@ the principal point is the image centre.
 from __future__ import annotations
 
 import math
+import os
+import time
 
 import numpy as np
 
@@ -90,3 +92,90 @@ class Camera:
             pose_world=pose, objects=objects, src_stamp=stamp,
             rgb=rgb.tobytes(), depth=depth.tobytes(), seg=seg.tobytes(),
         )
+
+
+# --- rendering in a process of its own ------------------------------------------------------------
+class RenderProcess:
+    """Renders in a child process with its own copy of the (static) world, so a
+    slow render never holds up physics, sensors or MAVLink. The parent writes
+    the drone's pose and the simulated time into shared memory; the child
+    renders whenever a camera period of simulated time has passed and publishes
+    the SimFrame on ``sim_camera`` itself."""
+
+    def __init__(self, config: dict, fps: float):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.shared = ctx.Array("d", 6)  # x, y, z, yaw, sim t, valid
+        self.stats = ctx.Array("d", 3)  # frames, render seconds, ready
+        self.stop_event = ctx.Event()
+        self.proc = ctx.Process(target=_render_main, name="sim-render", daemon=True,
+                                args=(config, fps, self.shared, self.stats, self.stop_event, os.getpid()))
+        self.proc.start()
+
+    def update(self, pos, yaw: float, t: float) -> None:
+        with self.shared.get_lock():
+            self.shared[:] = [float(pos[0]), float(pos[1]), float(pos[2]), float(yaw), float(t), 1.0]
+
+    @property
+    def frames(self) -> int:
+        return int(self.stats[0])
+
+    @property
+    def render_s(self) -> float:
+        return float(self.stats[1])
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.is_alive()
+
+    def close(self, timeout: float = 5.0) -> None:
+        self.stop_event.set()
+        self.proc.join(timeout)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(2.0)
+
+
+def _render_main(config: dict, fps: float, shared, stats, stop_event, parent_pid: int) -> None:
+    import logging
+    import signal
+
+    import pybullet as p
+
+    from ..bus import Publisher
+    from .world import World, load_floor_plan
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops it through stop_event
+    log = logging.getLogger("dronesem.sim.render")
+    client = p.connect(p.DIRECT)
+    world = World(load_floor_plan(config["sim"]["world"]), client)
+    world.build()
+    sc, cam_cfg = config["sim"], config["camera"]
+    cam = Camera(world, cam_cfg["width"], cam_cfg["height"], sc["camera_fov_deg"], sc["camera_pitch_deg"])
+    pub = Publisher("sim_camera", config)
+    period = 1.0 / fps
+    next_t = 0.0
+    stats[2] = 1.0
+    try:
+        while not stop_event.is_set():
+            if os.getppid() != parent_pid:
+                break  # the simulator died without stopping us
+            with shared.get_lock():
+                x, y, z, yaw, t, valid = shared[:]
+            if not valid or t + 1e-9 < next_t:
+                time.sleep(0.002)
+                continue
+            # Render the newest pose; frames that fell due meanwhile are dropped.
+            next_t = max(next_t + period, t)
+            t0 = time.perf_counter()
+            frame = cam.frame(np.array([x, y, z]), yaw, time.time())
+            stats[1] += time.perf_counter() - t0
+            stats[0] += 1
+            pub.send(frame)
+    except Exception as e:  # say why in the log; the simulator reports the dead child
+        log.exception("render process failed: %s", e)
+    finally:
+        pub.close()
+        world.close()
+        p.disconnect(client)

@@ -12,6 +12,7 @@ writes the flight report when it stops.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -89,6 +90,7 @@ class Simulation:
         self.frames_dropped = 0
         self.render_s = 0.0
         self.last_tof: list[int] = [0] * 6
+        self._seq = 0  # the receiver's sender_seq of each sample
         self.closed = False
 
     # --- stepping -------------------------------------------------------------------------------
@@ -135,10 +137,11 @@ class Simulation:
         sc = self.config["sim"]
         acc = [a + float(self.rng.normal(0.0, sc["accel_noise"])) for a in acc]
         gyr = [g + float(self.rng.normal(0.0, sc["gyro_noise"])) for g in gyr]
+        self._seq += 1
         if self.receiver is not None:
-            self.receiver.send_sample(self.t, raw, acc, gyr)
+            self.receiver.send_sample(self._seq, self.t, raw, acc, gyr)
         self.last_tof = raw
-        self.log.add(self.t, st.pos[0], st.pos[1], v.altitude, st.yaw, self.plan.room_at(st.pos[0], st.pos[1]),
+        self.log.add(self.t, self._seq, st.pos[0], st.pos[1], v.altitude, st.yaw, self.plan.room_at(st.pos[0], st.pos[1]),
                      v.phase, self.fc.mode, self.fc.armed, v.airborne, raw)
 
     def run_for(self, seconds: float, render: bool = False) -> list:
@@ -172,6 +175,11 @@ class Simulation:
     def save_report(self, run_dir: Path, extra: dict | None = None) -> tuple[dict, dict]:
         r = self.report(extra)
         files = rep.save(r, self.log, self.plan, self.config["shield"]["offsets_mm"], run_dir)
+        # What reached the flight controller, for checking the loop end to end.
+        fc_path = run_dir / rep.FC_LOG_NAME
+        fc_path.write_text(json.dumps({"received": [list(x) for x in self.fc.received],
+                                       "applied": self.fc.command_log}))
+        files["fc_log"] = str(fc_path)
         return r, files
 
     def close(self) -> None:
@@ -203,9 +211,21 @@ class SimNode(Node):
 
     def setup(self) -> None:
         sc = self.config["sim"]
-        self.sim = Simulation(self.config, gui=self._gui)
-        self.pub = self.publisher("sim_camera", self._camera_pub)
         self.realtime = bool(sc["realtime"])
+        # In real time the camera renders in a process of its own, so that a slow
+        # render never stalls physics, the 100 Hz sensor frames or MAVLink; stepped
+        # as fast as possible, it renders in line, frame for frame deterministic.
+        use_proc = self.realtime and self._camera_pub is None
+        self.sim = Simulation(self.config, gui=self._gui, camera=not use_proc)
+        self.render = None
+        self.pub = None
+        self.render_restarts = 0
+        if use_proc:
+            from .camera import RenderProcess
+
+            self.render = RenderProcess(self.config, 1.0 / self.sim.frame_period)
+        else:
+            self.pub = self.publisher("sim_camera", self._camera_pub)
         self.speed = max(1e-3, float(sc["speed"]))
         self.duration = float(sc["duration_s"])
         self.t0 = time.monotonic()
@@ -225,8 +245,13 @@ class SimNode(Node):
                       self.info["sim"]["mavlink_udp"])
 
     def _publish(self, frame) -> None:
-        if frame is not None:
+        if frame is not None and self.pub is not None:
             self.pub.send(frame)
+
+    def _frames(self) -> tuple[int, float]:
+        if self.render is not None:
+            return self.render.frames, self.render.render_s
+        return self.sim.frames, self.sim.render_s
 
     def step(self) -> None:
         s = self.sim
@@ -252,17 +277,28 @@ class SimNode(Node):
                 if self._done():
                     break
                 self._publish(s.tick())
+        if self.render is not None:
+            v = s.vehicle.state
+            self.render.update(v.pos, v.yaw, s.t)
+            if not self.render.alive and self.render_restarts < 5:
+                self.count_error("render_died", "the camera's render process died; starting it again")
+                from .camera import RenderProcess
+
+                self.render_restarts += 1
+                self.render = RenderProcess(self.config, 1.0 / s.frame_period)
         now = time.monotonic()
         wall = now - self._start_wall
         if now >= self._next_info:
             self._next_info = now + 0.5
+            frames, render_s = self._frames()
             v = s.vehicle
             self.info["state"] = {
                 "t": round(s.t, 2), "rtf": round(s.t / wall, 3) if wall > 0 else None,
                 "pos": [round(float(x), 2) for x in v.state.pos], "yaw_deg": round(math.degrees(v.state.yaw), 1),
                 "phase": v.phase, "mode": s.fc.mode, "armed": s.fc.armed, "collisions": len(v.collisions),
                 "room": s.plan.room_at(v.state.pos[0], v.state.pos[1]), "slips": self.slips,
-                "frames": s.frames, "frames_dropped": s.frames_dropped, "render_ms": round(1000 * s.render_s / s.frames, 1) if s.frames else None,
+                "frames": frames, "frames_dropped": s.frames_dropped,
+                "render_ms": round(1000 * render_s / frames, 1) if frames else None,
             }
         if self._done():
             self.stop()
@@ -274,11 +310,13 @@ class SimNode(Node):
         s = self.sim
         if s is None:
             return
+        if self.render is not None:
+            self.render.close()
         try:
             if self.config["sim"]["report"]:
                 wall = time.monotonic() - self._start_wall
                 extra = {"realtime_factor": round(s.t / wall, 3) if wall > 0 else None,
-                         "camera_frames": s.frames, "camera_frames_dropped": s.frames_dropped,
+                         "camera_frames": self._frames()[0], "camera_frames_dropped": s.frames_dropped,
                          "time_slips": self.slips}
                 run_dir = resolve_path(self.config["run"]["dir"])
                 self.report, self.report_files = s.save_report(run_dir, extra)

@@ -136,9 +136,9 @@ class Receiver:
         for frame in codec.encode_mavlink(data):
             self._write(frame)
 
-    def send_sample(self, t: float, tof_raw: list[int], accel: list[float], gyro: list[float]) -> None:
-        """One type 0x01 frame, as the sender stamps it (its millis())."""
-        self.seq += 1
+    def send_sample(self, seq: int, t: float, tof_raw: list[int], accel: list[float], gyro: list[float]) -> None:
+        """One type 0x01 frame, as the sender stamps it (its sample counter and millis())."""
+        self.seq = seq
         self.espnow_ok += 1
         self._write(codec.encode_sensor(self.seq, int(t * 1000), tof_raw, accel, gyro))
 

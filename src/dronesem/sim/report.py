@@ -30,10 +30,11 @@ import numpy as np
 from ..link import codec
 
 SIDES = codec.TOF_ORDER
-LOG_FIELDS = ["t", "x", "y", "alt", "yaw", "room", "phase", "mode", "armed", "airborne",
+LOG_FIELDS = ["t", "seq", "x", "y", "alt", "yaw", "room", "phase", "mode", "armed", "airborne",
               *[f"tof_{s}" for s in SIDES]]
 REPORT_NAME = "flight_report.json"
 LOG_NAME = "flight_log.csv"
+FC_LOG_NAME = "flight_mavlink.json"
 TOF_PLOT = "flight_tof.png"
 PATH_PLOT = "flight_path.png"
 
@@ -42,9 +43,9 @@ PATH_PLOT = "flight_path.png"
 class FlightLog:
     rows: list[tuple] = field(default_factory=list)
 
-    def add(self, t: float, x: float, y: float, alt: float, yaw: float, room: int | None, phase: str, mode: int,
+    def add(self, t: float, seq: int, x: float, y: float, alt: float, yaw: float, room: int | None, phase: str, mode: int,
             armed: bool, airborne: bool, tof_raw: list[int]) -> None:
-        self.rows.append((round(t, 4), round(x, 4), round(y, 4), round(alt, 4), round(yaw, 4),
+        self.rows.append((round(t, 4), seq, round(x, 4), round(y, 4), round(alt, 4), round(yaw, 4),
                           -1 if room is None else room, phase, mode, int(armed), int(airborne), *tof_raw))
 
     def save(self, path: Path) -> None:
@@ -62,21 +63,22 @@ class FlightLog:
             if header != LOG_FIELDS:
                 raise ValueError(f"{path}: not a dronesem flight log (columns {header[:4]}...)")
             for row in r:
-                log.rows.append((float(row[0]), float(row[1]), float(row[2]), float(row[3]), float(row[4]),
-                                 int(row[5]), row[6], int(row[7]), int(row[8]), int(row[9]),
-                                 *(int(v) for v in row[10:16])))
+                log.rows.append((float(row[0]), int(row[1]), float(row[2]), float(row[3]), float(row[4]),
+                                 float(row[5]), int(row[6]), row[7], int(row[8]), int(row[9]), int(row[10]),
+                                 *(int(v) for v in row[11:17])))
         return log
 
     def arrays(self) -> dict[str, np.ndarray]:
         if not self.rows:
-            return {"t": np.zeros(0), "x": np.zeros(0), "y": np.zeros(0), "alt": np.zeros(0),
+            return {"t": np.zeros(0), "seq": np.zeros(0, int), "x": np.zeros(0), "y": np.zeros(0), "alt": np.zeros(0),
                     "room": np.zeros(0, int), "airborne": np.zeros(0, bool), "tof": np.zeros((0, 6), int),
                     "phase": np.zeros(0, object)}
         cols = list(zip(*self.rows))
         return {
-            "t": np.array(cols[0]), "x": np.array(cols[1]), "y": np.array(cols[2]), "alt": np.array(cols[3]),
-            "room": np.array(cols[5], int), "phase": np.array(cols[6], object),
-            "airborne": np.array(cols[9], bool), "tof": np.array(cols[10:16], int).T,
+            "t": np.array(cols[0]), "seq": np.array(cols[1], int), "x": np.array(cols[2]),
+            "y": np.array(cols[3]), "alt": np.array(cols[4]), "room": np.array(cols[6], int),
+            "phase": np.array(cols[7], object), "airborne": np.array(cols[10], bool),
+            "tof": np.array(cols[11:17], int).T,
         }
 
 
