@@ -57,7 +57,9 @@ def fetch_url(url: str, target: Path, timeout_s: float = 30.0) -> None:
                     shutil.copyfileobj(r, out, 1 << 20)
             except (urllib.error.URLError, OSError, TimeoutError) as e:
                 reason = getattr(e, "reason", e)
-                raise FetchError(f"cannot download {url}: {reason}; {_offline_hint(target)}") from None
+                raise FetchError(
+                    f"cannot download {url}: {reason}; {_offline_hint(target)}"
+                ) from None
         if os.path.getsize(tmp) < 1000:
             raise FetchError(f"{url} returned {os.path.getsize(tmp)} bytes: not a weights file")
         os.replace(tmp, target)
@@ -70,7 +72,9 @@ def _hf_error(repo: str, target: Path, e: Exception) -> FetchError:
     first = (str(e).splitlines() or [type(e).__name__])[0]
     if os.environ.get("HF_HUB_OFFLINE") in ("1", "true", "TRUE", "yes"):
         first = "HF_HUB_OFFLINE is set"
-    return FetchError(f"cannot download {repo} from the Hugging Face hub ({first}); {_offline_hint(target)}")
+    return FetchError(
+        f"cannot download {repo} from the Hugging Face hub ({first}); {_offline_hint(target)}"
+    )
 
 
 def fetch_hf_folder(repo: str, target: Path) -> None:
@@ -82,9 +86,12 @@ def fetch_hf_folder(repo: str, target: Path) -> None:
     tmp = Path(tempfile.mkdtemp(prefix=target.name + ".", suffix=".part", dir=target.parent))
     try:
         try:
-            snapshot_download(repo_id=repo, local_dir=str(tmp),
-                              allow_patterns=["*.json", "*.safetensors", "*.txt", "*.md"])
-        except Exception as e:  # the hub client raises many kinds: offline, HTTP, DNS
+            snapshot_download(
+                repo_id=repo,
+                local_dir=str(tmp),
+                allow_patterns=["*.json", "*.safetensors", "*.txt", "*.md"],
+            )
+        except Exception as e:  # noqa: BLE001 - offline, HTTP, DNS: the hub raises many kinds
             raise _hf_error(repo, target, e) from None
         shutil.rmtree(tmp / ".cache", ignore_errors=True)
         if target.exists():
@@ -105,7 +112,7 @@ def fetch_hf_file(repo: str, filename: str, target: Path) -> None:
     try:
         try:
             got = hf_hub_download(repo_id=repo, filename=filename, local_dir=str(tmp))
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - as above
             raise _hf_error(f"{repo}/{filename}", target, e) from None
         os.replace(got, target)
     finally:
@@ -122,10 +129,27 @@ def plan(config: dict, yolo_url: str = YOLO_URL) -> list[tuple[str, str, str, Pa
     mmproj = resolve_path(config["vlm"]["mmproj"])
     return [
         ("detector", "detector", f"YOLO11n ({yolo_url})", det, lambda: fetch_url(yolo_url, det)),
-        ("depth", "depth", f"{DEPTH_REPO} (Hugging Face)", depth, lambda: fetch_hf_folder(DEPTH_REPO, depth)),
-        ("vlm", "vlm", f"{VLM_REPO}/{VLM_FILE}", vlm, lambda: fetch_hf_file(VLM_REPO, VLM_FILE, vlm)),
-        ("vlm", "vlm_mmproj", f"{VLM_REPO}/{MMPROJ_FILE}", mmproj,
-         lambda: fetch_hf_file(VLM_REPO, MMPROJ_FILE, mmproj)),
+        (
+            "depth",
+            "depth",
+            f"{DEPTH_REPO} (Hugging Face)",
+            depth,
+            lambda: fetch_hf_folder(DEPTH_REPO, depth),
+        ),
+        (
+            "vlm",
+            "vlm",
+            f"{VLM_REPO}/{VLM_FILE}",
+            vlm,
+            lambda: fetch_hf_file(VLM_REPO, VLM_FILE, vlm),
+        ),
+        (
+            "vlm",
+            "vlm_mmproj",
+            f"{VLM_REPO}/{MMPROJ_FILE}",
+            mmproj,
+            lambda: fetch_hf_file(VLM_REPO, MMPROJ_FILE, mmproj),
+        ),
     ]
 
 
@@ -135,9 +159,12 @@ def main(argv: list[str] | None = None) -> int:
     from dronesem import models
     from dronesem.config import ConfigError, load_config
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--only", action="append", choices=ROLES, help="fetch this role only (repeatable)")
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--only", action="append", choices=ROLES, help="fetch this role only (repeatable)"
+    )
     p.add_argument("--force", action="store_true", help="fetch again even when the file is there")
     p.add_argument("--list", action="store_true", help="print what goes where and fetch nothing")
     p.add_argument("--yolo-url", default=YOLO_URL, help="where to get the YOLO .pt (a mirror)")
@@ -156,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
             continue
         st = models.status(config, reg_role)
         if args.list:
-            print(f"{role:<9} {what}\n{'':<9} -> {target} ({'present' if st.present else 'missing'})")
+            print(
+                f"{role:<9} {what}\n{'':<9} -> {target} ({'present' if st.present else 'missing'})"
+            )
             continue
         if st.present and not args.force:
             print(f"{role}: {target} is there (use --force to fetch again)")

@@ -16,7 +16,14 @@ from dronesem.config import load_config
 from dronesem.messages import SimFrame
 from dronesem.perception.camera_node import CameraNode
 from dronesem.perception.sources import (
-    Captured, DeviceSource, FolderSource, SimSource, SourceError, VideoSource, fit_size, make_source,
+    Captured,
+    DeviceSource,
+    FolderSource,
+    SimSource,
+    SourceError,
+    VideoSource,
+    fit_size,
+    make_source,
 )
 
 FRAMES = Path(__file__).parent / "data" / "frames"
@@ -137,14 +144,22 @@ def test_camera_process_publishes_jpeg_frames_from_the_folder(bus_config):
     assert img.shape == (240, 320, 3)
     # The folder has 10 frames: frame 10 is frame 0 again (JPEG q80 twice: close, not equal).
     by_id = {g.frame_id: g for g in got}
-    a, b = (cv2.imdecode(np.frombuffer(by_id[i].jpeg, np.uint8), cv2.IMREAD_COLOR).astype(int)
-            for i in (ids[0], ids[0] + 10))
+    a, b = (
+        cv2.imdecode(np.frombuffer(by_id[i].jpeg, np.uint8), cv2.IMREAD_COLOR).astype(int)
+        for i in (ids[0], ids[0] + 10)
+    )
     assert np.abs(a - b).mean() < 3
 
 
 def test_camera_resizes_to_the_configured_size(bus_config):
-    cfg = _with(bus_config, "camera.source=folder", f"camera.path={FRAMES}",
-                "camera.width=160", "camera.height=120", "camera.jpeg_quality=50")
+    cfg = _with(
+        bus_config,
+        "camera.source=folder",
+        f"camera.path={FRAMES}",
+        "camera.width=160",
+        "camera.height=120",
+        "camera.jpeg_quality=50",
+    )
     sub = Subscriber("frames", cfg)
     node = CameraNode(cfg)
     th = _start(node, 3.0)
@@ -207,9 +222,16 @@ def test_sim_source_keeps_frame_id_and_intrinsics(bus_config):
         rgb[:, :320] = (255, 0, 0)  # left half red in RGB
         got = None
         for k in range(60):
-            pub.send(SimFrame(frame_id=1000 + k, width=640, height=480,
-                              intrinsics=[400.0, 400.0, 320.0, 240.0], rgb=rgb.tobytes(),
-                              src_stamp=123.5 + k))
+            pub.send(
+                SimFrame(
+                    frame_id=1000 + k,
+                    width=640,
+                    height=480,
+                    intrinsics=[400.0, 400.0, 320.0, 240.0],
+                    rgb=rgb.tobytes(),
+                    src_stamp=123.5 + k,
+                )
+            )
             got = sub.recv(100)
             if got is not None:
                 break
@@ -258,13 +280,19 @@ def test_dronesem_run_camera_as_its_own_process(bus_config):
     import subprocess
     import sys
 
-    sets = [f"bus.port_offset={bus_config['bus']['port_offset']}", f"run.dir={bus_config['run']['dir']}",
-            "camera.source=folder", f"camera.path={FRAMES}"]
+    sets = [
+        f"bus.port_offset={bus_config['bus']['port_offset']}",
+        f"run.dir={bus_config['run']['dir']}",
+        "camera.source=folder",
+        f"camera.path={FRAMES}",
+    ]
     sub = Subscriber("frames", bus_config)
     cmd = [sys.executable, "-m", "dronesem.cli", "run", "camera"]
     for s in sets:
         cmd += ["--set", s]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=dict(os.environ))
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=dict(os.environ)
+    )
     try:
         m = sub.recv(15000)
         assert m is not None, "frames from the camera process"

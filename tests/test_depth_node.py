@@ -11,8 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 import tiny_models
+
 from dronesem.bus import Broker, Publisher, Subscriber
 from dronesem.config import load_config
 from dronesem.messages import Frame, Sensors, SimFrame, Tof
@@ -29,13 +29,24 @@ def depth_model(tmp_path_factory) -> Path:
 
 
 def _with(config: dict, *sets: str) -> dict:
-    return load_config(overrides=[f"bus.port_offset={config['bus']['port_offset']}",
-                                  f"run.dir={config['run']['dir']}", *sets])
+    return load_config(
+        overrides=[
+            f"bus.port_offset={config['bus']['port_offset']}",
+            f"run.dir={config['run']['dir']}",
+            *sets,
+        ]
+    )
 
 
 def _frame(k: int, stamp: float | None = None, intrinsics=None) -> Frame:
-    return Frame(frame_id=k, width=320, height=240, jpeg=FRAMES[k % len(FRAMES)].read_bytes(),
-                 src_stamp=time.time() if stamp is None else stamp, intrinsics=intrinsics)
+    return Frame(
+        frame_id=k,
+        width=320,
+        height=240,
+        jpeg=FRAMES[k % len(FRAMES)].read_bytes(),
+        src_stamp=time.time() if stamp is None else stamp,
+        intrinsics=intrinsics,
+    )
 
 
 class Running:
@@ -79,7 +90,11 @@ def test_model_wrapper_runs_real_inference(depth_model):
     raw2 = m(cv2.flip(a, 1))
     assert not np.allclose(raw, raw2)
     # input_size drives the processor's resize (short side, multiple of 14).
-    px = m.processor(images=cv2.cvtColor(a, cv2.COLOR_BGR2RGB), return_tensors="pt", size={"height": 266, "width": 266})
+    px = m.processor(
+        images=cv2.cvtColor(a, cv2.COLOR_BGR2RGB),
+        return_tensors="pt",
+        size={"height": 266, "width": 266},
+    )
     assert px["pixel_values"].shape[-2] == 266 and px["pixel_values"].shape[-1] % 14 == 0
 
 
@@ -106,14 +121,26 @@ def test_depth_process_fits_metres_to_the_front_tof(bus_config, depth_model):
     box = depth_metric.tof_beam_box(load_camera(cfg, 320, 240).K, 320, 240, 27.0)
     beam = depth_metric.region_value(metres, box, "median")
     assert beam == pytest.approx(1.5, abs=0.01)
-    assert node.info["model"] == {"role": "depth", "path": str(depth_model), "standin": False, "device": "cpu"}
+    assert node.info["model"] == {
+        "role": "depth",
+        "path": str(depth_model),
+        "standin": False,
+        "device": "cpu",
+    }
     assert node.info["depth"]["conversion"] == "tof-fit"
     assert "tof_fallback" not in node.errors
 
 
 def test_without_tof_the_affine_map_is_used_and_counted(bus_config, depth_model):
-    cfg = _with(bus_config, "mode=hardware", f"depth.model={depth_model}", "depth.rate_hz=20.0",
-                "depth.affine_scale=2.0", "depth.affine_offset=0.5", "depth.dtype=float32")
+    cfg = _with(
+        bus_config,
+        "mode=hardware",
+        f"depth.model={depth_model}",
+        "depth.rate_hz=20.0",
+        "depth.affine_scale=2.0",
+        "depth.affine_offset=0.5",
+        "depth.dtype=float32",
+    )
     frames, sub = Publisher("frames", cfg), Subscriber("depth", cfg)
     with Running(DepthNode(cfg)) as node:
         got = _feed_until(frames, sub, _frame)
@@ -124,12 +151,16 @@ def test_without_tof_the_affine_map_is_used_and_counted(bus_config, depth_model)
     assert m.conversion == "affine" and m.kind == "metric" and m.dtype == "float32"
     metres = depth_map(m)
     # metres = 2 (1 - n) + 0.5 with n min-max normalised: exactly [0.5, 2.5].
-    assert metres.min() == pytest.approx(0.5, abs=1e-5) and metres.max() == pytest.approx(2.5, abs=1e-5)
+    assert metres.min() == pytest.approx(0.5, abs=1e-5) and metres.max() == pytest.approx(
+        2.5, abs=1e-5
+    )
     assert node.errors.get("tof_fallback", 0) >= 1
 
 
 def test_configured_affine_needs_no_tof(bus_config, depth_model):
-    cfg = _with(bus_config, "mode=hardware", f"depth.model={depth_model}", "depth.conversion=affine")
+    cfg = _with(
+        bus_config, "mode=hardware", f"depth.model={depth_model}", "depth.conversion=affine"
+    )
     frames, sub = Publisher("frames", cfg), Subscriber("depth", cfg)
     with Running(DepthNode(cfg)) as node:
         got = _feed_until(frames, sub, _frame)
@@ -141,17 +172,31 @@ def test_configured_affine_needs_no_tof(bus_config, depth_model):
 
 def test_standin_in_sim_is_the_ground_truth_of_the_same_frame(bus_config, tmp_path):
     cfg = _with(bus_config, "mode=sim", f"depth.model={tmp_path / 'absent'}", "depth.rate_hz=20.0")
-    frames, sim, sub = Publisher("frames", cfg), Publisher("sim_camera", cfg), Subscriber("depth", cfg)
+    frames, sim, sub = (
+        Publisher("frames", cfg),
+        Publisher("sim_camera", cfg),
+        Subscriber("depth", cfg),
+    )
     h, w = 120, 160  # the simulator renders at half the frame size
     truth = {}
 
     def make(k):
         fid = 500 + k
-        gt = (np.linspace(0.5, 4.0, w, dtype=np.float32)[None, :] + np.float32(k) * 0.01).repeat(h, 0)
+        gt = (np.linspace(0.5, 4.0, w, dtype=np.float32)[None, :] + np.float32(k) * 0.01).repeat(
+            h, 0
+        )
         truth[fid] = gt
-        sim.send(SimFrame(frame_id=fid, width=w, height=h, intrinsics=[100.0, 100.0, 80.0, 60.0],
-                          rgb=np.zeros((h, w, 3), np.uint8).tobytes(), depth=gt.tobytes(),
-                          seg=np.full((h, w), -1, np.int32).tobytes()))
+        sim.send(
+            SimFrame(
+                frame_id=fid,
+                width=w,
+                height=h,
+                intrinsics=[100.0, 100.0, 80.0, 60.0],
+                rgb=np.zeros((h, w, 3), np.uint8).tobytes(),
+                depth=gt.tobytes(),
+                seg=np.full((h, w), -1, np.int32).tobytes(),
+            )
+        )
         time.sleep(0.02)  # the render reaches the depth process before the camera frame
         return _frame(fid, intrinsics=[200.0, 200.0, 160.0, 120.0])
 

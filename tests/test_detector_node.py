@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import tiny_models
+
 from dronesem.bus import Publisher, Subscriber
 from dronesem.config import load_config
 from dronesem.messages import Depth, Frame, SimFrame, SimObject
@@ -37,21 +37,45 @@ def yolo_random(tmp_path_factory) -> Path:
 
 
 def _with(config: dict, *sets: str) -> dict:
-    return load_config(overrides=[f"bus.port_offset={config['bus']['port_offset']}",
-                                  f"run.dir={config['run']['dir']}", *sets])
+    return load_config(
+        overrides=[
+            f"bus.port_offset={config['bus']['port_offset']}",
+            f"run.dir={config['run']['dir']}",
+            *sets,
+        ]
+    )
 
 
 def _depth_msg(frame_id: int, stamp: float, metres: float | np.ndarray, kind="metric") -> Depth:
-    m = np.full((240, 320), metres, np.float16) if np.isscalar(metres) else metres.astype(np.float16)
-    return Depth(frame_id=frame_id, width=320, height=240, dtype="float16", scale=1.0, kind=kind,
-                 conversion="affine", data=m.tobytes(), src_stamp=stamp)
+    m = (
+        np.full((240, 320), metres, np.float16)
+        if np.isscalar(metres)
+        else metres.astype(np.float16)
+    )
+    return Depth(
+        frame_id=frame_id,
+        width=320,
+        height=240,
+        dtype="float16",
+        scale=1.0,
+        kind=kind,
+        conversion="affine",
+        data=m.tobytes(),
+        src_stamp=stamp,
+    )
 
 
 def _frame(k: int, stamp: float) -> Frame:
-    return Frame(frame_id=k, width=320, height=240, jpeg=FRAMES[k % len(FRAMES)].read_bytes(), src_stamp=stamp)
+    return Frame(
+        frame_id=k,
+        width=320,
+        height=240,
+        jpeg=FRAMES[k % len(FRAMES)].read_bytes(),
+        src_stamp=stamp,
+    )
 
 
-# --- tracked boxes -> 3D -> Kalman -> DetectedObject ------------------------------------------------
+# --- tracked boxes -> 3D -> Kalman -> DetectedObject ---------------------------------------
 def test_known_box_is_placed_by_the_papers_equations():
     lifter = Lifter(PRIORS, "median", 1.0)
     depth = np.full((240, 320), 2.0, np.float32)
@@ -62,9 +86,16 @@ def test_known_box_is_placed_by_the_papers_equations():
     assert obj.dims_m == pytest.approx([0.83, 0.55, 0.59])  # the chair prior, case-insensitive
     assert obj.yaw_rad == pytest.approx(math.atan2(0.1, 2.0))  # not elongated: theta_ray
     assert obj.distance_m == pytest.approx(2.0)
-    assert (obj.track_id, obj.class_name, obj.score, obj.bbox) == (7, "Chair", 0.9, [140.0, 100.0, 200.0, 160.0])
+    assert (obj.track_id, obj.class_name, obj.score, obj.bbox) == (
+        7,
+        "Chair",
+        0.9,
+        [140.0, 100.0, 200.0, 160.0],
+    )
     # Kalman state of a new track = the measurement, [x, y, z, w, h, l, theta], velocities 0.
-    assert obj.state == pytest.approx([0.1, 0.1, 2.0, 0.55, 0.83, 0.59, math.atan2(0.1, 2.0), 0, 0, 0, 0])
+    assert obj.state == pytest.approx(
+        [0.1, 0.1, 2.0, 0.55, 0.83, 0.59, math.atan2(0.1, 2.0), 0, 0, 0, 0]
+    )
     # Corner 0 = R_y(theta) [l/2, h/2, w/2] + p, projected by hand with K.
     th = math.atan2(0.1, 2.0)
     lx, hy, wz = 0.59 / 2, 0.83 / 2, 0.55 / 2
@@ -78,7 +109,9 @@ def test_known_box_is_placed_by_the_papers_equations():
 def test_generic_class_and_the_elongated_yaw_rule():
     lifter = Lifter(PRIORS, "median", 1.0)
     depth = np.full((240, 320), 3.0, np.float32)
-    wide_left = Box2D([20.0, 100.0, 120.0, 140.0], 0.5, 3, "crate", track_id=1)  # 100 x 40, left of cx
+    wide_left = Box2D(
+        [20.0, 100.0, 120.0, 140.0], 0.5, 3, "crate", track_id=1
+    )  # 100 x 40, left of cx
     wide_right = Box2D([200.0, 100.0, 300.0, 140.0], 0.5, 3, "crate", track_id=2)
     left, right = lifter.objects([wide_left, wide_right], depth, CAM, t=0.0)
     # generic: h = 40 * 3 / 200 = 0.6, w = l = 100 * 3 / 200 = 1.5
@@ -94,7 +127,9 @@ def test_the_region_statistic_is_the_median_inside_the_box():
     box = Box2D([140.0, 100.0, 200.0, 160.0], 0.9, 0, "chair", track_id=1)
     (median,) = Lifter(PRIORS, "median").objects([box], depth, CAM, 0.0)
     (nearest,) = Lifter(PRIORS, "min").objects([box], depth, CAM, 0.0)
-    assert median.distance_m == pytest.approx(2.0) and nearest.distance_m == pytest.approx(0.1, abs=1e-6)
+    assert median.distance_m == pytest.approx(2.0) and nearest.distance_m == pytest.approx(
+        0.1, abs=1e-6
+    )
 
 
 def test_kalman_follows_a_moving_track_and_estimates_its_velocity():
@@ -105,9 +140,13 @@ def test_kalman_follows_a_moving_track_and_estimates_its_velocity():
     for k in range(40):
         # 4 px per frame at z = 2 m and f = 200 px: 0.04 m per 0.1 s = 0.4 m/s to the right.
         x1 = 100.0 + 4 * k
-        (obj,) = lifter.objects([Box2D([x1, 100.0, x1 + 40, 140.0], 0.8, 0, "chair", 3)], depth, CAM, t=k * dt)
+        (obj,) = lifter.objects(
+            [Box2D([x1, 100.0, x1 + 40, 140.0], 0.8, 0, "chair", 3)], depth, CAM, t=k * dt
+        )
     assert obj.state[7] == pytest.approx(0.4, abs=0.03)
-    assert obj.state[8] == pytest.approx(0.0, abs=0.02) and obj.state[9] == pytest.approx(0.0, abs=0.02)
+    assert obj.state[8] == pytest.approx(0.0, abs=0.02) and obj.state[9] == pytest.approx(
+        0.0, abs=0.02
+    )
     assert obj.center_m[0] == pytest.approx(2 * (100 + 4 * 39 + 20 - 160) / 200, abs=0.02)
     assert 3 in lifter.tracks
 
@@ -134,11 +173,21 @@ def test_sim_boxes_from_the_segmentation_mask():
     seg[50:100, 100:120] = 9
     seg[0, 0] = 11  # a speck: not a detection
     seg[60:110, 5:7] = 12  # 100 pixels, but a sliver 2 px wide: not a detection either
-    sim = SimFrame(frame_id=3, width=160, height=120, intrinsics=[100, 100, 80, 60], seg=seg.tobytes(),
-                   objects=[SimObject(uid=4, class_name="table", dims_m=[0.7, 0.8, 1.2], center_world=[0, 0, 0]),
-                            SimObject(uid=9, class_name="potted plant", dims_m=[0.5, 0.3, 0.3], center_world=[0, 0, 0]),
-                            SimObject(uid=11, class_name="cup", dims_m=[0.1, 0.08, 0.08], center_world=[0, 0, 0]),
-                            SimObject(uid=12, class_name="bed", dims_m=[0.6, 1.5, 2.0], center_world=[0, 0, 0])])
+    sim = SimFrame(
+        frame_id=3,
+        width=160,
+        height=120,
+        intrinsics=[100, 100, 80, 60],
+        seg=seg.tobytes(),
+        objects=[
+            SimObject(uid=4, class_name="table", dims_m=[0.7, 0.8, 1.2], center_world=[0, 0, 0]),
+            SimObject(
+                uid=9, class_name="potted plant", dims_m=[0.5, 0.3, 0.3], center_world=[0, 0, 0]
+            ),
+            SimObject(uid=11, class_name="cup", dims_m=[0.1, 0.08, 0.08], center_world=[0, 0, 0]),
+            SimObject(uid=12, class_name="bed", dims_m=[0.6, 1.5, 2.0], center_world=[0, 0, 0]),
+        ],
+    )
     boxes = SimBoxes(PRIORS.names())(sim, 320, 240)  # the frame is twice the render's size
     assert [b.track_id for b in boxes] == [4, 9]
     table, plant = boxes
@@ -146,10 +195,12 @@ def test_sim_boxes_from_the_segmentation_mask():
     assert plant.bbox == [200.0, 100.0, 240.0, 200.0] and plant.dims_m == [0.5, 0.3, 0.3]
     assert table.class_id == PRIORS.names().index("table")
     with pytest.raises(ValueError, match="seg has"):
-        SimBoxes([])(SimFrame(frame_id=1, width=4, height=4, intrinsics=[1, 1, 2, 2], seg=b"12"), 4, 4)
+        SimBoxes([])(
+            SimFrame(frame_id=1, width=4, height=4, intrinsics=[1, 1, 2, 2], seg=b"12"), 4, 4
+        )
 
 
-# --- the real YOLO -------------------------------------------------------------------------------------
+# --- the real YOLO -------------------------------------------------------------------------
 def test_random_yolo11n_loads_and_tracks(yolo_random):
     import cv2
 
@@ -187,7 +238,9 @@ def _collect(sub, n, timeout_s=30.0, feed=None):
 
 
 def test_detector_process_end_to_end(bus_config, yolo_confident):
-    cfg = _with(bus_config, "mode=hardware", f"detector.model={yolo_confident}", "detector.rate_hz=30.0")
+    cfg = _with(
+        bus_config, "mode=hardware", f"detector.model={yolo_confident}", "detector.rate_hz=30.0"
+    )
     frames, depth = Publisher("frames", cfg), Publisher("depth", cfg)
     sub = Subscriber("detections", cfg)
 
@@ -209,7 +262,9 @@ def test_detector_process_end_to_end(bus_config, yolo_confident):
     o = last.objects[0]
     assert o.class_name == "chair" and o.class_id == 0 and 0.25 <= o.score <= 1
     assert o.track_id is not None
-    assert o.center_m[2] == pytest.approx(2.5, abs=0.01) and o.distance_m == pytest.approx(2.5, abs=0.01)
+    assert o.center_m[2] == pytest.approx(2.5, abs=0.01) and o.distance_m == pytest.approx(
+        2.5, abs=0.01
+    )
     assert len(o.state) == 11 and len(o.corners_px) == 8
     assert o.dims_m == pytest.approx([0.83, 0.55, 0.59], abs=1e-6)  # the chair prior
     ids = [{x.track_id for x in m.objects} for m in got]
@@ -218,14 +273,19 @@ def test_detector_process_end_to_end(bus_config, yolo_confident):
 
 
 def test_older_depth_is_used_within_the_age_and_recorded(bus_config, yolo_confident):
-    cfg = _with(bus_config, "mode=hardware", f"detector.model={yolo_confident}",
-                "detector.depth_wait_s=0.05", "detector.depth_max_age_s=1.0")
+    cfg = _with(
+        bus_config,
+        "mode=hardware",
+        f"detector.model={yolo_confident}",
+        "detector.depth_wait_s=0.05",
+        "detector.depth_max_age_s=1.0",
+    )
     frames, depth = Publisher("frames", cfg), Publisher("depth", cfg)
     sub = Subscriber("detections", cfg)
 
     def feed(k):
         depth.send(_depth_msg(0, 3000.0, 1.5))  # only ever the depth of frame 0 (re-sent: the
-        time.sleep(0.02)                         # node may not be subscribed yet)
+        time.sleep(0.02)  # node may not be subscribed yet)
         frames.send(_frame(k + 1, 3000.0 + 0.2 * (k + 1)))  # frames 1, 2, ...: 0.2 s apart
 
     with Running(DetectorNode(cfg)) as node:
@@ -244,7 +304,11 @@ def test_older_depth_is_used_within_the_age_and_recorded(bus_config, yolo_confid
 
 def test_sim_standin_goes_through_the_same_3d_path(bus_config, tmp_path):
     cfg = _with(bus_config, "mode=sim", f"detector.model={tmp_path / 'absent.pt'}")
-    frames, depth, sim = Publisher("frames", cfg), Publisher("depth", cfg), Publisher("sim_camera", cfg)
+    frames, depth, sim = (
+        Publisher("frames", cfg),
+        Publisher("depth", cfg),
+        Publisher("sim_camera", cfg),
+    )
     sub = Subscriber("detections", cfg)
     seg = np.full((240, 320), -1, np.int32)
     seg[100:160, 140:200] = 21
@@ -252,12 +316,29 @@ def test_sim_standin_goes_through_the_same_3d_path(bus_config, tmp_path):
 
     def feed(k):
         fid, stamp = 70 + k, 4000.0 + 0.1 * k
-        sim.send(SimFrame(frame_id=fid, width=320, height=240, intrinsics=[200, 200, 160, 120],
-                          seg=seg.tobytes(), objects=objects, src_stamp=stamp))
+        sim.send(
+            SimFrame(
+                frame_id=fid,
+                width=320,
+                height=240,
+                intrinsics=[200, 200, 160, 120],
+                seg=seg.tobytes(),
+                objects=objects,
+                src_stamp=stamp,
+            )
+        )
         depth.send(_depth_msg(fid, stamp, 3.0))
         time.sleep(0.02)
-        frames.send(Frame(frame_id=fid, width=320, height=240, jpeg=FRAMES[0].read_bytes(),
-                          src_stamp=stamp, intrinsics=[200.0, 200.0, 160.0, 120.0]))
+        frames.send(
+            Frame(
+                frame_id=fid,
+                width=320,
+                height=240,
+                jpeg=FRAMES[0].read_bytes(),
+                src_stamp=stamp,
+                intrinsics=[200.0, 200.0, 160.0, 120.0],
+            )
+        )
 
     with Running(DetectorNode(cfg)) as node:
         got = [m for m in _collect(sub, 3, feed=feed) if m.objects]
@@ -299,8 +380,11 @@ def test_a_file_that_is_no_yolo_is_one_line(bus_config, tmp_path, caplog):
 
 def test_tracker_without_lap_is_one_line(monkeypatch, yolo_random):
     real = detector_node.importlib.util.find_spec
-    monkeypatch.setattr(detector_node.importlib.util, "find_spec",
-                        lambda name, *a: None if name == "lap" else real(name, *a))
+    monkeypatch.setattr(
+        detector_node.importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "lap" else real(name, *a),
+    )
     with pytest.raises(detector_node.models.ModelLoadError, match="pip install lap"):
         YoloTracker(yolo_random, 0.25, 0.45, 320, "bytetrack.yaml", "cpu")
 
@@ -315,18 +399,29 @@ def test_camera_depth_detector_pipeline_on_recorded_frames(bus_config, yolo_conf
     from dronesem.perception.camera_node import CameraNode
     from dronesem.perception.depth_node import DepthNode
 
-    cfg = _with(bus_config, "mode=hardware", "camera.source=folder",
-                f"camera.path={FRAMES[0].parent}", "camera.fps=15.0",
-                f"depth.model={depth_model}", f"detector.model={yolo_confident}")
+    cfg = _with(
+        bus_config,
+        "mode=hardware",
+        "camera.source=folder",
+        f"camera.path={FRAMES[0].parent}",
+        "camera.fps=15.0",
+        f"depth.model={depth_model}",
+        f"detector.model={yolo_confident}",
+    )
     sub = Subscriber("detections", cfg)
     nodes = [DetectorNode(cfg), DepthNode(cfg), CameraNode(cfg)]
-    threads = [threading.Thread(target=n.run, kwargs={"duration_s": 30.0}, daemon=True) for n in nodes]
+    threads = [
+        threading.Thread(target=n.run, kwargs={"duration_s": 30.0}, daemon=True) for n in nodes
+    ]
     for t in threads:
         t.start()
     got = []
     try:
         deadline = time.monotonic() + 40
-        while time.monotonic() < deadline and len([m for m in got if m.depth_frame_id is not None]) < 3:
+        while (
+            time.monotonic() < deadline
+            and len([m for m in got if m.depth_frame_id is not None]) < 3
+        ):
             m = sub.recv(500)
             if m is not None:
                 got.append(m)

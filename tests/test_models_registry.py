@@ -12,10 +12,15 @@ from dronesem.config import load_config
 
 
 def cfg(tmp_path: Path, *sets: str) -> dict:
-    return load_config(overrides=[
-        f"detector.model={tmp_path / 'none.pt'}", f"depth.model={tmp_path / 'no-depth'}",
-        f"vlm.model={tmp_path / 'no-vlm.gguf'}", f"vlm.mmproj={tmp_path / 'no-mmproj.gguf'}", *sets,
-    ])
+    return load_config(
+        overrides=[
+            f"detector.model={tmp_path / 'none.pt'}",
+            f"depth.model={tmp_path / 'no-depth'}",
+            f"vlm.model={tmp_path / 'no-vlm.gguf'}",
+            f"vlm.mmproj={tmp_path / 'no-mmproj.gguf'}",
+            *sets,
+        ]
+    )
 
 
 def test_every_role_is_listed_with_its_key():
@@ -93,8 +98,15 @@ def test_unknown_role():
 
 def test_dronesem_models_table(tmp_path, capsys):
     (tmp_path / "none.pt").write_bytes(b"weights")
-    args = ["models", "--set", f"detector.model={tmp_path / 'none.pt'}",
-            "--set", f"depth.model={tmp_path / 'no-depth'}", "--set", "mode=hardware"]
+    args = [
+        "models",
+        "--set",
+        f"detector.model={tmp_path / 'none.pt'}",
+        "--set",
+        f"depth.model={tmp_path / 'no-depth'}",
+        "--set",
+        "mode=hardware",
+    ]
     assert cli.main(args) == 0
     out = capsys.readouterr().out
     lines = {ln.split()[0]: ln for ln in out.splitlines() if ln and not ln.startswith(" ")}
@@ -124,13 +136,27 @@ def _fetch(args, **env):
     import sys
 
     e = dict(os.environ, HF_HUB_OFFLINE="1", **env)
-    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True,
-                          timeout=120, env=e)
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), *args],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=e,
+    )
 
 
 def _paths(tmp_path):
-    return ["--set", f"detector.model={tmp_path / 'y.pt'}", "--set", f"depth.model={tmp_path / 'd'}",
-            "--set", f"vlm.model={tmp_path / 'v.gguf'}", "--set", f"vlm.mmproj={tmp_path / 'm.gguf'}"]
+    return [
+        "--set",
+        f"detector.model={tmp_path / 'y.pt'}",
+        "--set",
+        f"depth.model={tmp_path / 'd'}",
+        "--set",
+        f"vlm.model={tmp_path / 'v.gguf'}",
+        "--set",
+        f"vlm.mmproj={tmp_path / 'm.gguf'}",
+    ]
 
 
 def test_fetch_offline_says_so_in_one_line_per_file_and_leaves_nothing(tmp_path):
@@ -138,7 +164,10 @@ def test_fetch_offline_says_so_in_one_line_per_file_and_leaves_nothing(tmp_path)
     assert r.returncode == 1
     errs = [ln for ln in r.stderr.splitlines() if ln.startswith("fetch_models:")]
     assert len(errs) == 4, r.stderr
-    assert "HF_HUB_OFFLINE is set" in r.stderr and "depth-anything/Depth-Anything-V2-Small-hf" in r.stderr
+    assert (
+        "HF_HUB_OFFLINE is set" in r.stderr
+        and "depth-anything/Depth-Anything-V2-Small-hf" in r.stderr
+    )
     assert str(tmp_path / "y.pt") in r.stderr
     assert list(tmp_path.iterdir()) == [], "no half-written files"
 

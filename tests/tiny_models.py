@@ -54,17 +54,33 @@ def depth_anything(root: Path) -> Path:
         return _cache["depth"]
     _offline(root)
     import torch
-    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config, DPTImageProcessor
+    from transformers import (
+        DepthAnythingConfig,
+        DepthAnythingForDepthEstimation,
+        Dinov2Config,
+        DPTImageProcessor,
+    )
 
     torch.manual_seed(0)
     backbone = Dinov2Config(
-        hidden_size=32, num_hidden_layers=4, num_attention_heads=2, intermediate_size=64,
-        patch_size=14, image_size=518, out_features=["stage1", "stage2", "stage3", "stage4"],
-        reshape_hidden_states=False, initializer_range=0.2,
+        hidden_size=32,
+        num_hidden_layers=4,
+        num_attention_heads=2,
+        intermediate_size=64,
+        patch_size=14,
+        image_size=518,
+        out_features=["stage1", "stage2", "stage3", "stage4"],
+        reshape_hidden_states=False,
+        initializer_range=0.2,
     )
     cfg = DepthAnythingConfig(
-        backbone_config=backbone, reassemble_hidden_size=32, neck_hidden_sizes=[8, 16, 32, 32],
-        fusion_hidden_size=16, head_hidden_size=8, patch_size=14, depth_estimation_type="relative",
+        backbone_config=backbone,
+        reassemble_hidden_size=32,
+        neck_hidden_sizes=[8, 16, 32, 32],
+        fusion_hidden_size=16,
+        head_hidden_size=8,
+        patch_size=14,
+        depth_estimation_type="relative",
         # The default 0.02 leaves a random map flat to 1e-7; 0.2 gives it a range, as a
         # trained model's has, so normalisation and the ToF fit see real structure.
         initializer_range=0.2,
@@ -72,9 +88,16 @@ def depth_anything(root: Path) -> Path:
     model = DepthAnythingForDepthEstimation(cfg).eval()
     # The preprocessing of depth-anything/Depth-Anything-V2-Small-hf.
     proc = DPTImageProcessor(
-        do_resize=True, size={"height": 518, "width": 518}, keep_aspect_ratio=True,
-        ensure_multiple_of=14, resample=3, do_rescale=True, rescale_factor=1 / 255,
-        do_normalize=True, image_mean=[0.485, 0.456, 0.406], image_std=[0.229, 0.224, 0.225],
+        do_resize=True,
+        size={"height": 518, "width": 518},
+        keep_aspect_ratio=True,
+        ensure_multiple_of=14,
+        resample=3,
+        do_rescale=True,
+        rescale_factor=1 / 255,
+        do_normalize=True,
+        image_mean=[0.485, 0.456, 0.406],
+        image_std=[0.229, 0.224, 0.225],
         do_pad=False,
     )
     path = root / "tiny-depth-anything"

@@ -36,8 +36,11 @@ def draw(k: int) -> np.ndarray:
     for _name, colour, (x1, y1, x2, y2), (dx, dy) in BOXES:
         x1, x2, y1, y2 = x1 + dx * k, x2 + dx * k, y1 + dy * k, y2 + dy * k
         top = (x1 + 8, y1 - 8)
-        cv2.fillPoly(img, [np.array([(x1, y1), top, (x2 + 8, y1 - 8), (x2, y1)])],
-                     tuple(min(255, c + 40) for c in colour))
+        cv2.fillPoly(
+            img,
+            [np.array([(x1, y1), top, (x2 + 8, y1 - 8), (x2, y1)])],
+            tuple(min(255, c + 40) for c in colour),
+        )
         cv2.rectangle(img, (x1, y1), (x2, y2), colour, -1)
         cv2.rectangle(img, (x1, y1), (x2, y2), (20, 20, 20), 1)
     return img

@@ -39,7 +39,10 @@ def handle(args) -> int:
     for r in rows:
         where = r.path if r.path else (r.note or "(not set)")
         mark = "-  " if r.in_use == "remote" else ("yes" if r.present else "no ")
-        out.write(f"{r.role:<{w_role}}  {_IN_USE[r.in_use]:<{w_use}}  present: {mark}  {r.config_key} -> {where}\n")
+        out.write(
+            f"{r.role:<{w_role}}  {_IN_USE[r.in_use]:<{w_use}}  present: {mark}  "
+            f"{r.config_key} -> {where}\n"
+        )
         if r.in_use == "standin":
             out.write(f"{'':<{w_role}}  stand-in: {r.standin}\n")
         if not r.present and r.in_use != "remote":

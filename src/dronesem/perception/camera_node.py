@@ -21,7 +21,9 @@ from .sources import Captured, Source, SourceError, fit_size, make_source
 class CameraNode(Node):
     name = "camera"
 
-    def __init__(self, config: dict, *, source: Source | None = None, frames: Publisher | None = None, **kw):
+    def __init__(
+        self, config: dict, *, source: Source | None = None, frames: Publisher | None = None, **kw
+    ):
         self.rate_hz = float(config["camera"]["fps"])
         super().__init__(config, **kw)
         cam = config["camera"]
@@ -63,12 +65,14 @@ class CameraNode(Node):
     def _fail(self, message: str) -> None:
         self.failures += 1
         self.last_error = message
-        self.count_error("source", f"camera source failed: {message}; retrying in {self.retry_s:g} s")
+        self.count_error(
+            "source", f"camera source failed: {message}; retrying in {self.retry_s:g} s"
+        )
         if self.source is not None and self.is_open:
             try:
                 self.source.close()
-            except Exception:  # a broken device may fail to close too
-                pass
+            except Exception as e:  # noqa: BLE001 - a broken device may fail to close too
+                self.log.debug("closing the failed source: %s", e)
         self.is_open = False
         self.next_try = time.monotonic() + self.retry_s
         self._report()
@@ -113,9 +117,14 @@ class CameraNode(Node):
         h, w = cap.image.shape[:2]
         fid = cap.frame_id if cap.frame_id is not None else self.frame_id
         msg = Frame(
-            frame_id=int(fid), width=w, height=h, encoding="jpeg",
+            frame_id=int(fid),
+            width=w,
+            height=h,
+            encoding="jpeg",
             source=self.source.kind if self.source else "",
-            intrinsics=cap.intrinsics, jpeg=buf.tobytes(), src_stamp=cap.stamp,
+            intrinsics=cap.intrinsics,
+            jpeg=buf.tobytes(),
+            src_stamp=cap.stamp,
         )
         self.frames.send(msg)
         self.frame_id += 1

@@ -64,12 +64,17 @@ class DepthAnything:
         self.input_size = int(input_size)
         try:
             self.processor = AutoImageProcessor.from_pretrained(str(self.path))
-            self.model = DepthAnythingForDepthEstimation.from_pretrained(str(self.path)).to(device).eval()
-        except Exception as e:  # transformers raises OSError, ValueError, KeyError... for a bad folder
+            self.model = (
+                DepthAnythingForDepthEstimation.from_pretrained(str(self.path)).to(device).eval()
+            )
+        except (
+            Exception
+        ) as e:  # transformers raises OSError, ValueError, KeyError... for a bad folder
             first = str(e).splitlines()[0] if str(e) else ""
             raise models.ModelLoadError(
-                "depth", f"depth model {self.path} cannot be loaded as Depth Anything: "
-                f"{type(e).__name__}: {first}"
+                "depth",
+                f"depth model {self.path} cannot be loaded as Depth Anything: "
+                f"{type(e).__name__}: {first}",
             ) from e
 
     def __call__(self, bgr: np.ndarray) -> np.ndarray:
@@ -128,7 +133,12 @@ class DepthNode(Node):
             device = pick_device(self.cfg["device"])
             self.log.info("loading depth model %s on %s", st.path, device)
             self.model = DepthAnything(st.path, self.cfg["input_size"], device)
-            self.info["model"] = {"role": "depth", "path": st.path, "standin": False, "device": device}
+            self.info["model"] = {
+                "role": "depth",
+                "path": st.path,
+                "standin": False,
+                "device": device,
+            }
         elif st.in_use == "standin":
             self.standin = True
             self.log.warning("%s", st.line)
@@ -159,7 +169,9 @@ class DepthNode(Node):
         if self.cfg["conversion"] == "affine":
             return depth_metric.affine(norm, scale, offset)
         h, w = norm.shape
-        box = depth_metric.tof_beam_box(self.camera_for(frame).K, w, h, float(self.cfg["tof_fov_deg"]))
+        box = depth_metric.tof_beam_box(
+            self.camera_for(frame).K, w, h, float(self.cfg["tof_fov_deg"])
+        )
         md = depth_metric.tof_fit(norm, self.front_tof_m(), box, fallback=(scale, offset))
         if md.note:
             self.count_error("tof_fallback", f"depth scale not fitted ({md.note}): affine map used")
@@ -198,16 +210,28 @@ class DepthNode(Node):
         self.pub.send(msg)
         self.processed += 1
         self.info["depth"] = {
-            "frames": self.processed, "ms": round(self.last_ms, 1), "kind": msg.kind,
-            "conversion": msg.conversion, "note": self.last_conversion if self.last_conversion != msg.conversion else "",
+            "frames": self.processed,
+            "ms": round(self.last_ms, 1),
+            "kind": msg.kind,
+            "conversion": msg.conversion,
+            "note": self.last_conversion if self.last_conversion != msg.conversion else "",
         }
 
-    def _message(self, frame: Frame, metres: np.ndarray, kind: str, conversion: str, standin: bool) -> Depth:
+    def _message(
+        self, frame: Frame, metres: np.ndarray, kind: str, conversion: str, standin: bool
+    ) -> Depth:
         dtype = self.cfg["dtype"]
         data = np.ascontiguousarray(metres, dtype=dtype)
         return Depth(
-            frame_id=frame.frame_id, width=data.shape[1], height=data.shape[0], dtype=dtype,
-            scale=1.0, kind=kind, conversion=conversion, standin=standin, data=data.tobytes(),
+            frame_id=frame.frame_id,
+            width=data.shape[1],
+            height=data.shape[0],
+            dtype=dtype,
+            scale=1.0,
+            kind=kind,
+            conversion=conversion,
+            standin=standin,
+            data=data.tobytes(),
             src_stamp=frame.src_stamp,
         )
 
@@ -229,7 +253,10 @@ class DepthNode(Node):
             return None  # the render for this frame has not arrived (or was dropped)
         n = sim.width * sim.height * 4
         if len(sim.depth) != n:
-            self.count_error("sim_depth", f"sim frame {sim.frame_id}: depth has {len(sim.depth)} bytes, expected {n}")
+            self.count_error(
+                "sim_depth",
+                f"sim frame {sim.frame_id}: depth has {len(sim.depth)} bytes, expected {n}",
+            )
             return None
         gt = np.frombuffer(sim.depth, np.float32).reshape(sim.height, sim.width)
         if (sim.width, sim.height) != (frame.width, frame.height):

@@ -6,8 +6,9 @@ ByteTrack by default) gives boxes, scores, classes and track ids; each box is
 placed in 3D at the region depth (median by default) of the depth map of the
 same frame, or, when that depth does not come within ``detector.depth_wait_s``,
 the depth captured nearest in time to the frame, at most
-``detector.depth_max_age_s`` apart (``depth_frame_id`` says which one was used); a Kalman filter per track id
-smooths it; its 8 corners are projected with P for drawing.
+``detector.depth_max_age_s`` apart (``depth_frame_id`` says which one was
+used); a Kalman filter per track id smooths it; its 8 corners are projected
+with P for drawing.
 
 Stand-in (DESIGN.md §8): with no weights and ``mode: sim``, boxes come from
 the simulator's segmentation mask and object list for the same frame_id
@@ -61,7 +62,9 @@ class Lifter:
         self.region = region
         self.tracks = Tracks3D(max_age_s)
 
-    def objects(self, boxes: list[Box2D], depth: np.ndarray | None, cal: Calibration, t: float) -> list[DetectedObject]:
+    def objects(
+        self, boxes: list[Box2D], depth: np.ndarray | None, cal: Calibration, t: float
+    ) -> list[DetectedObject]:
         K, P = cal.K, cal.P
         measured: dict[int, Box3D] = {}
         per_box: list[Box3D | None] = []
@@ -80,8 +83,11 @@ class Lifter:
         out = []
         for b, box3 in zip(boxes, per_box):
             obj = DetectedObject(
-                bbox=[float(v) for v in b.bbox], score=float(b.score), class_id=int(b.class_id),
-                class_name=b.class_name, track_id=b.track_id,
+                bbox=[float(v) for v in b.bbox],
+                score=float(b.score),
+                class_id=int(b.class_id),
+                class_name=b.class_name,
+                track_id=b.track_id,
             )
             if box3 is not None:
                 f = filters.get(b.track_id) if b.track_id is not None else None
@@ -103,7 +109,9 @@ class Lifter:
 class YoloTracker:
     """ultralytics YOLO (any YOLO .pt) with its persistent tracker."""
 
-    def __init__(self, path: str | Path, conf: float, iou: float, imgsz: int, tracker: str, device: str):
+    def __init__(
+        self, path: str | Path, conf: float, iou: float, imgsz: int, tracker: str, device: str
+    ):
         # Never reach for the network at run time (asset downloads, pip installs).
         os.environ.setdefault("YOLO_OFFLINE", "1")
         os.environ.setdefault("YOLO_AUTOINSTALL", "0")
@@ -119,8 +127,9 @@ class YoloTracker:
             self.model = YOLO(str(self.path))
         except Exception as e:  # ultralytics raises many kinds for a bad file
             raise models.ModelLoadError(
-                "detector", f"detector model {self.path} cannot be loaded as YOLO weights: "
-                f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+                "detector",
+                f"detector model {self.path} cannot be loaded as YOLO weights: "
+                f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}",
             ) from e
         self.conf, self.iou, self.imgsz, self.device = conf, iou, imgsz, device
         t = resolve_path(tracker)
@@ -130,8 +139,14 @@ class YoloTracker:
 
     def __call__(self, bgr: np.ndarray) -> list[Box2D]:
         r = self.model.track(
-            bgr, persist=True, conf=self.conf, iou=self.iou, imgsz=self.imgsz,
-            tracker=self.tracker, device=self.device, verbose=False,
+            bgr,
+            persist=True,
+            conf=self.conf,
+            iou=self.iou,
+            imgsz=self.imgsz,
+            tracker=self.tracker,
+            device=self.device,
+            verbose=False,
         )[0]
         b = r.boxes
         if b is None or len(b) == 0:
@@ -142,8 +157,13 @@ class YoloTracker:
         ids = b.id.cpu().numpy().astype(int).tolist() if b.id is not None else [None] * len(xyxy)
         names = r.names or self.names
         return [
-            Box2D([float(v) for v in xyxy[i]], float(conf[i]), int(cls[i]),
-                  str(names.get(int(cls[i]), cls[i])), ids[i])
+            Box2D(
+                [float(v) for v in xyxy[i]],
+                float(conf[i]),
+                int(cls[i]),
+                str(names.get(int(cls[i]), cls[i])),
+                ids[i],
+            )
             for i in range(len(xyxy))
         ]
 
@@ -166,7 +186,9 @@ class SimBoxes:
     def __call__(self, sim: SimFrame, width: int, height: int) -> list[Box2D]:
         n = sim.width * sim.height
         if len(sim.seg) != n * 4:
-            raise ValueError(f"sim frame {sim.frame_id}: seg has {len(sim.seg)} bytes, expected {n * 4}")
+            raise ValueError(
+                f"sim frame {sim.frame_id}: seg has {len(sim.seg)} bytes, expected {n * 4}"
+            )
         seg = np.frombuffer(sim.seg, np.int32).reshape(sim.height, sim.width)
         sx, sy = width / sim.width, height / sim.height
         out = []
@@ -178,8 +200,16 @@ class SimBoxes:
                 continue  # measured in rendered pixels, before scaling to the frame
             x1, x2 = float(xs.min()) * sx, float(xs.max() + 1) * sx
             y1, y2 = float(ys.min()) * sy, float(ys.max() + 1) * sy
-            out.append(Box2D([x1, y1, x2, y2], 1.0, self.class_id(obj.class_name), obj.class_name,
-                             int(obj.uid), dims_m=[float(v) for v in obj.dims_m]))
+            out.append(
+                Box2D(
+                    [x1, y1, x2, y2],
+                    1.0,
+                    self.class_id(obj.class_name),
+                    obj.class_name,
+                    int(obj.uid),
+                    dims_m=[float(v) for v in obj.dims_m],
+                )
+            )
         return out
 
 
@@ -215,22 +245,38 @@ class DetectorNode(Node):
 
     def setup(self) -> None:
         priors = Priors.load(self.config["calibration"]["priors"])
-        self.lifter = Lifter(priors, self.config["depth"]["region"], float(self.cfg["track_max_age_s"]))
+        self.lifter = Lifter(
+            priors, self.config["depth"]["region"], float(self.cfg["track_max_age_s"])
+        )
         st = models.status(self.config, "detector")
         if st.present:
             device = pick_device(self.cfg["device"])
             self.log.info("loading detector %s on %s", st.path, device)
             self.detector = YoloTracker(
-                st.path, float(self.cfg["conf"]), float(self.cfg["iou"]), int(self.cfg["imgsz"]),
-                self.cfg["tracker"], device,
+                st.path,
+                float(self.cfg["conf"]),
+                float(self.cfg["iou"]),
+                int(self.cfg["imgsz"]),
+                self.cfg["tracker"],
+                device,
             )
-            self.info["model"] = {"role": "detector", "path": st.path, "standin": False,
-                                  "device": device, "classes": len(self.detector.names)}
+            self.info["model"] = {
+                "role": "detector",
+                "path": st.path,
+                "standin": False,
+                "device": device,
+                "classes": len(self.detector.names),
+            }
         elif st.in_use == "standin":
             self.standin = True
             self.sim_boxes = SimBoxes(priors.names())
             self.log.warning("%s", st.line)
-            self.info["model"] = {"role": "detector", "path": st.path, "standin": True, "why": st.line}
+            self.info["model"] = {
+                "role": "detector",
+                "path": st.path,
+                "standin": True,
+                "why": st.line,
+            }
         else:
             models.stop_on_missing(self, "detector")
         self.pub = self.publisher("detections", self._pub)
@@ -283,7 +329,11 @@ class DetectorNode(Node):
                 # The depth process works on the newest frame: once it has
                 # answered a frame captured at or after this one, this one's
                 # depth is never coming.
-                if frame.src_stamp is not None and m.src_stamp is not None and m.src_stamp >= frame.src_stamp:
+                if (
+                    frame.src_stamp is not None
+                    and m.src_stamp is not None
+                    and m.src_stamp >= frame.src_stamp
+                ):
                     break
         if not self.depths:
             return None
@@ -292,9 +342,12 @@ class DetectorNode(Node):
         # The depth captured nearest in time to this frame, if near enough.
         best = min(
             (d for d in self.depths if d.src_stamp is not None),
-            key=lambda d: abs(frame.src_stamp - d.src_stamp), default=None,
+            key=lambda d: abs(frame.src_stamp - d.src_stamp),
+            default=None,
         )
-        if best is not None and abs(frame.src_stamp - best.src_stamp) <= float(self.cfg["depth_max_age_s"]):
+        if best is not None and abs(frame.src_stamp - best.src_stamp) <= float(
+            self.cfg["depth_max_age_s"]
+        ):
             return best
         return None
 
@@ -348,7 +401,9 @@ class DetectorNode(Node):
         depth = None
         if depth_msg is not None:
             if depth_msg.kind != "metric":
-                self.count_error("relative_depth", "depth is relative (no metric conversion): no 3D boxes")
+                self.count_error(
+                    "relative_depth", "depth is relative (no metric conversion): no 3D boxes"
+                )
                 depth_msg = None
             else:
                 try:
@@ -360,20 +415,29 @@ class DetectorNode(Node):
                     # A depth map of another size: scale the boxes' frame to it.
                     depth = _resize(depth, frame.width, frame.height)
         elif boxes:
-            self.count_error("no_depth", "no depth for this frame within depth_max_age_s: 2D boxes only")
+            self.count_error(
+                "no_depth", "no depth for this frame within depth_max_age_s: 2D boxes only"
+            )
         t = frame.src_stamp if frame.src_stamp is not None else time.time()
         objects = self.lifter.objects(boxes, depth, self.camera_for(frame), t)
         t2 = time.perf_counter()
         self.processed += 1
         self.info["detector"] = {
-            "frames": self.processed, "objects": len(objects), "tracks": len(self.lifter.tracks),
-            "detect_ms": round((t1 - t0) * 1000, 1), "depth_wait_ms": round((t_wait - t1) * 1000, 1),
+            "frames": self.processed,
+            "objects": len(objects),
+            "tracks": len(self.lifter.tracks),
+            "detect_ms": round((t1 - t0) * 1000, 1),
+            "depth_wait_ms": round((t_wait - t1) * 1000, 1),
             "lift_ms": round((t2 - t_wait) * 1000, 2),
         }
         return Detections(
-            frame_id=frame.frame_id, objects=objects,
+            frame_id=frame.frame_id,
+            objects=objects,
             depth_frame_id=depth_msg.frame_id if depth_msg is not None else None,
-            width=frame.width, height=frame.height, standin=self.standin, src_stamp=frame.src_stamp,
+            width=frame.width,
+            height=frame.height,
+            standin=self.standin,
+            src_stamp=frame.src_stamp,
         )
 
 

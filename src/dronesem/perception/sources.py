@@ -18,6 +18,7 @@ import abc
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Self
 
 import cv2
 import numpy as np
@@ -43,12 +44,10 @@ class Source(abc.ABC):
     kind = "source"
 
     @abc.abstractmethod
-    def open(self) -> None:
-        ...
+    def open(self) -> None: ...
 
     @abc.abstractmethod
-    def read(self) -> Captured | None:
-        ...
+    def read(self) -> Captured | None: ...
 
     def close(self) -> None:
         pass
@@ -56,7 +55,7 @@ class Source(abc.ABC):
     def describe(self) -> str:
         return self.kind
 
-    def __enter__(self) -> "Source":
+    def __enter__(self) -> Self:
         self.open()
         return self
 
@@ -246,7 +245,9 @@ class SimSource(Source):
         rgb = np.frombuffer(msg.rgb, np.uint8).reshape(msg.height, msg.width, 3)
         stamp = msg.src_stamp or msg.stamp or time.time()
         return Captured(
-            cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), stamp, frame_id=msg.frame_id,
+            cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+            stamp,
+            frame_id=msg.frame_id,
             intrinsics=[float(v) for v in msg.intrinsics] if msg.intrinsics else None,
         )
 
@@ -264,8 +265,10 @@ def make_source(config: dict, ctx=None) -> Source:
         return DeviceSource(int(cam["device"]), cam["width"], cam["height"], cam["fps"])
     if kind in ("video", "folder"):
         if not cam["path"]:
-            raise SourceError(f"camera.source is {kind!r} but camera.path is empty; set it to a "
-                              f"{'video file' if kind == 'video' else 'folder of frames'}")
+            raise SourceError(
+                f"camera.source is {kind!r} but camera.path is empty; set it to a "
+                f"{'video file' if kind == 'video' else 'folder of frames'}"
+            )
         path = resolve_path(cam["path"])
         return VideoSource(path) if kind == "video" else FolderSource(path)
     if kind == "sim":
@@ -280,7 +283,9 @@ def fit_size(cap: Captured, width: int, height: int) -> Captured:
     if not width or not height or (w == width and h == height):
         return cap
     sx, sy = width / w, height / h
-    img = cv2.resize(cap.image, (width, height), interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
+    img = cv2.resize(
+        cap.image, (width, height), interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR
+    )
     k = None
     if cap.intrinsics:
         fx, fy, cx, cy = cap.intrinsics
