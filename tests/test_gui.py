@@ -163,6 +163,16 @@ def test_every_panel_updates_from_a_batch(window):
     assert "SET_POSITION_TARGET_LOCAL_NED" in window.mav_log.toPlainText()
 
 
+def test_stale_limits_follow_the_rates(qtbot, bus_config):
+    cfg = dict(bus_config, vlm=dict(bus_config["vlm"], rate_hz=0.25),
+               orchestrator=dict(bus_config["orchestrator"], decision_hz=0.0))
+    win = MainWindow(cfg)
+    qtbot.addWidget(win)
+    assert win.streams["frames"][2] == cfg["gui"]["stale_s"]  # 30 Hz: the floor applies
+    assert win.streams["scene"][2] == 12.0  # three periods of 0.25 Hz
+    assert win.streams["commands"][2] == 5.0  # no rate: a fixed limit, no division by zero
+
+
 def test_a_stopped_stream_is_shown_stale(window, qtbot):
     window.on_batch(sample.batch())
     window.refresh()

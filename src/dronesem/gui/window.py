@@ -233,15 +233,18 @@ class MainWindow(QMainWindow):
         grid.setRowStretch(1, 3)
         grid.setRowStretch(2, 4)
         self.setCentralWidget(central)
+        def limit(section: str, key: str) -> float:
+            """Stale after gui.stale_s and at least three periods of the stream's rate."""
+            rate = float(cfg.get(section, {}).get(key, 0.0) or 0.0)
+            return max(self.stale_s, 3.0 / rate if rate > 0 else 5.0)
+
         self.streams = {
-            "frames": (self.g_camera, [self.camera], max(self.stale_s, 3 / cfg["camera"]["fps"])),
-            "depth": (self.g_depth, [self.depth], max(self.stale_s, 3 / cfg["depth"]["rate_hz"])),
-            "detections": (self.g_bev, [self.bev], max(self.stale_s, 3 / cfg["detector"]["rate_hz"])),
-            "scene": (None, [], max(self.stale_s, 3 / cfg["vlm"]["rate_hz"])),
-            "sensors": (self.g_tof, [self.tof, self.tof_plot],
-                        max(self.stale_s, 3 / cfg["sensors"]["rate_hz"])),
-            "commands": (self.g_log, [self.latency_plot],
-                         max(self.stale_s, 3 / cfg["orchestrator"]["decision_hz"])),
+            "frames": (self.g_camera, [self.camera], limit("camera", "fps")),
+            "depth": (self.g_depth, [self.depth], limit("depth", "rate_hz")),
+            "detections": (self.g_bev, [self.bev], limit("detector", "rate_hz")),
+            "scene": (None, [], limit("vlm", "rate_hz")),
+            "sensors": (self.g_tof, [self.tof, self.tof_plot], limit("sensors", "rate_hz")),
+            "commands": (self.g_log, [self.latency_plot], limit("orchestrator", "decision_hz")),
             "supervisor": (self.g_procs, [], 3.0),
         }
         self.stale: dict[str, float | None] = {k: None for k in self.streams}
