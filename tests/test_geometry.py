@@ -263,3 +263,78 @@ def test_estimate_boxes_matches_estimate_box(priors):
 def test_box3d_corners_method():
     b = Box3D(CENTER, BED, math.pi / 2, 3.0)
     np.testing.assert_allclose(b.corners(), CORNERS_HALF_PI, atol=1e-12)
+
+
+# --- the priors table ----------------------------------------------------------------
+def test_every_synonym_names_a_known_class(priors):
+    import yaml
+
+    data = yaml.safe_load(open("configs/priors.yaml"))
+    known = set(priors.names())
+    for alias, target in data["synonyms"].items():
+        assert priors.canonical(alias) in known, (alias, target)
+        assert priors.rule(alias) in ("prior", "plant", "person"), alias
+    # The classes the brief names all have a size or a rule.
+    for name in [
+        "chair",
+        "sofa",
+        "couch",
+        "table",
+        "dining table",
+        "desk",
+        "bed",
+        "tv",
+        "toilet",
+        "sink",
+        "refrigerator",
+        "bookshelf",
+        "door",
+        "cabinet",
+        "potted plant",
+        "person",
+        "bottle",
+        "laptop",
+        "landing_pad",
+    ]:
+        assert priors.rule(name) != "generic", name
+
+
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ("sizes_mm: {bed: [600, 1500]}\n", "'sizes_mm.bed'"),
+        ("sizes_mm: {bed: [600, -1, 2000]}\n", "'sizes_mm.bed'"),
+        ("sizes_mm: {bed: [600, true, 2000]}\n", "'sizes_mm.bed'"),
+        ("rules: {plant: tree}\n", "'rules.plant'"),
+        ("synonyms: {couch: [sofa]}\n", "'synonyms.couch'"),
+        ("sizes: {bed: [1, 2, 3]}\n", "'sizes'"),
+        ("sizes_mm: [1, 2]\n", "'sizes_mm'"),
+        ("sizes_mm: {bed: [1, 2, 3]\n", "not valid YAML"),
+    ],
+)
+def test_bad_priors_give_one_line_errors(tmp_path, text, key):
+    from dronesem.config import ConfigError
+
+    path = tmp_path / "priors.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        Priors.load(path)
+    msg = str(e.value)
+    assert "\n" not in msg and str(path) in msg and key in msg, msg
+
+
+def test_priors_missing_file(tmp_path):
+    from dronesem.config import ConfigError
+
+    with pytest.raises(ConfigError, match="not found.*calibration.priors"):
+        Priors.load(tmp_path / "none.yaml")
+
+
+def test_estimate_boxes_of_an_empty_frame(priors):
+    c, d, y = estimate_boxes(np.empty((0, 4)), [], np.empty(0), K, priors)
+    assert c.shape == (0, 3) and d.shape == (0, 3) and y.shape == (0,)
+    from dronesem.perception.geometry import project_boxes
+
+    assert project_boxes(c, d, y, P).shape == (0, 8, 2)
+    with pytest.raises(ValueError, match="class names"):
+        estimate_boxes(np.zeros((2, 4)), ["bed"], np.ones(2), K, priors)

@@ -277,3 +277,14 @@ def test_project_boxes_equals_project_of_corners():
     a, b = project_boxes(c, d, y, P), project(boxes_corners(c, d, y), P)
     np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-9)
     assert np.isnan(a).any() == np.isnan(b).any()
+
+
+def test_estimator_empty_frame_drops_old_tracks():
+    from dronesem.perception.kalman import Estimator3D
+
+    K = np.array([[500.0, 0, 160], [0, 500, 120], [0, 0, 1]])
+    est = Estimator3D(K, np.hstack([K, np.zeros((3, 1))]), None, max_age_s=0.5)
+    est(0.0, [[10, 10, 50, 40]], ["chair"], [2.0], [1])
+    f = est(1.0, np.empty((0, 4)), [], [], [])
+    assert len(f) == 0 and f.states.shape == (0, 11) and f.corners_px.shape == (0, 8, 2)
+    assert len(est.tracks) == 0
