@@ -163,6 +163,14 @@ def test_every_panel_updates_from_a_batch(window):
     assert "SET_POSITION_TARGET_LOCAL_NED" in window.mav_log.toPlainText()
 
 
+def test_no_supervisor_is_said(window, bus_config):
+    window.started -= 5
+    window.refresh()
+    title = window.g_procs.title()
+    assert "no supervisor heartbeat" in title
+    assert str(5570 + bus_config["bus"]["port_offset"]) in title
+
+
 def test_stale_limits_follow_the_rates(qtbot, bus_config):
     cfg = dict(bus_config, vlm=dict(bus_config["vlm"], rate_hz=0.25),
                orchestrator=dict(bus_config["orchestrator"], decision_hz=0.0))

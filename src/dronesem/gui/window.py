@@ -16,7 +16,9 @@ from PyQt6.QtWidgets import (
 )
 
 from ..api.state import BusState
+from ..bus import connect_address
 from ..messages import TOF_SIDES, Health
+from ..topics import TOPICS
 from .worker import GUI_TOPICS
 from .widgets import BirdsEyeView, CameraView, DepthView, TimePlot, TofBars
 
@@ -108,6 +110,8 @@ class MainWindow(QMainWindow):
         self.stale_s = float(g["stale_s"])
         self.state = BusState(config, topics=GUI_TOPICS)
         self.last_seen: dict[str, float] = {}  # stream -> monotonic time of its newest message
+        self.started = time.monotonic()
+        self.health_address = connect_address(TOPICS["health"], config, out=True)
         self.batches = 0
         apply_theme()
         self.setWindowTitle("dronesem ground station")
@@ -348,6 +352,9 @@ class MainWindow(QMainWindow):
                 self.llm_text.setStyleSheet("" if age is None else "color: gray;")
             if name == "supervisor":
                 self.procs.setStyleSheet("" if age is None else "color: gray;")
+                if seen is None and mono - self.started > 3.0:
+                    box.setTitle(f"{box.property('base_title')}  \u2014  no supervisor heartbeat on "
+                                 f"{self.health_address} (is `dronesem up` running?)")
         now = time.time()
         for plot in (self.tof_plot, self.latency_plot):
             plot.now = now
