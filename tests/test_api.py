@@ -235,6 +235,16 @@ def test_models_merges_registry_and_health(client, state):
         assert "present" in roles["depth"]
 
 
+def test_models_survives_a_registry_failure(client, state, monkeypatch):
+    import dronesem.models as registry
+
+    feed_system(state)
+    monkeypatch.setattr(registry, "statuses", lambda config: 1 / 0)
+    body = client.get("/api/models").get_json()
+    assert body["source"] == "health" and "ZeroDivisionError" in body["error"]
+    assert {r["role"] for r in body["roles"]} == {"detector"}
+
+
 # --- mutating routes -------------------------------------------------------------------------
 @pytest.mark.parametrize("path", ["/api/hover", "/api/land", "/api/resume",
                                   "/api/processes/camera/restart"])

@@ -239,12 +239,9 @@ class SystemSampler:
 # --- the app -------------------------------------------------------------------------------------
 def _known_processes(state: BusState, config: dict) -> set[str]:
     names = {r["name"] for r in state.processes()}
-    try:
-        from ..processes import PROCESSES
+    from ..processes import table
 
-        names |= {p.name for p in PROCESSES}
-    except ImportError:
-        pass
+    names |= {p.name for p in table()}
     names.discard("supervisor")  # it cannot restart itself
     return names
 
@@ -254,22 +251,28 @@ def models_report(state: BusState, config: dict) -> dict[str, Any]:
     with what the running processes say they use."""
     in_use = state.model_infos()
     by_role: dict[str, dict[str, Any]] = {}
-    source = "health"
+    source, problem = "health", None
     try:
         from .. import models as registry
 
-        source = "registry"
         for st in registry.statuses(config):
             by_role[st.role] = dict(st.as_dict(), reported_by=[])
+        source = "registry"
     except ImportError:
         pass
+    except Exception as e:  # a registry bug must not hide what the processes report
+        problem = f"model registry failed: {type(e).__name__}: {e}"
+        log.warning(problem)
     for proc, m in sorted(in_use.items()):
         role = m.get("role") or proc
         row = by_role.setdefault(role, {"role": role})
         row.setdefault("reported_by", []).append({"process": proc, **m})
         if "standin" in m:  # what runs beats what the files suggest
             row["running_standin"] = bool(m["standin"])
-    return {"source": source, "roles": list(by_role.values())}
+    out: dict[str, Any] = {"source": source, "roles": list(by_role.values())}
+    if problem:
+        out["error"] = problem
+    return out
 
 
 def create_app(
@@ -321,8 +324,9 @@ def create_app(
     @app.errorhandler(HTTPException)
     def http_error(e: HTTPException):
         resp = error(e.code or 500, e.description or e.name, name=e.name)
-        if e.code == 405 and e.get_response().headers.get("Allow"):
-            resp.headers["Allow"] = e.get_response().headers["Allow"]
+        allow = e.get_response().headers.get("Allow") if e.code == 405 else None
+        if allow:
+            resp.headers["Allow"] = allow
         return resp
 
     @app.errorhandler(Exception)
