@@ -22,9 +22,10 @@ a frame): with F = I + dt·E, diagonal Q, R, P₀ and H = [I₇ 0], P stays bloc
 diagonal, one 2x2 block (value, velocity) for each of x, y, z, theta and one
 variance for each of w, h, l, so the filter is exactly seven independent
 scalar-measurement filters. ``Tracks3D`` runs them for all tracks of a frame
-at once on arrays that the tracks' ``kf.x`` and ``kf.P`` are views of. The
-tests check the result against filterpy's own predict/update;
-``TrackFilter(..., fast=False)`` runs filterpy's methods.
+at once on one array, a row per track; each track's ``kf.x`` and ``kf.P`` read
+and write its row (as the full 11-vector and 11x11 matrix). The tests check
+the result against filterpy's own predict/update to 1e-9;
+``TrackFilter(..., fast=False)`` runs filterpy's methods on the same row.
 
 Yaw: a box turned by pi is the same box, and the paper's ±pi/2 rule flips the
 measured yaw by pi when an elongated object crosses c_x; the yaw innovation is
