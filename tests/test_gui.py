@@ -194,6 +194,9 @@ def test_a_stopped_stream_is_shown_stale(window, qtbot):
     assert window.camera.stale_text.startswith("stale 3.")
     after = colourfulness(window.camera.grab().toImage())
     assert after < before * 0.5, (before, after)  # greyed
+    window.last_seen["scene"] = time.monotonic() - 10
+    window.refresh()
+    assert not window.vlm.isEnabled() and window.stale["scene"] > 9
     # The window keeps working: new frames make it fresh again.
     window.on_batch(prepare_batch({"frames": [Frame(frame_id=5, width=320, height=240,
                                                     jpeg=sample.frame_jpeg())]}))

@@ -111,8 +111,7 @@ class CameraView(Panel):
         self.setMinimumSize(320, 240)
 
     def set_frame(self, rgb: np.ndarray, frame_id: int = -1) -> None:
-        gray_ok = rgb is not None and rgb.ndim == 3
-        if not gray_ok:
+        if rgb is None or rgb.ndim != 3:
             return
         self.image = to_qimage(rgb)
         self.size_px = (rgb.shape[1], rgb.shape[0])

@@ -339,19 +339,22 @@ class MainWindow(QMainWindow):
         for name, (box, widgets, limit) in self.streams.items():
             seen = self.last_seen.get(name)
             age = None if seen is None or mono - seen <= limit else mono - seen
+            changed = (age is None) != (self.stale[name] is None)
             self.stale[name] = age
             for w in widgets:
                 w.set_stale(age)
             if box is not None:
                 base = box.property("base_title")
                 box.setTitle(base if age is None else f"{base}  \u2014  stale {age:.1f} s")
-            if name == "scene":
-                self.vlm.setEnabled(age is None)
-            if name == "commands":
-                self.log.setEnabled(True)
-                self.llm_text.setStyleSheet("" if age is None else "color: gray;")
+            if changed:  # restyling re-polishes the widget: only on a change
+                grey = "" if age is None else "color: gray;"
+                if name == "scene":
+                    self.vlm.setEnabled(age is None)
+                elif name == "commands":
+                    self.llm_text.setStyleSheet(grey)
+                elif name == "supervisor":
+                    self.procs.setStyleSheet(grey)
             if name == "supervisor":
-                self.procs.setStyleSheet("" if age is None else "color: gray;")
                 if seen is None and mono - self.started > 3.0:
                     box.setTitle(f"{box.property('base_title')}  \u2014  no supervisor heartbeat on "
                                  f"{self.health_address} (is `dronesem up` running?)")
