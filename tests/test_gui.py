@@ -151,8 +151,11 @@ def test_every_panel_updates_from_a_batch(window):
     stages = [window.latency.item(i, 0).text() for i in range(window.latency.rowCount())]
     assert "end to end" in stages and "llm: inference" in stages
     assert window.latency_plot.latest("e2e") is not None
-    rows = {window.procs.item(i, 0).text(): i for i in range(window.procs.rowCount())}
+    rows = window.proc_rows
     assert set(rows) == {"camera", "depth", "detector", "vlm", "sensors", "orchestrator", "sim", "api"}
+    assert window.procs.item(rows["depth"], 0).text() == "depth (stand-in)"
+    assert "simulator depth buffer" in window.procs.item(rows["depth"], 0).toolTip()
+    assert window.procs.item(rows["detector"], 0).text() == "detector"
     assert window.procs.item(rows["sim"], 1).text() == "DOWN"
     assert window.procs.item(rows["camera"], 1).text() == "alive"
     window.on_batch({"health": [Health(process="supervisor", pid=1, processes=[

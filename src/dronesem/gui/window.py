@@ -416,9 +416,15 @@ class MainWindow(QMainWindow):
             info = r.get("info", {})
             model = info.get("model") if isinstance(info, dict) else None
             tip = r.get("reason") or ""
+            name_item = self.procs.item(i, 0)
+            standin = isinstance(model, dict) and bool(model.get("standin"))
             if isinstance(model, dict):
-                tip += f"\nmodel: {model.get('path')}" + (" (stand-in)" if model.get("standin") else "")
-            self.procs.item(i, 0).setToolTip(tip.strip())
+                tip += f"\nmodel: {model.get('path')}" + (
+                    f" (stand-in: {model.get('why') or 'weights missing'})" if standin else "")
+            # DESIGN §8: a stand-in says so in the GUI, not only in the log.
+            name_item.setText(r["name"] + (" (stand-in)" if standin else ""))
+            name_item.setData(Qt.ItemDataRole.ForegroundRole, QColor(240, 170, 40) if standin else None)
+            name_item.setToolTip(tip.strip())
             self.procs.item(i, len(PROC_COLUMNS) - 1).setToolTip(rates)
 
     # --- actions ---------------------------------------------------------------------------
