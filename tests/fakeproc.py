@@ -21,9 +21,11 @@ class Ticker(Node):
         (self.run_dir / f"{name}.pid.{os.getpid()}").write_text("")
 
     def step(self) -> None:
-        if (self.run_dir / f"{self.name}.crash").exists():
-            (self.run_dir / f"{self.name}.crash").unlink()
-            os._exit(3)
+        for code in (2, 3):
+            flag = self.run_dir / f"{self.name}.exit{code}"
+            if flag.exists():
+                flag.unlink()
+                os._exit(code)
         while (self.run_dir / f"{self.name}.hang").exists():
             time.sleep(0.05)  # hung: the loop, and so the heartbeat, stops
 

@@ -96,10 +96,20 @@ def test_a_crash_is_restarted_and_its_exit_code_kept(supervised):
     sup, run_dir = supervised
     m = sup.procs["fake_a"]
     old = m.pid
-    (run_dir / "fake_a.crash").write_text("")
+    (run_dir / "fake_a.exit3").write_text("")
     assert wait_for(lambda: m.alive and m.pid != old, 3.0)
     assert m.last_exit == 3
     assert "exited with code 3" in m.reason
+
+
+def test_a_configuration_error_is_not_restarted(supervised):
+    sup, run_dir = supervised
+    m = sup.procs["fake_b"]  # not critical: the rest keeps running
+    (run_dir / "fake_b.exit2").write_text("")
+    assert wait_for(lambda: m.gave_up, 3.0)
+    time.sleep(1.0)
+    assert m.proc is None and m.last_exit == 2 and "configuration error" in m.reason
+    assert sup.procs["fake_a"].alive and not sup._stop.is_set()
 
 
 def test_publishes_the_table_on_health_and_obeys_restart_requests(supervised, bus_config):
@@ -128,7 +138,7 @@ def test_ctrl_c_on_dronesem_up_leaves_no_process_behind(bus_config, tmp_path):
     cmd = [sys.executable, "-m", "dronesem.cli", "up", "--only", "fake_a,fake_b", "--headless",
            "--set", f"bus.port_offset={offset}", "--set", f"run.dir={run_base}"]
     up = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    pid_files = lambda: sorted(run_base.glob("*/fake_*.pid.*"))  # noqa: E731
+    pid_files = lambda: sorted(p for p in run_base.glob("2*/fake_*.pid.*"))  # noqa: E731
     if not wait_for(lambda: len(pid_files()) == 2, 30):
         up.kill()
         pytest.fail("processes did not start:\n" + up.communicate()[0])
@@ -151,8 +161,8 @@ def test_children_die_with_a_killed_supervisor(bus_config, tmp_path):
     cmd = [sys.executable, "-m", "dronesem.cli", "up", "--only", "fake_a", "--headless",
            "--set", f"bus.port_offset={offset}", "--set", f"run.dir={run_base}"]
     up = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    assert wait_for(lambda: list(run_base.glob("*/fake_a.pid.*")), 30)
-    pid = int(next(run_base.glob("*/fake_a.pid.*")).name.rsplit(".", 1)[1])
+    assert wait_for(lambda: list(run_base.glob("2*/fake_a.pid.*")), 30)
+    pid = int(next(run_base.glob("2*/fake_a.pid.*")).name.rsplit(".", 1)[1])
     up.kill()
     up.wait()
     assert wait_for(lambda: not pid_alive(pid), 5), "child survived its supervisor"

@@ -18,6 +18,10 @@ from .logs import setup_logging
 from .processes import ProcessSpec, by_name
 
 PR_SET_PDEATHSIG = 1
+# A process that exits with this code cannot recover by restarting (a wrong
+# setting, a missing model file outside the simulator): the supervisor stops
+# restarting it and says why.
+EXIT_CONFIG = 2
 
 
 def die_with_parent() -> None:

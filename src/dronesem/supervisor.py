@@ -25,7 +25,7 @@ import yaml
 from .bus import Broker, Publisher, Subscriber
 from .messages import Health, ProcessState
 from .processes import ProcessSpec, table as process_table
-from .runner import die_with_parent
+from .runner import EXIT_CONFIG, die_with_parent
 
 log = logging.getLogger("dronesem.supervisor")
 
@@ -161,6 +161,15 @@ class Supervisor:
             if code is not None:
                 m.last_exit = code
                 m.proc = None
+                if code == EXIT_CONFIG:
+                    m.gave_up = True
+                    m.reason = "exited with a configuration error (see its last log line)"
+                    log.error("%s exited with a configuration error; not restarting it (fix the "
+                              "setting or the model file named above and start again)", m.spec.name)
+                    if m.spec.critical:
+                        log.error("%s is critical: stopping the system", m.spec.name)
+                        self._stop.set()
+                    continue
                 self._schedule_restart(m, f"exited with code {code}")
                 continue
             # A hung process counts: no heartbeat for watchdog_s (startup_s before the first).
