@@ -185,7 +185,7 @@ api:
   latency_samples: 200      # per stage, for the median and 95th percentile
   latency_window_s: 30.0    # samples older than this are left out
   gpu_probe: auto           # auto (nvidia-smi, else torch.cuda if loaded) | nvidia-smi | torch | off
-  exclude_topics: []        # topics the API does not subscribe to, e.g. [sim_camera]
+  exclude_topics: [sim_camera]  # topics the API does not subscribe to (the simulator's raw renders: ~25 MB/s)
 
 gui:
   enabled: "auto"           # "auto" (when a display exists) | "on" | "off" (quoted: YAML reads bare on/off as booleans)

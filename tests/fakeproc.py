@@ -21,7 +21,7 @@ class Ticker(Node):
         (self.run_dir / f"{name}.pid.{os.getpid()}").write_text("")
 
     def step(self) -> None:
-        for code in (2, 3):
+        for code in (0, 2, 3):
             flag = self.run_dir / f"{self.name}.exit{code}"
             if flag.exists():
                 flag.unlink()
@@ -38,8 +38,13 @@ def main_b(config: dict) -> int:
     return Ticker(config, "fake_b").run()
 
 
+def main_c(config: dict) -> int:
+    return Ticker(config, "fake_c").run()
+
+
 
 TABLE = [
     ProcessSpec("fake_a", "fakeproc_a", critical=True, watchdog_s=1.5),
     ProcessSpec("fake_b", "fakeproc_b", critical=False, watchdog_s=1.5),
+    ProcessSpec("fake_c", "fakeproc_c", watchdog_s=1.5, restart_on_exit_0=False),  # like the GUI
 ]

@@ -112,6 +112,14 @@ def test_a_configuration_error_is_not_restarted(supervised):
     assert sup.procs["fake_a"].alive and not sup._stop.is_set()
 
 
+def test_a_window_closed_by_the_user_is_not_reopened(supervised):
+    sup, run_dir = supervised
+    m = sup.procs["fake_c"]
+    (run_dir / "fake_c.exit0").write_text("")
+    assert wait_for(lambda: m.gave_up, 3.0)
+    assert m.proc is None and m.last_exit == 0 and m.restarts == 0
+
+
 def test_publishes_the_table_on_health_and_obeys_restart_requests(supervised, bus_config):
     sup, _ = supervised
     sub = Subscriber("health", bus_config)
@@ -127,6 +135,7 @@ def test_publishes_the_table_on_health_and_obeys_restart_requests(supervised, bu
                            m.alive and m.pid != old)[1], 5.0, step=0.2)
     assert ok
     assert "requested by test" in m.reason
+    assert m.restarts == 1
     ctl.close()
     sub.close()
 

@@ -21,6 +21,13 @@ def sim_mode(config: dict) -> bool:
     return config.get("mode") == "sim"
 
 
+def gui_wanted(config: dict) -> bool:
+    """gui.enabled "on", or "auto" with a display to open the window on."""
+    mode = config["gui"]["enabled"]
+    has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return mode == "on" or (mode == "auto" and has_display)
+
+
 @dataclass(frozen=True)
 class ProcessSpec:
     name: str
@@ -30,6 +37,8 @@ class ProcessSpec:
     watchdog_s: float = 5.0
     # Time it may take to stop after SIGINT (None: supervisor.grace_s).
     grace_s: float | None = None
+    # False for a process the user ends on purpose (closing the GUI window).
+    restart_on_exit_0: bool = True
 
 
 PROCESSES: list[ProcessSpec] = [
@@ -48,9 +57,7 @@ PROCESSES: list[ProcessSpec] = [
     # One SmolVLM call on a CPU can take many seconds; the step blocks for it.
     ProcessSpec("vlm", "dronesem.vlm.process", enabled=lambda c: c["vlm"]["enabled"], watchdog_s=60.0),
     ProcessSpec("api", "dronesem.api.node", enabled=lambda c: c["api"]["enabled"]),
-    ProcessSpec("gui", "dronesem.gui.app", enabled=lambda c: c["gui"]["enabled"] == "on" or (
-        c["gui"]["enabled"] == "auto" and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))),
-        watchdog_s=10.0),
+    ProcessSpec("gui", "dronesem.gui.app", enabled=gui_wanted, watchdog_s=10.0, restart_on_exit_0=False),
 ]
 
 

@@ -132,7 +132,6 @@ class Supervisor:
         m.last_exit = m.proc.returncode if m.proc else None
         m.proc = None
         m.reason = why
-        m.restarts += 1
         m.gave_up = False
         m.failures = 0
         m.next_start = time.monotonic()
@@ -161,6 +160,11 @@ class Supervisor:
             if code is not None:
                 m.last_exit = code
                 m.proc = None
+                if code == 0 and not m.spec.restart_on_exit_0:
+                    m.gave_up = True
+                    m.reason = "exited normally (closed)"
+                    log.info("%s exited normally; not restarting it", m.spec.name)
+                    continue
                 if code == EXIT_CONFIG:
                     m.gave_up = True
                     m.reason = "exited with a configuration error (see its last log line)"

@@ -1,0 +1,1 @@
+from fakeproc import main_c as main  # noqa: F401
