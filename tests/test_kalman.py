@@ -288,3 +288,30 @@ def test_estimator_empty_frame_drops_old_tracks():
     f = est(1.0, np.empty((0, 4)), [], [], [])
     assert len(f) == 0 and f.states.shape == (0, 11) and f.corners_px.shape == (0, 8, 2)
     assert len(est.tracks) == 0
+
+
+@pytest.mark.parametrize("with_t, with_z", [(True, True), (True, False), (False, True)])
+def test_small_batch_path_equals_the_array_path(with_t, with_z):
+    rng = np.random.default_rng(11)
+    st = kalman._Store(5)
+    for i in range(5):
+        z = np.concatenate([rng.normal(0, 1, 3), rng.uniform(0.2, 2, 3), [rng.uniform(-3, 3)]])
+        st.init(i, z, t=float(i) * 0.1)
+    st.data[:, 7:11] = rng.normal(0, 0.5, (5, 4))  # some velocity
+    st.data[:, 21:25] = rng.uniform(0, 0.01, (5, 4))  # and covariance with it
+    s = np.array([4, 0, 2])
+    t = 0.25 if with_t else None  # rows 0, 2 move; row 4 (t = 0.4) is ahead and stays
+    Z = rng.normal(0, 1, (3, 7)) if with_z else None
+    if Z is not None:
+        Z[:, 6] = rng.uniform(-3, 3, 3) + np.pi  # yaw residuals beyond pi
+    a, b = kalman._Store(5), kalman._Store(5)
+    a.data[:], b.data[:] = st.data, st.data
+    ga = kalman._predict_update_small(a, s, t, Z)
+    kalman.SMALL_BATCH, old = 0, kalman.SMALL_BATCH
+    try:
+        gb = kalman._predict_update(b, s, t, Z)
+    finally:
+        kalman.SMALL_BATCH = old
+    np.testing.assert_allclose(ga, gb, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a.data, b.data, rtol=1e-12, atol=1e-12)
+    assert not np.array_equal(a.data, st.data)

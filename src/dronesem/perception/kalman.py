@@ -145,6 +145,8 @@ def _predict_update(st: _Store, s: np.ndarray, t: float | None, Z: np.ndarray | 
     """Predict rows s of the store to time t (a row whose last prediction is at or after t
     stays where it is), then fuse the measurements Z (len(s), 7); either may be None.
     Returns the rows as written back."""
+    if len(s) < SMALL_BATCH:
+        return _predict_update_small(st, s, t, Z)
     G = st.data[s]
     val, vel, a, b, d = G[:, _VAL], G[:, _VELC], G[:, _A], G[:, _B], G[:, _D]
     if t is not None:
@@ -179,6 +181,50 @@ def _predict_update(st: _Store, s: np.ndarray, t: float | None, Z: np.ndarray | 
 
 
 _T, _T0, _SEEN, _HITS = 35, 36, 37, 38  # meta columns
+
+# Below this many rows, plain float arithmetic beats numpy's per-call overhead.
+SMALL_BATCH = 4
+_QA_L, _QD_L, _RB_L = _QA.tolist(), _QD.tolist(), _RB.tolist()
+_PI = math.pi
+
+
+def _predict_update_small(st: _Store, s: np.ndarray, t: float | None, Z: np.ndarray | None):
+    """_predict_update for a few rows, one float at a time (the same arithmetic)."""
+    G = st.data[s]
+    rows = G.tolist()
+    zs = Z.tolist() if Z is not None else None
+    for r, row in enumerate(rows):
+        if t is not None:
+            dt = t - row[35]
+            if dt > 0.0:
+                for j in range(7):
+                    v, bj, dj = row[7 + j], row[21 + j], row[28 + j]
+                    row[j] += dt * v
+                    row[14 + j] += dt * (bj + bj + dt * dj) + _QA_L[j]
+                    row[21 + j] = bj + dt * dj
+                    row[28 + j] = dj + _QD_L[j]
+                row[35] = t
+        if zs is not None:
+            z = zs[r]
+            meas = (z[0], z[1], z[2], z[6], z[3], z[4], z[5])
+            for j in range(7):
+                y = meas[j] - row[j]
+                if j == 3:
+                    y = (y + _HALF_PI) % _PI - _HALF_PI
+                aj, bj = row[14 + j], row[21 + j]
+                inv_s = 1.0 / (aj + _RB_L[j])
+                k1, k2 = aj * inv_s, bj * inv_s
+                row[j] += k1 * y
+                row[7 + j] += k2 * y
+                row[28 + j] -= k2 * bj
+                row[21 + j] = bj - k1 * bj
+                row[14 + j] = aj - k1 * aj
+            row[37] = row[35]
+            row[38] += 1.0
+        row[3] = (row[3] + _PI) % _TWO_PI - _PI
+    G = np.array(rows)
+    st.data[s] = G
+    return G
 
 
 def _row_state(row: np.ndarray) -> np.ndarray:
