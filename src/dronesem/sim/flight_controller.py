@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import math
 import socket
+import time
 from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -394,7 +395,7 @@ class FlightController:
                 link.send(self.build(link.mav, name))
         else:
             result = M.MAV_RESULT_UNSUPPORTED
-        self.command_log.append({"t": round(self.time, 3), "command": cmd, "params": [round(x, 4) for x in p] + [p7],
+        self.command_log.append({"t": round(self.time, 3), "wall": round(time.time(), 3), "command": cmd, "params": [round(x, 4) for x in p] + [p7],
                                  "result": int(result), "link": link.name})
         self.ack(link, cmd, result)
 
@@ -450,7 +451,8 @@ class FlightController:
         elif pos_ok or vel_ok:
             v.set_yaw(None, None)
         self.command_log.append({
-            "t": round(self.time, 3), "msg": "SET_POSITION_TARGET_LOCAL_NED", "frame": frame, "type_mask": mask,
+            "t": round(self.time, 3), "wall": round(time.time(), 3), "msg": "SET_POSITION_TARGET_LOCAL_NED",
+            "frame": frame, "type_mask": mask,
             "vel": [round(m.vx, 3), round(m.vy, 3), round(m.vz, 3)], "yaw": round(m.yaw, 4),
             "yaw_rate": round(m.yaw_rate, 4), "link": link.name,
         })
