@@ -272,11 +272,20 @@ def test_project_boxes_equals_project_of_corners():
     c = rng.normal([0, 0, 4], 1, (12, 3))
     d = rng.uniform(0.1, 2, (12, 3))
     y = rng.uniform(-3, 3, 12)
+    c[1] = [0.0, 0.0, 0.3]  # straddles the camera: some corners behind it
+    d[1] = [1.0, 1.0, 1.0]
+    c[7] = [0.0, 0.0, -2.0]  # wholly behind
     K = np.array([[500.0, 0, 320], [0, 510, 240], [0, 0, 1]])
     P = K @ np.hstack([np.eye(3), [[0.1], [0.0], [0.2]]])
     a, b = project_boxes(c, d, y, P), project(boxes_corners(c, d, y), P)
     np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-9)
-    assert np.isnan(a).any() == np.isnan(b).any()
+    assert np.isnan(a).any() and np.array_equal(np.isnan(a), np.isnan(b))
+    # Fewer than 4 boxes take the plain-float path: the same numbers.
+    for k in (1, 2, 3):
+        small = project_boxes(c[:k], d[:k], y[:k], P)
+        np.testing.assert_allclose(small, b[:k], rtol=1e-10, atol=1e-9)
+        assert np.array_equal(np.isnan(small), np.isnan(b[:k]))
+    assert project_boxes(c[:0], d[:0], y[:0], P).shape == (0, 8, 2)
 
 
 def test_estimator_empty_frame_drops_old_tracks():

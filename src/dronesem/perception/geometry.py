@@ -263,12 +263,43 @@ def project_boxes(
     centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     dims = np.asarray(dims, dtype=np.float64).reshape(-1, 3)
     yaws = np.asarray(yaws, dtype=np.float64).reshape(-1)
+    if len(yaws) < 4:
+        return _project_boxes_small(centers, dims, yaws, P)
     P3 = P[:, :3]
     h = _SIGNS @ (_half_axes(dims, yaws) @ P3.T) + (centers @ P3.T + P[:, 3])[:, None, :]
     w = h[..., 2:3]
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = h[..., :2] / w
     return np.where(w > 1e-9, uv, np.nan)
+
+
+_SIGNS_L = _SIGNS.tolist()
+_NAN2 = [math.nan, math.nan]
+
+
+def _project_boxes_small(centers, dims, yaws, P) -> np.ndarray:
+    """project_boxes for a few boxes, one float at a time (numpy's per-call overhead
+    dominates there); the same arithmetic."""
+    Pl = P.tolist()
+    out = []
+    for (x, y, z), (h, w, l), yaw in zip(centers.tolist(), dims.tolist(), yaws.tolist()):
+        c, s = math.cos(yaw), math.sin(yaw)
+        l2, h2, w2 = 0.5 * l, 0.5 * h, 0.5 * w
+        # Half-axes R_y e_x l/2, e_y h/2, R_y e_z w/2 and the centre, through P.
+        ax = [c * l2, 0.0, -s * l2]
+        az = [s * w2, 0.0, c * w2]
+        ha = [r[0] * ax[0] + r[2] * ax[2] for r in Pl]
+        hb = [r[1] * h2 for r in Pl]
+        hc = [r[0] * az[0] + r[2] * az[2] for r in Pl]
+        ho = [r[0] * x + r[1] * y + r[2] * z + r[3] for r in Pl]
+        box = []
+        for sl, sh, sw in _SIGNS_L:
+            u = sl * ha[0] + sh * hb[0] + sw * hc[0] + ho[0]
+            v = sl * ha[1] + sh * hb[1] + sw * hc[1] + ho[1]
+            q = sl * ha[2] + sh * hb[2] + sw * hc[2] + ho[2]
+            box.append([u / q, v / q] if q > 1e-9 else _NAN2)
+        out.append(box)
+    return np.array(out, dtype=np.float64).reshape(-1, 8, 2)
 
 
 def project(points: np.ndarray, P: np.ndarray) -> np.ndarray:
