@@ -216,6 +216,8 @@ def test_calibrate_errors_are_one_line(tmp_path, capsys):
     notimg.write_text("hello")
     assert cli_main(["calibrate", str(notimg)]) == 1
     assert "cannot read" in capsys.readouterr().err
+    assert cli_main(["calibrate", str(tmp_path / "missing.png")]) == 1
+    assert "no such image file" in capsys.readouterr().err
 
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), np.full((60, 80), 200, np.uint8))

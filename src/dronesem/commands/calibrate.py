@@ -82,6 +82,8 @@ def handle(args) -> int:
     objp[:, :2] = np.mgrid[0 : args.cols, 0 : args.rows].T.reshape(-1, 2) * args.square_mm
     obj_pts, img_pts, used, size = [], [], [], None
     for path in args.images:
+        if not Path(path).is_file():
+            return _err(f"no such image file {path!r}")
         img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
         if img is None:
             return _err(f"cannot read {path!r} as an image; pass JPEG or PNG files")
