@@ -209,3 +209,19 @@ def test_setpoints_ignored_outside_guided(gcs):
     gcs.conn.mav.rc_channels_override_send(1, 1, 1500, 1300, 1500, 1500, 0, 0, 0, 0)
     gcs.pump(1.5)
     assert gcs.sim.vehicle.state.pos[0] > x0 + 0.2
+
+
+def test_request_data_stream_sets_rates(gcs):
+    gcs.wait("HEARTBEAT")
+    gcs.conn.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_EXTRA1, 4, 1)
+    gcs.pump(0.2)
+    assert gcs.sim.fc.intervals["ATTITUDE"] == pytest.approx(0.25)
+    gcs.seen.clear()
+    gcs.pump(2.0)
+    n = sum(1 for m in gcs.seen if m.get_type() == "ATTITUDE")
+    assert 7 <= n <= 9
+    gcs.conn.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_ALL, 0, 0)
+    gcs.pump(0.2)
+    gcs.seen.clear()
+    gcs.pump(1.5)
+    assert {m.get_type() for m in gcs.seen} <= {"HEARTBEAT", "STATUSTEXT", "COMMAND_ACK"}

@@ -330,8 +330,25 @@ class FlightController:
             self._attitude_target(m, link)
         elif kind == "RC_CHANNELS_OVERRIDE":
             self._rc_override(m)
+        elif kind == "REQUEST_DATA_STREAM":
+            self._data_stream(int(m.req_stream_id), int(m.req_message_rate), int(m.start_stop))
         elif kind == "PARAM_REQUEST_LIST":
             link.send(link.mav.param_value_encode(b"SYSID_THISMAV", float(self.system), M.MAV_PARAM_TYPE_REAL32, 1, 0))
+
+    STREAMS = {  # ArduPilot's SRn_ groups, for REQUEST_DATA_STREAM
+        M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "EXTENDED_SYS_STATE"),
+        M.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
+        M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+        M.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+    }
+
+    def _data_stream(self, stream: int, rate_hz: int, start: int) -> None:
+        if stream == M.MAV_DATA_STREAM_ALL:
+            names = [n for group in self.STREAMS.values() for n in group]
+        else:
+            names = list(self.STREAMS.get(stream, ()))
+        for n in names:
+            self.intervals[n] = 1.0 / rate_hz if start and rate_hz > 0 else 0.0
 
     def _command(self, m, link: Link) -> None:
         cmd = int(m.command)

@@ -233,6 +233,7 @@ class SimNode(Node):
         self.slips = 0
         self._start_wall = self.t0
         self._next_info = 0.0
+        self._next_view = 0.0
         s = self.sim
         self.info["sim"] = {
             "world": sc["world"], "serial_link": str(serial_link_path(self.config)),
@@ -288,6 +289,9 @@ class SimNode(Node):
                 self.render = RenderProcess(self.config, 1.0 / s.frame_period)
         now = time.monotonic()
         wall = now - self._start_wall
+        if self._gui and now >= self._next_view:
+            self._next_view = now + 0.1
+            self._follow_camera()
         if now >= self._next_info:
             self._next_info = now + 0.5
             frames, render_s = self._frames()
@@ -302,6 +306,17 @@ class SimNode(Node):
             }
         if self._done():
             self.stop()
+
+    def _follow_camera(self) -> None:
+        """Keep the pybullet window's view behind and above the drone."""
+        s = self.sim
+        st = s.vehicle.state
+        try:
+            s.p.resetDebugVisualizerCamera(cameraDistance=2.5, cameraYaw=math.degrees(st.yaw) - 90.0,
+                                           cameraPitch=-35.0, cameraTargetPosition=[float(v) for v in st.pos],
+                                           physicsClientId=s.client)
+        except Exception as e:  # a closed window must not stop the flight
+            self.count_error("gui", f"pybullet window: {e}")
 
     def _done(self) -> bool:
         return self.duration > 0 and self.sim.t + 1e-9 >= self.duration
