@@ -165,7 +165,7 @@ def bench_depth(quick: bool) -> list[dict]:
             with torch.inference_mode():
                 model(pixel_values=x).predicted_depth
 
-        ms = timeit(run, n, warmup=1)
+        ms = timeit(run, n, warmup=2)  # oneDNN builds its kernels on the first calls
         rows.append(
             {
                 "stage": "Depth Anything V2-Small",
