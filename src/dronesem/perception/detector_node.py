@@ -36,7 +36,7 @@ from ..node import Node
 from . import depth_metric
 from .calibration import Calibration, load_camera
 from .depth_node import decode_jpeg, depth_map, pick_device
-from .geometry import Box3D, box_corners, estimate_box, project
+from .geometry import Box3D, estimate_box, project_boxes
 from .kalman import Tracks3D
 from .priors import Priors
 
@@ -80,7 +80,7 @@ class Lifter:
             if box3 is not None and b.track_id is not None:
                 measured[b.track_id] = box3
         filters = self.tracks.step(t, measured)
-        out = []
+        out, lifted = [], []
         for b, box3 in zip(boxes, per_box):
             obj = DetectedObject(
                 bbox=[float(v) for v in b.bbox],
@@ -98,11 +98,16 @@ class Lifter:
                 obj.distance_m = float(box3.distance)
                 if f is not None:
                     obj.state = [float(v) for v in f.state]
-                uv = project(box_corners(shown.center, shown.dims, shown.yaw), P)
-                # Corners behind the camera have no image (NaN): not drawable.
-                if np.all(np.isfinite(uv)):
-                    obj.corners_px = [[float(u), float(v)] for u, v in uv]
+                lifted.append(obj)
             out.append(obj)
+        if lifted:
+            # All boxes of the frame projected in one pass.
+            uv = project_boxes([o.center_m for o in lifted], [o.dims_m for o in lifted],
+                               [o.yaw_rad for o in lifted], P)
+            for obj, corners in zip(lifted, uv):
+                # Corners behind the camera have no image (NaN): not drawable.
+                if np.all(np.isfinite(corners)):
+                    obj.corners_px = [[float(u), float(v)] for u, v in corners]
         return out
 
 
