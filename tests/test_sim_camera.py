@@ -63,7 +63,6 @@ def test_frames_at_the_camera_rate_with_ground_truth(sim):
 
 
 def test_landing_pad_is_visible_from_the_guest_room_door(sim):
-    v = sim.vehicle
     pad = sim.plan.pad
     frame = sim.camera.frame(np.array([pad.x - 1.4, pad.y, 1.0]), 0.0, time.time())
     assert "landing_pad" in {o.class_name for o in frame.objects}

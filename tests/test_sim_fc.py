@@ -225,3 +225,37 @@ def test_request_data_stream_sets_rates(gcs):
     gcs.seen.clear()
     gcs.pump(1.5)
     assert {m.get_type() for m in gcs.seen} <= {"HEARTBEAT", "STATUSTEXT", "COMMAND_ACK"}
+
+
+def test_fly_to_the_pad_and_land_on_it(bus_config, tmp_path):
+    """A floor plan of one's own: two rooms, the pad in the second; GUIDED there, LAND,
+    and the report says it landed on the pad after visiting both rooms."""
+    world = tmp_path / "world.yaml"
+    world.write_text(
+        "rooms:\n"
+        "  - {id: 1, name: start, x: [0, 3], y: [0, 3]}\n"
+        "  - {id: 2, name: pad room, x: [3, 6], y: [0, 3]}\n"
+        "doors:\n  - {rooms: [1, 2], width: 1.2}\n"
+        "start: {x: 1.5, y: 1.5, yaw: 0}\n"
+        "landing_pad: {room: 2, x: 4.5, y: 1.5, size: 1.0}\n"
+    )
+    bus_config["sim"].update({"serial_link": str(tmp_path / "serial"), "mavlink_udp": "127.0.0.1:0",
+                              "world": str(world)})
+    sim = Simulation(bus_config, camera=False, receiver=False)
+    g = Gcs(sim)
+    try:
+        flying(g)
+        for _ in range(6):  # 3 m east at 0.5 m/s, a set-point every second
+            g.velocity(0.5, 0.0, 0.0, mask=VEL_ONLY)
+            g.pump(1.0)
+        g.velocity(0.0, 0.0, 0.0, mask=VEL_ONLY)
+        g.pump(1.5)
+        assert g.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
+        g.pump(4.0)
+        r = sim.report()
+    finally:
+        g.conn.close()
+        sim.close()
+    assert r["rooms_visited"] == [1, 2]
+    assert r["landed"] and r["landed_on_pad"] and r["collisions"] == 0
+    assert r["final_position"][0] == pytest.approx(4.5, abs=0.3)

@@ -57,8 +57,8 @@ def test_landed_on_pad():
 
 
 def test_log_round_trip_and_plots(tmp_path):
-    from dronesem.sim.world import load_floor_plan
     from dronesem.config import load_config
+    from dronesem.sim.world import load_floor_plan
 
     log = synthetic_log()
     plan = load_floor_plan(load_config()["sim"]["world"])

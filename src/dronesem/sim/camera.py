@@ -174,7 +174,7 @@ def _render_main(config: dict, fps: float, shared, stats, stop_event, parent_pid
             stats[0] += 1
             pub.send(frame)
     except Exception as e:  # say why in the log; the simulator reports the dead child
-        log.exception("render process failed: %s", e)
+        log.exception("render process failed: %s", type(e).__name__)
     finally:
         pub.close()
         world.close()

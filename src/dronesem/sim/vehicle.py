@@ -304,7 +304,7 @@ class Vehicle:
 
     def _below(self, uid: int) -> bool:
         p = self.p
-        aabb_min, aabb_max = p.getAABB(uid, physicsClientId=self.client)
+        _, aabb_max = p.getAABB(uid, physicsClientId=self.client)
         return aabb_max[2] <= self.state.pos[2]
 
     # --- sensors ---------------------------------------------------------------------------------
