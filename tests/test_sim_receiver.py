@@ -123,3 +123,26 @@ def test_nobody_reading_does_not_block_and_link_is_removed(bus_config, tmp_path)
     assert samples and samples[0].sender_ms > (t_full - 1.0) * 1000
     s.close()
     assert not (tmp_path / "link").exists() and not (tmp_path / "link").is_symlink()
+
+
+def test_refuses_to_replace_a_real_file(bus_config, tmp_path):
+    real = tmp_path / "not-a-link"
+    real.write_text("keep me")
+    bus_config["sim"]["serial_link"] = str(real)
+    with pytest.raises(OSError, match="not a symlink"):
+        Simulation(bus_config, camera=False, udp=False)
+    assert real.read_text() == "keep me"
+
+
+def test_udp_port_in_use_says_so(bus_config, tmp_path):
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    bus_config["sim"].update({"serial_link": str(tmp_path / "serial"),
+                              "mavlink_udp": f"127.0.0.1:{s.getsockname()[1]}"})
+    try:
+        with pytest.raises(OSError, match="another simulator"):
+            Simulation(bus_config, camera=False, receiver=False)
+    finally:
+        s.close()

@@ -103,8 +103,12 @@ class UdpLink(Link):
 
     def __init__(self, host: str, port: int):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind((host, port))
+        try:
+            self.sock.bind((host, port))
+        except OSError as e:
+            self.sock.close()
+            raise OSError(f"sim.mavlink_udp {host}:{port}: {e.strerror}; another simulator (or SITL) may be "
+                          "using it: stop it or set sim.mavlink_udp to a free port") from None
         self.sock.setblocking(False)
         self.peer: tuple[str, int] | None = None
         super().__init__("udp", self._sendto)

@@ -52,8 +52,20 @@ class Simulation:
 
         self.p = p
         self.config = config
-        sc = config["sim"]
         self.client = p.connect(p.GUI if gui else p.DIRECT)
+        self.closed = False
+        self.udp: UdpLink | None = None
+        self.receiver: Receiver | None = None
+        self.world: World | None = None
+        try:
+            self._build(config, gui, camera, receiver, udp)
+        except BaseException:
+            self.close()  # a half-built simulator must not leave a pty, a socket or a client behind
+            raise
+
+    def _build(self, config: dict, gui: bool, camera: bool, receiver: bool, udp: bool) -> None:
+        p = self.p
+        sc = config["sim"]
         if gui:
             p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=self.client)
         self.dt = 1.0 / float(sc["rate_hz"])
@@ -68,7 +80,6 @@ class Simulation:
         self.vehicle = Vehicle(self.client, (sx, sy, math.radians(syaw)), VehicleParams.from_config(sc["vehicle"]),
                                is_ground=lambda uid: uid in ground, name_of=self.world.name_of)
         self.fc = FlightController(self.vehicle, home_xy=(sx, sy))
-        self.udp: UdpLink | None = None
         if udp:
             host, port = parse_hostport(sc["mavlink_udp"])
             self.udp = self.fc.add_link(UdpLink(host, port))
@@ -91,7 +102,6 @@ class Simulation:
         self.render_s = 0.0
         self.last_tof: list[int] = [0] * 6
         self._seq = 0  # the receiver's sender_seq of each sample
-        self.closed = False
 
     # --- stepping -------------------------------------------------------------------------------
     def poll_links(self) -> None:
@@ -190,7 +200,8 @@ class Simulation:
             self.receiver.close()
         if self.udp is not None:
             self.udp.close()
-        self.world.close()
+        if self.world is not None:
+            self.world.close()
         try:
             self.p.disconnect(physicsClientId=self.client)
         except Exception:  # pybullet raises a bare error when already disconnected

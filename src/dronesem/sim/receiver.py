@@ -92,16 +92,22 @@ class Receiver:
     def __init__(self, fc: FlightController, link_path: Path | None, rng: np.random.Generator):
         self.fc = fc
         self.rng = rng
+        self.link_path = None
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)  # no echo, no newline translation: it is a binary link
         os.set_blocking(self.master, False)
         self.slave_name = os.ttyname(self.slave)
-        self.link_path = link_path
         if link_path is not None:
+            if link_path.exists() and not link_path.is_symlink():
+                # Never delete a real file or device someone named by mistake.
+                self.close()
+                raise OSError(f"sim.serial_link {str(link_path)!r} exists and is not a symlink; "
+                              "point sim.serial_link at a free path such as runs/sim-serial")
             link_path.parent.mkdir(parents=True, exist_ok=True)
-            if link_path.is_symlink() or link_path.exists():
-                link_path.unlink()
+            if link_path.is_symlink():
+                link_path.unlink()  # left by a simulator that was killed
             link_path.symlink_to(self.slave_name)
+            self.link_path = link_path
         self.parser = codec.FrameParser()
         self.link = fc.add_link(Link("serial", self._send_mavlink))
         self.link.active = True  # a UART carries the FC's streams whether or not anyone listens
@@ -165,7 +171,7 @@ class Receiver:
         return n
 
     def close(self) -> None:
-        if self.link_path is not None:
+        if getattr(self, "link_path", None) is not None and hasattr(self, "slave_name"):
             try:
                 if self.link_path.is_symlink() and os.readlink(self.link_path) == self.slave_name:
                     self.link_path.unlink()
