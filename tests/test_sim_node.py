@@ -63,3 +63,30 @@ def test_publishes_camera_and_reports_state(bus_config, tmp_path):
     assert state["phase"] == "ground" and state["room"] == 1
     assert node.info["sim"]["serial_link"] == str(Path(cfg["sim"]["serial_link"]))
     assert node.report is not None and (run / rep.REPORT_NAME).exists()
+
+
+def test_uses_a_simulator_that_already_runs(bus_config, tmp_path):
+    """`dronesem sim` in one terminal, `dronesem up` in another: the second sim process stays idle."""
+    from dronesem.sim.node import Simulation
+
+    cfg, run = configure(bus_config, tmp_path, "ext", realtime=True, duration_s=0.0)
+    first = Simulation(cfg, camera=False)
+    cfg["sim"]["mavlink_udp"] = f"127.0.0.1:{first.udp.port}"
+    target = str(Path(cfg["sim"]["serial_link"]).resolve())
+    try:
+        node = SimNode(cfg)
+        node.setup()
+        assert node.external and node.info["sim"]["external"]
+        node.step()
+        node.teardown()
+        assert str(Path(cfg["sim"]["serial_link"]).resolve()) == target  # the running one's link is kept
+        assert not (run / rep.REPORT_NAME).exists()
+    finally:
+        first.close()
+    # with nothing running, a busy port is still an error
+    busy = Simulation(cfg, camera=False, receiver=False)
+    try:
+        with pytest.raises(OSError, match="another simulator"):
+            SimNode(cfg).setup()
+    finally:
+        busy.close()

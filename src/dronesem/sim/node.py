@@ -16,6 +16,7 @@ import json
 import logging
 import math
 import os
+import stat
 import sys
 import time
 from pathlib import Path
@@ -43,6 +44,15 @@ def want_gui(config: dict) -> bool:
     if config.get("gui", {}).get("enabled") == "off":
         return False
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux")
+
+
+def external_simulator(config: dict) -> bool:
+    """Whether another simulator serves this config: its serial link points at a live pty."""
+    link = serial_link_path(config)
+    try:
+        return link.is_symlink() and stat.S_ISCHR(os.stat(link).st_mode)
+    except OSError:  # a link left by a killed simulator points nowhere
+        return False
 
 
 class Simulation:
@@ -227,10 +237,24 @@ class SimNode(Node):
         # render never stalls physics, the 100 Hz sensor frames or MAVLink; stepped
         # as fast as possible, it renders in line, frame for frame deterministic.
         use_proc = self.realtime and self._camera_pub is None
-        self.sim = Simulation(self.config, gui=self._gui, camera=not use_proc)
         self.render = None
         self.pub = None
         self.render_restarts = 0
+        self.external = False
+        try:
+            self.sim = Simulation(self.config, gui=self._gui, camera=not use_proc)
+        except OSError:
+            if not external_simulator(self.config):
+                raise
+            # `dronesem sim` already runs this world: serve nothing, just stay up,
+            # so that `dronesem up` can be started beside it unchanged.
+            self.external = True
+            self.sim = None
+            link = serial_link_path(self.config)
+            self.info["sim"] = {"external": True, "serial_link": str(link), "pty": os.readlink(link)}
+            self.log.warning("a simulator is already running (%s -> %s, MAVLink UDP %s); using it",
+                             link, os.readlink(link), sc["mavlink_udp"])
+            return
         if use_proc:
             from .camera import RenderProcess
 
@@ -267,6 +291,9 @@ class SimNode(Node):
 
     def step(self) -> None:
         s = self.sim
+        if s is None:  # an external simulator serves
+            time.sleep(0.1)
+            return
         if self.realtime:
             target = self.sim_t0 + (time.monotonic() - self.t0) * self.speed
             n = 0
