@@ -90,3 +90,20 @@ def test_uses_a_simulator_that_already_runs(bus_config, tmp_path):
             SimNode(cfg).setup()
     finally:
         busy.close()
+
+
+def test_window_only_with_a_display(bus_config, monkeypatch):
+    from dronesem.sim.node import want_gui
+
+    cfg = json.loads(json.dumps(bus_config))
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert not want_gui(cfg)  # auto, headless
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert want_gui(cfg)
+    cfg["gui"]["enabled"] = "off"  # --headless
+    assert not want_gui(cfg)
+    cfg["sim"]["gui"] = "on"
+    assert want_gui(cfg)
+    cfg["sim"]["gui"] = "off"
+    assert not want_gui(cfg)
