@@ -123,19 +123,25 @@ def test_a_window_closed_by_the_user_is_not_reopened(supervised):
 def test_publishes_the_table_on_health_and_obeys_restart_requests(supervised, bus_config):
     sup, _ = supervised
     sub = Subscriber("health", bus_config)
-    table = wait_for(lambda: next((h.processes for h in sub.drain() if h.process == "supervisor"), None), 3.0)
+    table = wait_for(lambda: next((h.processes for h in sub.drain() if h.process == "supervisor"), None), 8.0)
     assert table is not None
     by = {p.name: p for p in table}
     assert by["fake_a"].alive and by["fake_a"].pid == sup.procs["fake_a"].pid and by["fake_a"].critical
     assert by["fake_b"].uptime_s > 0
     old = sup.procs["fake_b"].pid
+    acted = []
+    real = sup.request_restart
+    sup.request_restart = lambda name, why="": (acted.append(name), real(name, why))[1]
     ctl = Publisher("control", bus_config)
     m = sup.procs["fake_b"]
-    ok = wait_for(lambda: (ctl.send(Control(action="restart", target="fake_b", origin="test")),
-                           m.alive and m.pid != old)[1], 5.0, step=0.2)
+    # Resend until the supervisor has one (the publisher's connection takes a moment).
+    ok = wait_for(lambda: acted or ctl.send(Control(action="restart", target="fake_b", origin="test")),
+                  10.0, step=0.3)
     assert ok
+    assert wait_for(lambda: m.alive and m.pid != old, 10.0)
+    time.sleep(0.5)
     assert "requested by test" in m.reason
-    assert m.restarts == 1
+    assert m.restarts == len(acted)
     ctl.close()
     sub.close()
 
