@@ -107,3 +107,16 @@ def test_window_only_with_a_display(bus_config, monkeypatch):
     assert want_gui(cfg)
     cfg["sim"]["gui"] = "off"
     assert not want_gui(cfg)
+
+
+def test_a_display_without_x_falls_back_to_headless(bus_config, tmp_path, monkeypatch):
+    from dronesem.sim.node import Simulation
+
+    monkeypatch.setenv("DISPLAY", ":97")  # nothing listens there
+    cfg, _ = configure(bus_config, tmp_path, "nox")
+    s = Simulation(cfg, gui=True, camera=False, receiver=False, udp=False)
+    try:
+        assert not s.gui and "window" in s.gui_error
+        s.run_for(0.1)
+    finally:
+        s.close()

@@ -46,6 +46,18 @@ def want_gui(config: dict) -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux")
 
 
+def gui_available(timeout_s: float = 20.0) -> bool:
+    """Whether pybullet can open its window here. Tried in a child process:
+    without a reachable X server pybullet's GUI calls exit() in the caller."""
+    import subprocess
+
+    code = "import pybullet as p; c = p.connect(p.GUI); p.disconnect(c)"
+    try:
+        return subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=timeout_s).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
 def external_simulator(config: dict) -> bool:
     """Whether another simulator serves this config: its serial link points at a live pty."""
     link = serial_link_path(config)
@@ -62,13 +74,27 @@ class Simulation:
 
         self.p = p
         self.config = config
-        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        self.gui = gui
+        self.gui_error = ""
+        if gui and not gui_available():
+            self.gui, self.gui_error = False, "pybullet cannot open a window on this display"
+            log.warning("%s; running headless", self.gui_error)
+            self.client = p.connect(p.DIRECT)
+        elif gui:
+            try:
+                self.client = p.connect(p.GUI)
+            except Exception as e:  # pybullet raises a bare error: no X server, no OpenGL
+                self.gui, self.gui_error = False, str(e)
+                log.warning("no pybullet window (%s); running headless", e)
+                self.client = p.connect(p.DIRECT)
+        else:
+            self.client = p.connect(p.DIRECT)
         self.closed = False
         self.udp: UdpLink | None = None
         self.receiver: Receiver | None = None
         self.world: World | None = None
         try:
-            self._build(config, gui, camera, receiver, udp)
+            self._build(config, self.gui, camera, receiver, udp)
         except BaseException:
             self.close()  # a half-built simulator must not leave a pty, a socket or a client behind
             raise
@@ -243,6 +269,7 @@ class SimNode(Node):
         self.external = False
         try:
             self.sim = Simulation(self.config, gui=self._gui, camera=not use_proc)
+            self._gui = self.sim.gui
         except OSError:
             if not external_simulator(self.config):
                 raise
@@ -274,7 +301,7 @@ class SimNode(Node):
             "world": sc["world"], "serial_link": str(serial_link_path(self.config)),
             "pty": s.receiver.slave_name if s.receiver else None,
             "mavlink_udp": f"{parse_hostport(sc['mavlink_udp'])[0]}:{s.udp.port}" if s.udp else None,
-            "gui": self._gui, "realtime": self.realtime, "speed": self.speed,
+            "gui": self._gui, "gui_error": s.gui_error, "realtime": self.realtime, "speed": self.speed,
         }
         self.log.info("simulator up: world %s, receiver pty %s -> %s, MAVLink UDP %s",
                       sc["world"], self.info["sim"]["serial_link"], self.info["sim"]["pty"],
