@@ -213,6 +213,7 @@ sim:
   camera_pitch_deg: 10.0    # camera tilted down, so the floor pad comes into view
   tof_noise_mm: 10.0        # ToF noise sigma = tof_noise_mm + tof_noise_per_m * distance (MAE ~1.4 cm)
   tof_noise_per_m: 5.0
+  tof_fov_deg: 25.0         # each ToF reports the nearest surface in this cone (VL53L0X/L1X); 0 = one ray
   accel_noise: 0.05         # IMU noise sigma, m/s^2 and rad/s
   gyro_noise: 0.005
   report: true              # write the flight report into run.dir when the simulator stops

@@ -146,3 +146,18 @@ def test_udp_port_in_use_says_so(bus_config, tmp_path):
             Simulation(bus_config, camera=False, receiver=False)
     finally:
         s.close()
+
+
+def test_tof_cone_sees_the_nearest_surface(sim):
+    from dronesem.sim.receiver import TofModel
+
+    # Facing north-west at a wall 1.95 m away, the axis points through the bedroom
+    # doorway; the cone's edge (12.5 degrees nearer the wall's normal) does not.
+    pos, yaw = np.array([2.5, 2.0, 1.0]), np.radians(120)
+    cone = sim.tof.true_ranges(pos, yaw)[0]
+    assert cone == pytest.approx(1.95 / np.cos(np.radians(17.5)), abs=0.01)
+    one_ray = TofModel(sim.client, np.random.default_rng(0), fov_deg=0.0).true_ranges(pos, yaw)[0]
+    assert one_ray > 2.5
+    # side sensors do not see the floor, even on the ground
+    low = sim.tof.true_ranges(np.array([2.0, 2.0, 0.06]), 0.0)
+    assert low[1] == pytest.approx(1.95, abs=0.01)

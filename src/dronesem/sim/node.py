@@ -119,7 +119,7 @@ class Simulation:
         if udp:
             host, port = parse_hostport(sc["mavlink_udp"])
             self.udp = self.fc.add_link(UdpLink(host, port))
-        self.tof = TofModel(self.client, self.rng, sc["tof_noise_mm"], sc["tof_noise_per_m"])
+        self.tof = TofModel(self.client, self.rng, sc["tof_noise_mm"], sc["tof_noise_per_m"], sc["tof_fov_deg"])
         self.receiver = Receiver(self.fc, serial_link_path(config), self.rng) if receiver else None
         cam = config["camera"]
         self.camera = Camera(self.world, cam["width"], cam["height"], sc["camera_fov_deg"],

@@ -42,7 +42,14 @@ def serial_link_path(config: dict) -> Path:
 
 
 class TofModel:
-    def __init__(self, client: int, rng: np.random.Generator, noise_mm: float = 10.0, noise_per_m: float = 5.0):
+    """Each sensor sees a cone (``fov_deg``, 25 degrees for a VL53L0X/L1X) and
+    reports the nearest surface in it, as a time-of-flight sensor does; the
+    cone is sampled by the axis and four rays: across it in the horizontal
+    plane for the side sensors (so they do not see the floor), tilted toward
+    forward/back and left/right for up and down."""
+
+    def __init__(self, client: int, rng: np.random.Generator, noise_mm: float = 10.0, noise_per_m: float = 5.0,
+                 fov_deg: float = 25.0):
         import pybullet as p
 
         self.p = p
@@ -50,6 +57,8 @@ class TofModel:
         self.rng = rng
         self.noise_mm = noise_mm
         self.noise_per_m = noise_per_m
+        half = math.radians(fov_deg) / 2
+        self.angles = [0.0] if fov_deg <= 0 else [0.0, -half, -half / 2, half / 2, half]
 
     @staticmethod
     def directions(yaw: float) -> np.ndarray:
@@ -60,17 +69,29 @@ class TofModel:
             [0.0, 0.0, 1.0], [0.0, 0.0, -1.0],  # up, down
         ])
 
+    def rays(self, yaw: float) -> np.ndarray:
+        """(6, k, 3) unit directions: k rays per sensor."""
+        out = []
+        for yaw_side in (yaw, yaw + math.pi, yaw - math.pi / 2, yaw + math.pi / 2):  # front back right left
+            out.append([[math.cos(yaw_side + a), math.sin(yaw_side + a), 0.0] for a in self.angles])
+        f = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        r = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+        tilts = [(f, 0.0)] + [(axis, a) for axis in (f, r) for a in (self.angles[1], self.angles[-1])] \
+            if len(self.angles) > 1 else [(f, 0.0)]
+        for z in (1.0, -1.0):  # up, down
+            out.append([(np.array([0.0, 0.0, z]) * math.cos(a) + axis * math.sin(a)).tolist() for axis, a in tilts])
+        return np.array(out)
+
     def true_ranges(self, pos: np.ndarray, yaw: float) -> np.ndarray:
-        """Metres to the first hit along each axis (inf when none within range)."""
-        d = self.directions(yaw)
-        start = np.repeat(pos[None, :], 6, axis=0)
-        end = start + d * TOF_RANGE_M
+        """Metres to the nearest hit in each sensor's cone (inf when none within range)."""
+        d = self.rays(yaw)
+        k = d.shape[1]
+        flat = d.reshape(-1, 3)
+        start = np.repeat(np.asarray(pos, float)[None, :], len(flat), axis=0)
+        end = start + flat * TOF_RANGE_M
         hits = self.p.rayTestBatch(start.tolist(), end.tolist(), physicsClientId=self.client)
-        out = np.full(6, np.inf)
-        for i, h in enumerate(hits):
-            if h[0] >= 0:
-                out[i] = h[2] * TOF_RANGE_M
-        return out
+        dist = np.array([h[2] * TOF_RANGE_M if h[0] >= 0 else np.inf for h in hits]).reshape(6, k)
+        return dist.min(axis=1)
 
     def read(self, pos: np.ndarray, yaw: float) -> tuple[list[int], np.ndarray]:
         """Raw u16 readings in the order front, back, right, left, up, down, and the truth (m)."""
