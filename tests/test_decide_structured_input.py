@@ -46,9 +46,9 @@ def test_paper_structure_and_field_names(bus_config):
                           "dimensions", "orientation"}
     # nearest first, metres with 2 decimals, orientation in degrees
     assert first["Name of the detected object"] == "table"
-    assert first["How much further is the object"] == 1.99
-    assert first["dimensions"] == [1.34, 0.69, 1.76]
-    assert first["orientation"] == 102.0
+    assert first["How much further is the object"] == 2.0
+    assert first["dimensions"] == [1.3, 0.7, 1.8]
+    assert first["orientation"] == 102
     assert first["direction"] == "ahead"
     assert d["detections"][1]["direction"] == "ahead left"
     r = d["response"]
@@ -59,7 +59,7 @@ def test_paper_structure_and_field_names(bus_config):
                                 "Back Clearance": 1281, "Up Clearance": 1733, "Bottom Clearance": 1427}
     assert list(r["sensor_data"]) == ["Left Clearance", "Right Clearance", "Front Clearance",
                                       "Back Clearance", "Up Clearance", "Bottom Clearance"]
-    assert r["IMU"] == {"accel_mps2": [-0.11, 0.08, -0.04], "gyro_rps": [-0.02, -0.19, -0.09]}
+    assert r["IMU"] == {"accel_mps2": [-0.1, 0.1, -0.0], "gyro_rps": [-0.02, -0.19, -0.09]}
     assert j.oldest_src_stamp == 99.0
 
 
@@ -69,7 +69,7 @@ def test_text_is_compact(bus_config):
     # no number with more than two decimals
     import re
     assert not re.search(r"\d\.\d{3,}", j.text)
-    assert len(j.text) < 700
+    assert len(j.text) < 660
 
 
 def test_missing_inputs_keep_the_structure(bus_config):

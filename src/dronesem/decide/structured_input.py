@@ -5,9 +5,9 @@ The paper found that raw values make a small model vague, so every value has a
 human-readable key::
 
     {"detections": [{"Name of the detected object": "sofa",
-                     "How much further is the object": 3.61,   # m
-                     "dimensions": [0.5, 0.46, 0.5],           # m, [h, w, l]
-                     "orientation": 104.9,                     # deg
+                     "How much further is the object": 3.6,    # m
+                     "dimensions": [0.5, 0.5, 0.5],            # m, [h, w, l]
+                     "orientation": 105,                       # deg
                      "direction": "ahead"}],                   # ours: where it is
      "response": {"Context where the detected objects are": "<VLM text>",
                   "sensor_data": {"Left Clearance": 993, ..., "Bottom Clearance": 1427},  # mm
@@ -15,7 +15,7 @@ human-readable key::
                   "depth_ahead_m": [left, centre, right]}}    # when metric depth is there
 
 Clearances are in mm after the shield offsets (layer 1). The text is compact
-JSON with rounded numbers: every character is prompt tokens the model pays for
+JSON with rounded numbers (0.1 m, whole degrees, 0.1 m/s2): every character is prompt tokens the model pays for
 on each decision.
 """
 
@@ -80,11 +80,14 @@ def _r(v: float | None, nd: int) -> float | None:
 
 def detection_entry(obj: DetectedObject) -> dict:
     d = object_distance_m(obj)
+    # Decimetres and whole degrees: finer digits are below what the detector
+    # measures, cost a token each, and change between frames, which breaks the
+    # model's prompt cache from that point on.
     return {
         NAME: obj.class_name,
-        DISTANCE: _r(d, 2),
-        "dimensions": [_r(v, 2) for v in obj.dims_m],
-        "orientation": _r(math.degrees(obj.yaw_rad), 1),
+        DISTANCE: _r(d, 1),
+        "dimensions": [_r(v, 1) for v in obj.dims_m],
+        "orientation": _r(math.degrees(obj.yaw_rad), 0),
         "direction": direction_word(obj),
     }
 
@@ -137,7 +140,7 @@ def build(
     gyro: list | None = None
     if sensors is not None:
         adjusted = shield.adjust(sensors.tof_mm, offsets)
-        accel = [_r(v, 2) for v in sensors.accel_mps2]
+        accel = [_r(v, 1) for v in sensors.accel_mps2]  # the MPU-6050's noise is ~0.05 m/s2
         gyro = [_r(v, 2) for v in sensors.gyro_rps]
         if sensors.src_stamp:
             stamps.append(sensors.src_stamp)

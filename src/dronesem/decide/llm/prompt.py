@@ -20,14 +20,14 @@ Answer with JSON only: {"output":{"vx":m/s forward,"vy":m/s right,"vz":m/s up,"y
 # One worked example: the paper's scene (right is roomier than left and a table
 # is ahead, so the drone moves right).
 EXAMPLE_INPUT = (
-    '{"detections":[{"Name of the detected object":"table","How much further is the object":1.99,'
-    '"dimensions":[1.34,0.69,1.76],"orientation":102.0,"direction":"ahead"},'
-    '{"Name of the detected object":"sofa","How much further is the object":3.61,'
-    '"dimensions":[0.5,0.46,0.5],"orientation":104.9,"direction":"ahead left"}],'
+    '{"detections":[{"Name of the detected object":"table","How much further is the object":2.0,'
+    '"dimensions":[1.3,0.7,1.8],"orientation":102,"direction":"ahead"},'
+    '{"Name of the detected object":"sofa","How much further is the object":3.6,'
+    '"dimensions":[0.5,0.5,0.5],"orientation":105,"direction":"ahead left"}],'
     '"response":{"Context where the detected objects are":"A living room with a sofa, a chair and a table.",'
     '"sensor_data":{"Left Clearance":1243,"Right Clearance":1911,"Front Clearance":3592,'
     '"Back Clearance":1531,"Up Clearance":1833,"Bottom Clearance":1627},'
-    '"IMU":{"accel_mps2":[-0.11,0.08,-0.04],"gyro_rps":[-0.02,-0.19,-0.09]}}}'
+    '"IMU":{"accel_mps2":[-0.1,0.1,9.8],"gyro_rps":[-0.02,-0.19,-0.09]}}}'
 )
 EXAMPLE_OUTPUT = '{"output":{"vx":0.0,"vy":0.5,"vz":0.0,"yaw":0.14}}'
 
