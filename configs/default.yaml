@@ -94,7 +94,7 @@ orchestrator:
   no_decision_hover_s: 1.5  # no valid decision this long -> hover
   reflex_send_hz: 20.0      # a held reflex is re-sent to the vehicle this often (a new one at once)
   max_detections: 4         # nearest objects put into the LLM input
-  context_max_chars: 200    # VLM description cut to this many characters in the LLM input
+  context_max_chars: 160    # VLM description cut to this many characters in the LLM input
   detections_max_age_s: 1.0 # older detections / scene / depth are left out of a decision
   scene_max_age_s: 10.0
   depth_max_age_s: 1.0
