@@ -8,8 +8,9 @@ flight controller's MAVLink as type 0x02 frames; type 0x02 frames coming back
 are handed to the simulated flight controller, as the ESP-NOW hop and the
 sender's UART would.
 
-The ToF model: a pybullet ray along each body axis from the centre of the
-drone (the PCB sits there), 30..4000 mm, Gaussian noise whose sigma grows with
+The ToF model: pybullet rays along and around each body axis from the centre
+of the drone (the PCB sits there), the nearest hit in the sensor's cone,
+30..4000 mm, Gaussian noise whose sigma grows with
 distance (``tof_noise_mm`` + ``tof_noise_per_m`` x metres: MAE about 1.4 cm
 over 0.1..3 m, as the paper measured), 8190 when nothing is within range.
 """
