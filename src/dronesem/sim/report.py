@@ -180,7 +180,10 @@ def plot_tof(log: FlightLog, offsets_mm: dict[str, int], path: Path) -> None:
     a = log.arrays()
     t, tof = a["t"], a["tof"].astype(float)
     _, inside = shield_breaches(a["tof"], flying_mask(a), offsets_mm)
-    fig, axes = plt.subplots(6, 1, figsize=(10, 10), sharex=True)
+    fig = plt.figure(figsize=(10, 12))
+    grid = fig.add_gridspec(7, 1, height_ratios=[1] * 6 + [1.3])
+    axes = [fig.add_subplot(grid[0])]
+    axes += [fig.add_subplot(grid[i], sharex=axes[0]) for i in range(1, 6)]
     for i, (side, ax) in enumerate(zip(SIDES, axes)):
         v = np.where(tof[:, i] > codec.TOF_MAX_MM, codec.TOF_MAX_MM, tof[:, i]) if len(t) else tof[:, i]
         ax.plot(t, v, lw=0.8, color="tab:blue")
@@ -194,6 +197,14 @@ def plot_tof(log: FlightLog, offsets_mm: dict[str, int], path: Path) -> None:
         ax.set_ylim(0, 4200)
     axes[0].set_title("ToF clearances (dashed: shield offset; red: inside the shield; rings: breaches)")
     axes[-1].set_xlabel("simulated time (s)")
+    # The paper's histogram of clearances: every valid reading while flying, 4000 mm at most.
+    hist = fig.add_subplot(grid[6])
+    fly = flying_mask(a)
+    vals = np.where(tof > codec.TOF_MAX_MM, codec.TOF_MAX_MM, tof)[fly] if len(t) else tof
+    vals = vals[(vals >= codec.TOF_MIN_MM)] if vals.size else vals.ravel()
+    hist.hist(vals.ravel(), bins=40, range=(0, 4000), color="tab:blue")
+    hist.set_xlabel("clearance (mm), all sensors while flying")
+    hist.set_ylabel("samples")
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
