@@ -106,11 +106,12 @@ def bench_reflex(config: dict, n: int) -> dict:
             pub.send(sensors(front=260))  # adjusted 10 mm <= 30 mm
             if wait_reflex_packet(t0 + 1.0):
                 to_mav.append((time.perf_counter() - t0) * 1000)
-            c = cmds.recv(1000)
-            while c is not None and c.source != "reflex":
-                c = cmds.recv(1000)
-            if c is not None:
-                to_topic.append((time.perf_counter() - t0) * 1000)
+            deadline = t0 + 1.0
+            while time.perf_counter() < deadline:
+                c = cmds.recv(100)
+                if c is not None and c.source == "reflex":
+                    to_topic.append((time.perf_counter() - t0) * 1000)
+                    break
     finally:
         node.stop()
         th.join(5)
@@ -118,9 +119,9 @@ def bench_reflex(config: dict, n: int) -> dict:
         pub.close()
         cmds.close()
         udp.close()
-    if not to_mav:
-        raise SystemExit("no reflex MAVLink packet arrived; is the vehicle layer sending?")
-    return {"to_mavlink_ms": ms(to_mav), "to_commands_ms": ms(to_topic)}
+    if not to_mav or not to_topic:
+        raise SystemExit("no reflex MAVLink packet or command arrived; is the vehicle layer sending?")
+    return {"to_mavlink_ms": ms(to_mav), "to_commands_ms": ms(to_topic), "missed": n - len(to_mav)}
 
 
 def paper_inputs(i: int, config: dict):
@@ -183,20 +184,25 @@ def main() -> int:
     p.add_argument("--decisions", type=int, default=10, help="steady-state LLM decisions")
     p.add_argument("--constrain", default="forced", choices=["forced", "grammar"])
     p.add_argument("--skip-llm", action="store_true")
+    p.add_argument("--skip-reflex", action="store_true")
     p.add_argument("--threads", type=int, default=0, help="llm.n_threads (0: the config's)")
     args = p.parse_args()
-    config = load_config(overrides=[f"bus.port_offset={20000 + os.getpid() % 5000}"])
+    # Above the port offsets the tests use (conftest: 1000..50999), so a test run beside
+    # this bench never shares its sockets.
+    config = load_config(overrides=[f"bus.port_offset={52000 + (os.getpid() % 70) * 100}"])
     if args.threads:
         config["llm"]["n_threads"] = args.threads
 
-    reflex = bench_reflex(config, args.n)
-    figures: dict = {"reflex": reflex, "targets": {"reflex_ms": 2.0, "llm_steady_ms": 438.0}}
-    rows = [
-        ["reflex: sensors -> MAVLink bytes (UDP)", f"{reflex['to_mavlink_ms']['median']:.3f} ms",
-         f"{reflex['to_mavlink_ms']['p95']:.3f} ms", "< 2 ms"],
-        ["reflex: sensors -> commands topic", f"{reflex['to_commands_ms']['median']:.3f} ms",
-         f"{reflex['to_commands_ms']['p95']:.3f} ms", ""],
-    ]
+    figures: dict = {"targets": {"reflex_ms": 2.0, "llm_steady_ms": 438.0}}
+    rows = []
+    if not args.skip_reflex:
+        reflex = figures["reflex"] = bench_reflex(config, args.n)
+        rows += [
+            ["reflex: sensors -> MAVLink bytes (UDP)", f"{reflex['to_mavlink_ms']['median']:.3f} ms",
+             f"{reflex['to_mavlink_ms']['p95']:.3f} ms", "< 2 ms"],
+            ["reflex: sensors -> commands topic", f"{reflex['to_commands_ms']['median']:.3f} ms",
+             f"{reflex['to_commands_ms']['p95']:.3f} ms", ""],
+        ]
     if not args.skip_llm:
         cfg = load_config()
         if args.threads:
@@ -205,6 +211,7 @@ def main() -> int:
         figures["llm"] = llm
         f = llm["first"]
         rows += [
+            ["LLM threads", str(llm["n_threads"]), "", ""],
             [f"LLM load + cache {llm['static_tokens']} static tokens (J_k: {llm['jk_tokens']})", f"{llm['load_total_ms']:.0f} ms", "", ""],
             [f"LLM first decision ({f['evaluated_tokens']} of {f['prompt_tokens']} prompt tokens "
              f"computed, {f['output_tokens']} decoded)", f"{f['ms']:.0f} ms", "", ""],
