@@ -93,14 +93,42 @@ def test_closed_loop_flight(bus_config, tmp_path):
     assert moving, "the drone was never told to move"
     t_first, t_last = moving[0]["wall"], sp[-1]["wall"]
     # (the commands' wall stamps and the FC's receipt times are on the same clock)
-    window = [c for c in commands.msgs if t_first + 0.5 < c.stamp < t_last - 0.5]
+    # A reflex is published at the sensor rate but sent again only when it changes
+    # (or at reflex_send_hz): those repeats are not expected at the FC.
+    expected, last_reflex = [], None
+    for c in commands.msgs:
+        if c.source == "reflex":
+            if vel(c) == last_reflex:
+                continue
+            last_reflex = vel(c)
+        else:
+            last_reflex = None
+        expected.append(c)
+    # The orchestrator sends to the vehicle just before it publishes (stamp), so
+    # the FC may see a command a moment before its stamp.
+    lo, hi = -0.25, 2.0
+    window = [c for c in expected if t_first + 0.5 < c.stamp < t_last - 2.0]
     assert len(window) > 10
+    # Match each command, in order, to the next unused set-point with its values
+    # (on a loaded 2-core machine the hop through the bridge can take a while).
+    used: set[int] = set()
+    latency = []
     for c in window:
-        assert any(tuple(e["vel"]) == vel(c) and 0 <= e["wall"] - c.stamp < 0.5 for e in sp), \
-            f"command {vel(c)} ({c.source}) at {c.stamp:.2f} never reached the FC"
+        hit = next((i for i, e in enumerate(sp) if i not in used and tuple(e["vel"]) == vel(c)
+                    and lo <= e["wall"] - c.stamp < hi), None)
+        if hit is None:
+            near = [(round(x.stamp - c.stamp, 3), x.source, vel(x)) for x in commands.msgs if abs(x.stamp - c.stamp) < 1.5]
+            fcn = [(round(e["wall"] - c.stamp, 3), e["vel"], e["type_mask"]) for e in sp if abs(e["wall"] - c.stamp) < 1.5]
+            raise AssertionError(f"command {vel(c)} ({c.source}, {c.reason}) at {c.stamp:.2f} never reached the FC;"
+                                 f" published near: {near}; FC near: {fcn}")
+        used.add(hit)
+        latency.append(sp[hit]["wall"] - c.stamp)
+    assert sorted(latency)[len(latency) // 2] < 0.1  # median: the bridge is fast
     for e in moving:
-        assert any(tuple(e["vel"]) == vel(c) and 0 <= e["wall"] - c.stamp < 0.5 for c in commands.msgs), \
-            f"the FC got {e['vel']} which nobody published"
+        near = [(round(c.stamp - e["wall"], 3), c.source, vel(c)) for c in commands.msgs
+                if abs(c.stamp - e["wall"]) < 1.0]
+        assert any(tuple(e["vel"]) == vel(c) and lo <= e["wall"] - c.stamp < hi for c in commands.msgs), \
+            f"the FC got {e['vel']} at {e['wall']:.2f} which nobody published; published near: {near}"
     kinds = {k for _, link, k in fc["received"]}
     assert {"COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"} <= kinds
     assert {link for _, link, _ in fc["received"]} == {"serial"}  # through the receiver pty
