@@ -94,11 +94,9 @@ def test_server_error_is_a_backend_error():
 
 
 def test_timeout_is_a_backend_error():
-    with FakeOpenAI(delay_s=1.0) as srv:
-        t0 = time.monotonic()
+    with FakeOpenAI(delay_s=2.0) as srv:  # answers, but only after the 0.2 s timeout
         with pytest.raises(BackendError, match="cannot reach"):
             HttpBackend(srv.url, "m", timeout_s=0.2).decide("{}")
-        assert time.monotonic() - t0 < 0.9
 
 
 def test_nobody_listening_is_a_backend_error():

@@ -113,7 +113,11 @@ class _LlmWorker:
             self.jobs.put_nowait(None)
         except queue.Full:
             pass
-        self.thread.join(timeout=2.0)
+        self.thread.join(timeout=10.0)
+        if self.thread.is_alive():
+            # Still inside a decision: freeing the model under it would crash the process.
+            log.warning("LLM worker still busy at shutdown; leaving the model loaded")
+            return
         try:
             self.backend.close()
         except Exception:
@@ -283,7 +287,7 @@ class Orchestrator(Node):
         age = self.sensors_age(now)
         if age is None or age > float(self.oc["stale_sensors_s"]):
             what = "no sensors yet" if age is None else f"sensors stale ({age * 1000:.0f} ms old)"
-            self._send_hover(what, "hover")
+            self._send_hover(what, "hover", key="no sensors" if age is None else "stale")
             self.last_valid_decision = now  # hovering is the decision; do not also count it missing
             return
         if self.landing:
@@ -298,7 +302,8 @@ class Orchestrator(Node):
             self.next_decision = now + 1.0 / float(self.oc["decision_hz"])
             self._decide(now)
         if now - self.last_valid_decision > float(self.oc["no_decision_hover_s"]):
-            self._send_hover(f"no valid decision for {now - self.last_valid_decision:.1f} s", "hover")
+            self._send_hover(f"no valid decision for {now - self.last_valid_decision:.1f} s", "hover",
+                             key="no decision")
 
     def _decide(self, now: float) -> None:
         j, objects = self._inputs(now)
@@ -383,14 +388,16 @@ class Orchestrator(Node):
         self.pub.send(cmd)
 
     # --- hover, land, control ----------------------------------------------------------------------
-    def _send_hover(self, reason: str, source: str, force: bool = False) -> None:
+    def _send_hover(self, reason: str, source: str, force: bool = False, key: str | None = None) -> None:
+        """Hover, repeated at the decision rate while the same cause (``key``) holds."""
+        key = key or reason
         now = time.monotonic()
         period = 1.0 / float(self.oc["decision_hz"])
-        if not force and self.hold == reason and now - self._hold_last_send < period:
+        if not force and self.hold == key and now - self._hold_last_send < period:
             return
-        if self.hold != reason:
+        if self.hold != key:
             log.info("hover: %s", reason)
-        self.hold, self._hold_last_send = reason, now
+        self.hold, self._hold_last_send = key, now
         self.counts[source] = self.counts.get(source, 0) + 1
         cmd = self._command(0.0, 0.0, 0.0, 0.0, source, reason, src=[])
         if self.vehicle is not None and self._exploring():

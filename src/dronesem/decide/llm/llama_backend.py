@@ -287,6 +287,7 @@ class LlamaCppBackend(LlmBackend):
         }
 
     def close(self) -> None:
-        if self.llm is not None:
-            self.llm.close() if hasattr(self.llm, "close") else None
-            self.llm = None
+        with self.lock:  # never free the model under a running decision
+            if self.llm is not None:
+                self.llm.close()
+                self.llm = None
