@@ -88,7 +88,9 @@ def test_closed_loop_flight(bus_config, tmp_path):
     # controller as SET_POSITION_TARGET_LOCAL_NED, in order (body frame, z down).
     sp = [e for e in fc["applied"] if e.get("msg") == "SET_POSITION_TARGET_LOCAL_NED"]
     assert len(sp) > 20 and all(e["frame"] in (8, 9) for e in sp)
-    vel = lambda c: (round(c.vx, 3), round(c.vy, 3), round(-c.vz, 3))  # noqa: E731
+    vel = lambda c: (c.vx, c.vy, -c.vz)  # noqa: E731
+    # MAVLink carries float32; the FC's log rounds to 3 decimals
+    same = lambda a, b: all(abs(x - y) < 2e-3 for x, y in zip(a, b))  # noqa: E731
     moving = [e for e in sp if any(e["vel"])]
     assert moving, "the drone was never told to move"
     t_first, t_last = moving[0]["wall"], sp[-1]["wall"]
@@ -98,9 +100,10 @@ def test_closed_loop_flight(bus_config, tmp_path):
     expected, last_reflex = [], None
     for c in commands.msgs:
         if c.source == "reflex":
-            if vel(c) == last_reflex:
+            key = (round(c.vx, 3), round(c.vy, 3), round(c.vz, 3))  # as the orchestrator compares them
+            if key == last_reflex:
                 continue
-            last_reflex = vel(c)
+            last_reflex = key
         else:
             last_reflex = None
         expected.append(c)
@@ -113,7 +116,7 @@ def test_closed_loop_flight(bus_config, tmp_path):
     # (on a loaded 2-core machine the hop through the bridge can take a while).
     used: set[int] = set()
     for c in window:
-        hit = next((i for i, e in enumerate(sp) if i not in used and tuple(e["vel"]) == vel(c)
+        hit = next((i for i, e in enumerate(sp) if i not in used and same(e["vel"], vel(c))
                     and lo <= e["wall"] - c.stamp < hi), None)
         if hit is None:
             near = [(round(x.stamp - c.stamp, 3), x.source, vel(x)) for x in commands.msgs if abs(x.stamp - c.stamp) < 1.5]
@@ -125,7 +128,7 @@ def test_closed_loop_flight(bus_config, tmp_path):
         near = [(round(c.stamp - e["wall"], 3), c.source, vel(c)) for c in commands.msgs
                 if abs(c.stamp - e["wall"]) < 1.0]
         # (a held command may go out again later than its first publication)
-        assert any(tuple(e["vel"]) == vel(c) and lo <= e["wall"] - c.stamp for c in commands.msgs), \
+        assert any(same(e["vel"], vel(c)) and lo <= e["wall"] - c.stamp for c in commands.msgs), \
             f"the FC got {e['vel']} at {e['wall']:.2f} which nobody published; published near: {near}"
     kinds = {k for _, link, k in fc["received"]}
     assert {"COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"} <= kinds
