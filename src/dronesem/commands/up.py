@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import secrets
 import time
@@ -84,14 +83,8 @@ def cmd_up(args) -> int:
     sup.run(duration_s=args.duration)
     report = run_dir / "flight_report.json"
     if report.exists():
-        try:
-            data = json.loads(report.read_text())
-            print("\nFlight report (" + str(report) + "):")
-            for k, v in data.items():
-                if not isinstance(v, (list, dict)):
-                    print(f"  {k}: {v}")
-        except (OSError, ValueError) as e:
-            print(f"flight report unreadable: {e}")
+        # The simulator printed the report itself on its way out.
+        print(f"flight report: {report} (plots beside it)")
     print(f"logs: {run_dir / 'dronesem.log'}")
     return 0
 
