@@ -120,3 +120,23 @@ def test_a_display_without_x_falls_back_to_headless(bus_config, tmp_path, monkey
         s.run_for(0.1)
     finally:
         s.close()
+
+
+def test_supervised_flight_ends_but_the_process_stays(bus_config, tmp_path):
+    import threading
+
+    cfg, run = configure(bus_config, tmp_path, "sup", realtime=False, duration_s=1.0)
+    node = SimNode(cfg, exit_at_end=False)
+    th = threading.Thread(target=node.run, daemon=True)
+    th.start()
+    deadline = time.monotonic() + 30
+    while not node.finished and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert node.finished and (run / rep.REPORT_NAME).exists()
+    t_end = node.sim.t
+    time.sleep(0.3)
+    assert th.is_alive() and node.sim.t == t_end  # frozen, not restarted by exiting
+    first = (run / rep.REPORT_NAME).read_text()
+    node.stop()
+    th.join(15)
+    assert (run / rep.REPORT_NAME).read_text() == first

@@ -248,8 +248,11 @@ class SimNode(Node):
     name = "sim"
     rate_hz = None  # paced in step() against simulated time
 
-    def __init__(self, config: dict, *, camera_pub=None, gui: bool | None = None, **kw):
+    def __init__(self, config: dict, *, camera_pub=None, gui: bool | None = None, exit_at_end: bool = True,
+                 **kw):
         super().__init__(config, **kw)
+        self.exit_at_end = exit_at_end
+        self.finished = False
         self._camera_pub = camera_pub
         self._gui = want_gui(config) if gui is None else gui
         self.sim: Simulation | None = None
@@ -318,7 +321,7 @@ class SimNode(Node):
 
     def step(self) -> None:
         s = self.sim
-        if s is None:  # an external simulator serves
+        if s is None or self.finished:  # an external simulator serves, or the flight is over
             time.sleep(0.1)
             return
         if self.realtime:
@@ -370,7 +373,14 @@ class SimNode(Node):
                 "render_ms": round(1000 * render_s / frames, 1) if frames else None,
             }
         if self._done():
-            self.stop()
+            if self.exit_at_end:
+                self.stop()
+            elif not self.finished:
+                # Under the supervisor an exit would be a restart (a new flight):
+                # end this one, report it, and stay up, frozen, until stopped.
+                self._write_report()
+                self.finished = True
+                self.info.setdefault("state", {})["finished"] = True
 
     def _follow_camera(self) -> None:
         """Keep the pybullet window's view behind and above the drone."""
@@ -386,6 +396,19 @@ class SimNode(Node):
     def _done(self) -> bool:
         return self.duration > 0 and self.sim.t + 1e-9 >= self.duration
 
+    def _write_report(self) -> None:
+        s = self.sim
+        if not self.config["sim"]["report"] or self.report is not None:
+            return
+        wall = time.monotonic() - self._start_wall
+        extra = {"realtime_factor": round(s.t / wall, 3) if wall > 0 else None,
+                 "camera_frames": self._frames()[0], "camera_frames_dropped": s.frames_dropped,
+                 "time_slips": self.slips}
+        run_dir = resolve_path(self.config["run"]["dir"])
+        self.report, self.report_files = s.save_report(run_dir, extra)
+        print(rep.format_report(self.report), flush=True)
+        self.log.info("flight report written to %s", self.report_files["report"])
+
     def teardown(self) -> None:
         s = self.sim
         if s is None:
@@ -393,18 +416,11 @@ class SimNode(Node):
         if self.render is not None:
             self.render.close()
         try:
-            if self.config["sim"]["report"]:
-                wall = time.monotonic() - self._start_wall
-                extra = {"realtime_factor": round(s.t / wall, 3) if wall > 0 else None,
-                         "camera_frames": self._frames()[0], "camera_frames_dropped": s.frames_dropped,
-                         "time_slips": self.slips}
-                run_dir = resolve_path(self.config["run"]["dir"])
-                self.report, self.report_files = s.save_report(run_dir, extra)
-                print(rep.format_report(self.report), flush=True)
-                self.log.info("flight report written to %s", self.report_files["report"])
+            self._write_report()
         finally:
             s.close()
 
 
 def main(config: dict) -> int:
-    return SimNode(config).run()
+    # Supervised: at sim.duration_s the flight ends but the process stays up.
+    return SimNode(config, exit_at_end=False).run()
