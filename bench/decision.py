@@ -163,6 +163,7 @@ def bench_llm(config: dict, decisions: int, constrain: str) -> dict:
     b.close()
     return {
         "model": b.model_path.name, "constrain": b.constrain, "n_threads": b.n_threads,
+        "n_threads_batch": b.n_threads_batch, "flash_attn": b.flash_attn, "max_decimals": b.max_decimals,
         "load_ms": round(b.load_ms, 1), "static_cache_ms": round(b.warm_ms, 1),
         "load_total_ms": round(load_total, 1),
         "static_tokens": len(b.static_tokens), "jk_tokens": jk_tokens,
@@ -172,6 +173,8 @@ def bench_llm(config: dict, decisions: int, constrain: str) -> dict:
         "steady_ms": ms([r.ms for r in steady]),
         "steady_evaluated_tokens": statistics.median(r.evaluated_tokens for r in steady),
         "steady_output_tokens": statistics.median(r.output_tokens for r in steady),
+        "steady_prompt_ms": round(statistics.median(r.extra.get("prompt_ms", 0.0) for r in steady), 1),
+        "steady_decode_calls": statistics.median(r.extra.get("decode_calls", r.output_tokens) for r in steady),
         "steady_prompt_tokens": steady[-1].prompt_tokens,
         "last_text": steady[-1].text,
         "jk_example": j0.text,
@@ -186,6 +189,9 @@ def main() -> int:
     p.add_argument("--skip-llm", action="store_true")
     p.add_argument("--skip-reflex", action="store_true")
     p.add_argument("--threads", type=int, default=0, help="llm.n_threads (0: the config's)")
+    p.add_argument("--threads-batch", type=int, default=-1, help="llm.n_threads_batch (-1: the config's)")
+    p.add_argument("--max-decimals", type=int, default=0, help="llm.max_decimals (0: the config's)")
+    p.add_argument("--flash-attn", choices=["config", "on", "off"], default="config")
     args = p.parse_args()
     # Above the port offsets the tests use (conftest: 1000..50999), so a test run beside
     # this bench never shares its sockets.
@@ -207,17 +213,26 @@ def main() -> int:
         cfg = load_config()
         if args.threads:
             cfg["llm"]["n_threads"] = args.threads
+        if args.threads_batch >= 0:
+            cfg["llm"]["n_threads_batch"] = args.threads_batch
+        if args.max_decimals:
+            cfg["llm"]["max_decimals"] = args.max_decimals
+        if args.flash_attn != "config":
+            cfg["llm"]["flash_attn"] = args.flash_attn == "on"
         llm = bench_llm(cfg, args.decisions, args.constrain)
         figures["llm"] = llm
         f = llm["first"]
         rows += [
-            ["LLM threads", str(llm["n_threads"]), "", ""],
+            [f"LLM threads (decode/prompt batch), flash_attn {llm['flash_attn']}, max decimals "
+             f"{llm['max_decimals']}", f"{llm['n_threads']}/{llm['n_threads_batch']}", "", ""],
             [f"LLM load + cache {llm['static_tokens']} static tokens (J_k: {llm['jk_tokens']})", f"{llm['load_total_ms']:.0f} ms", "", ""],
             [f"LLM first decision ({f['evaluated_tokens']} of {f['prompt_tokens']} prompt tokens "
              f"computed, {f['output_tokens']} decoded)", f"{f['ms']:.0f} ms", "", ""],
             [f"LLM steady state ({llm['steady_evaluated_tokens']:.0f} of {llm['steady_prompt_tokens']} "
-             f"prompt tokens computed, {llm['steady_output_tokens']:.0f} decoded)",
+             f"prompt tokens computed, {llm['steady_output_tokens']:.0f} decoded in "
+             f"{llm['steady_decode_calls']:.0f} calls)",
              f"{llm['steady_ms']['median']:.0f} ms", f"{llm['steady_ms']['p95']:.0f} ms", "< 438 ms"],
+            ["  of which the prompt tail", f"{llm['steady_prompt_ms']:.0f} ms", "", ""],
         ]
     load = os.getloadavg()
     print_table("decision latency (orchestrator)", ["stage", "median", "p95", "target"], rows,

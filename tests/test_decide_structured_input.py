@@ -57,8 +57,11 @@ def test_paper_structure_and_field_names(bus_config):
     # clearances in mm after the shield offsets
     assert r["sensor_data"] == {"Left Clearance": 993, "Right Clearance": 1661, "Front Clearance": 3342,
                                 "Back Clearance": 1281, "Up Clearance": 1733, "Bottom Clearance": 1427}
-    assert list(r["sensor_data"]) == ["Left Clearance", "Right Clearance", "Front Clearance",
-                                      "Back Clearance", "Up Clearance", "Bottom Clearance"]
+    # steadiest first and the clearances last, so the model's prompt cache keeps the most
+    assert list(r["sensor_data"]) == ["Up Clearance", "Bottom Clearance", "Left Clearance",
+                                      "Right Clearance", "Front Clearance", "Back Clearance"]
+    assert list(r) == ["Context where the detected objects are", "IMU", "sensor_data"]
+    assert j.text.endswith('"Back Clearance":1281}}}')
     assert r["IMU"] == {"accel_mps2": [-0.1, 0.1, -0.0], "gyro_rps": [-0.02, -0.19, -0.09]}
     assert j.oldest_src_stamp == 99.0
 

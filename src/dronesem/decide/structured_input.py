@@ -10,9 +10,12 @@ human-readable key::
                      "orientation": 105,                       # deg
                      "direction": "ahead"}],                   # ours: where it is
      "response": {"Context where the detected objects are": "<VLM text>",
-                  "sensor_data": {"Left Clearance": 993, ..., "Bottom Clearance": 1427},  # mm
+                  "depth_ahead_m": [left, centre, right],    # when metric depth is there
                   "IMU": {"accel_mps2": [...], "gyro_rps": [...]},
-                  "depth_ahead_m": [left, centre, right]}}    # when metric depth is there
+                  "sensor_data": {"Up Clearance": 1733, ..., "Back Clearance": 1281}}}  # mm
+
+The fast-changing ToF clearances come last (see ``build``), so the model's
+prompt cache keeps everything before them.
 
 Clearances are in mm after the shield offsets (layer 1). The text is compact
 JSON with rounded numbers (0.1 m, whole degrees, 0.1 m/s2): every character is prompt tokens the model pays for
@@ -30,14 +33,16 @@ import numpy as np
 from ..messages import Depth, DetectedObject, Detections, Scene, Sensors
 from . import shield
 
-# The paper's key for each ToF side, in the paper's order.
+# The paper's key for each ToF side. Up and Bottom first: altitude hold keeps
+# them the steadiest, and everything after the first changed value is
+# re-evaluated by the model (its KV cache keeps only the common prefix).
 CLEARANCE_KEYS = (
+    ("up", "Up Clearance"),
+    ("down", "Bottom Clearance"),
     ("left", "Left Clearance"),
     ("right", "Right Clearance"),
     ("front", "Front Clearance"),
     ("back", "Back Clearance"),
-    ("up", "Up Clearance"),
-    ("down", "Bottom Clearance"),
 )
 NAME = "Name of the detected object"
 DISTANCE = "How much further is the object"
@@ -159,16 +164,17 @@ def build(
         if scene.src_stamp:
             stamps.append(scene.src_stamp)
 
-    response: dict = {
-        CONTEXT: context,
-        "sensor_data": {key: adjusted[side] for side, key in CLEARANCE_KEYS},
-        "IMU": {"accel_mps2": accel, "gyro_rps": gyro},
-    }
+    # Slowest-changing first (scene text, depth summary, rounded IMU), the ToF
+    # clearances last, right before the chat suffix: a decision then
+    # re-evaluates only the tail from the first changed value on.
+    response: dict = {CONTEXT: context}
     ahead = depth_ahead_m(depth)
     if ahead is not None:
         response["depth_ahead_m"] = ahead
         if depth.src_stamp:
             stamps.append(depth.src_stamp)
+    response["IMU"] = {"accel_mps2": accel, "gyro_rps": gyro}
+    response["sensor_data"] = {key: adjusted[side] for side, key in CLEARANCE_KEYS}
     data = {"detections": [detection_entry(o) for o in objs], "response": response}
     text = dumps(data)
     return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps)

@@ -7,11 +7,15 @@ evaluates only the rest, so a decision pays for J_k and the answer.
 
 Two ways to constrain the answer to ``{"output":{"vx":..,"vy":..,"vz":..,"yaw":..}}``:
 
-- ``forced`` (default): the keys and punctuation are written by this code and
-  evaluated as one batch each; the model only decodes the numbers, one token
-  at a time, with every token that cannot continue a number (``-?d(.d{1,2})?``)
-  masked out. About 4 decode steps per number instead of 33 for the whole
-  object. Needs single-character digit, minus and dot tokens (checked at load).
+- ``forced`` (default): the keys and punctuation are written by this code; the
+  model only chooses the characters of the numbers, one token at a time, with
+  every token that cannot continue a number (``-?d.d{1,max_decimals}``) masked
+  out, and the integer digit kept within ``limits`` (|vx| <= 0.5 leaves only
+  ``0``). A character with a single allowed token needs no model call: it is
+  queued and evaluated in one batch with the next chosen one, so a number costs
+  about two model calls instead of one per character, and 33 for the whole
+  object unconstrained. Needs single-character digit, minus and dot tokens
+  (checked at load).
 - ``grammar``: llama.cpp's own GBNF sampler over the whole object (output.GBNF);
   used when ``llm.constrain: grammar`` or when the vocabulary does not allow
   ``forced``.
@@ -56,7 +60,10 @@ class LlamaCppBackend(LlmBackend):
         constrain: str = "forced",
         example: bool = True,
         seed: int = 0,
-        flash_attn: bool = True,
+        flash_attn: bool = False,
+        n_threads_batch: int = 0,
+        max_decimals: int = 2,
+        limits: dict | None = None,
     ):
         if constrain not in ("forced", "grammar"):
             raise ValueError(f"llm.constrain must be forced or grammar, got {constrain!r}")
@@ -67,6 +74,16 @@ class LlamaCppBackend(LlmBackend):
         self.example = example
         self.seed = seed
         self.flash_attn = flash_attn
+        # Prompt batches are compute-bound and split well over cores; single-token
+        # decoding is not, and extra threads only spin-wait there.
+        self.n_threads_batch = n_threads_batch or n_threads
+        if max_decimals not in (1, 2):
+            raise ValueError(f"llm.max_decimals must be 1 or 2, got {max_decimals!r}")
+        self.max_decimals = max_decimals
+        self.bounds = None
+        if limits is not None:
+            b = float(limits["vxy"]), float(limits["vxy"]), float(limits["vz"]), float(limits["yaw"])
+            self.bounds = tuple(b)
         self.llm = None
         self.lock = threading.Lock()  # one decision at a time: the KV cache is shared state
         self.static_tokens: list[int] = []
@@ -82,7 +99,8 @@ class LlamaCppBackend(LlmBackend):
         return cls(
             resolve_llm_path(config), n_ctx=c["n_ctx"], n_threads=c["n_threads"],
             max_tokens=c["max_tokens"], temperature=c["temperature"], constrain=c["constrain"],
-            example=c["example"],
+            example=c["example"], flash_attn=c["flash_attn"], n_threads_batch=c["n_threads_batch"],
+            max_decimals=c["max_decimals"], limits=config["limits"],
         )
 
     # --- loading ---------------------------------------------------------------------------------
@@ -95,7 +113,7 @@ class LlamaCppBackend(LlmBackend):
         try:
             self.llm = Llama(
                 model_path=str(self.model_path), n_ctx=self.n_ctx, n_threads=self.n_threads,
-                n_threads_batch=self.n_threads, seed=self.seed, verbose=False,
+                n_threads_batch=self.n_threads_batch, seed=self.seed, verbose=False,
                 flash_attn=self.flash_attn,
             )
         except (ValueError, RuntimeError) as e:
@@ -215,54 +233,73 @@ class LlamaCppBackend(LlmBackend):
             reply.ms = (time.perf_counter() - t0) * 1000
             return reply
 
+    def _allowed_forced(self, i: int, state: str, ndec: int) -> list[int]:
+        """Tokens that may come next in number ``i``: ``-?d.d{1,max_decimals}``,
+        the integer digit at most the limit's (0 under a limit below 1)."""
+        digits = self.digit_ids.tolist()
+        term = self.literal_tokens[i][0]
+        if state in ("start", "sign"):
+            top = 9 if self.bounds is None else max(0, min(9, int(self.bounds[i])))
+            ints = digits[: top + 1]
+            return [self.minus_id, *ints] if state == "start" else ints
+        if state == "int":
+            return [self.dot_id]  # "0" and "0.0" are the same number; the dot costs no model call
+        if ndec == 0:
+            return digits
+        if ndec < self.max_decimals:
+            return [*digits, term]
+        return [term]
+
     def _decide_forced(self, dynamic: str) -> LlmReply:
         tokens = self.prompt_tokens(dynamic) + self.prefix_tokens
+        t0 = time.perf_counter()
         evaluated = self._sync(tokens)
+        prompt_ms = (time.perf_counter() - t0) * 1000
         text = [PREFIX]
-        decoded = 0
-        digits = set(self.digit_ids.tolist())
+        written = calls = 0
+        pending: list[int] = []  # chosen or forced, not yet evaluated: one batch before the next choice
         for i in range(len(KEYS)):
             term = self.literal_tokens[i][0]
-            num = ""
-            state = "start"  # start, sign, int, dot, dec1, dec2
+            last = i == len(KEYS) - 1
+            num, state, ndec = "", "start", 0
             while True:
-                if state == "start":
-                    allowed = [self.minus_id, *digits]
-                elif state in ("sign", "dot"):
-                    allowed = list(digits)
-                elif state == "int":
-                    allowed = [self.dot_id, term]
-                elif state == "dec1":
-                    allowed = [*digits, term]
+                allowed = self._allowed_forced(i, state, ndec)
+                if len(allowed) == 1:
+                    tok = allowed[0]
                 else:
-                    break  # two decimals: the number is complete
-                logits = self._logits()
-                ids = np.asarray(allowed)
-                if self.temperature > 0:
-                    z = logits[ids] / self.temperature
-                    p = np.exp(z - z.max())
-                    tok = int(np.random.choice(ids, p=p / p.sum()))
-                else:
-                    tok = int(ids[int(np.argmax(logits[ids]))])
+                    if pending:
+                        self.llm.eval(pending)
+                        calls += 1
+                        pending = []
+                    logits = self._logits()
+                    ids = np.asarray(allowed)
+                    if self.temperature > 0:
+                        z = logits[ids] / self.temperature
+                        p = np.exp(z - z.max())
+                        tok = int(np.random.choice(ids, p=p / p.sum()))
+                    else:
+                        tok = int(ids[int(np.argmax(logits[ids]))])
                 if tok == term:
                     break
-                decoded += 1
+                written += 1
                 num += self.char_of[tok]
-                self.llm.eval([tok])
+                pending.append(tok)
                 if tok == self.minus_id:
                     state = "sign"
                 elif tok == self.dot_id:
                     state = "dot"
+                elif state in ("start", "sign"):
+                    state = "int"
                 else:
-                    state = {"start": "int", "sign": "int", "dot": "dec1", "dec1": "dec2"}[state]
-            if num.endswith(".") or num in ("", "-"):
-                num += "0"
+                    ndec += 1
             text.append(num + LITERALS[i])
-            if i < len(KEYS) - 1:
-                self.llm.eval(self.literal_tokens[i])
+            if not last:
+                pending += self.literal_tokens[i]
+        # Whatever is still pending (the last number's tail) is never evaluated: nothing follows it.
         return LlmReply(
             text="".join(text), ms=0.0, prompt_tokens=len(tokens), evaluated_tokens=evaluated,
-            output_tokens=decoded, extra={"constrain": "forced"},
+            output_tokens=written, extra={"constrain": "forced", "decode_calls": calls,
+                                              "prompt_ms": prompt_ms},
         )
 
     def _decide_grammar(self, dynamic: str) -> LlmReply:

@@ -7,8 +7,8 @@ from __future__ import annotations
 SYSTEM = """You pilot a small indoor drone. Each message is JSON:
 - detections: objects seen by the camera with name, distance ahead in m, dimensions [h,w,l] in m, orientation in deg and direction.
 - response.Context: a description of the scene.
-- response.sensor_data: free space around the drone in mm per side, after the safety margin.
 - response.IMU: acceleration m/s2 and rotation rad/s.
+- response.sensor_data: free space around the drone in mm per side, after the safety margin.
 Priorities: sensors 50%, detections 30%, scene 20%.
 Rules, most important first:
 1. If any clearance is 30 mm or less, move away from that side toward the greatest clearance.
@@ -25,9 +25,9 @@ EXAMPLE_INPUT = (
     '{"Name of the detected object":"sofa","How much further is the object":3.6,'
     '"dimensions":[0.5,0.5,0.5],"orientation":105,"direction":"ahead left"}],'
     '"response":{"Context where the detected objects are":"A living room with a sofa, a chair and a table.",'
-    '"sensor_data":{"Left Clearance":1243,"Right Clearance":1911,"Front Clearance":3592,'
-    '"Back Clearance":1531,"Up Clearance":1833,"Bottom Clearance":1627},'
-    '"IMU":{"accel_mps2":[-0.1,0.1,9.8],"gyro_rps":[-0.02,-0.19,-0.09]}}}'
+    '"IMU":{"accel_mps2":[-0.1,0.1,9.8],"gyro_rps":[-0.02,-0.19,-0.09]},'
+    '"sensor_data":{"Up Clearance":1833,"Bottom Clearance":1627,"Left Clearance":1243,'
+    '"Right Clearance":1911,"Front Clearance":3592,"Back Clearance":1531}}}'
 )
 EXAMPLE_OUTPUT = '{"output":{"vx":0.0,"vy":0.5,"vz":0.0,"yaw":0.14}}'
 
