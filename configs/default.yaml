@@ -103,6 +103,12 @@ orchestrator:
   rule_turn_rad: 0.3        # rule policy: yaw toward the side it moves to
   rule_corridor_deg: 25.0   # rule policy: objects within this bearing block the way ahead
   rule_prefer_front: 0.8    # rule policy: go forward if front has this share of the best clearance
+  rule_wall_mm: 600         # rule policy: keep a wall on the right this far (wall following)
+  rule_block_mm: 700        # rule policy: front closer than this -> turn toward the roomier side
+  rule_door_speed: 0.2      # rule policy: m/s past and through a doorway (its frame is unseen)
+  rule_pass_mm: 600         # rule policy: fly this far past an opening's edge before turning into it
+  rule_turn_in_steps: 6     # rule policy: at most this many decisions turning into an opening
+  rule_enter_mm: 1200       # rule policy: fly this far into an opening before following walls again
   centre_deadband_mm: 300   # vertical centring acts when |up - bottom| exceeds this
 
 llm:

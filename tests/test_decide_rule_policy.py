@@ -78,3 +78,86 @@ def test_limits_respected(bus_config):
         d = rule_policy.decide(adj, PAPER_OBJECTS, bus_config)
         assert abs(d.vx) <= lim["vxy"] and abs(d.vy) <= lim["vxy"] and abs(d.vz) <= lim["vz"]
         assert abs(d.yaw) <= lim["yaw"]
+
+
+# --- exploring: wall following, doorways, dead ends (RulePolicy keeps the state) ---------------
+
+ROOM = {"front": 3000, "back": 1500, "left": 2500, "right": 600, "up": 900, "down": 900}
+
+
+def test_follows_the_wall_on_the_right(bus_config):
+    pol = rule_policy.RulePolicy(bus_config)
+    d = pol.decide(ROOM, [], bus_config)
+    assert d.vx > 0 and abs(d.vy) < 0.05 and "following the wall" in d.reason
+    far = pol.decide({**ROOM, "right": 1000}, [], bus_config)
+    assert far.vx > 0 and far.vy > 0  # drifted off: back toward the wall
+    pol.reset()
+    near = pol.decide({**ROOM, "right": 250}, [], bus_config)
+    assert near.vy < 0  # too close: away from it
+
+
+def test_wall_coming_closer_yaws_back_parallel(bus_config):
+    pol = rule_policy.RulePolicy(bus_config)
+    pol.decide(ROOM, [], bus_config)
+    d = pol.decide({**ROOM, "right": 520}, [], bus_config)  # nearer after a step forward
+    assert d.yaw < 0  # turned toward the wall: yaw left
+
+
+def test_doorway_on_the_right_is_passed_then_entered(bus_config):
+    pol = rule_policy.RulePolicy(bus_config)
+    for _ in range(3):
+        pol.decide(ROOM, [], bus_config)
+    # the right reading jumps (beyond range through the doorway): fly past its edge, no turn yet
+    door = {**ROOM, "right": None}
+    d = pol.decide(door, [], bus_config)
+    assert d.vx > 0 and d.yaw == 0 and "opening on the right" in d.reason
+    assert d.vx <= bus_config["orchestrator"]["rule_door_speed"]
+    modes = []
+    for _ in range(30):
+        d = pol.decide(door, [], bus_config)
+        modes.append((pol.state.mode, d.yaw, d.vx))
+        if pol.state.mode == "enter":
+            break
+    assert any(m == "turn_in" and yaw > 0 and vx == 0 for m, yaw, vx in modes)  # turns right in place
+    assert modes[-1][0] == "enter"
+    d = pol.decide({**door, "front": 3500, "left": 300, "right": 300}, [], bus_config)
+    assert d.vx > 0 and "through the opening" in d.reason
+
+
+def test_missing_reading_after_a_far_one_is_far(bus_config):
+    pol = rule_policy.RulePolicy(bus_config)
+    pol.decide({**ROOM, "front": 3000}, [], bus_config)
+    d = pol.decide({**ROOM, "front": None}, [], bus_config)  # beyond the ToF range: a doorway ahead
+    assert d.vx > 0
+
+
+def test_dead_end_turns_round_one_way(bus_config):
+    pol = rule_policy.RulePolicy(bus_config)
+    dead = {"front": 350, "back": 2500, "left": 450, "right": 500, "up": 900, "down": 900}
+    yaws = [pol.decide(dead, [], bus_config).yaw for _ in range(6)]
+    assert all(y > 0 for y in yaws) or all(y < 0 for y in yaws), yaws  # no dithering left-right
+    d = pol.decide(dead, [], bus_config)
+    assert (d.vx, abs(d.yaw) > 1.0) == (0.0, True)  # the way out is behind: turning round
+    # the way opens after the turn: it flies on
+    d = pol.decide({"front": 2500, "back": 350, "left": 500, "right": 450, "up": 900, "down": 900}, [], bus_config)
+    assert d.vx > 0
+
+
+def test_blocked_turn_keeps_its_direction(bus_config):
+    pol = rule_policy.RulePolicy(bus_config)
+    first = pol.decide({"front": 300, "back": 800, "left": 1800, "right": 1900, "up": 900, "down": 900}, [],
+                       bus_config)
+    assert first.yaw > 0
+    # left now looks a little roomier, but the turn goes on the same way until the front opens
+    d = pol.decide({"front": 400, "back": 800, "left": 2000, "right": 1700, "up": 900, "down": 900}, [],
+                   bus_config)
+    assert d.yaw > 0
+
+
+def test_same_inputs_same_decisions(bus_config):
+    seq = [ROOM, {**ROOM, "right": 700}, {**ROOM, "right": None}, {**ROOM, "front": 500}, PAPER]
+    runs = []
+    for _ in range(2):
+        pol = rule_policy.RulePolicy(bus_config)
+        runs.append([(d.vx, d.vy, d.vz, d.yaw, d.reason) for d in (pol.decide(a, [], bus_config) for a in seq)])
+    assert runs[0] == runs[1]

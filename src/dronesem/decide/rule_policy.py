@@ -1,4 +1,4 @@
-"""The rule policy: the paper's navigation logic as plain code.
+"""The rule policy: the paper's navigation logic as plain code, plus exploration.
 
 Used when the LLM is late or its output invalid (source "fallback"), and on its
 own with ``orchestrator.policy: rule``. It follows the instructions the paper
@@ -7,13 +7,24 @@ looks where the drone goes), keep vertical centring (up ≈ bottom), and slow
 down near objects. Detections count as obstacles: an object in the corridor
 ahead shortens the front clearance to the distance of its near face, so a clear
 ToF beam past a table does not mean the way is free.
+
+Greatest clearance alone circles in the first room (the front ToF only sees
+ahead, and a doorway shows up as no reading at all: beyond range). To explore a
+house of connected rooms the policy also follows walls (right-hand rule): it
+keeps a wall on its right at ``rule_wall_mm``, turns toward the roomier side
+when the way ahead is blocked (and keeps turning that way until it opens),
+and when the right clearance jumps (a doorway or the end of the wall) it flies
+past the edge, turns right into the opening and goes through. The state is a
+few fields of :class:`RulePolicy`, updated once per decision: no clock, no
+randomness, so the same readings give the same decisions.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from ..link import codec
 from ..messages import DetectedObject
 from . import shield
 from .structured_input import bearing_deg, object_distance_m
@@ -46,55 +57,218 @@ def front_clearance_with_objects(
     return best, blocker
 
 
-def decide(adjusted: dict[str, int | None], objects: list[DetectedObject], config: dict) -> RuleDecision:
-    oc, lim = config["orchestrator"], config["limits"]
-    vmax, vz_max, yaw_max = float(lim["vxy"]), float(lim["vz"]), float(lim["yaw"])
-    stop, slow = float(oc["rule_stop_mm"]), float(oc["rule_slow_mm"])
-    turn = min(float(oc["rule_turn_rad"]), yaw_max)
-    vz = shield.centring_vz(adjusted, float(oc["centre_deadband_mm"]), vz_max)
+@dataclass
+class _State:
+    mode: str = "seek"  # seek | follow | pass | turn | enter
+    turn_sign: float = 0.0  # +1 right, -1 left while turning in place
+    steps: int = 0  # decisions spent in the current mode
+    travelled_mm: float = 0.0  # forward distance commanded in the current mode
+    last_valid: dict[str, int] = field(default_factory=dict)  # newest valid reading per side
+    prev_right: int | None = None
+    prev_v: tuple[float, float] = (0.0, 0.0)  # the last decision's vx, vy
 
-    clear = {s: adjusted.get(s) for s in shield.HORIZONTAL}
-    front_eff, blocker = front_clearance_with_objects(
-        clear["front"], objects, float(config["shield"]["offsets_mm"]["front"]),
-        float(oc["rule_corridor_deg"]),
-    )
-    clear["front"] = front_eff
-    known = {s: c for s, c in clear.items() if c is not None}
-    note = f"; front limited to {front_eff} mm by {blocker.class_name}" if blocker is not None else ""
-    if not known:
-        return RuleDecision(0.0, 0.0, vz, 0.0, "rule: no valid horizontal clearance, hold position")
 
-    best = max(known, key=lambda s: known[s])
-    # Prefer flying forward (the camera looks there) unless another side is clearly roomier.
-    if "front" in known and known["front"] >= float(oc["rule_prefer_front"]) * known[best]:
-        best = "front"
-    c = known[best]
-    factor = max(0.0, min(1.0, (c - stop) / max(slow - stop, 1.0)))
-    # Slow down near objects: the nearest horizontal clearance caps the speed too.
-    nearest = min(known.values())
-    factor *= max(0.3, min(1.0, (nearest - stop) / max(slow - stop, 1.0) + 0.3))
-    speed = vmax * factor
-    left, right = known.get("left"), known.get("right")
+class RulePolicy:
+    """Greatest clearance plus right-hand wall following, with its small state."""
 
-    vx = vy = yaw = 0.0
-    if factor <= 0.0:
-        # Nowhere to go: turn toward the roomiest side and wait for room.
-        yaw = turn if (right or 0) >= (left or 0) else -turn
-        reason = f"rule: every side within {stop:g} mm, turning in place"
-    elif best == "front":
-        vx = speed
-        if left is not None and right is not None and left + right > 0:
-            yaw = turn * (right - left) / (right + left)  # steer toward the roomier side
-        reason = f"rule: front has the greatest clearance ({c} mm)"
-    elif best in ("left", "right"):
-        sign = 1.0 if best == "right" else -1.0
-        vy = sign * speed
-        yaw = sign * turn
-        reason = f"rule: {best} has the greatest clearance ({c} mm), moving and yawing {best}"
-    else:  # back: do not fly backwards blind; turn toward the roomier side
-        sign = 1.0 if (right or 0) >= (left or 0) else -1.0
-        yaw = sign * min(math.pi / 2, yaw_max)
-        reason = f"rule: back has the greatest clearance ({c} mm), turning {'right' if sign > 0 else 'left'}"
-    if vz:
-        reason += f"; centring vertically ({'up' if vz > 0 else 'down'})"
-    return RuleDecision(vx, vy, vz, max(-yaw_max, min(yaw_max, yaw)), reason + note, target=best)
+    def __init__(self, config: dict):
+        self.config = config
+        self.state = _State()
+
+    def reset(self) -> None:
+        self.state = _State()
+
+    # --- inputs ---------------------------------------------------------------------------------
+    def _clearances(self, adjusted: dict[str, int | None], offsets: dict) -> dict[str, int | None]:
+        """Horizontal clearances; a missing reading counts as far when the side's
+        last valid reading was not close (a ToF returns nothing beyond its range,
+        e.g. through a doorway) and as blocked when it was (nothing inside its
+        minimum range either, and the reflex keeps it well outside that). Without
+        any valid horizontal reading all stay None."""
+        st, oc = self.state, self.config["orchestrator"]
+        out = {s: adjusted.get(s) for s in shield.HORIZONTAL}
+        if all(v is None for v in out.values()):
+            return out
+        for s, v in out.items():
+            if v is not None:
+                st.last_valid[s] = v
+                continue
+            last = st.last_valid.get(s)
+            far = codec.TOF_MAX_MM - int(offsets.get(s, 0))
+            out[s] = far if last is None or last >= float(oc["rule_stop_mm"]) / 2 else 0
+        return out
+
+    # --- the decision ---------------------------------------------------------------------------
+    def decide(self, adjusted: dict[str, int | None], objects: list[DetectedObject],
+               config: dict | None = None) -> RuleDecision:
+        cfg = config or self.config
+        self.config = cfg
+        oc, lim = cfg["orchestrator"], cfg["limits"]
+        st = self.state
+        vmax, vz_max, yaw_max = float(lim["vxy"]), float(lim["vz"]), float(lim["yaw"])
+        stop, slow = float(oc["rule_stop_mm"]), float(oc["rule_slow_mm"])
+        turn = min(float(oc["rule_turn_rad"]), yaw_max)
+        wall, block = float(oc["rule_wall_mm"]), float(oc["rule_block_mm"])
+        period = 1.0 / float(oc["decision_hz"])
+        vz = shield.centring_vz(adjusted, float(oc["centre_deadband_mm"]), vz_max)
+        offsets = cfg["shield"]["offsets_mm"]
+
+        clear = self._clearances(adjusted, offsets)
+        front_eff, blocker = front_clearance_with_objects(
+            clear["front"], objects, float(offsets["front"]), float(oc["rule_corridor_deg"]))
+        clear["front"] = front_eff
+        known = {s: c for s, c in clear.items() if c is not None}
+        note = f"; front limited to {front_eff} mm by {blocker.class_name}" if blocker is not None else ""
+        if not known:
+            self.reset()
+            return RuleDecision(0.0, 0.0, vz, 0.0, "rule: no valid horizontal clearance, hold position")
+
+        def speed_for(c: float) -> float:
+            f = max(0.0, min(1.0, (c - stop) / max(slow - stop, 1.0)))
+            # Slow down near objects: the nearest horizontal clearance caps the speed too
+            # (a wall at the following distance does not).
+            nearest = min(v for s, v in known.items() if s != "back")
+            if nearest < stop / 2:
+                return 0.0  # a corner of the frame could touch: only slide away
+            return vmax * f * max(0.3, min(1.0, (nearest - stop) / max(wall - stop, 1.0)))
+
+        front = known.get("front")
+        left, right = known.get("left"), known.get("right")
+        # An object ahead blocks from farther away than a wall: it may be wider than the beam.
+        blocked = front is None or front < block or (blocker is not None and front < slow * 2 / 3)
+        prev_right, st.prev_right = st.prev_right, right
+
+        vx = vy = yaw = 0.0
+        target: str | None = None
+        reason = ""
+        if blocked and st.mode != "turn":
+            self._enter("turn")
+            best = max(known, key=lambda s: known[s])
+            st.turn_sign = 1.0 if (right or 0) >= (left or 0) else -1.0
+            if best in ("left", "right"):
+                st.turn_sign = 1.0 if best == "right" else -1.0
+        if st.mode == "turn":
+            opened = front is not None and front >= block + 300 and (blocker is None or front >= slow)
+            if opened and st.steps > 0:
+                self._enter("follow" if right is not None and right <= wall * 2 else "seek")
+            else:
+                st.steps += 1
+                side = "right" if st.turn_sign > 0 else "left"
+                c = known.get(side, 0)
+                back = known.get("back", 0)
+                if back > max(c, 0) and back == max(known.values()) and c < slow:
+                    # the way out is behind: turn round faster
+                    yaw = st.turn_sign * min(math.pi / 2, yaw_max)
+                    reason = f"rule: back has the greatest clearance ({back} mm), turning {side}"
+                    target = "back"
+                else:
+                    yaw = st.turn_sign * turn
+                    sp = speed_for(c) if c > stop else 0.0
+                    if sp == 0.0 and c >= slow:
+                        sp = 0.2  # pressed against something: slide toward the open side
+                    vy = st.turn_sign * sp / 2
+                    target = side
+                    if sp > 0:
+                        reason = (f"rule: way ahead blocked ({front} mm); {side} has room ({c} mm), "
+                                  f"moving and yawing {side}")
+                    else:
+                        reason = f"rule: way ahead blocked ({front} mm), turning {side} in place"
+                return self._out(vx, vy, vz, yaw, reason + note, target, yaw_max)
+
+        if st.mode == "pass":
+            # flying past the edge of an opening on the right before turning into it
+            st.steps += 1
+            vx = min(speed_for(front), float(oc["rule_door_speed"]))
+            st.travelled_mm += vx * period * 1000
+            if vx == 0.0 or st.steps > 4 * int(oc["rule_turn_in_steps"]):
+                self._enter("seek")  # cannot fly on past it: give it up
+                return self.decide(adjusted, objects, cfg)
+            if st.travelled_mm >= float(oc["rule_pass_mm"]):
+                self._enter("turn_in")
+            return self._out(vx, 0.0, vz, 0.0, f"rule: opening on the right ({right} mm), flying past its edge"
+                             + note, "front", yaw_max)
+        if st.mode == "turn_in":
+            st.steps += 1
+            looks_through = front is not None and front >= slow
+            if (looks_through and st.steps > 2) or st.steps > int(oc["rule_turn_in_steps"]):
+                self._enter("enter")
+            else:
+                return self._out(0.0, 0.0, vz, turn, f"rule: turning right into the opening (front {front} mm)"
+                                 + note, "right", yaw_max)
+        if st.mode == "enter":
+            st.steps += 1
+            vx = min(speed_for(front), float(oc["rule_door_speed"]))
+            st.travelled_mm += vx * period * 1000
+            if left is not None and right is not None and left < slow and right < slow:
+                vy = max(-vmax, min(vmax, 0.001 * (right - left) / 2))  # centre in the doorway
+            if st.travelled_mm >= float(oc["rule_enter_mm"]) or st.steps > 4 * int(oc["rule_turn_in_steps"]):
+                self._enter("follow" if right is not None and right <= wall * 2 else "seek")
+            return self._out(vx, vy, vz, 0.0, "rule: going through the opening" + note, "front", yaw_max)
+
+        # seek / follow
+        if right is not None and right <= wall * 2:
+            if st.mode != "follow":
+                self._enter("follow")
+        elif st.mode == "follow":
+            lost = right is not None and right >= slow
+            if lost:
+                self._enter("pass")
+                return self.decide(adjusted, objects, cfg)
+        st.steps += 1
+        vx = speed_for(front)
+        narrow = left is not None and right is not None and left + right < 2 * wall
+        if narrow:
+            # a doorway or a gap: centre in it, straight on
+            vy = max(-vmax / 2, min(vmax / 2, 0.001 * (right - left) / 2))
+            vx = min(vx, float(oc["rule_door_speed"]))
+            reason = f"rule: through a narrow passage (left {left}, right {right} mm), centring"
+        elif st.mode == "follow" and right is not None:
+            err = right - wall
+            # gently toward the wall (what lies ahead-right is unseen), firmly away
+            vy = max(-vmax / 2, min(0.3 * vmax, 0.0007 * err))
+            pvx, pvy = st.prev_v
+            if prev_right is not None and pvx > 0.05:
+                # The wall coming closer as it flies (beyond the last sideways step):
+                # it is turned toward the wall; yaw back parallel.
+                drift = (right - prev_right + pvy * period * 1000) / (pvx * period * 1000)
+                yaw = max(-turn, min(turn, 0.5 * math.atan(drift)))
+            reason = f"rule: following the wall on the right ({right} mm), front {front} mm"
+        else:
+            reason = f"rule: front has the greatest clearance ({front} mm)"
+        for side, sign in (("right", -1.0), ("left", 1.0)):
+            c = known.get(side)
+            if vx == 0.0 and c is not None and c < stop / 2:
+                vy = sign * 0.1  # too close to reach forward: edge away first
+                reason += f"; edging away from the {side} ({c} mm)"
+        return self._out(vx, vy, vz, yaw, reason + note, "front", yaw_max)
+
+    def _enter(self, mode: str) -> None:
+        st = self.state
+        st.mode, st.steps, st.travelled_mm = mode, 0, 0.0
+
+    def _out(self, vx, vy, vz, yaw, reason, target, yaw_max) -> RuleDecision:
+        self.state.prev_v = (vx, vy)
+        if vz:
+            reason += f"; centring vertically ({'up' if vz > 0 else 'down'})"
+        return RuleDecision(vx, vy, vz, max(-yaw_max, min(yaw_max, yaw)), reason, target=target)
+
+
+_POLICIES: dict[int, tuple[dict, RulePolicy]] = {}
+
+
+def policy_for(config: dict) -> RulePolicy:
+    """The policy (and its state) of one config: one per orchestrator, which
+    passes its own config to every decision."""
+    hit = _POLICIES.get(id(config))
+    if hit is not None and hit[0] is config:
+        return hit[1]
+    if len(_POLICIES) >= 16:
+        _POLICIES.pop(next(iter(_POLICIES)))
+    pol = RulePolicy(config)
+    _POLICIES[id(config)] = (config, pol)  # the config is held so its id is not reused
+    return pol
+
+
+def decide(adjusted: dict[str, int | None], objects: list[DetectedObject], config: dict,
+           policy: RulePolicy | None = None) -> RuleDecision:
+    return (policy or policy_for(config)).decide(adjusted, objects, config)
