@@ -190,7 +190,7 @@ def main() -> int:
     p.add_argument("--skip-reflex", action="store_true")
     p.add_argument("--threads", type=int, default=0, help="llm.n_threads (0: the config's)")
     p.add_argument("--threads-batch", type=int, default=-1, help="llm.n_threads_batch (-1: the config's)")
-    p.add_argument("--max-decimals", type=int, default=0, help="llm.max_decimals (0: the config's)")
+    p.add_argument("--max-decimals", default="", help="llm.max_decimals, e.g. 2,2,2,2 (empty: the config's)")
     p.add_argument("--flash-attn", choices=["config", "on", "off"], default="config")
     args = p.parse_args()
     # Above the port offsets the tests use (conftest: 1000..50999), so a test run beside
@@ -216,7 +216,7 @@ def main() -> int:
         if args.threads_batch >= 0:
             cfg["llm"]["n_threads_batch"] = args.threads_batch
         if args.max_decimals:
-            cfg["llm"]["max_decimals"] = args.max_decimals
+            cfg["llm"]["max_decimals"] = [int(d) for d in args.max_decimals.split(",")]
         if args.flash_attn != "config":
             cfg["llm"]["flash_attn"] = args.flash_attn == "on"
         llm = bench_llm(cfg, args.decisions, args.constrain)

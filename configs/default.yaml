@@ -118,7 +118,7 @@ llm:
   n_threads: 1              # 1 on a shared 2-core machine: 2 threads spin-wait and stall when the other processes load it
   n_threads_batch: 2        # threads for prompt batches (compute-bound, split well); 0: n_threads
   flash_attn: false         # measured slower on this CPU for a 135M model
-  max_decimals: 2           # forced: decimals the model may write per number (1 or 2); 1 saves a model call each
+  max_decimals: [1, 1, 1, 2] # forced: most decimals per number (vx, vy, vz, yaw; 1 or 2); each 1 saves a model call
   max_tokens: 48
   temperature: 0.0
   constrain: forced         # forced (keys written for the model, numbers decoded) | grammar (GBNF)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import os
 import threading
 import time
 from pathlib import Path
@@ -62,7 +63,7 @@ class LlamaCppBackend(LlmBackend):
         seed: int = 0,
         flash_attn: bool = False,
         n_threads_batch: int = 0,
-        max_decimals: int = 2,
+        max_decimals: int | list[int] = 2,
         limits: dict | None = None,
     ):
         if constrain not in ("forced", "grammar"):
@@ -77,9 +78,10 @@ class LlamaCppBackend(LlmBackend):
         # Prompt batches are compute-bound and split well over cores; single-token
         # decoding is not, and extra threads only spin-wait there.
         self.n_threads_batch = n_threads_batch or n_threads
-        if max_decimals not in (1, 2):
-            raise ValueError(f"llm.max_decimals must be 1 or 2, got {max_decimals!r}")
-        self.max_decimals = max_decimals
+        per_key = list(max_decimals) if isinstance(max_decimals, (list, tuple)) else [max_decimals] * len(KEYS)
+        if len(per_key) != len(KEYS) or any(d not in (1, 2) or isinstance(d, bool) for d in per_key):
+            raise ValueError(f"llm.max_decimals must be 1 or 2, or a list of four (vx, vy, vz, yaw), got {max_decimals!r}")
+        self.max_decimals = per_key
         self.bounds = None
         if limits is not None:
             b = float(limits["vxy"]), float(limits["vxy"]), float(limits["vz"]), float(limits["yaw"])
@@ -105,6 +107,10 @@ class LlamaCppBackend(LlmBackend):
 
     # --- loading ---------------------------------------------------------------------------------
     def load(self) -> None:
+        # Before libgomp starts: idle OpenMP threads sleep instead of spinning. With
+        # n_threads_batch 2 on a loaded 2-core machine a spinning thread steals the
+        # core the other one waits for (a 1 s decision measured at 6 s).
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         from llama_cpp import Llama, LlamaGrammar
 
         if not self.model_path.is_file():
@@ -234,7 +240,7 @@ class LlamaCppBackend(LlmBackend):
             return reply
 
     def _allowed_forced(self, i: int, state: str, ndec: int) -> list[int]:
-        """Tokens that may come next in number ``i``: ``-?d.d{1,max_decimals}``,
+        """Tokens that may come next in number ``i``: ``-?d.d{1,max_decimals[i]}``,
         the integer digit at most the limit's (0 under a limit below 1)."""
         digits = self.digit_ids.tolist()
         term = self.literal_tokens[i][0]
@@ -246,7 +252,7 @@ class LlamaCppBackend(LlmBackend):
             return [self.dot_id]  # "0" and "0.0" are the same number; the dot costs no model call
         if ndec == 0:
             return digits
-        if ndec < self.max_decimals:
+        if ndec < self.max_decimals[i]:
             return [*digits, term]
         return [term]
 
