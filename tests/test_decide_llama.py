@@ -107,3 +107,25 @@ def test_real_smollm2_on_the_paper_scene(bus_config):
         output.parse(later.text, LIMITS)
     finally:
         b.close()
+
+
+def test_forced_numbers_follow_limits_and_decimals(tiny):
+    """Integer digits within the limits, at most the configured decimals per key, and
+    forced characters batched with the next choice (fewer model calls than characters)."""
+    limits = {"vxy": 0.5, "vz": 0.3, "yaw": 3.141592653589793}
+    b = LlamaCppBackend(tiny, n_ctx=4096, example=False, max_decimals=[1, 1, 1, 2], limits=limits)
+    b.load()
+    try:
+        for left in (1243, 1250, 990):
+            r = b.decide(scene(left))
+            m = re.fullmatch(r'\{"output":\{"vx":(-?0\.\d),"vy":(-?0\.\d),"vz":(-?0\.\d),'
+                             r'"yaw":(-?[0-3]\.\d{1,2})\}\}', r.text)
+            assert m, r.text
+            assert r.extra["decode_calls"] < r.output_tokens
+            output.parse(r.text, limits)
+    finally:
+        b.close()
+    with pytest.raises(ValueError, match="max_decimals"):
+        LlamaCppBackend(tiny, max_decimals=[1, 2])
+    with pytest.raises(ValueError, match="max_decimals"):
+        LlamaCppBackend(tiny, max_decimals=3)
