@@ -66,7 +66,8 @@ def decode(t: Topic, parts: list[bytes]) -> Any:
     """ZeroMQ frames -> message; raises MalformedMessage naming the topic and the reason."""
     try:
         return _decode(t, parts)
-    except (MalformedMessage, msgspec.DecodeError, msgspec.ValidationError, zlib.error) as e:
+    except (MalformedMessage, msgspec.DecodeError, msgspec.ValidationError, zlib.error,
+            isal_zlib.error) as e:
         raise MalformedMessage(f"{t.name}: {e}") from None
 
 
@@ -78,7 +79,8 @@ def _decode(t: Topic, parts: list[bytes]) -> Any:
     if t.encoding == "zlib-msgpack":
         if len(parts) != 1:
             raise MalformedMessage(f"expected 1 frame, got {len(parts)}")
-        return _decoder(t).decode(zlib.decompress(parts[0]))
+        # ISA-L inflates its own level-0 streams ~3x faster than zlib does.
+        return _decoder(t).decode(isal_zlib.decompress(parts[0]))
     if t.encoding == "multipart":
         if len(parts) != 1 + len(t.blobs):
             raise MalformedMessage(
