@@ -109,6 +109,8 @@ orchestrator:
   rule_pass_mm: 600         # rule policy: fly this far past an opening's edge before turning into it
   rule_turn_in_steps: 6     # rule policy: at most this many decisions turning into an opening
   rule_enter_mm: 1200       # rule policy: fly this far into an opening before following walls again
+  rule_align_gain: 0.0      # rule policy: yaw per rad of the followed wall's slant (0: off; objects are no walls)
+  rule_see_through_mm: 3000 # rule policy: front this far (or beyond range): an opening ahead, fly straight at it
   centre_deadband_mm: 300   # vertical centring acts when |up - bottom| exceeds this
 
 llm:

@@ -82,7 +82,7 @@ def test_limits_respected(bus_config):
 
 # --- exploring: wall following, doorways, dead ends (RulePolicy keeps the state) ---------------
 
-ROOM = {"front": 3000, "back": 1500, "left": 2500, "right": 600, "up": 900, "down": 900}
+ROOM = {"front": 2500, "back": 1500, "left": 2500, "right": 600, "up": 900, "down": 900}
 
 
 def test_follows_the_wall_on_the_right(bus_config):
@@ -97,10 +97,22 @@ def test_follows_the_wall_on_the_right(bus_config):
 
 
 def test_wall_coming_closer_yaws_back_parallel(bus_config):
+    bus_config["orchestrator"]["rule_align_gain"] = 0.5
     pol = rule_policy.RulePolicy(bus_config)
     pol.decide(ROOM, [], bus_config)
     d = pol.decide({**ROOM, "right": 520}, [], bus_config)  # nearer after a step forward
     assert d.yaw < 0  # turned toward the wall: yaw left
+    bus_config["orchestrator"]["rule_align_gain"] = 0.0
+    pol.reset()
+    pol.decide(ROOM, [], bus_config)
+    assert pol.decide({**ROOM, "right": 520}, [], bus_config).yaw == 0.0  # off by default
+
+
+def test_seeing_through_an_opening_flies_straight(bus_config):
+    pol = rule_policy.RulePolicy(bus_config)
+    pol.decide(ROOM, [], bus_config)
+    d = pol.decide({**ROOM, "right": 900, "front": None}, [], bus_config)  # beyond range ahead
+    assert d.vx > 0 and (d.vy, d.yaw) == (0.0, 0.0) and "straight on" in d.reason
 
 
 def test_doorway_on_the_right_is_passed_then_entered(bus_config):
@@ -126,7 +138,7 @@ def test_doorway_on_the_right_is_passed_then_entered(bus_config):
 
 def test_missing_reading_after_a_far_one_is_far(bus_config):
     pol = rule_policy.RulePolicy(bus_config)
-    pol.decide({**ROOM, "front": 3000}, [], bus_config)
+    pol.decide({**ROOM, "front": 2800}, [], bus_config)
     d = pol.decide({**ROOM, "front": None}, [], bus_config)  # beyond the ToF range: a doorway ahead
     assert d.vx > 0
 

@@ -10,13 +10,14 @@ ToF beam past a table does not mean the way is free.
 
 Greatest clearance alone circles in the first room (the front ToF only sees
 ahead, and a doorway shows up as no reading at all: beyond range). To explore a
-house of connected rooms the policy also follows walls (right-hand rule): it
-keeps a wall on its right at ``rule_wall_mm``, turns toward the roomier side
-when the way ahead is blocked (and keeps turning that way until it opens),
-and when the right clearance jumps (a doorway or the end of the wall) it flies
-past the edge, turns right into the opening and goes through. The state is a
-few fields of :class:`RulePolicy`, updated once per decision: no clock, no
-randomness, so the same readings give the same decisions.
+house of connected rooms the policy also follows walls: it keeps the nearer
+wall (the right one on a tie) at ``rule_wall_mm``, turns toward the roomier
+side when the way ahead is blocked (and keeps turning that way until it opens),
+and when the followed side's clearance jumps (a doorway or the end of the
+wall) it flies past the edge, turns into the opening and goes through. When the
+front sees far (its cone fits through an opening) it flies straight at it. The
+state is a few fields of :class:`RulePolicy`, updated once per decision: no
+clock, no randomness, so the same readings give the same decisions.
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ class _State:
     steps: int = 0  # decisions spent in the current mode
     travelled_mm: float = 0.0  # forward distance commanded in the current mode
     last_valid: dict[str, int] = field(default_factory=dict)  # newest valid reading per side
-    prev_right: int | None = None
+    side: str = "right"  # the wall followed: right (right-hand rule) or left
+    prev_side: int | None = None  # its clearance at the last decision
     prev_v: tuple[float, float] = (0.0, 0.0)  # the last decision's vx, vy
 
 
@@ -136,7 +138,9 @@ class RulePolicy:
         left, right = known.get("left"), known.get("right")
         # An object ahead blocks from farther away than a wall: it may be wider than the beam.
         blocked = front is None or front < block or (blocker is not None and front < slow * 2 / 3)
-        prev_right, st.prev_right = st.prev_right, right
+        sign_of = {"right": 1.0, "left": -1.0}
+        wall_c = known.get(st.side)
+        prev_c, st.prev_side = st.prev_side, wall_c
 
         vx = vy = yaw = 0.0
         target: str | None = None
@@ -150,7 +154,7 @@ class RulePolicy:
         if st.mode == "turn":
             opened = front is not None and front >= block + 300 and (blocker is None or front >= slow)
             if opened and st.steps > 0:
-                self._enter("follow" if right is not None and right <= wall * 2 else "seek")
+                self._follow_or_seek(left, right, wall)
             else:
                 st.steps += 1
                 side = "right" if st.turn_sign > 0 else "left"
@@ -185,7 +189,7 @@ class RulePolicy:
                 return self.decide(adjusted, objects, cfg)
             if st.travelled_mm >= float(oc["rule_pass_mm"]):
                 self._enter("turn_in")
-            return self._out(vx, 0.0, vz, 0.0, f"rule: opening on the right ({right} mm), flying past its edge"
+            return self._out(vx, 0.0, vz, 0.0, f"rule: opening on the {st.side} ({wall_c} mm), flying past its edge"
                              + note, "front", yaw_max)
         if st.mode == "turn_in":
             st.steps += 1
@@ -193,8 +197,8 @@ class RulePolicy:
             if (looks_through and st.steps > 2) or st.steps > int(oc["rule_turn_in_steps"]):
                 self._enter("enter")
             else:
-                return self._out(0.0, 0.0, vz, turn, f"rule: turning right into the opening (front {front} mm)"
-                                 + note, "right", yaw_max)
+                return self._out(0.0, 0.0, vz, sign_of[st.side] * turn,
+                                 f"rule: turning {st.side} into the opening (front {front} mm)" + note, st.side, yaw_max)
         if st.mode == "enter":
             st.steps += 1
             vx = min(speed_for(front), float(oc["rule_door_speed"]))
@@ -202,45 +206,64 @@ class RulePolicy:
             if left is not None and right is not None and left < slow and right < slow:
                 vy = max(-vmax, min(vmax, 0.001 * (right - left) / 2))  # centre in the doorway
             if st.travelled_mm >= float(oc["rule_enter_mm"]) or st.steps > 4 * int(oc["rule_turn_in_steps"]):
-                self._enter("follow" if right is not None and right <= wall * 2 else "seek")
+                self._follow_or_seek(left, right, wall)
             return self._out(vx, vy, vz, 0.0, "rule: going through the opening" + note, "front", yaw_max)
 
         # seek / follow
-        if right is not None and right <= wall * 2:
-            if st.mode != "follow":
-                self._enter("follow")
-        elif st.mode == "follow":
-            lost = right is not None and right >= slow
-            if lost:
+        if st.mode != "follow":
+            self._follow_or_seek(left, right, wall)
+            wall_c = known.get(st.side)
+        elif wall_c is not None and wall_c > wall * 2:
+            if wall_c >= slow:  # the wall ends: a doorway or a corner to go round
                 self._enter("pass")
                 return self.decide(adjusted, objects, cfg)
         st.steps += 1
         vx = speed_for(front)
-        narrow = left is not None and right is not None and left + right < 2 * wall
+        # In a doorway both jambs are close; farther off, a slanted side cone
+        # sees the wall around the door and would pull the drone off centre.
+        narrow = left is not None and right is not None and left + right < wall
         if narrow:
             # a doorway or a gap: centre in it, straight on
             vy = max(-vmax / 2, min(vmax / 2, 0.001 * (right - left) / 2))
             vx = min(vx, float(oc["rule_door_speed"]))
             reason = f"rule: through a narrow passage (left {left}, right {right} mm), centring"
-        elif st.mode == "follow" and right is not None:
-            err = right - wall
-            # gently toward the wall (what lies ahead-right is unseen), firmly away
-            vy = max(-vmax / 2, min(0.3 * vmax, 0.0007 * err))
+        elif st.mode == "follow" and wall_c is not None:
+            k = sign_of[st.side]
+            err = wall_c - wall
+            # gently toward the wall (what lies ahead on that side is unseen), firmly away
+            vy = k * max(-vmax / 2, min(0.3 * vmax, 0.0007 * err))
             pvx, pvy = st.prev_v
-            if prev_right is not None and pvx > 0.05:
+            if prev_c is not None and pvx > 0.05:
                 # The wall coming closer as it flies (beyond the last sideways step):
                 # it is turned toward the wall; yaw back parallel.
-                drift = (right - prev_right + pvy * period * 1000) / (pvx * period * 1000)
-                yaw = max(-turn, min(turn, 0.5 * math.atan(drift)))
-            reason = f"rule: following the wall on the right ({right} mm), front {front} mm"
+                drift = (wall_c - prev_c + k * pvy * period * 1000) / (pvx * period * 1000)
+                yaw = k * max(-turn, min(turn, float(oc["rule_align_gain"]) * math.atan(drift)))
+            reason = f"rule: following the wall on the {st.side} ({wall_c} mm), front {front} mm"
         else:
             reason = f"rule: front has the greatest clearance ({front} mm)"
+        see_through = front is not None and front >= float(oc["rule_see_through_mm"])
+        if see_through and not narrow and min(left or 0, right or 0) > stop / 2:
+            # The front ToF sees far only when its cone fits through the opening ahead:
+            # fly straight at it; a sideways step or a yaw now would bring a door
+            # jamb into the corner of the frame, which no ToF sees.
+            vy = yaw = 0.0
+            reason += "; seeing through ahead, straight on"
         for side, sign in (("right", -1.0), ("left", 1.0)):
             c = known.get(side)
             if vx == 0.0 and c is not None and c < stop / 2:
                 vy = sign * 0.1  # too close to reach forward: edge away first
                 reason += f"; edging away from the {side} ({c} mm)"
         return self._out(vx, vy, vz, yaw, reason + note, "front", yaw_max)
+
+    def _follow_or_seek(self, left: int | None, right: int | None, wall: float) -> None:
+        """Follow the nearer wall within reach (the right one on a tie), else seek one."""
+        near = {s: c for s, c in (("right", right), ("left", left)) if c is not None and c <= wall * 2}
+        if not near:
+            self._enter("seek")
+            return
+        self.state.side = min(near, key=lambda s: (near[s], s != "right"))
+        self.state.prev_side = near[self.state.side]
+        self._enter("follow")
 
     def _enter(self, mode: str) -> None:
         st = self.state
