@@ -141,6 +141,7 @@ class Orchestrator(Node):
         self.pub = self.publisher("commands", commands)
         self.vehicle = vehicle
         self.mission = mission
+        self.rule = rule_policy.RulePolicy(config)  # holds the exploration state
         self._connect_vehicle = connect_vehicle and vehicle is None
         self.backend = backend
         self.worker: _LlmWorker | None = None
@@ -374,7 +375,7 @@ class Orchestrator(Node):
 
     def _publish_rule(self, j: StructuredInput, objects: list, source: str, why: str,
                       raw: str | None = None, llm_ms: float | None = None) -> None:
-        d = rule_policy.decide(j.adjusted, objects, self.config)
+        d = self.rule.decide(j.adjusted, objects, self.config)
         reason = f"{why}; {d.reason}" if why else d.reason
         cmd = self._command(d.vx, d.vy, d.vz, d.yaw, source, reason, src=j.src_stamps,
                             llm_ms=llm_ms, raw=raw)

@@ -276,22 +276,8 @@ class RulePolicy:
         return RuleDecision(vx, vy, vz, max(-yaw_max, min(yaw_max, yaw)), reason, target=target)
 
 
-_POLICIES: dict[int, tuple[dict, RulePolicy]] = {}
-
-
-def policy_for(config: dict) -> RulePolicy:
-    """The policy (and its state) of one config: one per orchestrator, which
-    passes its own config to every decision."""
-    hit = _POLICIES.get(id(config))
-    if hit is not None and hit[0] is config:
-        return hit[1]
-    if len(_POLICIES) >= 16:
-        _POLICIES.pop(next(iter(_POLICIES)))
-    pol = RulePolicy(config)
-    _POLICIES[id(config)] = (config, pol)  # the config is held so its id is not reused
-    return pol
-
-
 def decide(adjusted: dict[str, int | None], objects: list[DetectedObject], config: dict,
            policy: RulePolicy | None = None) -> RuleDecision:
-    return (policy or policy_for(config)).decide(adjusted, objects, config)
+    """One decision; pass the orchestrator's ``policy`` to keep its state
+    (turn direction, doorway steps) from one decision to the next."""
+    return (policy or RulePolicy(config)).decide(adjusted, objects, config)
