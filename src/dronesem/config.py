@@ -70,16 +70,29 @@ def _check(default: Any, value: Any, key: str) -> Any:
     raise ConfigError(f"config key {key!r}: unsupported default type {_type_name(default)}")
 
 
-def _read_yaml(path: Path) -> dict:
+def read_yaml(path: str | os.PathLike, what: str = "config file",
+              missing: str = "check the --config path",
+              expect: str = "a mapping at the top level", shown: str | None = None,
+              allow_empty: bool = False) -> dict:
+    """A YAML file that must hold a mapping; every failure is one ConfigError
+    line naming the file (``shown``, default the path) and the fix."""
+    name = str(path) if shown is None else shown
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.safe_load(Path(path).read_text())
     except FileNotFoundError:
-        raise ConfigError(f"config file {str(path)!r} not found; check the --config path") from None
+        raise ConfigError(f"{what} {name!r} not found; {missing}") from None
     except yaml.YAMLError as e:
-        raise ConfigError(f"config file {str(path)!r} is not valid YAML: {e}") from None
+        first = str(e).splitlines()[0] if str(e) else "syntax error"
+        raise ConfigError(f"{what} {name!r} is not valid YAML: {first}") from None
+    if data is None and allow_empty:
+        return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(path)!r} must hold a mapping at the top level")
+        raise ConfigError(f"{what} {name!r} must hold {expect}")
     return data
+
+
+def _read_yaml(path: Path) -> dict:
+    return read_yaml(path, allow_empty=True)
 
 
 def defaults() -> dict:

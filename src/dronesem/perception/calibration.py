@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..config import ConfigError, resolve_path
+from ..config import ConfigError, read_yaml, resolve_path
 
 _KEYS = ("image_size", "K", "dist", "rvec", "tvec", "meta")
 
@@ -115,22 +115,12 @@ class Calibration:
     # --- file format ---------------------------------------------------------------
     @classmethod
     def load(cls, path: str | os.PathLike) -> Calibration:
-        p = resolve_path(path)
         name = str(path)
-        try:
-            data = yaml.safe_load(Path(p).read_text())
-        except FileNotFoundError:
-            raise ConfigError(
-                f"calibration file {name!r} not found; set calibration.file, or write one with "
-                "`dronesem calibrate IMAGES... --out FILE`"
-            ) from None
-        except yaml.YAMLError as e:
-            first = str(e).splitlines()[0] if str(e) else "syntax error"
-            raise ConfigError(f"calibration file {name!r} is not valid YAML: {first}") from None
-        if not isinstance(data, dict):
-            raise ConfigError(
-                f"calibration file {name!r} must hold a mapping with keys K, image_size"
-            )
+        data = read_yaml(
+            resolve_path(path), "calibration file", shown=name,
+            missing="set calibration.file, or write one with `dronesem calibrate IMAGES... --out FILE`",
+            expect="a mapping with keys K, image_size",
+        )
         unknown = [k for k in data if k not in _KEYS]
         if unknown:
             raise ConfigError(

@@ -10,11 +10,8 @@ from __future__ import annotations
 
 import os
 import re
-from pathlib import Path
 
-import yaml
-
-from ..config import ConfigError, resolve_path
+from ..config import ConfigError, read_yaml, resolve_path
 
 RULES = ("prior", "plant", "person", "generic")
 
@@ -61,19 +58,11 @@ class Priors:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Priors:
-        p = resolve_path(path)
-        try:
-            data = yaml.safe_load(Path(p).read_text())
-        except FileNotFoundError:
-            raise ConfigError(
-                f"priors file {str(path)!r} not found; set calibration.priors to a size table "
-                "(configs/priors.yaml is the default)"
-            ) from None
-        except yaml.YAMLError as e:
-            first = str(e).splitlines()[0] if str(e) else "syntax error"
-            raise ConfigError(f"priors file {str(path)!r} is not valid YAML: {first}") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"priors file {str(path)!r} must hold a mapping with key 'sizes_mm'")
+        data = read_yaml(
+            resolve_path(path), "priors file", shown=str(path),
+            missing="set calibration.priors to a size table (configs/priors.yaml is the default)",
+            expect="a mapping with key 'sizes_mm'",
+        )
         unknown = set(data) - {"sizes_mm", "rules", "synonyms"}
         if unknown:
             raise ConfigError(
