@@ -10,7 +10,7 @@ import pytest
 from dronesem.bus import Broker, Publisher, Subscriber
 from dronesem.decide.llm.base import LlmBackend, LlmReply
 from dronesem.decide.orchestrator import Orchestrator
-from dronesem.messages import Control, DetectedObject, Detections, Sensors, Tof
+from dronesem.messages import Control, DetectedObject, Detections, Frame, Sensors, Tof
 
 CLEAR = dict(front=3000, back=2000, right=1800, left=1500, up=1200, down=1100)
 
@@ -45,8 +45,8 @@ class FakeMission:
     def exploring(self):
         return self._exploring and not self.land_reasons
 
-    def pad_seen(self, det):
-        return any(o.class_name == "landing_pad" for o in det.objects)
+    def pad_seen(self, det, frame=None):
+        return det is not None and any(o.class_name == "landing_pad" for o in det.objects)
 
     def request_land(self, reason):
         self.land_reasons.append(reason)
@@ -192,6 +192,29 @@ def test_landing_pad_requests_land(bus_config, io):
             assert c.reason == "landing pad seen" and mission.land_reasons == ["landing pad seen"]
     finally:
         det.close()
+
+
+class MarkerMission(FakeMission):
+    """Sees the pad when the frame given to it is the one with the H."""
+
+    def pad_seen(self, det, frame=None):
+        return frame is not None and frame.source == "pad-in-view"
+
+
+def test_marker_mode_gives_the_mission_the_frames(bus_config, io):
+    bus_config["orchestrator"]["policy"] = "rule"
+    bus_config["mission"]["pad_detect"] = "marker"
+    pub, sub = io
+    frames = Publisher("frames", bus_config)
+    mission = MarkerMission()
+    frame = Frame(frame_id=3, width=2, height=2, source="pad-in-view", jpeg=b"\xff\xd8")
+    try:
+        with running(bus_config, vehicle=FakeVehicle(), mission=mission):
+            wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
+            c = wait_for(sub, lambda c: c.source == "land", feed=lambda: (pub.send(sensors()), frames.send(frame)))
+            assert mission.land_reasons == ["landing pad seen"] and c.reason == "landing pad seen"
+    finally:
+        frames.close()
 
 
 class ScriptedBackend(LlmBackend):

@@ -137,11 +137,15 @@ class Orchestrator(Node):
         self.policy = self.oc["policy"]
         if self.policy not in ("llm", "rule"):
             raise ValueError(f"orchestrator.policy must be llm or rule, got {self.policy!r}")
-        self.sm = self.submaster(INPUT_TOPICS, sm)
+        # Frames only for the "H" marker check: decoding 30 Hz JPEGs is not free.
+        self.topics = INPUT_TOPICS + (
+            ("frames",) if config["mission"]["pad_detect"] in ("marker", "either") else ())
+        self.sm = self.submaster(self.topics, sm)
         self.pub = self.publisher("commands", commands)
         self.vehicle = vehicle
         self.mission = mission
         self.rule = rule_policy.RulePolicy(config)  # holds the exploration state
+        self._next_vehicle_info = 0.0
         self._connect_vehicle = connect_vehicle and vehicle is None
         self.backend = backend
         self.worker: _LlmWorker | None = None
@@ -222,7 +226,7 @@ class Orchestrator(Node):
     def step(self) -> None:
         self.sm.update(5)
         now = time.monotonic()
-        for t in INPUT_TOPICS:
+        for t in self.topics:
             if self.sm.updated[t]:
                 self.arrived[t] = now
                 self.latest[t] = self.sm.msgs[t][-1]
@@ -230,13 +234,21 @@ class Orchestrator(Node):
             self._control(c.action, c.origin)
         for s in self.sm.msgs["sensors"]:
             self.on_sensors(s)
-        if self.sm.updated["detections"]:
-            self._check_pad(self.latest["detections"])
+        if self.sm.updated["detections"] or self.sm.updated.get("frames"):
+            self._check_pad(self.latest.get("detections"), self.latest.get("frames"))
         self._collect_result(now)
         self._tick(now)
         if self.mission is not None:
             try:
                 self.info["mission"] = self.mission.info()
+            except Exception:
+                pass
+        if self.vehicle is not None and hasattr(self.vehicle, "info") and now >= self._next_vehicle_info:
+            # With a direct MAVLink URL nobody publishes telemetry: this is how
+            # the vehicle's state reaches the API and the GUI (with the heartbeat).
+            self._next_vehicle_info = now + 0.5
+            try:
+                self.info["vehicle"] = self.vehicle.info()
             except Exception:
                 pass
         self.info["counts"] = dict(self.counts)
@@ -435,11 +447,11 @@ class Orchestrator(Node):
                 self.count_error("vehicle", f"LAND failed: {e}")
         self.pub.send(self._command(0.0, 0.0, 0.0, 0.0, "land", reason, src=[]))
 
-    def _check_pad(self, det) -> None:
+    def _check_pad(self, det, frame=None) -> None:
         if self.mission is None or self.landing:
             return
         try:
-            if self.mission.pad_seen(det):
+            if self.mission.pad_seen(det, frame=frame):
                 self._land("landing pad seen")
         except Exception as e:
             self.count_error("mission", f"pad check failed: {e}")
