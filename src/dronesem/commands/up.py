@@ -18,8 +18,7 @@ log = logging.getLogger("dronesem.up")
 
 
 def new_run_dir(config: dict, label: str = "") -> Path:
-    base = resolve_path(config["run"]["dir"]) if not Path(config["run"]["dir"]).is_absolute() \
-        else Path(config["run"]["dir"])
+    base = resolve_path(config["run"]["dir"])
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run_dir = base / (stamp + (f"-{label}" if label else ""))
     n = 1
