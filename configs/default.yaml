@@ -9,7 +9,7 @@ mode: sim
 bus:
   bind_host: 127.0.0.1      # where publishers bind; 0.0.0.0 to serve other machines
   connect_host: 127.0.0.1   # where subscribers look for publishers
-  port_offset: 0            # added to every port (run two systems side by side)
+  port_offset: 0            # added to every bus port (a second system beside this one also needs its own api.port and sim.mavlink_udp)
   hosts: {}                 # per-topic host for subscribers, e.g. {detections: 10.0.0.5}
   ports: {}                 # per-topic port overrides, e.g. {frames: 6556}
 
