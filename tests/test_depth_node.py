@@ -4,7 +4,6 @@ with a tiny Depth Anything V2 built and saved here in the real format."""
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from dronesem.messages import Frame, Sensors, SimFrame, Tof
 from dronesem.perception import depth_metric, depth_node
 from dronesem.perception.calibration import load_camera
 from dronesem.perception.depth_node import DepthAnything, DepthNode, depth_map
+from node_thread import Running
 
 FRAMES = sorted((Path(__file__).parent / "data" / "frames").glob("*.jpg"))
 
@@ -47,22 +47,6 @@ def _frame(k: int, stamp: float | None = None, intrinsics=None) -> Frame:
         src_stamp=time.time() if stamp is None else stamp,
         intrinsics=intrinsics,
     )
-
-
-class Running:
-    """A node in a thread with the test's publishers, stopped on exit."""
-
-    def __init__(self, node, duration_s: float = 20.0):
-        self.node = node
-        self.th = threading.Thread(target=node.run, kwargs={"duration_s": duration_s}, daemon=True)
-
-    def __enter__(self):
-        self.th.start()
-        return self.node
-
-    def __exit__(self, *exc):
-        self.node.stop()
-        self.th.join(10)
 
 
 def _feed_until(pub_frames, sub_depth, make_frame, extra=None, timeout_s=20.0, want=1):

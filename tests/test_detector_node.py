@@ -20,6 +20,7 @@ from dronesem.perception import detector_node
 from dronesem.perception.calibration import Calibration
 from dronesem.perception.detector_node import Box2D, DetectorNode, Lifter, SimBoxes, YoloTracker
 from dronesem.perception.priors import Priors
+from node_thread import Running
 
 FRAMES = sorted((Path(__file__).parent / "data" / "frames").glob("*.jpg"))
 PRIORS = Priors.load("configs/priors.yaml")
@@ -208,20 +209,6 @@ def test_random_yolo11n_loads_and_tracks(yolo_random):
     assert det.names[0] == "chair" and len(det.names) == 80
     boxes = det(cv2.imread(str(FRAMES[0])))
     assert isinstance(boxes, list)  # random weights: few or none above conf 0.25
-
-
-class Running:
-    def __init__(self, node, duration_s: float = 30.0):
-        self.node = node
-        self.th = threading.Thread(target=node.run, kwargs={"duration_s": duration_s}, daemon=True)
-
-    def __enter__(self):
-        self.th.start()
-        return self.node
-
-    def __exit__(self, *exc):
-        self.node.stop()
-        self.th.join(10)
 
 
 def _collect(sub, n, timeout_s=30.0, feed=None):

@@ -4,7 +4,6 @@ MAVLink decoded by pymavlink, a port that vanishes and comes back."""
 from __future__ import annotations
 
 import os
-import threading
 import time
 import tty
 from pathlib import Path
@@ -18,6 +17,7 @@ from dronesem.link import codec
 from dronesem.link.sensors import SensorsNode, port_url
 from dronesem.link.text_format import format_line
 from dronesem.messages import MavlinkBytes
+from node_thread import Running
 
 TOF = [1243, 1911, 0xFFFF, 8190, 29, 4000]  # front back right left up down
 
@@ -57,23 +57,6 @@ class Pty:
                 pass
         if self.link.is_symlink():
             self.link.unlink()
-
-
-class Running:
-    """A SensorsNode in a thread, stopped and joined on exit."""
-
-    def __init__(self, node: SensorsNode):
-        self.node = node
-        self.thread = threading.Thread(target=node.run, name="sensors-test", daemon=True)
-
-    def __enter__(self):
-        self.thread.start()
-        return self.node
-
-    def __exit__(self, *exc):
-        self.node.stop()
-        self.thread.join(timeout=5)
-        assert not self.thread.is_alive(), "sensors node did not stop"
 
 
 def wait_for(pred, timeout=5.0, every=None, what="condition"):
