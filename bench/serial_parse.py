@@ -1,4 +1,4 @@
-"""Frames parsed per second by the serial link parser (DESIGN.md §6): a clean
+"""Frames parsed per second by the serial link parser (docs/architecture.md §7): a clean
 stream, one with 10 % garbage bytes between the frames, and one with 10 % of
 the frames damaged; also the whole per-sample path of the sensors process
 (parse, invalid ToF to None, Sensors message, zlib(msgpack) encoding).

@@ -1,4 +1,4 @@
-# Camera calibration for the 3D boxes (DESIGN.md §4, paper §Camera Calibration Parameters).
+# Camera calibration for the 3D boxes (docs/architecture.md §5, paper §Camera Calibration Parameters).
 # Written by `dronesem calibrate IMAGES...` (OpenCV chessboard, Zhang's method);
 # these defaults are the paper's.
 #

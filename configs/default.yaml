@@ -82,7 +82,7 @@ vlm:
 sensors:
   port: sim                 # sim: the simulator's receiver; else /dev/ttyUSB0, COM3, loop://, ...
   baud: 921600
-  format: binary            # binary (DESIGN §6 frames) | text (the paper's text lines)
+  format: binary            # binary (docs/architecture.md §7 frames) | text (the paper's text lines)
   reopen_s: 1.0
   rate_hz: 100.0
 

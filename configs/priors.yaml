@@ -1,4 +1,4 @@
-# Class size priors for the 3D boxes (DESIGN.md §4, paper §3D Bounding Box Estimation).
+# Class size priors for the 3D boxes (docs/architecture.md §5, paper §3D Bounding Box Estimation).
 #
 # sizes_mm: [h, w, l] in millimetres. h is the vertical extent, w the shorter and l
 # the longer horizontal extent (the paper's bed: height 600, width 1500, length 2000).

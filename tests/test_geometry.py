@@ -1,4 +1,4 @@
-"""The 3D box equations (DESIGN.md §4) against values worked out by hand with the
+"""The 3D box equations (docs/architecture.md §5) against values worked out by hand with the
 paper's K: f_x 1356.29847, f_y 1437.35719, c_x 360.59406, c_y 245.234035."""
 
 import math

@@ -1,4 +1,4 @@
-"""The serial frame codec (DESIGN.md §6): round trips, shared vectors, fuzzing."""
+"""The serial frame codec (docs/architecture.md §7): round trips, shared vectors, fuzzing."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 /*
- * dronesem serial frame format (DESIGN.md section 6), shared by both sketches
+ * dronesem serial frame format (docs/architecture.md section 7), shared by both sketches
  * and by the host tests. Plain C99, header only, no hardware, no allocation.
  *
  *   0xA5 0x5A | type u8 | len u8 | payload[len] | crc u16 (little-endian)

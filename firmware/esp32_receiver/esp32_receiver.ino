@@ -1,5 +1,5 @@
-// dronesem ESP32 receiver: ESP-NOW from the sender to USB serial as DESIGN.md
-// section 6 frames, MAVLink frames from the laptop back over ESP-NOW, and a
+// dronesem ESP32 receiver: ESP-NOW from the sender to USB serial as
+// docs/architecture.md section 7 frames, MAVLink frames from the laptop back over ESP-NOW, and a
 // link status frame every second. Logic in receiver_logic.c (host-tested).
 #include "receiver_hw.h"
 #include "receiver_logic.h"

@@ -1,4 +1,4 @@
-"""Typed payloads of every topic (DESIGN.md §3).
+"""Typed payloads of every topic (docs/architecture.md §3).
 
 Every message carries ``seq`` (per publisher), ``stamp`` (publish time, s since
 epoch) and, where it derives from a camera frame or a sensor sample,

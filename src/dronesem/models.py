@@ -1,5 +1,5 @@
 """The model registry: every model role, where its weights are looked for,
-whether they are there, and what runs when they are not (DESIGN.md §8).
+whether they are there, and what runs when they are not (docs/architecture.md §9).
 
 This is the one place that knows model paths; processes call ``require`` (or
 ``status``) instead of testing paths themselves, so `dronesem models`, the

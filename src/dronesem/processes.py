@@ -42,7 +42,7 @@ class ProcessSpec:
 
 
 PROCESSES: list[ProcessSpec] = [
-    # One line per process; see DESIGN.md §2.
+    # One line per process; see docs/architecture.md §2.
     # First: it creates the serial link the sensors process opens (sensors retries until then).
     ProcessSpec("sim", "dronesem.sim.node", enabled=sim_mode, critical=True, watchdog_s=10.0,
                 grace_s=15.0),  # writes the flight report and its plots on the way out

@@ -1,4 +1,4 @@
-"""The topic table: every topic on the bus, in one place (DESIGN.md §3).
+"""The topic table: every topic on the bus, in one place (docs/architecture.md §3).
 
 ``pattern`` says who binds:
 - "pub": the single publisher binds ``port``; subscribers connect to it.

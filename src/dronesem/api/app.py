@@ -1,4 +1,4 @@
-"""The Flask status API (DESIGN.md §10).
+"""The Flask status API (docs/architecture.md §11).
 
 Read routes serve the bus cache (``BusState``); mutating routes publish a
 ``Control`` message on the ``control`` topic (the supervisor restarts, the

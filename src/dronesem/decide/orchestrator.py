@@ -1,5 +1,5 @@
 """The orchestrator process: protective shield, structured input, decisions,
-commands (paper: Central Large Language Model for Decision-Making; DESIGN §7).
+commands (paper: Central Large Language Model for Decision-Making; docs/architecture.md §8).
 
 The loop blocks on its subscriptions for a few milliseconds at a time, so a
 sensors message is handled as soon as it arrives:

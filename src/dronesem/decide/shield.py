@@ -1,4 +1,4 @@
-"""The protective shield (paper: Protective Shield via ToF Sensor; DESIGN §7).
+"""The protective shield (paper: Protective Shield via ToF Sensor; docs/architecture.md §8).
 
 Layer 1 subtracts a fixed offset per side from every ToF reading before any
 policy sees it, so a clearance of 0 means "at the edge of the envelope", not

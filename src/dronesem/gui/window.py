@@ -421,7 +421,7 @@ class MainWindow(QMainWindow):
             if isinstance(model, dict):
                 tip += f"\nmodel: {model.get('path')}" + (
                     f" (stand-in: {model.get('why') or 'weights missing'})" if standin else "")
-            # DESIGN §8: a stand-in says so in the GUI, not only in the log.
+            # docs/architecture.md §9: a stand-in says so in the GUI, not only in the log.
             name_item.setText(r["name"] + (" (stand-in)" if standin else ""))
             name_item.setData(Qt.ItemDataRole.ForegroundRole, QColor(240, 170, 40) if standin else None)
             name_item.setToolTip(tip.strip())

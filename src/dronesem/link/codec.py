@@ -1,4 +1,4 @@
-"""Frames of the serial link between the laptop and the ESP32 receiver (DESIGN.md §6).
+"""Frames of the serial link between the laptop and the ESP32 receiver (docs/architecture.md §7).
 
 Little-endian, both directions::
 
@@ -26,7 +26,7 @@ HEADER_LEN = 4  # sync (2), type, len
 CRC_LEN = 2
 OVERHEAD = HEADER_LEN + CRC_LEN
 MAX_PAYLOAD = 255  # len is one byte
-MAVLINK_CHUNK = 250  # DESIGN §6: MAVLink payloads are 1..250 bytes
+MAVLINK_CHUNK = 250  # docs/architecture.md §7: MAVLink payloads are 1..250 bytes
 
 TYPE_SENSOR = 0x01
 TYPE_MAVLINK = 0x02

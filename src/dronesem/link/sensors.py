@@ -62,7 +62,7 @@ class SensorsNode(Node):
         cfg = config["sensors"]
         fmt = cfg["format"]
         if fmt not in ("binary", "text"):
-            raise ConfigError(f"sensors.format must be 'binary' (DESIGN §6 frames) or 'text' "
+            raise ConfigError(f"sensors.format must be 'binary' (docs/architecture.md §7 frames) or 'text' "
                               f"(the paper's text lines), got {fmt!r}")
         self.fmt = fmt
         self.url = port_url(config)

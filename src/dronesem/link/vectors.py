@@ -2,7 +2,7 @@
 
 The file is committed; the Python tests and the firmware's host C tests both
 check their codecs against it, so the two cannot drift apart. Regenerate it
-only when the frame format itself changes (DESIGN.md §6)::
+only when the frame format itself changes (docs/architecture.md §7)::
 
     python -m dronesem.link.vectors > tests/vectors/serial_frames.json
 """
@@ -110,7 +110,7 @@ def build() -> dict:
             **({"note": note} if note else {}),
         })
     return {
-        "format": "DESIGN.md section 6: A5 5A | type u8 | len u8 | payload | crc u16 LE, "
+        "format": "docs/architecture.md section 7: A5 5A | type u8 | len u8 | payload | crc u16 LE, "
                   "CRC-16/CCITT-FALSE over type, len, payload",
         "crc": [
             {"ascii": "123456789", "crc": 0x29B1},

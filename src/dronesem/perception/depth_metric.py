@@ -1,4 +1,4 @@
-"""Relative depth to metres, in one place (DESIGN.md §5), and the paper's region depth.
+"""Relative depth to metres, in one place (docs/architecture.md §6), and the paper's region depth.
 
 Depth Anything V2 outputs relative inverse depth (larger = nearer). The paper
 min-max normalises it to [0, 1] (``normalise``: 1 = nearest, 0 = farthest).

@@ -1,13 +1,13 @@
 """The `depth` process: Depth Anything V2 on the newest frame, in metres.
 
 Paper §Depth Estimation: the model's relative inverse depth is min-max
-normalised to [0, 1]; DESIGN.md §5: metres come from one place
+normalised to [0, 1]; docs/architecture.md §6: metres come from one place
 (``depth_metric``), fitted per frame to the front ToF reading (default) or an
 affine map from the config, and the message says which (``kind``,
 ``conversion``). The map is published at the frame's size so a bounding box in
 frame pixels indexes it directly.
 
-Stand-in (DESIGN.md §8): with no weights and ``mode: sim``, the simulator's
+Stand-in (docs/architecture.md §9): with no weights and ``mode: sim``, the simulator's
 depth buffer for the same frame_id, marked ``standin`` and
 ``conversion="ground-truth"``. Outside the simulator a missing model stops the
 process at start with one line naming the path and how to get it.

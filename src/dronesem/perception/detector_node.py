@@ -10,7 +10,7 @@ the depth captured nearest in time to the frame, at most
 used); a Kalman filter per track id smooths it; its 8 corners are projected
 with P for drawing.
 
-Stand-in (DESIGN.md §8): with no weights and ``mode: sim``, boxes come from
+Stand-in (docs/architecture.md §9): with no weights and ``mode: sim``, boxes come from
 the simulator's segmentation mask and object list for the same frame_id
 (class names, true sizes), marked ``standin``; the 3D and Kalman code path is
 the same.

@@ -1,4 +1,4 @@
-"""3D boxes from 2D detections and depth: the paper's equations (DESIGN.md §4).
+"""3D boxes from 2D detections and depth: the paper's equations (docs/architecture.md §5).
 
 Camera frame: x right, y down, z forward (OpenCV). A box is its centre p, its
 size [h, w, l] (m) and its yaw theta about the camera's y axis; its corners

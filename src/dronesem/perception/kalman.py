@@ -11,7 +11,7 @@ Noise, from the paper:
   R = diag(0.05² I₃, 0.03² I₃, 0.05²)           the 7 measured terms
 The paper lists R = diag(0.05² I₃, 0.03² I₃, 0.05², 0.04²): eight entries for
 seven measured terms (nothing measures a velocity). The trailing 0.04² belongs
-to no measured term and is left out, so R is 7x7 (DESIGN.md §4).
+to no measured term and is left out, so R is 7x7 (docs/architecture.md §5).
 Q is added once per prediction, as in the paper, whatever the time step.
 
 Each track is a filterpy ``KalmanFilter`` (``TrackFilter.kf``) holding its x
@@ -472,7 +472,7 @@ class Frame3D:
 
 class Estimator3D:
     """2D detections + depth -> 3D boxes, Kalman-filtered per track id, and their
-    corners in the image: the whole of DESIGN.md §4 for one frame per call."""
+    corners in the image: the whole of docs/architecture.md §5 for one frame per call."""
 
     def __init__(self, K: np.ndarray, P: np.ndarray, priors, max_age_s: float = 1.0) -> None:
         self.K, self.P, self.priors = np.asarray(K, float), np.asarray(P, float), priors

@@ -3,7 +3,7 @@
 Sizes are [h, w, l] in millimetres in the file and in metres in code. A class
 is looked up case-insensitively through its synonyms ("couch" -> "sofa",
 "dining table" -> "table"); plants and people are sized by rule from their
-image height instead of by a fixed prior (DESIGN.md §4).
+image height instead of by a fixed prior (docs/architecture.md §5).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 The real ``sensors`` process opens the pty's slave end (through the symlink
 ``sim.serial_link``) exactly as it opens the USB serial port of a real
-receiver. On the master end this writes DESIGN.md §6 frames: a sensor sample
+receiver. On the master end this writes docs/architecture.md §7 frames: a sensor sample
 (six ToF rays and the IMU) at ``sim.sensor_hz``, link status at 1 Hz, and the
 flight controller's MAVLink as type 0x02 frames; type 0x02 frames coming back
 are handed to the simulated flight controller, as the ESP-NOW hop and the

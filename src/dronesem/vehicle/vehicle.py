@@ -3,7 +3,7 @@
 Frames and signs (the whole project uses these):
 
 - The decision makers (LLM, rule policy, reflex) speak the body frame of
-  DESIGN.md §3: ``vx`` forward, ``vy`` right, ``vz`` UP, in m/s, and ``yaw``
+  docs/architecture.md §3: ``vx`` forward, ``vy`` right, ``vz`` UP, in m/s, and ``yaw``
   a heading change in rad, positive to the right (clockwise seen from above).
 - MAVLink's body frame is FRD/NED: x forward, y right, z DOWN, and yaw is
   positive clockwise seen from above. So ``vx``, ``vy`` and ``yaw`` pass

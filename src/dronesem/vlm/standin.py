@@ -1,4 +1,4 @@
-"""The VLM stand-in (DESIGN §8): a scene description built from the newest
+"""The VLM stand-in (docs/architecture.md §9): a scene description built from the newest
 detections and depth, e.g. "a sofa 1.2 m ahead on the left, a table 2.5 m
 ahead". It says only what the perception stack measured, so the LLM gets the
 same kind of text it would get from SmolVLM without inventing anything."""
