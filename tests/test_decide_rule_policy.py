@@ -20,12 +20,21 @@ PAPER_OBJECTS = [
 ]
 
 
+# The paper's label of that scene: vx 0, vy +0.5 (right), vz 0, yaw -8.02 deg.
+PAPER_LABEL = {"vx": 0.0, "vy": 0.5, "vz": 0.0, "yaw": math.radians(-8.02)}
+
+
 def test_paper_scene_moves_right_not_left_or_forward(bus_config):
     d = rule_policy.decide(PAPER, PAPER_OBJECTS, bus_config)
-    assert d.vx <= 0.0, d  # not forward into the table and sofa
+    # The translation agrees with the paper's label.
+    assert d.vx == PAPER_LABEL["vx"], d  # not forward into the table and sofa
     assert d.vy > 0.0, d  # right (1911 mm) is roomier than left (1243 mm)
-    assert d.vz == 0.0  # up 1833 and bottom 1627 are close enough: centred
-    assert d.yaw >= 0.0  # turning toward the free side, never toward the sofa
+    assert d.vz == PAPER_LABEL["vz"]  # up 1833 and bottom 1627 are close enough: centred
+    # The yaw deliberately does not (rule_policy's docstring, README "rule policy"):
+    # the paper turns slightly counter-clockwise for the room's layout; the policy
+    # turns toward the side it moves to, to bring the front ToF round to it.
+    assert PAPER_LABEL["yaw"] < 0.0 < d.yaw, d
+    assert d.yaw == bus_config["orchestrator"]["rule_turn_rad"]
     assert d.target == "right"
     assert "table" in d.reason
 

@@ -18,6 +18,17 @@ wall) it flies past the edge, turns into the opening and goes through. When the
 front sees far (its cone fits through an opening) it flies straight at it. The
 state is a few fields of :class:`RulePolicy`, updated once per decision: no
 clock, no randomness, so the same readings give the same decisions.
+
+On the paper's worked example (left 1243, right 1911, front 3592 mm, a table
+2 m and a sofa 3.6 m ahead) the policy agrees with the paper's label on the
+translation (no forward motion, sideways to the right, no climb) but not on the
+yaw, on purpose: the paper labels a slight counter-clockwise turn (-8.02 deg,
+-0.14 rad), which it explains by the room's layout, something the clearances do
+not show. The policy yaws toward the side it moves to (+``rule_turn_rad``): the
+paper's own instruction ("yaw toward the free side before advancing"), and what
+its turn state needs, since only a rotation brings the front ToF to bear on the
+roomier side and tells when the way ahead is open. The LLM's prompt example
+keeps the paper's label (decide/llm/prompt.py).
 """
 
 from __future__ import annotations

@@ -17,8 +17,11 @@ Rules, most important first:
 4. Slow down near objects.
 Answer with JSON only: {"output":{"vx":m/s forward,"vy":m/s right,"vz":m/s up,"yaw":rad, positive right}}. Limits: |vx|,|vy| 0.5, |vz| 0.3."""
 
-# One worked example: the paper's scene (right is roomier than left and a table
-# is ahead, so the drone moves right).
+# One worked example: the paper's scene and its label (section "Central Large
+# Language Model Performance"): right is roomier than left and a table is ahead,
+# so the drone moves right (vy +0.5) with a slight counter-clockwise turn,
+# -8.02 deg = -0.14 rad (yaw is positive to the right, so counter-clockwise is
+# negative). docs/architecture.md §8.
 EXAMPLE_INPUT = (
     '{"detections":[{"Name of the detected object":"table","How much further is the object":2.0,'
     '"dimensions":[1.3,0.7,1.8],"orientation":102,"direction":"ahead"},'
@@ -29,7 +32,7 @@ EXAMPLE_INPUT = (
     '"sensor_data":{"Up Clearance":1833,"Bottom Clearance":1627,"Left Clearance":1243,'
     '"Right Clearance":1911,"Front Clearance":3592,"Back Clearance":1531}}}'
 )
-EXAMPLE_OUTPUT = '{"output":{"vx":0.0,"vy":0.5,"vz":0.0,"yaw":0.14}}'
+EXAMPLE_OUTPUT = '{"output":{"vx":0.0,"vy":0.5,"vz":0.0,"yaw":-0.14}}'
 
 
 def messages(dynamic: str, example: bool = True) -> list[dict]:
