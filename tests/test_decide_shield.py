@@ -71,3 +71,24 @@ def test_centring_deadband_and_missing_readings():
     assert shield.centring_vz({"up": 1833, "down": 1627}, 300, 0.3) == 0.0
     assert shield.centring_vz({"up": 2000, "down": None}, 300, 0.3) == 0.0
     assert shield.centring_vz({"up": 3000, "down": 500}, 300, 0.3) == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("raw_left", [0, 12, 29])
+def test_touching_a_wall_triggers_the_reflex(raw_left):
+    """A reading below the ToF's 30 mm minimum range is "too close", never unknown:
+    from the frame on the wire to the reflex, the drone moves away from the wall."""
+    from dronesem.link import codec
+
+    frame = codec.encode_sensor(1, 10, [2000, 1800, 1500, raw_left, 900, 900], [0, 0, 9.81], [0, 0, 0])
+    sample = codec.decode_frame(frame).value
+    tof = Tof(**sample.tof_mm())
+    assert tof.left == 0
+    adj = shield.adjust(tof, OFFSETS)
+    assert adj["left"] == 0
+    r = shield.reflex(adj, 30, 0.3, 0.3)
+    assert r is not None and r.sides == ["left"] and r.vy > 0  # away from the left wall
+
+
+def test_below_minimum_range_is_zero_whatever_the_offset():
+    adj = shield.adjust(Tof(front=15, back=29, right=30, left=None, up=2000, down=2000), {s: 0 for s in TOF_SIDES})
+    assert adj == {"front": 0, "back": 0, "right": 30, "left": None, "up": 2000, "down": 2000}

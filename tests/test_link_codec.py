@@ -49,7 +49,8 @@ def test_sensor_round_trip():
     assert s.tof_raw == (1243, 1911, 0xFFFF, 8190, 29, 4000)
     assert s.accel_mps2 == tuple(f32(v) for v in (-0.11, 0.07, 9.81))
     assert s.gyro_rps == tuple(f32(v) for v in (0.01, -0.02, -0.09))
-    assert s.tof_mm() == {"front": 1243, "back": 1911, "right": None, "left": None, "up": None, "down": 4000}
+    # 29 mm is below the 30 mm minimum range: too close (0), not unknown.
+    assert s.tof_mm() == {"front": 1243, "back": 1911, "right": None, "left": None, "up": 0, "down": 4000}
     assert c.encode_decoded(d) == frame
 
 
@@ -82,9 +83,11 @@ def test_encode_rejects_bad_input():
 
 
 @pytest.mark.parametrize("raw,expected", [
-    (0xFFFF, None), (8190, None), (0, None), (29, None), (30, 30), (1243, 1243), (4000, 4000), (4001, None),
+    (0xFFFF, None), (8190, None), (8191, None), (4001, None),  # unknown
+    (0, 0), (1, 0), (29, 0),  # below the minimum range: touching reads as too close
+    (30, 30), (1243, 1243), (4000, 4000),
 ])
-def test_invalid_tof_becomes_none(raw, expected):
+def test_tof_meaning(raw, expected):
     assert c.tof_valid(raw) == expected
 
 
@@ -234,6 +237,14 @@ def test_text_line_parses_paper_format():
     assert s.tof_mm() == {"front": 870, "back": 655, "right": 1911, "left": 1243, "up": 412, "down": None}
     assert s.accel_mps2 == (-0.11, 0.07, 9.81) and s.gyro_rps == (0.01, -0.02, -0.09)
     assert parse_line(format_line(s)) == s
+
+
+def test_text_line_too_close_is_zero_not_unknown():
+    line = PAPER_LINE.replace("Left: 1243", "Left: 12").replace("Up: 412", "Up: -3").replace("Front: 870", "Front: 0")
+    s = parse_line(line)
+    assert s.tof_mm() == {"front": 0, "back": 655, "right": 1911, "left": 0, "up": 0, "down": None}
+    # and a value that is no number stays unknown
+    assert parse_line(PAPER_LINE.replace("Left: 1243 mm", "Left: Out of range")).tof_mm()["left"] is None
 
 
 def test_text_line_stream_and_errors():

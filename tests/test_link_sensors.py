@@ -126,8 +126,10 @@ def test_sensors_over_pty(bus_config, pty_link):
         first = recv_while(sub, lambda: pty_link.write(sample_frame(next(seq))), what="sensors sample")
         t_write = time.time()
         assert first.tof_mm.front == 1243 and first.tof_mm.back == 1911
-        # 0xFFFF, 8190, 29 (below 30 mm) become None; 4000 is the last valid value.
-        assert first.tof_mm.right is None and first.tof_mm.left is None and first.tof_mm.up is None
+        # 0xFFFF and 8190 become None; 29 (below the 30 mm minimum range) is too close: 0;
+        # 4000 is the last valid value.
+        assert first.tof_mm.right is None and first.tof_mm.left is None
+        assert first.tof_mm.up == 0
         assert first.tof_mm.down == 4000
         assert first.accel_mps2 == [-0.11, 0.07, 9.81]  # float32 shown as the decimals sent
         assert first.gyro_rps == [0.01, -0.02, -0.09]

@@ -161,3 +161,24 @@ def test_tof_cone_sees_the_nearest_surface(sim):
     # side sensors do not see the floor, even on the ground
     low = sim.tof.true_ranges(np.array([2.0, 2.0, 0.06]), 0.0)
     assert low[1] == pytest.approx(1.95, abs=0.01)
+
+
+def test_a_surface_inside_the_minimum_range_reads_too_close():
+    """A wall closer than the ToF's 30 mm minimum range gives a raw reading below 30 mm
+    (never 8190 or 0xFFFF), which the host reads as too close (0 mm), not unknown."""
+    import pybullet as p
+
+    from dronesem.sim.receiver import TofModel
+
+    client = p.connect(p.DIRECT)
+    try:
+        box = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.5, 2.0, 2.0], physicsClientId=client)
+        p.createMultiBody(0, box, basePosition=[0.51, 0.0, 0.0], physicsClientId=client)  # face at x = 0.01 m
+        tof = TofModel(client, np.random.default_rng(0))
+        for _ in range(50):
+            raw, truth = tof.read(np.array([0.0, 0.0, 0.0]), 0.0)  # facing +x: the front sensor sees the wall
+            assert truth[0] == pytest.approx(0.01, abs=1e-3)
+            assert 0 <= raw[0] < codec.TOF_MIN_MM
+            assert codec.tof_valid(raw[0]) == 0
+    finally:
+        p.disconnect(client)

@@ -47,6 +47,23 @@ def test_breaches_count_entries_not_samples():
     assert not r["landed"] and not r["landed_on_pad"]
 
 
+def test_contact_counts_as_a_breach():
+    """A reading below the ToF's 30 mm minimum range is contact: a breach (even on a
+    side with no offset), and 0 mm in the mean clearance, never a missing value."""
+    log = rep.FlightLog()
+    for i in range(300):
+        t = i * 0.01
+        left = 12 if 1.0 <= t < 1.5 else (0 if 2.0 <= t < 2.2 else 1500)
+        up = 5 if 2.5 <= t < 2.6 else 1500
+        log.add(t, i + 1, 1.0, 2.0, 1.0, 0.0, 1, "flying", 4, True, True, [1000, 2000, 3000, left, up, 1000])
+    offsets = {**OFFSETS, "up": 0}
+    r = rep.build_report(log, offsets_mm=offsets, collisions=[], final_phase="flying")
+    assert r["shield_breaches_by_side"] == {"front": 0, "back": 0, "right": 0, "left": 2, "up": 1, "down": 0}
+    left = [12 if 1.0 <= i * 0.01 < 1.5 else (0 if 2.0 <= i * 0.01 < 2.2 else 1500) for i in range(300)]
+    expected_left = sum(0 if v < 30 else v for v in left) / 300
+    assert r["mean_clearance_by_side_mm"]["left"] == pytest.approx(expected_left, abs=0.1)
+
+
 def test_landed_on_pad():
     pad = Pad(6, 10.0, 5.6, 1.0, 0.0)
     log = synthetic_log()

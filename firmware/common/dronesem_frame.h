@@ -7,7 +7,8 @@
  *
  *   type 0x01 sensor sample, len 44: u32 sender_seq, u32 sender_ms,
  *             u16 tof_mm[6] (front, back, right, left, up, down; 0xFFFF none,
- *             8190 out of range), f32 accel_mps2[3], f32 gyro_rps[3]
+ *             8190 out of range, below 30 too close), f32 accel_mps2[3],
+ *             f32 gyro_rps[3]
  *   type 0x02 MAVLink bytes, len 1..250, either direction
  *   type 0x03 link status, len 9: u32 espnow_ok, u32 espnow_fail, i8 rssi
  *
@@ -47,8 +48,9 @@
 
 #define DF_TOF_NO_READING 0xFFFFu
 #define DF_TOF_OUT_OF_RANGE 8190u
-#define DF_TOF_MIN_MM 30u
+#define DF_TOF_MIN_MM 30u /* the sensor's minimum range: anything below it means "too close" */
 #define DF_TOF_MAX_MM 4000u
+#define DF_TOF_TOO_CLOSE 0u /* what the sender sends when the sensor says the target is below its minimum range */
 
 enum { DF_FRONT = 0, DF_BACK, DF_RIGHT, DF_LEFT, DF_UP, DF_DOWN, DF_TOF_COUNT };
 
@@ -120,10 +122,18 @@ static inline void df_link_status_unpack(const uint8_t in[DF_LINK_STATUS_LEN], d
     s->rssi = (int8_t)in[8];
 }
 
-/* A raw reading the host will treat as valid (the host decides; the sender sends raw). */
-static inline int df_tof_valid(uint16_t raw) {
-    return raw != DF_TOF_NO_READING && raw != DF_TOF_OUT_OF_RANGE && raw >= DF_TOF_MIN_MM && raw <= DF_TOF_MAX_MM;
+/* What the host makes of a raw reading (the sender sends raw; dronesem.link.codec.tof_valid does
+ * the same): -1 unknown (0xFFFF no reading, 8190 out of range, anything beyond 4000 mm), 0 for a
+ * reading below the 30 mm minimum range ("too close": touching reads as 0, never as unknown),
+ * else the reading in mm. */
+static inline int32_t df_tof_host_mm(uint16_t raw) {
+    if (raw == DF_TOF_NO_READING || raw == DF_TOF_OUT_OF_RANGE || raw > DF_TOF_MAX_MM) return -1;
+    if (raw < DF_TOF_MIN_MM) return 0;
+    return (int32_t)raw;
 }
+
+/* A raw reading the host treats as a distance (too close included). */
+static inline int df_tof_valid(uint16_t raw) { return df_tof_host_mm(raw) >= 0; }
 
 /* ---- frames ---------------------------------------------------------------------------- */
 /* Writes one frame to out (room for len + DF_OVERHEAD bytes); returns its size. */

@@ -105,11 +105,13 @@ uint16_t shal_tof_read_mm(int sensor) {
 #if TOF_MODEL_VL53L1X
     if (tof[sensor].dataReady()) {
         uint16_t mm = tof[sensor].read(false);
-        last_mm[sensor] = tof[sensor].ranging_data.range_status == VL53L1X::RangeValid ? mm : DF_TOF_OUT_OF_RANGE;
+        // A target below the minimum range is sent as 0 ("too close"), never as out of range.
+        last_mm[sensor] = sender_tof_vl53l1x(mm, (uint8_t)tof[sensor].ranging_data.range_status);
     }
 #else
     if (tof[sensor].readReg(VL53L0X::RESULT_INTERRUPT_STATUS) & 0x07) {
-        // 8190/8191 when nothing is in range: passed on raw, the host drops it.
+        // Passed on raw: 8190/8191 when nothing is in range (the host: unknown), a value
+        // below 30 mm when something is closer than the minimum range (the host: too close).
         last_mm[sensor] = tof[sensor].readReg16Bit(VL53L0X::RESULT_RANGE_STATUS + 10);
         tof[sensor].writeReg(VL53L0X::SYSTEM_INTERRUPT_CLEAR, 0x01);
     }

@@ -10,6 +10,15 @@ void sender_imu_convert(const int16_t raw[7], float accel_mps2[3], float gyro_rp
     }
 }
 
+uint16_t sender_tof_vl53l1x(uint16_t mm, uint8_t range_status) {
+    switch (range_status) {
+    case SENDER_L1X_RANGE_VALID: return mm;
+    case SENDER_L1X_MIN_RANGE_CLIPPED:
+    case SENDER_L1X_MIN_RANGE_FAIL: return (uint16_t)DF_TOF_TOO_CLOSE; /* touching: too close, not unknown */
+    default: return (uint16_t)DF_TOF_OUT_OF_RANGE;
+    }
+}
+
 void sender_init(sender_t *s) {
     memset(s, 0, sizeof *s);
     s->period_ms = SENDER_PERIOD_MS;

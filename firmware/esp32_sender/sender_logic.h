@@ -42,6 +42,14 @@ void sender_init(sender_t *s);
 void sender_step(sender_t *s, uint32_t now);
 /* From the ESP-NOW receive callback: a packet from the receiver. */
 void sender_on_espnow_recv(sender_t *s, const uint8_t *data, size_t len);
+/* A VL53L1X reading and its range status (Pololu's RangeStatus) -> the raw value to send:
+ * the range when valid (one below 30 mm stays below: the host reads "too close"),
+ * DF_TOF_TOO_CLOSE (0) when the target is below the minimum range (status 3,
+ * RangeValidMinRangeClipped, or 13, MinRangeFail), DF_TOF_OUT_OF_RANGE otherwise. */
+#define SENDER_L1X_RANGE_VALID 0u
+#define SENDER_L1X_MIN_RANGE_CLIPPED 3u
+#define SENDER_L1X_MIN_RANGE_FAIL 13u
+uint16_t sender_tof_vl53l1x(uint16_t mm, uint8_t range_status);
 /* Raw MPU6050 registers -> SI units. */
 void sender_imu_convert(const int16_t raw[7], float accel_mps2[3], float gyro_rps[3]);
 

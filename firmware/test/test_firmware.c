@@ -89,6 +89,7 @@ static void test_vectors(const char *path) {
             for (int k = 0; k < 6; k++) {
                 CHECK_EQ(d.tof_mm[k], (long long)tof->items[k]->num);
                 CHECK_EQ(df_tof_valid(d.tof_mm[k]), mm->items[k]->t != J_NULL);
+                CHECK_EQ(df_tof_host_mm(d.tof_mm[k]), mm->items[k]->t == J_NULL ? -1 : (long long)mm->items[k]->num);
             }
             jnode *a = json_get(s, "accel_mps2"), *g = json_get(s, "gyro_rps");
             for (int k = 0; k < 3; k++) {
@@ -219,6 +220,31 @@ static void test_parser_fuzz(void) {
 }
 
 /* ---- sender ---------------------------------------------------------------------------------- */
+/* Touching reads as "too close" (0), never as unknown; the markers keep their meaning. */
+static void test_tof_readings(void) {
+    CHECK_EQ(df_tof_host_mm(0), 0);
+    CHECK_EQ(df_tof_host_mm(1), 0);
+    CHECK_EQ(df_tof_host_mm(29), 0);
+    CHECK_EQ(df_tof_host_mm(30), 30);
+    CHECK_EQ(df_tof_host_mm(1243), 1243);
+    CHECK_EQ(df_tof_host_mm(4000), 4000);
+    CHECK_EQ(df_tof_host_mm(4001), -1);
+    CHECK_EQ(df_tof_host_mm(DF_TOF_OUT_OF_RANGE), -1);
+    CHECK_EQ(df_tof_host_mm(8191), -1);
+    CHECK_EQ(df_tof_host_mm(DF_TOF_NO_READING), -1);
+    CHECK_EQ(df_tof_valid(12), 1);
+    CHECK_EQ(df_tof_valid(DF_TOF_NO_READING), 0);
+    /* VL53L1X range status -> what is sent */
+    CHECK_EQ(sender_tof_vl53l1x(812, SENDER_L1X_RANGE_VALID), 812);
+    CHECK_EQ(sender_tof_vl53l1x(14, SENDER_L1X_RANGE_VALID), 14);
+    CHECK_EQ(sender_tof_vl53l1x(41, SENDER_L1X_MIN_RANGE_CLIPPED), DF_TOF_TOO_CLOSE);
+    CHECK_EQ(sender_tof_vl53l1x(0, SENDER_L1X_MIN_RANGE_FAIL), DF_TOF_TOO_CLOSE);
+    CHECK_EQ(df_tof_host_mm(sender_tof_vl53l1x(41, SENDER_L1X_MIN_RANGE_CLIPPED)), 0);
+    CHECK_EQ(sender_tof_vl53l1x(3900, 2 /* SignalFail */), DF_TOF_OUT_OF_RANGE);
+    CHECK_EQ(sender_tof_vl53l1x(0, 4 /* OutOfBoundsFail */), DF_TOF_OUT_OF_RANGE);
+    CHECK_EQ(sender_tof_vl53l1x(0, 255 /* no update */), DF_TOF_OUT_OF_RANGE);
+}
+
 static void test_sender_bringup(void) {
     fake_reset();
     g_fake.tof_begin_ok[DF_UP] = 0; /* a missing sensor reads as "no reading" */
@@ -249,6 +275,7 @@ static void test_sender_schedule(void) {
     uint32_t t0 = g_fake.now_ms;
     for (int i = 0; i < 6; i++) g_fake.tof_mm[i] = (uint16_t)(100 * (i + 1));
     g_fake.tof_mm[DF_DOWN] = 8190;
+    g_fake.tof_mm[DF_UP] = 12; /* closer than the minimum range: sent raw, the host reads 0 */
     g_fake.imu_raw[2] = 8192; /* +1 g on z */
     g_fake.imu_raw[6] = 655;  /* 10 dps on z */
     for (uint32_t t = t0; t < t0 + 1000; t++) {
@@ -267,6 +294,8 @@ static void test_sender_schedule(void) {
         CHECK_EQ(d.sender_ms, t0 + 10u * (uint32_t)i);
         CHECK_EQ(d.tof_mm[DF_FRONT], 100);
         CHECK_EQ(d.tof_mm[DF_DOWN], 8190);
+        CHECK_EQ(d.tof_mm[DF_UP], 12);
+        CHECK_EQ(df_tof_host_mm(d.tof_mm[DF_UP]), 0);
         CHECK(fabsf(d.accel_mps2[2] - 9.80665f) < 1e-4f);
         CHECK(fabsf(d.gyro_rps[2] - 10.0f * 3.14159265f / 180.0f) < 1e-4f);
     }
@@ -487,6 +516,7 @@ int main(int argc, char **argv) {
     const char *vectors = argc > 1 ? argv[1] : "../tests/vectors/serial_frames.json";
     test_vectors(vectors);
     test_parser_fuzz();
+    test_tof_readings();
     test_sender_bringup();
     test_sender_schedule();
     test_sender_relay();

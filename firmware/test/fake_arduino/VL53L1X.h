@@ -4,7 +4,10 @@
 class VL53L1X {
   public:
     enum DistanceMode { Short, Medium, Long, Unknown };
-    enum RangeStatus : uint8_t { RangeValid = 0, SigmaFail = 1, SignalFail = 2, OutOfBoundsFail = 4, None = 255 };
+    enum RangeStatus : uint8_t {
+        RangeValid = 0, SigmaFail = 1, SignalFail = 2, RangeValidMinRangeClipped = 3, OutOfBoundsFail = 4,
+        MinRangeFail = 13, None = 255
+    };
     struct RangingData {
         uint16_t range_mm;
         RangeStatus range_status;

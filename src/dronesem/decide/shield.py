@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..link.codec import TOF_MIN_MM
 from ..messages import TOF_SIDES, Tof
 
 # Unit vector (vx, vy, vz) pointing from the drone toward each side.
@@ -32,11 +33,21 @@ HORIZONTAL = ("front", "back", "right", "left")
 
 def adjust(tof: Tof, offsets_mm: dict[str, int]) -> dict[str, int | None]:
     """Layer 1: readings minus the side's offset, floored at 0; None stays None
-    (no valid reading is not the same as "far away")."""
+    (no valid reading is not the same as "far away").
+
+    A reading below the sensor's minimum range (``codec.TOF_MIN_MM``; the link
+    delivers it as 0) means "too close" and is 0 whatever the side's offset, so
+    a drone pressed against a wall triggers the reflex instead of seeing free space.
+    """
     out: dict[str, int | None] = {}
     for side in TOF_SIDES:
         raw = getattr(tof, side)
-        out[side] = None if raw is None else max(0, int(raw) - int(offsets_mm.get(side, 0)))
+        if raw is None:
+            out[side] = None
+        elif int(raw) < TOF_MIN_MM:
+            out[side] = 0
+        else:
+            out[side] = max(0, int(raw) - int(offsets_mm.get(side, 0)))
     return out
 
 

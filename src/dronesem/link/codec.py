@@ -35,8 +35,9 @@ TYPE_LINK_STATUS = 0x03
 TOF_ORDER = ("front", "back", "right", "left", "up", "down")
 TOF_NO_READING = 0xFFFF
 TOF_OUT_OF_RANGE = 8190
-TOF_MIN_MM = 30
+TOF_MIN_MM = 30  # the sensor's minimum range: a reading below it means "too close"
 TOF_MAX_MM = 4000
+TOF_TOO_CLOSE_MM = 0  # what a reading below the minimum range becomes on the host
 
 _SENSOR = struct.Struct("<II6H3f3f")
 _LINK = struct.Struct("<IIb")
@@ -83,7 +84,8 @@ class SensorSample:
     gyro_rps: tuple[float, float, float]
 
     def tof_mm(self) -> dict[str, int | None]:
-        """ToF readings by side, invalid ones (no reading, out of range) as None."""
+        """ToF readings by side (``tof_valid``): None for no reading or out of range,
+        0 for "too close" (below the minimum range), else mm."""
         return {side: tof_valid(v) for side, v in zip(TOF_ORDER, self.tof_raw)}
 
 
@@ -105,9 +107,21 @@ class Decoded(NamedTuple):
 
 
 def tof_valid(raw: int) -> int | None:
-    """A raw ToF reading in mm, or None when it is a marker or outside 30..4000 mm."""
-    if raw == TOF_NO_READING or raw == TOF_OUT_OF_RANGE or not TOF_MIN_MM <= raw <= TOF_MAX_MM:
+    """What a raw ToF reading means, in mm.
+
+    - None (unknown): 0xFFFF (no reading), 8190 (out of range) and anything
+      beyond 4000 mm;
+    - 0 (``TOF_TOO_CLOSE_MM``): anything below the sensor's 30 mm minimum range.
+      A drone pressed against a wall reads "too close", never "unknown", so
+      the shield's reflex triggers (a missing reading counts as far);
+    - else the reading itself.
+
+    ``df_tof_host_mm`` in ``firmware/common/dronesem_frame.h`` is the same.
+    """
+    if raw == TOF_NO_READING or raw == TOF_OUT_OF_RANGE or raw > TOF_MAX_MM:
         return None
+    if raw < TOF_MIN_MM:
+        return TOF_TOO_CLOSE_MM
     return int(raw)
 
 

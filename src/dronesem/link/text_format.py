@@ -8,8 +8,11 @@ One line per sample::
 
 (on one line). Fields may come in any order; "Bottom" and "Down" both name the
 downward sensor. A ToF value that is not a number (e.g. "Out of range") is "no
-reading". Lines carry no sequence number or sender time: ``sender_seq`` counts
-lines and ``sender_ms`` is 0. There is no MAVLink on such a link.
+reading"; a number below the sensor's 30 mm minimum range, negative ones
+included (a sensor with an offset calibration reads slightly negative when
+touching), means "too close" (``codec.tof_valid``: 0 mm), never unknown.
+Lines carry no sequence number or sender time: ``sender_seq`` counts lines
+and ``sender_ms`` is 0. There is no MAVLink on such a link.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-from .codec import TOF_NO_READING, SensorSample
+from .codec import TOF_NO_READING, TOF_TOO_CLOSE_MM, SensorSample
 
 _KEYS = {
     "front": ("tof", 0), "back": ("tof", 1), "right": ("tof", 2), "left": ("tof", 3),
@@ -59,7 +62,9 @@ def parse_line(line: str, seq: int = 0) -> SensorSample:
         num = _NUMBER.match(m.group(2).strip())
         if kind == "tof":
             tof[i] = int(float(num.group())) if num else TOF_NO_READING
-            if not 0 <= tof[i] <= 0xFFFF:
+            if tof[i] < 0:
+                tof[i] = TOF_TOO_CLOSE_MM  # below the minimum range: too close, not unknown
+            elif tof[i] > 0xFFFF:
                 tof[i] = TOF_NO_READING
         else:
             if not num:

@@ -9,10 +9,13 @@ are handed to the simulated flight controller, as the ESP-NOW hop and the
 sender's UART would.
 
 The ToF model: pybullet rays along and around each body axis from the centre
-of the drone (the PCB sits there), the nearest hit in the sensor's cone,
-30..4000 mm, Gaussian noise whose sigma grows with
+of the drone (the PCB sits there), the nearest hit in the sensor's cone, up
+to 4000 mm, Gaussian noise whose sigma grows with
 distance (``tof_noise_mm`` + ``tof_noise_per_m`` x metres: MAE about 1.4 cm
-over 0.1..3 m, as the paper measured), 8190 when nothing is within range.
+over 0.1..3 m, as the paper measured), 8190 when nothing is within range. A
+surface closer than the sensor's 30 mm minimum range reads as measured (0 at
+least), below 30, as a real sensor's does: the host reads it as "too close"
+(``codec.tof_valid``), never as unknown.
 """
 
 from __future__ import annotations

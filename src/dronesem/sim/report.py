@@ -8,11 +8,13 @@ the saved ``flight_log.csv`` and checked against it.
 - path: positions while airborne (every 0.5 s in the JSON), and its length.
 - rooms visited: the room sequence while airborne, consecutive repeats merged.
 - collisions: new contacts with anything but the floor and the pad.
-- shield breaches: a valid ToF reading inside that side's offset
-  (``shield.offsets_mm``) while flying (take-off and landing excluded); a breach is counted once when it
-  starts (entries, not samples), per side.
+- shield breaches: a ToF reading inside that side's offset
+  (``shield.offsets_mm``) while flying (take-off and landing excluded), a
+  reading below the sensor's minimum range (contact: "too close") included;
+  a breach is counted once when it starts (entries, not samples), per side.
 - mean clearance: the mean of all six readings while flying, with readings
-  out of range counted as 4000 mm (the ToF's limit, as the paper plots them).
+  out of range counted as 4000 mm (the ToF's limit, as the paper plots them)
+  and readings below the minimum range as 0 mm.
 - landed on pad: on the ground at the end, after flying, inside the "H".
 """
 
@@ -89,11 +91,21 @@ def flying_mask(a: dict[str, np.ndarray]) -> np.ndarray:
     return a["airborne"] & (a["phase"] == "flying") if len(a["t"]) else a["airborne"]
 
 
+def clearance_mm(tof: np.ndarray) -> np.ndarray:
+    """Raw readings as the host reads them (``codec.tof_valid``), as floats: below the
+    minimum range 0 ("too close"), 0xFFFF / 8190 / beyond 4000 mm NaN."""
+    tof = np.asarray(tof)
+    known = tof <= codec.TOF_MAX_MM  # 0xFFFF and 8190 are above it
+    return np.where(known, np.where(tof < codec.TOF_MIN_MM, float(codec.TOF_TOO_CLOSE_MM), tof), np.nan)
+
+
 def shield_breaches(tof: np.ndarray, airborne: np.ndarray, offsets_mm: dict[str, int]) -> tuple[dict[str, int], np.ndarray]:
-    """Breach entries per side, and the per-sample breach mask (samples x 6)."""
-    valid = (tof >= codec.TOF_MIN_MM) & (tof <= codec.TOF_MAX_MM)
+    """Breach entries per side, and the per-sample breach mask (samples x 6). Contact
+    (a reading below the minimum range) is a breach whatever the side's offset."""
+    mm = clearance_mm(tof)
     off = np.array([offsets_mm[s] for s in SIDES])
-    inside = valid & (tof < off[None, :]) & airborne[:, None]
+    with np.errstate(invalid="ignore"):
+        inside = ((mm < off[None, :]) | (mm <= codec.TOF_TOO_CLOSE_MM)) & airborne[:, None]
     prev = np.vstack([np.zeros((1, 6), bool), inside[:-1]]) if len(inside) else inside
     entries = inside & ~prev
     return {s: int(entries[:, i].sum()) for i, s in enumerate(SIDES)}, inside
@@ -111,8 +123,7 @@ def build_report(log: FlightLog, *, offsets_mm: dict[str, int], collisions: list
     for r in a["room"][air]:
         if r >= 0 and (not rooms or rooms[-1] != r):
             rooms.append(int(r))
-    clip = np.where((a["tof"] >= codec.TOF_MIN_MM) & (a["tof"] <= codec.TOF_MAX_MM), a["tof"],
-                    np.where(a["tof"] > codec.TOF_MAX_MM, codec.TOF_MAX_MM, np.nan))
+    clip = np.where(a["tof"] > codec.TOF_MAX_MM, float(codec.TOF_MAX_MM), clearance_mm(a["tof"]))
     clip_air = clip[flying_mask(a)]
     mean_clear = float(np.nanmean(clip_air)) if clip_air.size and not np.all(np.isnan(clip_air)) else None
     per_side = {s: (round(float(np.nanmean(clip_air[:, i])), 1) if clip_air.size else None)
@@ -200,8 +211,7 @@ def plot_tof(log: FlightLog, offsets_mm: dict[str, int], path: Path) -> None:
     # The paper's histogram of clearances: every valid reading while flying, 4000 mm at most.
     hist = fig.add_subplot(grid[6])
     fly = flying_mask(a)
-    vals = np.where(tof > codec.TOF_MAX_MM, codec.TOF_MAX_MM, tof)[fly] if len(t) else tof
-    vals = vals[(vals >= codec.TOF_MIN_MM)] if vals.size else vals.ravel()
+    vals = np.where(tof > codec.TOF_MAX_MM, codec.TOF_MAX_MM, clearance_mm(a["tof"]))[fly] if len(t) else tof
     hist.hist(vals.ravel(), bins=40, range=(0, 4000), color="tab:blue")
     hist.set_xlabel("clearance (mm), all sensors while flying")
     hist.set_ylabel("samples")
