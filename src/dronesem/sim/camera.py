@@ -52,6 +52,8 @@ class Camera:
         self.proj = p.computeProjectionMatrixFOV(fov_deg, self.width / self.height, NEAR_M, FAR_M)
         self.frame_id = 0
         self._objects = {b.uid: b for b in world.objects()}
+        # The floor plan's light (generated worlds vary it); none: pybullet's default.
+        self.light = dict(getattr(getattr(world, "plan", None), "lighting", None) or {})
 
     def pose(self, pos: np.ndarray, yaw: float) -> tuple[list[float], list[float], list[float]]:
         c, s = math.cos(yaw), math.sin(yaw)
@@ -67,7 +69,7 @@ class Camera:
         view = self.p.computeViewMatrix(eye, target, up)
         _, _, rgba, depth, seg = self.p.getCameraImage(
             self.width, self.height, view, self.proj, renderer=self.p.ER_TINY_RENDERER,
-            physicsClientId=self.world.client,
+            physicsClientId=self.world.client, **self.light,
         )
         rgba = np.asarray(rgba, np.uint8).reshape(self.height, self.width, 4)
         depth = linearise_depth(np.asarray(depth, np.float32).reshape(self.height, self.width))

@@ -110,6 +110,8 @@ class FloorPlan:
     wall_thickness: float = 0.1
     door_height: float = 2.0
     colors: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    # The renderer's light as pybullet getCameraImage keywords; empty: pybullet's default light.
+    lighting: dict[str, Any] = field(default_factory=dict)
     source: str = ""
 
     def room_at(self, x: float, y: float) -> int | None:
@@ -265,6 +267,7 @@ def parse_floor_plan(data: dict, source: str = "") -> FloorPlan:
     if start_room is None:
         raise WorldError(f"{where}: start ({sx}, {sy}) is inside no room")
     colors = data.get("colors") or {}
+    lighting = _lighting(data.get("lighting"), f"{where}: lighting")
     plan = FloorPlan(
         rooms=rooms, doors=doors, objects=objects, pad=pad,
         start=(sx, sy, _num(s, "yaw", f"{where}: start", 0.0)), start_room=start_room,
@@ -276,11 +279,44 @@ def parse_floor_plan(data: dict, source: str = "") -> FloorPlan:
             "ceiling": _color(colors.get("ceiling"), f"{where}: colors.ceiling", (0.92, 0.92, 0.9)),
             "walls": _color(colors.get("walls"), f"{where}: colors.walls", (0.85, 0.83, 0.78)),
         },
+        lighting=lighting,
         source=source,
     )
     if plan.door_height >= plan.wall_height:
         raise WorldError(f"{where}: door_height must be below wall_height")
     return plan
+
+
+LIGHT_KEYS = {"direction": "lightDirection", "color": "lightColor", "ambient": "lightAmbientCoeff",
+              "diffuse": "lightDiffuseCoeff", "specular": "lightSpecularCoeff"}
+
+
+def _lighting(v: Any, where: str) -> dict[str, Any]:
+    """``lighting: {direction: [x, y, z], color: [r, g, b], ambient, diffuse, specular}`` (any of them)
+    -> getCameraImage keywords. Absent: pybullet's default light."""
+    if v is None:
+        return {}
+    if not isinstance(v, dict):
+        raise WorldError(f"{where}: must be a mapping with keys {', '.join(LIGHT_KEYS)}")
+    unknown = set(v) - set(LIGHT_KEYS)
+    if unknown:
+        raise WorldError(f"{where}: unknown key {min(unknown)!r}; known keys: {', '.join(LIGHT_KEYS)}")
+    out: dict[str, Any] = {}
+    if "direction" in v:
+        d = v["direction"]
+        if not (isinstance(d, list) and len(d) == 3 and all(isinstance(a, (int, float)) for a in d)
+                and any(abs(a) > 1e-9 for a in d)):
+            raise WorldError(f"{where}: direction must be [x, y, z] (toward the light, not all zero), got {d!r}")
+        out["lightDirection"] = [float(a) for a in d]
+    if "color" in v:
+        out["lightColor"] = list(_color(v["color"], f"{where}.color", (1.0, 1.0, 1.0)))
+    for key in ("ambient", "diffuse", "specular"):
+        if key in v:
+            c = _num(v, key, where)
+            if not 0.0 <= c <= 2.0:
+                raise WorldError(f"{where}: {key} must be between 0 and 2, got {c}")
+            out[LIGHT_KEYS[key]] = c
+    return out
 
 
 def load_floor_plan(path: str | Path) -> FloorPlan:
