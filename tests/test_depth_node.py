@@ -17,7 +17,8 @@ from dronesem.config import load_config
 from dronesem.messages import Frame, Sensors, SimFrame, Tof
 from dronesem.perception import depth_metric, depth_node
 from dronesem.perception.calibration import load_camera
-from dronesem.perception.depth_node import DepthAnything, DepthNode, depth_map
+from dronesem.blobs import depth_map
+from dronesem.perception.depth_node import DepthAnything, DepthNode
 from node_thread import Running
 
 FRAMES = sorted((Path(__file__).parent / "data" / "frames").glob("*.jpg"))

@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip("pybullet")
 from pymavlink import mavutil  # noqa: E402
 
-from dronesem.sim.flight_controller import MODES  # noqa: E402
+from dronesem.conventions import COPTER_MODES as MODES  # noqa: E402
 from dronesem.sim.node import Simulation  # noqa: E402
 
 M = mavutil.mavlink

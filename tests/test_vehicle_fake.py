@@ -23,7 +23,8 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "GUIDED": 4, "LAND": 9, "GUIDED_NOGPS": 20}
+from dronesem.conventions import COPTER_MODES as MODES
+from dronesem.conventions import MODE_NAMES
 
 
 class UdpLink:
@@ -170,7 +171,7 @@ class FakeCopter:
         raise AssertionError(f"fake autopilot got {len(got)} {name}, wanted {n}")
 
     def mode_name(self) -> str:
-        return {v: k for k, v in MODES.items()}.get(self.mode, str(self.mode))
+        return MODE_NAMES.get(self.mode, str(self.mode))
 
     # --- autopilot ----------------------------------------------------------------------
     def _send(self, msg) -> None:

@@ -9,7 +9,7 @@ peer are ignored, a missing required key or a wrong type is a decode error.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal, get_args
 
 import msgspec
 
@@ -103,7 +103,17 @@ class Sensors(Message):
 
 
 # --- commands ---------------------------------------------------------------------
-COMMAND_SOURCES = ("llm", "reflex", "fallback", "hover", "land", "rule", "mission")
+# Who made a command: the LLM, the rule policy on its own ("rule") or standing
+# in for the LLM ("fallback"), the shield's reflex, a failsafe or operator hover,
+# a landing, the mission. An unknown source is refused when a Command is built
+# and when one is decoded.
+CommandSource = Literal["llm", "reflex", "fallback", "hover", "land", "rule", "mission"]
+COMMAND_SOURCES: tuple[str, ...] = get_args(CommandSource)
+
+
+def _check(field: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{field} {value!r} is not one of {', '.join(allowed)}")
 
 
 class Command(Message):
@@ -111,11 +121,14 @@ class Command(Message):
     vy: float  # m/s right
     vz: float  # m/s up (MAVLink's z is down: the vehicle layer flips the sign)
     yaw: float  # rad, heading change, positive to the right
-    source: str
+    source: CommandSource
     reason: str = ""
     llm_ms: float | None = None
     e2e_ms: float | None = None
     raw: str | None = None  # the model's text, for the GUI
+
+    def __post_init__(self) -> None:
+        _check("Command.source", self.source, COMMAND_SOURCES)
 
 
 # --- health -------------------------------------------------------------------------------
@@ -158,10 +171,18 @@ class MavlinkBytes(Message):
 
 
 # --- operator control (API / GUI -> orchestrator) -------------------------------------
+# "hover", "land", "resume" act on the orchestrator; "restart" on the supervisor.
+ControlAction = Literal["hover", "land", "resume", "restart"]
+CONTROL_ACTIONS: tuple[str, ...] = get_args(ControlAction)
+
+
 class Control(Message):
-    action: str  # "hover", "land", "resume" (orchestrator); "restart" (supervisor)
+    action: ControlAction
     target: str = ""  # process name for "restart"
     origin: str = ""  # "api", "gui", "cli"
+
+    def __post_init__(self) -> None:
+        _check("Control.action", self.action, CONTROL_ACTIONS)
 
 
 # --- simulator camera with ground truth (sim -> camera source, stand-ins, eval) ----

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 from PyQt6.QtCore import QThread, pyqtSignal
 
+from ..blobs import decode_jpeg, depth_map
 from ..bus import SubMaster
 from ..topics import TOPICS
 
@@ -55,23 +56,23 @@ def decode_mavlink(msgs) -> list[tuple[float, str, dict]]:
 
 def decode_frame(msg) -> np.ndarray | None:
     """A Frame's JPEG as an RGB array, or None when it does not decode."""
-    if not msg.jpeg:
+    try:
+        bgr = decode_jpeg(msg)
+    except ValueError:
         return None
-    bgr = cv2.imdecode(np.frombuffer(msg.jpeg, np.uint8), cv2.IMREAD_COLOR)
-    return None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def colourise_depth(msg, max_m: float = 5.0) -> tuple[np.ndarray, str] | None:
     """A Depth map as an RGB image, near = yellow, far = blue (the paper's
     viridis look), and a one-line caption. None when the bytes do not fit."""
     try:
-        arr = np.frombuffer(msg.data, dtype=np.dtype(msg.dtype)).reshape(msg.height, msg.width)
-    except (TypeError, ValueError):
+        arr = depth_map(msg)  # metres for kind "metric" (scale applied), else the relative map
+    except ValueError:
         return None
-    arr = arr.astype(np.float32)
     finite = np.isfinite(arr)
     if msg.kind == "metric":
-        metres = arr * float(msg.scale)
+        metres = arr
         near = 1.0 - np.clip(metres / max_m, 0.0, 1.0)
         valid = metres[finite & (metres > 0)]
         caption = (f"{valid.min():.2f}-{valid.max():.2f} m ({msg.conversion or 'metric'})"

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from .. import models
+from ..blobs import decode_jpeg, sim_depth
 from ..bus import Publisher, SubMaster, Subscriber
 from ..messages import Depth, Frame, SimFrame
 from ..node import Node
@@ -31,14 +32,6 @@ from . import depth_metric
 from .calibration import load_camera
 
 DTYPES = ("float16", "float32")
-
-
-def decode_jpeg(frame: Frame) -> np.ndarray:
-    """Frame -> H x W x 3 uint8 BGR; ValueError when the bytes are no JPEG."""
-    img = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"frame {frame.frame_id}: {len(frame.jpeg)} bytes do not decode as JPEG")
-    return img
 
 
 def pick_device(name: str) -> str:
@@ -258,21 +251,11 @@ class DepthNode(Node):
                 f"sim frame {sim.frame_id}: depth has {len(sim.depth)} bytes, expected {n}",
             )
             return None
-        gt = np.frombuffer(sim.depth, np.float32).reshape(sim.height, sim.width)
+        gt = sim_depth(sim)
         if (sim.width, sim.height) != (frame.width, frame.height):
             gt = cv2.resize(gt, (frame.width, frame.height), interpolation=cv2.INTER_NEAREST)
         md = depth_metric.from_ground_truth(gt)
         return self._message(frame, md.metres, md.kind, md.conversion, True)
-
-
-def depth_map(msg: Depth) -> np.ndarray:
-    """Depth message -> H x W float32 metres (or normalised, for kind "relative")."""
-    arr = np.frombuffer(msg.data, dtype=np.dtype(msg.dtype))
-    if arr.size != msg.width * msg.height:
-        raise ValueError(
-            f"depth frame {msg.frame_id}: {arr.size} values for {msg.width}x{msg.height}"
-        )
-    return arr.reshape(msg.height, msg.width).astype(np.float32) * np.float32(msg.scale)
 
 
 def main(config: dict) -> int:

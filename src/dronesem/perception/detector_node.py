@@ -29,13 +29,14 @@ from pathlib import Path
 import numpy as np
 
 from .. import models
+from ..blobs import decode_jpeg, depth_map
 from ..bus import Publisher, SubMaster, Subscriber
 from ..config import resolve_path
 from ..messages import Depth, DetectedObject, Detections, Frame, SimFrame
 from ..node import Node
 from . import depth_metric
 from .calibration import Calibration, load_camera
-from .depth_node import decode_jpeg, depth_map, pick_device
+from .depth_node import pick_device
 from .geometry import Box3D, estimate_box, project_boxes
 from .kalman import Tracks3D
 from .priors import Priors

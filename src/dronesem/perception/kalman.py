@@ -41,6 +41,7 @@ from collections.abc import Sequence
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from ..conventions import wrap_half_pi, wrap_pi
 from .geometry import Box3D, estimate_boxes, project_boxes
 
 DIM_X, DIM_Z = 11, 7
@@ -60,16 +61,6 @@ for _a in (Q, R, H, P0):
 
 _TWO_PI = 2 * math.pi
 _HALF_PI = math.pi / 2
-
-
-def wrap_pi(a):
-    """An angle in [-pi, pi) (scalar or array)."""
-    return (a + math.pi) % _TWO_PI - math.pi
-
-
-def wrap_half_pi(a):
-    """An angle modulo pi, in [-pi/2, pi/2) (scalar or array): a box's yaw is defined modulo pi."""
-    return (a + math.pi / 2) % math.pi - math.pi / 2
 
 
 def measurement(box: Box3D) -> np.ndarray:

@@ -29,7 +29,7 @@ from . import report as rep
 from .camera import Camera
 from .flight_controller import FlightController, UdpLink, parse_hostport
 from .receiver import Receiver, TofModel, serial_link_path
-from .vehicle import Vehicle, VehicleParams
+from .vehicle import Airframe, VehicleParams
 from .world import World, load_floor_plan
 
 log = logging.getLogger("dronesem.sim")
@@ -113,7 +113,7 @@ class Simulation:
         self.world.build()
         ground = {self.world.floor} | ({self.world.pad_uid} if self.world.pad_uid is not None else set())
         sx, sy, syaw = self.plan.start
-        self.vehicle = Vehicle(self.client, (sx, sy, math.radians(syaw)), VehicleParams.from_config(sc["vehicle"]),
+        self.vehicle = Airframe(self.client, (sx, sy, math.radians(syaw)), VehicleParams.from_config(sc["vehicle"]),
                                is_ground=lambda uid: uid in ground, name_of=self.world.name_of)
         self.fc = FlightController(self.vehicle, home_xy=(sx, sy))
         if udp:

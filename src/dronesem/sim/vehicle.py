@@ -21,11 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..conventions import wrap_pi
+
 GRAVITY = 9.80665
-
-
-def wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass
@@ -68,8 +66,9 @@ class State:
     on_ground: bool = True
 
 
-class Vehicle:
-    """The copter body in pybullet client ``client``.
+class Airframe:
+    """The simulated copter (the airframe; the ground station's MAVLink link is
+    ``dronesem.vehicle.Vehicle``): the body in pybullet client ``client``.
 
     Phases: "ground" (motors idle or off), "takeoff" (climbing to the take-off
     altitude), "flying" (following set-points), "landing" (descending at
@@ -317,3 +316,9 @@ class Vehicle:
         a_fwd = st.acc[0] * c + st.acc[1] * s
         a_right = st.acc[0] * s - st.acc[1] * c
         return [a_fwd, a_right, st.acc[2] + GRAVITY], [0.0, 0.0, -st.yaw_rate]
+
+
+# The old name, only for ``sim/flight_controller.py``'s import of it
+# (``from .vehicle import Vehicle, wrap_pi``); remove it when that line imports
+# Airframe (and wrap_pi from ..conventions).
+Vehicle = Airframe

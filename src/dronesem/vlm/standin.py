@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..blobs import depth_map
 from ..decide.structured_input import bearing_deg, object_distance_m
 from ..messages import Depth, DetectedObject, Detections
 
@@ -41,11 +42,11 @@ def describe_depth(depth: Depth | None) -> str:
     if depth is None or depth.kind != "metric" or not depth.data:
         return ""
     try:
-        a = np.frombuffer(depth.data, dtype=np.dtype(depth.dtype)).reshape(depth.height, depth.width)
-    except (TypeError, ValueError):
+        a = depth_map(depth)
+    except ValueError:
         return ""
     h, w = a.shape
-    band = a[h // 3: max(h // 3 + 1, 2 * h // 3)].astype(np.float32) * float(depth.scale)
+    band = a[h // 3: max(h // 3 + 1, 2 * h // 3)]
     near = []
     for i, name in enumerate(("left", "centre", "right")):
         part = band[:, i * w // 3:(i + 1) * w // 3]
