@@ -143,6 +143,7 @@ mavlink:
   url: bridge               # bridge (through the ESP32 receiver) | udpout:127.0.0.1:14550 | tcp:... | /dev/ttyACM0
   baud: 57600
   control: guided           # guided | guided_nogps | rc_override (ALT_HOLD, old boards)
+  version: 2                # MAVLink 2 | 1 (what is sent; both are read): 1 for MAVLink-1-only boards such as an APM 2.8
   source_system: 255
   ack_timeout_s: 1.0
   retries: 3

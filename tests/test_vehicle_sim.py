@@ -226,3 +226,87 @@ def test_old_board_controls_fly_the_simulated_arducopter(sim_setup, control, tak
     finally:
         m.stop()
         v.close()
+
+
+class RecordingTransport:
+    """A UDP transport that keeps every datagram it writes and reads."""
+
+    def __init__(self, url: str):
+        from dronesem.vehicle.transport import MavutilTransport
+
+        self.inner = MavutilTransport(url)
+        self.describe = "recording " + url
+        self.sent: list[bytes] = []
+        self.received: list[bytes] = []
+
+    def write(self, data: bytes) -> int:
+        self.sent.append(bytes(data))
+        return self.inner.write(data)
+
+    def read(self, timeout_s: float) -> bytes:
+        data = self.inner.read(timeout_s)
+        if data:
+            self.received.append(data)
+        return data
+
+    def take_decoded(self):
+        return []
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+@pytest.mark.parametrize("control", ["guided", "guided_nogps", "rc_override"])
+def test_mavlink_1_in_each_control_mode(sim_setup, control):
+    """mavlink.version: 1 against the simulated ArduCopter: the vehicle sends
+    only MAVLink 1 packets (start byte 0xFE), the flight controller answers in
+    MAVLink 1, and each control mode still takes off and flies forward."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    cfg, runner, url = sim_setup
+    cfg = copy.deepcopy(cfg)
+    cfg["mavlink"].update({"version": 1, "control": control})
+    rec: list[RecordingTransport] = []
+    v = Vehicle(cfg, url=url, transport_factory=lambda c, u: rec.append(RecordingTransport(u)) or rec[-1])
+    try:
+        v.connect(timeout_s=5.0)
+        v.set_mode({"guided": "GUIDED", "guided_nogps": "GUIDED_NOGPS", "rc_override": "ALT_HOLD"}[control])
+        v.arm()
+        if control == "rc_override":  # ALT_HOLD has no take-off command: climb on the throttle
+            deadline = time.monotonic() + 5
+            while runner.read()[0] < 0.5 and time.monotonic() < deadline:
+                v.send_velocity(0.0, 0.0, 0.6, 0.0)
+                time.sleep(0.05)
+        else:
+            v.takeoff(0.6)
+        deadline = time.monotonic() + 5
+        while runner.read()[0] < 0.5 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        alt, pos1, yaw1, armed, mode = runner.read()
+        assert armed and alt > 0.5 and mode == {"guided": 4, "guided_nogps": 20, "rc_override": 2}[control]
+        for _ in range(8):
+            v.send_velocity(0.4, 0.0, 0.0, 0.0)
+            time.sleep(0.05)
+        v.hover()
+        time.sleep(0.2)
+        _, pos2, _, _, _ = runner.read()
+        dx, dy = pos2[0] - pos1[0], pos2[1] - pos1[1]
+        along = dx * math.cos(yaw1) + dy * math.sin(yaw1)
+        assert along > 0.05, (control, along)
+        assert v.state.armed and v.state.mode in ("GUIDED", "GUIDED_NOGPS", "ALT_HOLD")
+    finally:
+        v.close()
+    t = rec[0]
+    # Every datagram both ways is one or more MAVLink 1 packets, and parses as such.
+    assert len(t.sent) > 10 and len(t.received) > 10
+    for direction in (t.sent, t.received):
+        assert {d[0] for d in direction} == {0xFE}
+        parser = mavlink.MAVLink(None)
+        msgs = [m for d in direction for m in parser.parse_buffer(d) or []]
+        assert msgs and all(m.get_msgbuf()[0] == 0xFE for m in msgs)
+        assert parser.total_receive_errors == 0
+    types = {m.get_type() for m in mavlink.MAVLink(None).parse_buffer(b"".join(t.sent))}
+    setpoint = {"guided": "SET_POSITION_TARGET_LOCAL_NED", "guided_nogps": "SET_ATTITUDE_TARGET",
+                "rc_override": "RC_CHANNELS_OVERRIDE"}[control]
+    assert {"HEARTBEAT", "COMMAND_LONG", setpoint} <= types
+    assert any(r[2] == setpoint for r in runner.sim.fc.received)  # the FC acted on them

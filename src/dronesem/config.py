@@ -127,13 +127,30 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
+# Keys whose value must be one of a few (beyond the type the default gives).
+CHOICES: dict[str, tuple] = {
+    "mavlink.version": (1, 2),
+}
+
+
+def _check_choices(config: dict) -> dict:
+    for dotted, allowed in CHOICES.items():
+        try:
+            value = get(config, dotted)
+        except KeyError:
+            continue
+        if value not in allowed or isinstance(value, bool):
+            raise ConfigError(f"config key {dotted!r} must be one of {', '.join(map(str, allowed))}, got {value!r}")
+    return config
+
+
 def load_config(path: str | os.PathLike | None = None, overrides: Iterable[str] = ()) -> dict:
     """The validated configuration: defaults, then the file at ``path``, then ``overrides``."""
     base = defaults()
     user: dict = _read_yaml(Path(path)) if path else {}
     for item in overrides:
         _apply_set(user, item)
-    return _check(base, _merge({}, user), "") if user else copy.deepcopy(base)
+    return _check_choices(_check(base, _merge({}, user), "") if user else copy.deepcopy(base))
 
 
 def resolve_path(p: str | os.PathLike) -> Path:

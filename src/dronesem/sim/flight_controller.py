@@ -1,4 +1,4 @@
-"""A simulated ArduCopter speaking MAVLink 2 (pymavlink's ardupilotmega dialect).
+"""A simulated ArduCopter speaking MAVLink 2 or 1 (pymavlink's ardupilotmega dialect).
 
 It covers what dronesem's vehicle layer uses, the way ArduCopter 4.x answers:
 
@@ -20,7 +20,10 @@ It covers what dronesem's vehicle layer uses, the way ArduCopter 4.x answers:
 
 Any number of links (UDP, the simulated receiver) feed bytes in; replies go
 back on the link a request came on, streams go to every link that has heard
-from a ground station.
+from a ground station. Each link writes the MAVLink version it last received
+(a ground station set to ``mavlink.version: 1`` gets MAVLink 1 packets, start
+byte 0xFE, as an ArduCopter answers a MAVLink 1 ground station), its
+``version`` until it has heard one.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from ..mavlink_wire import check_version, packet_version
+from ..mavlink_wire import pack as pack_packet
 from .vehicle import Vehicle, wrap_pi
 
 log = logging.getLogger("dronesem.sim.fc")
@@ -62,13 +67,16 @@ IGNORE_YAW_RATE = 1 << 11
 
 
 class Link:
-    """One MAVLink channel: its own parser and sequence numbers."""
+    """One MAVLink channel: its own parser and sequence numbers. It writes the
+    MAVLink version of the last packet it received, ``version`` before any."""
 
-    def __init__(self, name: str, send: Callable[[bytes], None], system: int = 1, component: int = 1):
+    def __init__(self, name: str, send: Callable[[bytes], None], system: int = 1, component: int = 1,
+                 version: int = 2):
         self.name = name
         self._send = send
-        self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+        self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)  # parses 1 and 2
         self.mav.robust_parsing = True
+        self.version = check_version(version, "the simulated flight controller's MAVLink version")
         self.active = False  # a ground station has been heard on it
         self.rx = 0
         self.tx = 0
@@ -87,12 +95,16 @@ class Link:
                 continue
             self.rx += 1
             self.active = True
+            self.version = packet_version(m) or self.version
             out.append(m)
         return out
 
     def send(self, msg) -> None:
+        buf = pack_packet(msg, self.mav, self.version)  # moves the sequence number on
+        if buf is None:  # no MAVLink 1 form: ArduPilot does not send it on a MAVLink 1 link either
+            return
         try:
-            self._send(msg.pack(self.mav))
+            self._send(buf)
             self.tx += 1
         except OSError as e:  # a peer that went away must not stop the simulation
             log.debug("link %s: send failed: %s", self.name, e)
@@ -101,7 +113,7 @@ class Link:
 class UdpLink(Link):
     """The FC's UDP port (like SITL's): answers whoever last sent to it."""
 
-    def __init__(self, host: str, port: int):
+    def __init__(self, host: str, port: int, version: int = 2):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((host, port))
@@ -111,7 +123,7 @@ class UdpLink(Link):
                           "using it: stop it or set sim.mavlink_udp to a free port") from None
         self.sock.setblocking(False)
         self.peer: tuple[str, int] | None = None
-        super().__init__("udp", self._sendto)
+        super().__init__("udp", self._sendto, version=version)
 
     @property
     def port(self) -> int:

@@ -29,6 +29,11 @@ Frames and signs (the whole project uses these):
   throttle = 1500 + gain*vz_up (mid stick holds altitude in ALT_HOLD),
   yaw = 1500 + gain*yaw.
 
+- ``mavlink.version``: 2 (default) or 1 for a MAVLink-1-only autopilot (an APM
+  2.8 on ArduCopter 3.2): everything sent is then a MAVLink 1 packet (start
+  byte 0xFE, no MAVLink 2 extension fields; ``dronesem.mavlink_wire``); both
+  versions are read either way.
+
 Commands wait for COMMAND_ACK, re-send after ``mavlink.ack_timeout_s``
 (``mavlink.retries`` times, with the confirmation field counting the re-sends
 as the MAVLink command protocol asks), keep waiting while the autopilot says
@@ -45,6 +50,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from .. import mavlink_wire
 from .transport import Transport, open_transport
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402  (after the env set-up)
@@ -198,6 +204,7 @@ class Vehicle:
         self.progress_timeout_s = float(m.get("progress_timeout_s", 5.0))
         self.heartbeat_period_s = 1.0 / max(float(m.get("heartbeat_hz", 1.0)), 1e-3)
         self.link_timeout_s = float(m.get("link_timeout_s", 3.0))
+        self.mav_version = mavlink_wire.check_version(m.get("version", 2))
         self._transport_factory = transport_factory
         self.transport: Transport | None = None
         self.mav: mavlink.MAVLink | None = None
@@ -251,7 +258,7 @@ class Vehicle:
             raise VehicleLinkError(
                 f"no HEARTBEAT from the flight controller on {self.url!r} within {timeout_s:.1f} s; "
                 "check mavlink.url (and mavlink.baud for a serial device), the wiring, and that "
-                "the autopilot's SERIALn_PROTOCOL is MAVLink 2"
+                "the autopilot's SERIALn_PROTOCOL is MAVLink (2; or 1 with mavlink.version: 1 for an old board)"
             )
 
     def close(self) -> None:
@@ -397,7 +404,13 @@ class Vehicle:
         if self.mav is None:
             raise VehicleLinkError("the vehicle is not connected; call connect() first")
         with self._send_lock:
-            self.mav.send(msg)
+            if self.mav_version == 1:
+                buf = mavlink_wire.pack(msg, self.mav, 1)
+                if buf is None:
+                    raise VehicleLinkError(f"{msg.get_type()} does not exist in MAVLink 1; set mavlink.version: 2")
+                self._write(buf)
+            else:
+                self.mav.send(msg)
             self._tx += 1
 
     def _write(self, data: bytes) -> None:
