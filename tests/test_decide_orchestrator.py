@@ -286,3 +286,62 @@ def test_llm_policy_with_a_real_tiny_model(bus_config, io, tmp_path):
         c = wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors()), timeout=30)
         assert c.raw.startswith('{"output":{"vx":') and c.llm_ms > 0
         assert node.info["last_llm"]["evaluated_tokens"] < node.info["last_llm"]["prompt_tokens"]
+
+
+class SilentBackend(LlmBackend):
+    """A model that never answers (until the test lets it go)."""
+
+    name = "silent"
+
+    def __init__(self):
+        self.release = threading.Event()
+        self.calls = 0
+
+    def load(self):
+        pass
+
+    def decide(self, dynamic):
+        self.calls += 1
+        self.release.wait(30)
+        return LlmReply(text='{"output":{"vx":0.4,"vy":0,"vz":0,"yaw":0}}', ms=30000.0, prompt_tokens=1,
+                        evaluated_tokens=1, output_tokens=1)
+
+    def describe(self):
+        return {"backend": self.name, "standin": False}
+
+
+def test_no_decision_failsafe_hovers_after_the_default_1_5_s(bus_config, io):
+    """The default config (no_decision_hover_s 1.5): a model that never answers
+    leaves the drone without a valid decision; 1.5 s after the sensors came in
+    (the first moment a decision was due) the orchestrator publishes a hover
+    and sends it to the vehicle."""
+    assert bus_config["orchestrator"]["no_decision_hover_s"] == 1.5
+    pub, sub = io
+    veh = FakeVehicle()
+    backend = SilentBackend()
+    with running(bus_config, vehicle=veh, backend=backend) as node:
+        try:
+            # Up and listening: without sensors it holds the drone ("no sensors yet").
+            wait_for(sub, lambda c: c.source == "hover" and "no sensors" in c.reason)
+            t0 = time.monotonic()
+            seen = []  # (monotonic time received, command)
+            hover = None
+            while time.monotonic() < t0 + 5.0 and hover is None:
+                pub.send(sensors())
+                c = sub.recv(20)
+                if c is not None:
+                    seen.append((time.monotonic(), c))
+                    if c.source == "hover" and "no valid decision" in c.reason:
+                        hover = seen[-1]
+            assert hover is not None, [(c.source, c.reason) for _, c in seen][-10:]
+            t_hover, cmd = hover
+            assert 1.45 <= t_hover - t0 <= 1.9, t_hover - t0
+            assert (cmd.vx, cmd.vy, cmd.vz, cmd.yaw) == (0.0, 0.0, 0.0, 0.0)
+            assert cmd.reason.startswith("no valid decision for 1.5 s"), cmd.reason
+            before = [c.source for t, c in seen if t < t_hover]
+            assert "llm" not in before and "fallback" not in before  # nothing valid came from the model
+            assert backend.calls == 1 and node.worker.busy_since is not None  # it is still "thinking"
+            time.sleep(0.05)
+            assert veh.of("hover")  # the vehicle was told to hover too
+        finally:
+            backend.release.set()
