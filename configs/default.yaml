@@ -174,7 +174,7 @@ mission:
   sync_s: 30.0              # hover after take-off to synchronise (paper: 30 s)
   land_on: pad              # pad: land when the "H" pad is seen | never
   max_flight_s: 600.0
-  pad_detect: class         # class (detector class pad_class) | marker ("H" shape check on the frame) | either
+  pad_detect: either        # either (default: a COCO detector has no pad class) | class (detector class pad_class) | marker ("H" shape check on the frame)
   pad_class: landing_pad    # detector class of the "H" pad
   pad_marker_min_px: 60.0   # marker check: smallest H blob area in pixels
   pad_min_score: 0.5

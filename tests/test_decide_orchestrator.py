@@ -201,9 +201,13 @@ class MarkerMission(FakeMission):
         return frame is not None and frame.source == "pad-in-view"
 
 
-def test_marker_mode_gives_the_mission_the_frames(bus_config, io):
+@pytest.mark.parametrize("pad_detect", ["marker", "default"])
+def test_marker_mode_gives_the_mission_the_frames(bus_config, io, pad_detect):
     bus_config["orchestrator"]["policy"] = "rule"
-    bus_config["mission"]["pad_detect"] = "marker"
+    if pad_detect == "default":
+        assert bus_config["mission"]["pad_detect"] == "either"  # the default frames the marker check too
+    else:
+        bus_config["mission"]["pad_detect"] = pad_detect
     pub, sub = io
     frames = Publisher("frames", bus_config)
     mission = MarkerMission()

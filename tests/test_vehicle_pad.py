@@ -141,6 +141,33 @@ def test_mission_marker_mode_confirms_over_frames(bus_config):
         Mission(Vehicle(cfg, url="udpout:127.0.0.1:9"), cfg)
 
 
+def test_default_config_lands_on_a_marker_only_sighting(bus_config):
+    """mission.pad_detect defaults to either: a COCO detector has no landing_pad
+    class, so the "H" on the camera frame alone must land the drone; a detector
+    trained with the pad class still does too."""
+    from dronesem.config import load_config
+    from dronesem.messages import DetectedObject, Detections
+
+    assert load_config()["mission"]["pad_detect"] == "either"
+    cfg = copy.deepcopy(bus_config)
+    confirm = cfg["mission"]["pad_confirm"]
+    coco = Detections(frame_id=1, objects=[DetectedObject(bbox=[10, 10, 60, 80], score=0.9, class_id=56,
+                                                          class_name="chair", distance_m=2.0)])
+    m = Mission(Vehicle(cfg, url="udpout:127.0.0.1:9"), cfg)
+    h = place(poster(), 80)
+    got = [m.pad_seen(coco, frame=h) for _ in range(confirm)]
+    assert got == [False] * (confirm - 1) + [True]
+    assert m.last_marker is not None
+    # a pad class from a trained detector, no frame
+    m = Mission(Vehicle(cfg, url="udpout:127.0.0.1:9"), cfg)
+    pad = Detections(frame_id=1, objects=[DetectedObject(bbox=[0, 0, 9, 9], score=0.9, class_id=0,
+                                                         class_name="landing_pad", distance_m=1.0)])
+    assert [m.pad_seen(pad) for _ in range(confirm)][-1] is True
+    # neither: no landing
+    m = Mission(Vehicle(cfg, url="udpout:127.0.0.1:9"), cfg)
+    assert not any(m.pad_seen(coco, frame=place(glyph("T"), 80)) for _ in range(confirm + 2))
+
+
 def test_real_renders_of_the_simulated_pad(bus_config):
     pytest.importorskip("pybullet")
     from dronesem.sim.node import Simulation
