@@ -119,13 +119,13 @@ COLS, ROWS, SQ = 9, 6, 25.0  # inner corners, mm
 TRUE_K = np.array([[800.0, 0.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])
 
 
-def _board_texture(ppm=2.0, margin=25.0):
-    """A 10 x 7 square chessboard with a white border, ppm texture px per mm."""
-    h_mm, w_mm = (ROWS + 1) * SQ + 2 * margin, (COLS + 1) * SQ + 2 * margin
+def _board_texture(ppm=2.0, margin=25.0, cols=COLS, rows=ROWS):
+    """A (cols + 1) x (rows + 1) square chessboard with a white border, ppm texture px per mm."""
+    h_mm, w_mm = (rows + 1) * SQ + 2 * margin, (cols + 1) * SQ + 2 * margin
     tex = np.full((int(h_mm * ppm), int(w_mm * ppm)), 255, np.uint8)
     s = int(SQ * ppm)
-    for i in range(ROWS + 1):
-        for j in range(COLS + 1):
+    for i in range(rows + 1):
+        for j in range(cols + 1):
             if (i + j) % 2 == 0:
                 y0, x0 = int((margin + i * SQ) * ppm), int((margin + j * SQ) * ppm)
                 tex[y0 : y0 + s, x0 : x0 + s] = 0
@@ -140,20 +140,24 @@ def _board_texture(ppm=2.0, margin=25.0):
     return tex, A
 
 
-def synth_boards(folder: Path) -> list[str]:
-    tex, A = _board_texture()
+POSES = [
+    (0, 0, 0),
+    (25, 0, 0),
+    (-25, 0, 0),
+    (0, 25, 0),
+    (0, -25, 0),
+    (20, 20, 10),
+    (-20, 15, -10),
+    (15, -20, 5),
+]
+
+
+def synth_boards(folder: Path, cols=COLS, rows=ROWS, poses=POSES, K=TRUE_K, name="board") -> list[str]:
+    """Views of the board rendered at K: its texture warped by the homography of each pose
+    (rotations about x, y, z in degrees; 650 mm away and more)."""
+    tex, A = _board_texture(cols=cols, rows=rows)
     paths = []
-    poses = [
-        (0, 0, 0),
-        (25, 0, 0),
-        (-25, 0, 0),
-        (0, 25, 0),
-        (0, -25, 0),
-        (20, 20, 10),
-        (-20, 15, -10),
-        (15, -20, 5),
-    ]
-    middle = np.array([(COLS - 1) * SQ / 2, (ROWS - 1) * SQ / 2, 0.0])
+    middle = np.array([(cols - 1) * SQ / 2, (rows - 1) * SQ / 2, 0.0])
     for k, (ax, ay, az) in enumerate(poses):
         R = (
             cv2.Rodrigues(np.array([0, 0, math.radians(az)]))[0]
@@ -161,10 +165,10 @@ def synth_boards(folder: Path) -> list[str]:
             @ cv2.Rodrigues(np.array([math.radians(ax), 0, 0]))[0]
         )
         t = np.array([0.0, 0.0, 650.0 + 20 * k]) - R @ middle
-        H = TRUE_K @ np.column_stack([R[:, 0], R[:, 1], t]) @ A
+        H = K @ np.column_stack([R[:, 0], R[:, 1], t]) @ A
         img = cv2.warpPerspective(tex, H, (640, 480), flags=cv2.INTER_LINEAR, borderValue=128)
         img = cv2.GaussianBlur(img, (3, 3), 0.7)
-        p = folder / f"board_{k}.png"
+        p = folder / f"{name}_{k}.png"
         cv2.imwrite(str(p), img)
         paths.append(str(p))
     return paths
@@ -224,8 +228,27 @@ def test_calibrate_errors_are_one_line(tmp_path, capsys):
     assert cli_main(["calibrate", str(blank), str(small)]) == 1
     assert "is 80x60 px but the first image is 160x120" in capsys.readouterr().err
 
-    assert cli_main(["calibrate", str(blank), "--rows", "6", "--cols", "6"]) == 1
-    assert "must differ" in capsys.readouterr().err
+    assert cli_main(["calibrate", str(blank), "--rows", "1", "--cols", "6"]) == 1
+    assert "at least 2" in capsys.readouterr().err
+
+
+def test_calibrate_accepts_a_square_board(tmp_path, capsys):
+    """A 7 x 7 inner-corner board (a chess board): its orientation in each view is
+    ambiguous, which changes only that view's pose, not K. Views rendered at a
+    known K, some turned by 90 and 180 degrees, give K back within 1 %."""
+    K = np.array([[720.0, 0.0, 318.0], [0.0, 735.0, 244.0], [0.0, 0.0, 1.0]])
+    poses = [(0, 0, 0), (25, 0, 0), (-25, 0, 90), (0, 25, 0), (0, -25, 180), (20, 20, 10),
+             (-20, 15, -80), (15, -20, 95), (10, -25, 45)]
+    paths = synth_boards(tmp_path, cols=7, rows=7, poses=poses, K=K, name="chess")
+    out = tmp_path / "chess.yaml"
+    rc = cli_main(["calibrate", *paths, "--rows", "7", "--cols", "7", "--square-mm", "25", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert f"from {len(poses)} of {len(poses)} images" in captured.out
+    cal = Calibration.load(out)
+    np.testing.assert_allclose([cal.fx, cal.fy, cal.cx, cal.cy], [720.0, 735.0, 318.0, 244.0], rtol=0.01)
+    assert cal.meta["board"] == {"cols": 7, "rows": 7, "square_mm": 25.0}
+    assert cal.meta["rms_px"] < 0.5
 
 
 def test_calibrate_as_a_command(tmp_path):

@@ -74,8 +74,10 @@ def handle(args) -> int:
             "--rows and --cols count inner corners and must be at least 2 "
             f"(got {args.rows} x {args.cols})"
         )
-    if args.rows == args.cols:
-        return _err("--rows and --cols must differ, or the board's orientation is ambiguous")
+    # A square board (rows == cols, a chess board's 7 x 7) is fine: which corner the
+    # detector starts from is ambiguous in each view, but that changes only the
+    # view's pose (a quarter turn maps the corner grid onto itself), not K or the
+    # distortion, and the pose is not kept (see the module text).
     if not args.square_mm > 0:
         return _err(f"--square-mm must be positive (got {args.square_mm})")
     objp = np.zeros((args.rows * args.cols, 3), np.float32)
