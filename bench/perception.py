@@ -4,10 +4,12 @@ weights: the time does not depend on them):
 - JPEG decode (cv2.imdecode) of a 320x240 and a 640x480 frame at quality 80;
 - YOLO11n (ultralytics, built from yolo11n.yaml) predict at imgsz 320 and 640;
 - Depth Anything V2-Small (transformers, DINOv2-small backbone) at 266 and 518 px;
-- 3D boxes + Kalman tracking (dronesem.perception.kalman.Estimator3D: back-projection,
-  size and yaw rules, one filter per track, corners projected with P) for 1, 10
-  and 50 objects, beside filterpy's generic predict/update per track for reference.
-  Target: under 0.5 ms per frame for 10 objects.
+- 3D boxes + Kalman tracking as the detector process runs them
+  (dronesem.perception.detector_node.Lifter: median depth of each box in a
+  metric depth map, back-projection, size and yaw rules, one filter per track,
+  corners projected with P, DetectedObject messages) for 1, 10 and 50 objects,
+  beside the same work with filterpy's generic predict/update per track for
+  reference. Target: under 0.5 ms per frame for 10 objects.
 
 Run: .venv/bin/python bench/perception.py [--quick] [--only decode,yolo,depth,3d] [--json]
 Times are the median over repeated runs (and the 90th percentile); the machine
@@ -178,67 +180,72 @@ def bench_depth(quick: bool) -> list[dict]:
 
 
 def _frames(n: int, width: int, height: int, count: int, seed: int = 0):
-    """count frames of n objects drifting across a width x height image."""
+    """count frames of n tracked objects (Box2D lists) moving about in a width x
+    height image, and a metric depth map of that size (0.5 to 5 m, noisy)."""
+    from dronesem.perception.detector_node import Box2D
+
     rng = np.random.default_rng(seed)
     x1 = rng.uniform(0, 0.8 * width, n)
     y1 = rng.uniform(0, 0.75 * height, n)
     wh = np.stack([rng.uniform(0.03, 0.2, n) * width, rng.uniform(0.04, 0.25, n) * height], 1)
-    drift = rng.normal(0, 0.5, (n, 2))
-    z0 = rng.uniform(0.5, 5.0, n)
+    swing = rng.uniform(2, 12, (n, 2))  # px: each box sways about its place, never leaves the image
+    phase = rng.uniform(0, 2 * np.pi, (n, 2))
+    names = [CLASSES[i % len(CLASSES)] for i in range(n)]
     out = []
     for k in range(count):
-        xy = np.stack([x1, y1], 1) + k * drift + rng.normal(0, 0.5, (n, 2))
-        bboxes = np.concatenate([xy, xy + wh], 1)
-        out.append((bboxes, z0 + rng.normal(0, 0.02, n)))
-    return out
+        xy = np.stack([x1, y1], 1) + swing * np.sin(k / 15.0 + phase) + rng.normal(0, 0.5, (n, 2))
+        bboxes = np.concatenate([xy, xy + wh], 1).tolist()
+        out.append([Box2D(bboxes[i], 0.8, i % len(CLASSES), names[i], i) for i in range(n)])
+    u = np.linspace(0.0, 1.0, width, dtype=np.float32)[None, :]
+    v = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, None]
+    depth = 0.5 + 4.5 * (0.5 * u + 0.5 * v) + rng.normal(0, 0.02, (height, width)).astype(np.float32)
+    return out, depth.astype(np.float32)
 
 
-def bench_3d(quick: bool) -> list[dict]:
+def bench_3d(quick: bool, count: int | None = None) -> list[dict]:
     from filterpy.kalman import KalmanFilter
 
-    from dronesem.perception import kalman
+    from dronesem.perception import depth_metric, kalman
     from dronesem.perception.calibration import Calibration
+    from dronesem.perception.detector_node import Lifter
     from dronesem.perception.geometry import estimate_box, project
-    from dronesem.perception.kalman import Estimator3D
     from dronesem.perception.priors import Priors
 
     priors = Priors.load(ROOT / "configs" / "priors.yaml")
     base = Calibration.load(ROOT / "configs" / "calibration.yaml")
-    count = 300 if quick else 2000
+    count = count or (300 if quick else 2000)
     rows = []
     for size, (w, h) in SIZES.items():
         cal = base.scaled(w, h)
         for n in (1, 10, 50):
-            names = [CLASSES[i % len(CLASSES)] for i in range(n)]
-            ids = list(range(n))
-            frames = _frames(n, w, h, count + 1)
-            est = Estimator3D(cal.K, cal.P, priors)
-            est(0.0, frames[0][0], names, frames[0][1], ids)
+            frames, depth = _frames(n, w, h, count + 1)
+            lifter = Lifter(priors, "median", 1.0)
+            lifter.objects(frames[0], depth, cal, 0.0)
             it = iter(enumerate(frames[1:], 1))
 
             def run():
-                k, (bboxes, z) = next(it)
-                est(k / 30.0, bboxes, names, z, ids)
+                k, boxes = next(it)
+                lifter.objects(boxes, depth, cal, k / 30.0)
 
             ms = timeit(run, count, warmup=0)
             rows.append(
                 {
-                    "stage": "3D boxes + Kalman",
-                    "input": f"{n} objects, {w}x{h} K",
+                    "stage": "3D boxes + Kalman (detector's Lifter)",
+                    "input": f"{n} objects, {w}x{h} depth map and K",
                     "objects": n,
                     "image": size,
                     **stats(ms),
                 }
             )
-    # Reference: the same work with filterpy's generic KalmanFilter.predict/update per
-    # track (shared F per dt, Q, R, H) and the per-object estimator, at 320.
+    # Reference: the same work with the per-box estimator and filterpy's generic
+    # KalmanFilter.predict/update per track (shared F per dt, Q, R, H), at 320.
     cal = base.scaled(*SIZES[320])
     for n in (1, 10, 50):
-        names = [CLASSES[i % len(CLASSES)] for i in range(n)]
-        frames = _frames(n, *SIZES[320], (count // 4) + 1)
+        frames, depth = _frames(n, *SIZES[320], (count // 4) + 1)
         filters = []
-        for i in range(n):
-            b = estimate_box(frames[0][0][i], names[i], frames[0][1][i], cal.K, priors)
+        for b2 in frames[0]:
+            z = depth_metric.region_value(depth, b2.bbox, "median")
+            b = estimate_box(b2.bbox, b2.class_name, z, cal.K, priors)
             kf = KalmanFilter(dim_x=11, dim_z=7)
             kf.x = np.concatenate([kalman.measurement(b), np.zeros(4)])
             kf.P, kf.Q, kf.R, kf.H = kalman.P0.copy(), kalman.Q, kalman.R, kalman.H
@@ -248,9 +255,10 @@ def bench_3d(quick: bool) -> list[dict]:
         it = iter(frames[1:])
 
         def run_ref():
-            bboxes, z = next(it)
-            for i, kf in enumerate(filters):
-                b = estimate_box(bboxes[i], names[i], z[i], cal.K, priors)
+            boxes = next(it)
+            for b2, kf in zip(boxes, filters):
+                z = depth_metric.region_value(depth, b2.bbox, "median")
+                b = estimate_box(b2.bbox, b2.class_name, z, cal.K, priors)
                 kf.predict(F=F)
                 kf.update(kalman.measurement(b))
                 project(b.corners(), cal.P)
@@ -258,8 +266,8 @@ def bench_3d(quick: bool) -> list[dict]:
         ms = timeit(run_ref, count // 4, warmup=0)
         rows.append(
             {
-                "stage": "  reference: filterpy predict/update per track",
-                "input": f"{n} objects, 320x240 K",
+                "stage": "  reference: per box, filterpy predict/update per track",
+                "input": f"{n} objects, 320x240 depth map and K",
                 "objects": n,
                 "image": 320,
                 "reference": "filterpy",
@@ -331,7 +339,7 @@ def main() -> int:
         (
             r
             for r in rows
-            if r["stage"] == "3D boxes + Kalman"
+            if r["stage"].startswith("3D boxes + Kalman")
             and r.get("objects") == 10
             and r.get("image") == 320
         ),

@@ -168,6 +168,75 @@ def test_without_depth_a_box_is_2d_only():
     assert obj.center_m == [0.0, 0.0, 0.0]
 
 
+def test_a_mixed_frame_matches_the_per_box_equations():
+    """Boxes with and without depth and track ids in one frame, on the paper's K."""
+    from dronesem.perception.geometry import box_corners, estimate_box, project
+
+    cam = Calibration.from_intrinsics(1356.29847, 1437.35719, 360.59406, 245.234035, 720, 480)
+    K, P = cam.K, cam.P
+    depth = np.full((480, 720), 2.0, np.float32)
+    depth[50:300, 400:450] = 3.0
+    depth[10:20, 10:20] = np.nan  # no depth for the cup
+    depth[300:400, 500:600] = 1.5
+    boxes = [Box2D([100, 100, 300, 200], 0.9, 0, "bed", 7), Box2D([400, 50, 450, 300], 0.8, 1, "person", 8),
+             Box2D([10, 10, 20, 20], 0.7, 2, "cup", 9), Box2D([500, 300, 600, 400], 0.6, 3, "chair", None)]
+    lifter = Lifter(PRIORS, "median", 1.0)
+    bed, person, cup, chair = lifter.objects(boxes, depth, cam, t=0.0)
+    for obj, b, z in ((bed, boxes[0], 2.0), (person, boxes[1], 3.0), (chair, boxes[3], 1.5)):
+        ref = estimate_box(b.bbox, b.class_name, z, K, PRIORS)
+        assert obj.center_m == pytest.approx(ref.center.tolist())
+        assert obj.dims_m == pytest.approx(ref.dims.tolist())
+        assert obj.yaw_rad == pytest.approx(ref.yaw) and obj.distance_m == pytest.approx(z)
+        # A new track starts at its measurement; the corners are those of that box.
+        np.testing.assert_allclose(obj.corners_px, project(box_corners(ref.center, ref.dims, ref.yaw), P),
+                                   rtol=1e-9)
+    assert bed.state[:3] == pytest.approx(bed.center_m) and len(bed.state) == 11
+    assert cup.distance_m is None and cup.state == [] and cup.corners_px == []  # no depth: 2D only
+    assert chair.state == [] and chair.corners_px  # no track id: measured box, no filter
+    assert 7 in lifter.tracks and 8 in lifter.tracks and 9 not in lifter.tracks
+    bed2, person2 = lifter.objects(boxes[:2], depth, cam, t=0.1)
+    assert lifter.tracks.tracks[7].hits == 2
+    np.testing.assert_allclose([bed2.state, person2.state], lifter.tracks.states([7, 8]))
+
+
+def test_true_sizes_are_kept_and_a_repeated_track_id_is_filtered_once():
+    depth = np.full((240, 320), 2.0, np.float32)
+    lifter = Lifter(PRIORS, "median", 1.0)
+    a = Box2D([100, 100, 140, 140], 0.9, 0, "chair", 4, dims_m=[1.0, 0.5, 0.25])
+    b = Box2D([200, 100, 240, 140], 0.9, 0, "chair", 4)
+    first, second = lifter.objects([a, b], depth, CAM, t=0.0)
+    assert first.dims_m == pytest.approx([1.0, 0.5, 0.25]) and first.state[3:6] == pytest.approx([0.5, 1.0, 0.25])
+    assert second.state == [] and second.track_id == 4 and second.dims_m == pytest.approx([0.83, 0.55, 0.59])
+    assert lifter.tracks.tracks[4].hits == 1
+
+
+def test_a_frame_without_boxes_or_depth_drops_old_tracks():
+    lifter = Lifter(PRIORS, "median", max_age_s=0.5)
+    depth = np.full((240, 320), 2.0, np.float32)
+    lifter.objects([Box2D([10, 10, 50, 40], 0.8, 0, "chair", 1)], depth, CAM, t=0.0)
+    assert lifter.objects([], depth, CAM, t=1.0) == [] and len(lifter.tracks) == 0
+    lifter.objects([Box2D([10, 10, 50, 40], 0.8, 0, "chair", 2)], depth, CAM, t=2.0)
+    (obj,) = lifter.objects([Box2D([10, 10, 50, 40], 0.8, 0, "chair", 2)], None, CAM, t=3.0)
+    assert obj.state == [] and len(lifter.tracks) == 0
+
+
+def test_production_runs_the_one_estimator(bus_config):
+    """The detector process lifts with Lifter; kalman has no second estimator,
+    and the benchmark times Lifter."""
+    from dronesem.perception import kalman
+
+    assert not hasattr(kalman, "Estimator3D") and not hasattr(kalman, "Frame3D")
+    node = DetectorNode(bus_config)
+    try:
+        node.setup()
+        assert type(node.lifter) is Lifter
+    finally:
+        node.teardown()
+        node.close()
+    bench = (Path(__file__).resolve().parents[1] / "bench" / "perception.py").read_text()
+    assert "Lifter(" in bench and "Estimator3D" not in bench
+
+
 def test_sim_boxes_from_the_segmentation_mask():
     seg = np.full((120, 160), -1, np.int32)
     seg[10:30, 20:60] = 4

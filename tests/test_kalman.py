@@ -230,41 +230,6 @@ def test_step_arrays_rejects_a_repeated_id():
         Tracks3D().step_arrays(0.0, [1, 1], np.zeros((2, 7)))
 
 
-# --- the whole frame: Estimator3D ----------------------------------------------------
-def test_estimator_frame(tmp_path):
-    from dronesem.perception.geometry import box_corners, estimate_box, project
-    from dronesem.perception.kalman import Estimator3D
-    from dronesem.perception.priors import Priors
-
-    K = np.array([[1356.29847, 0, 360.59406], [0, 1437.35719, 245.234035], [0, 0, 1.0]])
-    P = np.hstack([K, np.zeros((3, 1))])
-    priors = Priors.load("configs/priors.yaml")
-    est = Estimator3D(K, P, priors)
-    bboxes = [[100, 100, 300, 200], [400, 50, 450, 300], [10, 10, 20, 20], [500, 300, 600, 400]]
-    names = ["bed", "person", "cup", "chair"]
-    z = [2.0, 3.0, float("nan"), 1.5]
-    ids = [7, 8, 9, None]
-    f = est(0.0, bboxes, names, z, ids)
-    assert len(f) == 4 and f.valid.tolist() == [True, True, False, True]
-    b0 = estimate_box(bboxes[0], "bed", 2.0, K, priors)
-    np.testing.assert_allclose(f.centers[0], b0.center)
-    np.testing.assert_allclose(f.dims[0], b0.dims)
-    assert f.yaws[0] == pytest.approx(b0.yaw)
-    assert np.isnan(f.centers[2]).all() and np.isnan(f.states[2]).all()  # no depth
-    assert np.isnan(f.states[3]).all() and not np.isnan(f.corners_px[3]).any()  # no track id
-    assert 7 in est.tracks and 8 in est.tracks and 9 not in est.tracks
-    # A new track starts at its measurement; the corners are those of that box.
-    np.testing.assert_allclose(f.states[0][:3], b0.center)
-    np.testing.assert_allclose(
-        f.corners_px[0], project(box_corners(b0.center, b0.dims, b0.yaw), P), rtol=1e-9
-    )
-    f2 = est(0.1, bboxes[:2], names[:2], z[:2], ids[:2])
-    assert est.tracks.tracks[7].hits == 2
-    np.testing.assert_allclose(f2.states, est.tracks.states([7, 8]))
-    with pytest.raises(ValueError, match="one each"):
-        est(0.2, bboxes, names[:2], z, ids)
-
-
 def test_project_boxes_equals_project_of_corners():
     from dronesem.perception.geometry import boxes_corners, project, project_boxes
 
@@ -286,17 +251,6 @@ def test_project_boxes_equals_project_of_corners():
         np.testing.assert_allclose(small, b[:k], rtol=1e-10, atol=1e-9)
         assert np.array_equal(np.isnan(small), np.isnan(b[:k]))
     assert project_boxes(c[:0], d[:0], y[:0], P).shape == (0, 8, 2)
-
-
-def test_estimator_empty_frame_drops_old_tracks():
-    from dronesem.perception.kalman import Estimator3D
-
-    K = np.array([[500.0, 0, 160], [0, 500, 120], [0, 0, 1]])
-    est = Estimator3D(K, np.hstack([K, np.zeros((3, 1))]), None, max_age_s=0.5)
-    est(0.0, [[10, 10, 50, 40]], ["chair"], [2.0], [1])
-    f = est(1.0, np.empty((0, 4)), [], [], [])
-    assert len(f) == 0 and f.states.shape == (0, 11) and f.corners_px.shape == (0, 8, 2)
-    assert len(est.tracks) == 0
 
 
 @pytest.mark.parametrize("with_t, with_z", [(True, True), (True, False), (False, True)])

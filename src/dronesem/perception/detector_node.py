@@ -37,8 +37,8 @@ from ..node import Node
 from . import depth_metric
 from .calibration import Calibration, load_camera
 from .depth_node import pick_device
-from .geometry import Box3D, estimate_box, project_boxes
-from .kalman import Tracks3D
+from .geometry import estimate_boxes, project_boxes
+from .kalman import Tracks3D, measurements
 from .priors import Priors
 
 
@@ -55,8 +55,19 @@ class Box2D:
 
 
 class Lifter:
-    """Tracked 2D boxes + a depth map -> DetectedObjects with 3D boxes, Kalman
-    state and projected corners. One instance per detector: it owns the tracks."""
+    """Tracked 2D boxes + a metric depth map -> DetectedObjects with 3D boxes, Kalman
+    state and projected corners: the project's one 3D estimator
+    (docs/architecture.md §5), run by the detector process and by the benchmark
+    (bench/perception.py). One instance per detector: it owns the tracks.
+
+    Per frame, all boxes at once: the region depth of each box
+    (``depth_metric.region_value``), the paper's equations
+    (``geometry.estimate_boxes``; a box with true dims, the simulator's, keeps
+    them), one Kalman step for every tracked box (``Tracks3D.step_arrays``,
+    which also drops tracks unseen for ``max_age_s``) and one projection of the
+    shown boxes, the filtered one where a track has a filter, with P. A box
+    without a usable depth (none, or not > 0) stays 2D; a track id seen twice
+    in one frame is filtered for its first box only."""
 
     def __init__(self, priors: Priors | None, region: str = "median", max_age_s: float = 1.0):
         self.priors = priors
@@ -66,50 +77,65 @@ class Lifter:
     def objects(
         self, boxes: list[Box2D], depth: np.ndarray | None, cal: Calibration, t: float
     ) -> list[DetectedObject]:
-        K, P = cal.K, cal.P
-        measured: dict[int, Box3D] = {}
-        per_box: list[Box3D | None] = []
-        for b in boxes:
-            box3 = None
-            if depth is not None:
-                z = depth_metric.region_value(depth, b.bbox, self.region)
-                if z is not None and math.isfinite(z) and z > 0:
-                    box3 = estimate_box(b.bbox, b.class_name, z, K, self.priors)
-                    if b.dims_m is not None:
-                        box3.dims = np.asarray(b.dims_m, dtype=np.float64)
-            per_box.append(box3)
-            if box3 is not None and b.track_id is not None:
-                measured[b.track_id] = box3
-        filters = self.tracks.step(t, measured)
-        out, lifted = [], []
-        for b, box3 in zip(boxes, per_box):
-            obj = DetectedObject(
+        out = [
+            DetectedObject(
                 bbox=[float(v) for v in b.bbox],
                 score=float(b.score),
                 class_id=int(b.class_id),
                 class_name=b.class_name,
                 track_id=b.track_id,
             )
-            if box3 is not None:
-                f = filters.get(b.track_id) if b.track_id is not None else None
-                shown = f.as_box() if f is not None else box3
-                obj.center_m = [float(v) for v in shown.center]
-                obj.dims_m = [float(v) for v in shown.dims]
-                obj.yaw_rad = float(shown.yaw)
-                obj.distance_m = float(box3.distance)
-                if f is not None:
-                    obj.state = [float(v) for v in f.state]
-                lifted.append(obj)
-            out.append(obj)
-        if lifted:
-            # All boxes of the frame projected in one pass.
-            uv = project_boxes([o.center_m for o in lifted], [o.dims_m for o in lifted],
-                               [o.yaw_rad for o in lifted], P)
-            for obj, corners in zip(lifted, uv):
-                # Corners behind the camera have no image (NaN): not drawable.
-                if np.all(np.isfinite(corners)):
-                    obj.corners_px = [[float(u), float(v)] for u, v in corners]
+            for b in boxes
+        ]
+        rows: list[int] = []
+        zs: list[float] = []
+        if depth is not None:
+            for i, b in enumerate(boxes):
+                z = depth_metric.region_value(depth, b.bbox, self.region)
+                if math.isfinite(z) and z > 0:
+                    rows.append(i)
+                    zs.append(z)
+        if not rows:
+            self.tracks.step_arrays(t, [], _NO_MEASUREMENTS)  # ages the tracks out
+            return out
+        centers, dims, yaws = estimate_boxes(
+            np.array([boxes[i].bbox for i in rows], dtype=np.float64),
+            [boxes[i].class_name for i in rows], np.array(zs), cal.K, self.priors)
+        for j, i in enumerate(rows):
+            if boxes[i].dims_m is not None:
+                dims[j] = boxes[i].dims_m
+        tracked, ids, seen = [], [], set()
+        for j, i in enumerate(rows):
+            tid = boxes[i].track_id
+            if tid is not None and tid not in seen:
+                seen.add(tid)
+                tracked.append(j)
+                ids.append(tid)
+        if len(tracked) == len(rows):  # the usual frame: every box tracked
+            states = self.tracks.step_arrays(t, ids, measurements(centers, dims, yaws))
+            sc, sd, sy = states[:, :3], states[:, [4, 3, 5]], states[:, 6]
+        else:
+            Z = measurements(centers[tracked], dims[tracked], yaws[tracked]) if tracked else _NO_MEASUREMENTS
+            states = self.tracks.step_arrays(t, ids, Z)
+            sc, sd, sy = centers.copy(), dims.copy(), yaws.copy()
+            if tracked:
+                sc[tracked], sd[tracked], sy[tracked] = states[:, :3], states[:, [4, 3, 5]], states[:, 6]
+        corners = project_boxes(sc, sd, sy, cal.P)
+        drawable = np.isfinite(corners).all(axis=(1, 2)).tolist()  # NaN: a corner behind the camera
+        state_of = dict(zip(tracked, states.tolist()))
+        for j, (i, z, c, d, y, corner, ok) in enumerate(
+                zip(rows, zs, sc.tolist(), sd.tolist(), sy.tolist(), corners.tolist(), drawable)):
+            obj = out[i]
+            obj.center_m, obj.dims_m, obj.yaw_rad, obj.distance_m = c, d, y, float(z)
+            st = state_of.get(j)
+            if st is not None:
+                obj.state = st
+            if ok:
+                obj.corners_px = corner
         return out
+
+
+_NO_MEASUREMENTS = np.empty((0, 7))
 
 
 class YoloTracker:

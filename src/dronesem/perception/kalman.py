@@ -31,6 +31,9 @@ Yaw: a box turned by pi is the same box, and the paper's ±pi/2 rule flips the
 measured yaw by pi when an elongated object crosses c_x; the yaw innovation is
 therefore taken modulo pi (in [-pi/2, pi/2)), so such a flip does not shake
 the filter. The state's yaw is kept in [-pi, pi).
+
+The whole 3D estimate of a frame (region depth, the paper's equations, this
+filter, corners) is ``detector_node.Lifter``, the one the detector runs.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from ..conventions import wrap_half_pi, wrap_pi
-from .geometry import Box3D, estimate_boxes, project_boxes
+from .geometry import Box3D
 
 DIM_X, DIM_Z = 11, 7
 _POS = np.array([0, 1, 2, 6])  # the values that have a velocity ...
@@ -440,83 +443,3 @@ class Tracks3D:
         for tid in list(self.tracks):
             del self.tracks[tid]
             self._free.append(self._slot.pop(tid))
-
-
-class Frame3D:
-    """The 3D result for the N detections of one frame, row i for detection i.
-
-    centers (N, 3), dims (N, 3) [h, w, l], yaws (N,): the boxes as measured;
-    states (N, 11): the Kalman state of each tracked detection (NaN without a
-    track id); corners_px (N, 8, 2): the corners of the filtered box (the
-    measured one without a track) projected with P, NaN where not in view.
-    Rows of detections without a usable depth (z not > 0) are NaN throughout."""
-
-    __slots__ = ("centers", "corners_px", "dims", "states", "valid", "yaws")
-
-    def __init__(self, centers, dims, yaws, states, corners_px, valid) -> None:
-        self.centers, self.dims, self.yaws = centers, dims, yaws
-        self.states, self.corners_px, self.valid = states, corners_px, valid
-
-    def __len__(self) -> int:
-        return len(self.yaws)
-
-
-class Estimator3D:
-    """2D detections + depth -> 3D boxes, Kalman-filtered per track id, and their
-    corners in the image: the whole of docs/architecture.md §5 for one frame per call."""
-
-    def __init__(self, K: np.ndarray, P: np.ndarray, priors, max_age_s: float = 1.0) -> None:
-        self.K, self.P, self.priors = np.asarray(K, float), np.asarray(P, float), priors
-        self.tracks = Tracks3D(max_age_s=max_age_s)
-
-    def set_camera(self, K: np.ndarray, P: np.ndarray) -> None:
-        self.K, self.P = np.asarray(K, float), np.asarray(P, float)
-
-    def __call__(
-        self, t: float, bboxes, class_names: Sequence[str], z, track_ids: Sequence[int | None]
-    ) -> Frame3D:
-        b = np.asarray(bboxes, dtype=np.float64).reshape(-1, 4)
-        z = np.asarray(z, dtype=np.float64).reshape(-1)
-        n = len(b)
-        if not (len(z) == len(class_names) == len(track_ids) == n):
-            raise ValueError(
-                f"Estimator3D: {n} boxes, {len(z)} depths, {len(class_names)} "
-                f"class names and {len(track_ids)} track ids: one each per detection"
-            )
-        valid = np.isfinite(z) & (z > 0)
-        if valid.all():
-            rows = list(range(n))
-            centers, dims, yaws = estimate_boxes(b, class_names, z, self.K, self.priors)
-        else:
-            rows = np.flatnonzero(valid).tolist()
-            c, d, y = estimate_boxes(
-                b[rows], [class_names[i] for i in rows], z[rows], self.K, self.priors
-            )
-            centers, dims, yaws = (
-                np.full((n, 3), np.nan),
-                np.full((n, 3), np.nan),
-                np.full(n, np.nan),
-            )
-            centers[rows], dims[rows], yaws[rows] = c, d, y
-        ids = [int(track_ids[i]) for i in rows if track_ids[i] is not None]
-        if len(ids) == n:  # every detection tracked, with a depth: the usual frame
-            states = self.tracks.step_arrays(t, ids, measurements(centers, dims, yaws))
-            corners = project_boxes(states[:, :3], states[:, [4, 3, 5]], states[:, 6], self.P)
-            return Frame3D(centers, dims, yaws, states, corners, valid)
-        id_rows = [i for i in rows if track_ids[i] is not None]
-        states = np.full((n, DIM_X), np.nan)
-        Z = (
-            measurements(centers[id_rows], dims[id_rows], yaws[id_rows])
-            if ids
-            else np.empty((0, DIM_Z))
-        )
-        tracked = self.tracks.step_arrays(t, ids, Z)
-        # Draw the filtered box where there is one, the measured one elsewhere.
-        fc, fd, fy = centers.copy(), dims.copy(), yaws.copy()
-        if ids:
-            states[id_rows] = tracked
-            fc[id_rows] = tracked[:, :3]
-            fd[id_rows] = tracked[:, [4, 3, 5]]
-            fy[id_rows] = tracked[:, 6]
-        corners = project_boxes(fc, fd, fy, self.P)
-        return Frame3D(centers, dims, yaws, states, corners, valid)
