@@ -94,6 +94,60 @@ def test_heartbeat_mode_and_armed_flag(gcs):
     assert hb.custom_mode == MODES["GUIDED"] and hb.system_status == M.MAV_STATE_ACTIVE
 
 
+class MavproxyFence:
+    """MAVProxy's fence module on SYS_STATUS (mavproxy_fence.py): it starts out
+    assuming a healthy fence and says "fence breach" when the health bit is clear."""
+
+    def __init__(self):
+        self.present, self.enabled, self.healthy = False, False, True
+        self.said: list[str] = []
+
+    def sys_status(self, m) -> None:
+        bits = M.MAV_SYS_STATUS_GEOFENCE
+        present = (m.onboard_control_sensors_present & bits) == bits
+        enabled = (m.onboard_control_sensors_enabled & bits) == bits
+        healthy = (m.onboard_control_sensors_health & bits) == bits
+        if self.present != present:
+            self.said.append("fence present" if present else "fence removed")
+        if self.enabled != enabled:
+            self.said.append("fence enabled" if enabled else "fence disabled")
+        if self.healthy and not healthy:
+            self.said.append("fence breach")
+        elif not self.healthy and healthy:
+            self.said.append("fence OK")
+        self.present, self.enabled, self.healthy = present, enabled, healthy
+
+
+def test_sys_status_is_what_arducopter_sends_without_a_fence(gcs):
+    mavproxy = MavproxyFence()
+    st = gcs.wait("SYS_STATUS")
+    present, enabled, health = (st.onboard_control_sensors_present, st.onboard_control_sensors_enabled,
+                                st.onboard_control_sensors_health)
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    # No fence: not present, not enabled, healthy (ArduPilot: health = !fence->sys_status_failed()).
+    assert not present & fence and not enabled & fence and health & fence
+    mavproxy.sys_status(st)
+    assert mavproxy.said == []  # nothing about the fence, no "fence breach" at connect
+    # Nothing that is present and enabled reads as unhealthy (a ground station's "Bad ... health").
+    assert present & enabled & ~health == 0
+    for bit in (M.MAV_SYS_STATUS_SENSOR_3D_GYRO, M.MAV_SYS_STATUS_SENSOR_3D_ACCEL, M.MAV_SYS_STATUS_SENSOR_3D_MAG,
+                M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE, M.MAV_SYS_STATUS_AHRS,
+                M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL, M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION):
+        assert present & enabled & health & bit, hex(bit)
+    assert not present & M.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE  # a copter has no airspeed sensor
+    # STABILIZE, disarmed: position controllers and motor outputs present but not enabled ...
+    xy, z = M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL, M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    motors = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    assert present & xy and present & z and present & motors and not enabled & (xy | z | motors)
+    # ... GUIDED and armed: both position controllers and the motors are.
+    assert gcs.set_mode(MODES["GUIDED"]) == M.MAV_RESULT_ACCEPTED
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    st = gcs.wait("SYS_STATUS", seconds=2.5, cond=lambda m: m.onboard_control_sensors_enabled & motors)
+    assert st.onboard_control_sensors_enabled & (xy | z) == xy | z
+    mavproxy.sys_status(st)
+    assert mavproxy.said == []
+
+
 def test_arming_checks_and_refusals(gcs):
     assert gcs.set_mode(MODES["LAND"]) == M.MAV_RESULT_ACCEPTED
     assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED

@@ -246,8 +246,8 @@ class FlightController:
             throttle = 50 if v.airborne else 0
             return mav.vfr_hud_encode(gs, gs, int(math.degrees(self._heading_ned()) % 360), throttle, v.altitude, st.vel[2])
         if name == "SYS_STATUS":
-            sensors = 0x3F
-            return mav.sys_status_encode(sensors, sensors, sensors, 200, 12600, 500, 90, 0, 0, 0, 0, 0, 0)
+            present, enabled, health = self.sensor_flags()
+            return mav.sys_status_encode(present, enabled, health, 200, 12600, 500, 90, 0, 0, 0, 0, 0, 0)
         if name == "EXTENDED_SYS_STATE":
             if v.phase == "ground":
                 landed = M.MAV_LANDED_STATE_ON_GROUND
@@ -259,6 +259,30 @@ class FlightController:
                 landed = M.MAV_LANDED_STATE_IN_AIR
             return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, landed)
         raise KeyError(name)
+
+    def sensor_flags(self) -> tuple[int, int, int]:
+        """SYS_STATUS's present / enabled / health bitmasks as ArduCopter 4.x fills them
+        (GCS_Common.cpp, GCS_Copter::update_vehicle_sensor_status_flags) for this
+        copter: IMU, compass, baro, GPS, AHRS, battery, motors (enabled when armed),
+        the attitude controllers, the position controllers enabled by the mode, and
+        no fence. With no fence ArduPilot sets only the fence's *health* bit
+        (``!fence->sys_status_failed()``); a clear health bit is what a ground station
+        reads as a breach (MAVProxy says "fence breach" at connect)."""
+        sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+                   | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS
+                   | M.MAV_SYS_STATUS_SENSOR_BATTERY)
+        attitude = (M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION)
+        z, xy = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL, M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        motors = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        present = sensors | attitude | z | xy | motors
+        enabled = sensors | attitude | (motors if self.armed else 0)
+        if self.mode in (MODES["GUIDED"], MODES["LOITER"], MODES["LAND"], MODES["POSHOLD"], MODES["BRAKE"]):
+            enabled |= z | xy
+        elif self.mode in (MODES["ALT_HOLD"], MODES["GUIDED_NOGPS"]):
+            enabled |= z
+        health = present | M.MAV_SYS_STATUS_GEOFENCE  # no fence: not present, not enabled, not failed
+        return present, enabled, health
 
     # --- the loop -----------------------------------------------------------------------------
     def update(self, t: float) -> None:
