@@ -43,14 +43,21 @@ depth:
   model: models/depth-anything-v2-small   # a transformers save_pretrained folder
   input_size: 266
   rate_hz: 4.0
-  conversion: tof-fit       # tof-fit (scale fitted to the front ToF) | affine
+  conversion: tof-fit       # tof-fit (disparity scale and shift fitted to the front ToF) | affine
   affine_scale: 3.0         # metres = affine_scale * (1 - normalised) + affine_offset
   affine_offset: 0.3
   region: median            # point | median | mean | min
   device: auto              # auto (cuda when available) | cpu | cuda | cuda:1 ...
   dtype: float16            # float16 | float32: the published map of metres
-  tof_fov_deg: 27.0         # full angle of the front ToF beam (VL53L1X: 27)
-  tof_max_age_s: 0.5        # an older front ToF reading is not used for the fit
+  tof_fov_deg: 27.0         # full angle of the front ToF beam across the image (VL53L1X: 27)
+  tof_vfov_deg: 4.0         # its up-down extent in the image (the simulator's front ToF is a horizontal fan; a VL53L1X cone: 27)
+  tof_max_age_s: 0.5        # a front ToF reading further than this from the frame's capture time is not used
+  tof_window: 12            # tof-fit: scale and shift fitted over the (beam disparity, 1/ToF) pairs of this many frames
+  tof_window_s: 5.0         # tof-fit: older pairs are dropped; an older fit is not used (affine map instead)
+  tof_percentile: 90.0      # tof-fit: the beam's disparity is this percentile of the map in the beam (the nearest surface)
+  camera_pitch_deg: 10.0    # camera tilted down against the ToF beam (mode sim: sim.camera_pitch_deg)
+  tof_offset_fwd_m: 0.12    # camera ahead of the front ToF (the simulator's camera offset)
+  tof_offset_up_m: 0.04     # camera above the front ToF
 
 detector:
   model: models/yolo11n.pt

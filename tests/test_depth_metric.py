@@ -1,4 +1,6 @@
-"""The paper's depth normalisation and region depth, and the two conversions to metres."""
+"""The paper's depth normalisation and region depth, and the conversions to metres:
+scale and shift of the disparity fitted to the front ToF over a window of
+frames (checked away from the beam), and the configured affine map."""
 
 import math
 
@@ -6,15 +8,18 @@ import numpy as np
 import pytest
 
 from dronesem.perception.depth_metric import (
-    DepthFitError,
     MetricDepth,
+    TofFit,
     affine,
+    beam_disparity,
+    disparity_to_metres,
+    fit_scale_shift,
     from_ground_truth,
     normalise,
     region_value,
     scale_bbox,
     tof_beam_box,
-    tof_fit,
+    tof_camera_z,
 )
 
 
@@ -95,43 +100,111 @@ def test_affine():
     assert (md.scale, md.offset) == (3.0, 0.3)
 
 
-def test_tof_fit_matches_the_tof_at_the_beam():
-    n = np.full((8, 10), 0.25, dtype=np.float32)
-    n[2:6, 3:7] = 0.5  # where the beam falls
-    n[0, 0], n[7, 9] = 1.0, 0.0
-    md = tof_fit(n, 2.0, (3, 2, 7, 6))
+def _scene(width=64, height=48, near=0.5, far=4.0, beam_m=2.0):
+    """A 0.5-4 m scene: depth rises from left to right; the beam box (in the middle)
+    sees a patch at beam_m."""
+    z = np.tile(np.linspace(near, far, width, dtype=np.float32), (height, 1))
+    box = (28, 20, 36, 28)
+    z[20:28, 28:36] = beam_m
+    return z, box
+
+
+def _disparity(z, a=3.7, b=-0.4):
+    """What a relative depth network gives: disparity up to scale a and shift b."""
+    return (a / z + b).astype(np.float32)
+
+
+def test_min_max_then_scale_over_n_bends_depth_away_from_the_beam():
+    # The conversion this module used to make, for the record: right at the beam only.
+    z, box = _scene()
+    n = normalise(_disparity(z))
+    with np.errstate(divide="ignore"):
+        wrong = 2.0 * region_value(n, box) / n
+    col1, col3 = np.argmin(abs(z[0] - 1.0)), np.argmin(abs(z[0] - 3.0))
+    assert abs(wrong[0, col1] - 1.0) > 0.2 and abs(wrong[0, col3] - 3.0) > 1.0
+
+
+def test_window_fit_gets_depths_away_from_the_beam_right():
+    # The drone moves: the beam sees 2 m, then nearer and farther surfaces; the network's
+    # unknown scale and shift stay the same from frame to frame.
+    fit = TofFit(window=12, percentile=50.0)
+    for k, beam_m in enumerate([2.0, 1.6, 2.4, 1.2, 3.0, 2.0]):
+        z, box = _scene(beam_m=beam_m)
+        raw = _disparity(z)
+        norm = normalise(raw)  # the node's display map: never used for metres
+        assert norm.max() == pytest.approx(1.0)
+        assert fit.add(raw, box, beam_m, t=float(k))
+    md = fit.convert(raw, t=5.0)
     assert md.conversion == "tof-fit" and md.kind == "metric" and md.metres.dtype == np.float32
-    assert md.scale == pytest.approx(1.0)  # 2.0 m * n_beam 0.5
-    assert region_value(md.metres, (3, 2, 7, 6)) == pytest.approx(2.0)
-    assert md.metres[1, 1] == pytest.approx(4.0)  # 1 / 0.25: twice as far (inverse depth)
-    assert md.metres[0, 0] == pytest.approx(1.0)
-    assert md.metres[7, 9] == pytest.approx(20.0)  # n = 0: clipped to max_m
-    assert tof_fit(n, 2.0, (3, 2, 7, 6), max_m=8.0).metres[7, 9] == pytest.approx(8.0)
+    z, _ = _scene(beam_m=2.0)
+    for target in (0.5, 1.0, 3.0, 4.0):
+        col = int(np.argmin(abs(z[0] - target)))
+        assert md.metres[0, col] == pytest.approx(z[0, col], rel=0.01)
+    assert md.scale == pytest.approx(1 / 3.7, rel=1e-3) and md.offset == pytest.approx(0.4 / 3.7, rel=1e-3)
+    assert fit.inliers == 6
 
 
-def test_tof_fit_recovers_a_scene_in_inverse_depth():
-    # A map that is inverse depth up to scale (what the fit assumes) comes back in metres.
-    true = np.linspace(0.5, 4.0, 48, dtype=np.float32).reshape(6, 8)
-    inv = 1.0 / true
-    n = inv / inv.max()  # proportional to inverse depth, max 1
-    beam = (3, 2, 5, 4)
-    tof = float(np.median(true[2:4, 3:5]))
-    md = tof_fit(n, tof, beam)
-    # The beam's median is one pixel of a symmetric 2x2 patch: exact up to its spread.
-    np.testing.assert_allclose(md.metres, true, rtol=0.03)
+def test_window_fit_is_robust_to_a_bad_reading():
+    fit = TofFit(window=12, percentile=50.0)
+    for k, beam_m in enumerate([2.0, 1.5, 2.5, 1.0, 3.0]):
+        z, box = _scene(beam_m=beam_m)
+        fit.add(_disparity(z), box, beam_m, t=float(k))
+    z, box = _scene(beam_m=2.0)
+    fit.add(_disparity(z), box, 0.6, t=5.0)  # the ToF saw something else (a glint, a passer-by)
+    md = fit.convert(_disparity(z), t=5.0)
+    col = int(np.argmin(abs(z[0] - 3.0)))
+    assert md.metres[0, col] == pytest.approx(z[0, col], rel=0.01)
+    assert fit.inliers == 5
 
 
-def test_tof_fit_cannot_fit_without_a_reading():
-    n = np.full((4, 4), 0.5, dtype=np.float32)
+def test_one_frame_fixes_the_scale_and_holds_the_shift():
+    # Hovering in front of one surface: the pairs do not separate scale from shift; the
+    # shift stays at its prior (0 at first) and the beam comes out at the ToF reading.
+    fit = TofFit(percentile=50.0)
+    z, box = _scene(beam_m=2.0)
+    raw = 3.0 / z  # a network whose disparity has no shift
+    for k in range(4):
+        fit.add(raw, box, 2.0, t=float(k))
+    md = fit.convert(raw, t=3.0)
+    assert region_value(md.metres, box) == pytest.approx(2.0, rel=1e-3)
+    np.testing.assert_allclose(md.metres, z, rtol=1e-3)
+
+
+def test_no_reading_no_fit_and_an_old_fit_expires():
+    fit = TofFit(max_age_s=2.0)
+    z, box = _scene()
     for bad in (None, 0.0, -1.0, math.nan):
-        with pytest.raises(DepthFitError, match="no valid front ToF reading"):
-            tof_fit(n, bad, (0, 0, 4, 4))
-    zero = np.zeros((4, 4), dtype=np.float32)
-    with pytest.raises(DepthFitError, match="farthest"):
-        tof_fit(zero, 1.0, (0, 0, 4, 4))
-    md = tof_fit(n, None, (0, 0, 4, 4), fallback=(3.0, 0.3))
-    assert md.conversion == "affine" and "ToF" in md.note
-    np.testing.assert_allclose(md.metres, 1.8, rtol=1e-6)
+        assert not fit.add(_disparity(z), box, bad, t=0.0)
+    assert fit.convert(_disparity(z), t=0.0) is None
+    assert fit.add(_disparity(z), box, 2.0, t=0.0)
+    assert fit.convert(_disparity(z), t=1.0) is not None
+    assert fit.convert(_disparity(z), t=3.0) is None  # the fit is too old
+
+
+def test_fit_scale_shift_and_conversion():
+    z = np.array([0.6, 1.0, 1.5, 2.5, 3.5])
+    d = 2.0 / z + 0.3
+    s, t, mask = fit_scale_shift(d, 1 / z)
+    assert s == pytest.approx(0.5, rel=1e-6) and t == pytest.approx(-0.15, rel=1e-5) and mask.all()
+    assert fit_scale_shift([], []) is None
+    assert fit_scale_shift([1.0, 2.0, 3.0], [1.0, 0.5, 0.25]) is not None  # one point on the prior line
+    m = disparity_to_metres(np.array([[2.0 / 0.6 + 0.3, 0.0]]), s, t, max_m=20.0)
+    assert m[0, 0] == pytest.approx(0.6, rel=1e-5) and m[0, 1] == 20.0  # 1/z <= 0: beyond infinity
+
+
+def test_beam_disparity_is_the_near_end_of_the_beam():
+    raw = np.zeros((10, 10), np.float32)
+    raw[4:6, 4:6] = np.array([[1.0, 2.0], [3.0, 4.0]])
+    assert beam_disparity(raw, (4, 4, 6, 6), 100.0) == 4.0
+    assert beam_disparity(raw, (4, 4, 6, 6), 50.0) == 2.5
+    assert beam_disparity(raw, (20, 20, 30, 30)) is None
+
+
+def test_tof_depth_along_the_camera_axis():
+    assert tof_camera_z(2.0) == 2.0
+    # 0.12 m behind, 0.04 m below a camera tilted down 10 degrees.
+    p = math.radians(10.0)
+    assert tof_camera_z(2.0, 0.12, 0.04, 10.0) == pytest.approx(1.88 * math.cos(p) + 0.04 * math.sin(p))
 
 
 def test_tof_beam_box():
@@ -141,6 +214,11 @@ def test_tof_beam_box():
     np.testing.assert_allclose(box, [160 - half, 120 - half, 160 + half, 120 + half])
     # Clipped to the image.
     assert tof_beam_box(K, 320, 240, fov_deg=120.0) == (0.0, 0.0, 320.0, 240.0)
+    # A camera tilted down 10 degrees sees the horizontal beam above its centre; a flat beam box.
+    x1, y1, x2, y2 = tof_beam_box(K, 320, 240, 27.0, pitch_deg=10.0, vfov_deg=4.0)
+    v = 120 - 300 * math.tan(math.radians(10.0))
+    assert (y1 + y2) / 2 == pytest.approx(v) and y2 - y1 == pytest.approx(600 * math.tan(math.radians(2.0)))
+    assert (x1, x2) == pytest.approx((160 - half, 160 + half))
 
 
 def test_ground_truth():

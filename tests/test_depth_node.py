@@ -102,10 +102,12 @@ def test_depth_process_fits_metres_to_the_front_tof(bus_config, depth_model):
     assert m.src_stamp == 1000.0 + m.frame_id, "src_stamp is the frame's capture time"
     metres = depth_map(m)
     assert metres.shape == (240, 320) and np.isfinite(metres).all()
-    # The fit makes the map equal the ToF reading at the median of its beam.
-    box = depth_metric.tof_beam_box(load_camera(cfg, 320, 240).K, 320, 240, 27.0)
-    beam = depth_metric.region_value(metres, box, "median")
-    assert beam == pytest.approx(1.5, abs=0.01)
+    # The fit makes the map's near end in the beam equal the ToF's depth along the
+    # camera axis (1.5 m from a sensor 0.12 m behind and 0.04 m below the camera,
+    # which is tilted down 10 degrees).
+    box = depth_metric.tof_beam_box(load_camera(cfg, 320, 240).K, 320, 240, 27.0, 10.0, 4.0)
+    beam = depth_metric.beam_disparity(-metres, box, 90.0)  # nearest = largest of -metres
+    assert -beam == pytest.approx(depth_metric.tof_camera_z(1.5, 0.12, 0.04, 10.0), rel=0.03)
     assert node.info["model"] == {
         "role": "depth",
         "path": str(depth_model),
@@ -113,7 +115,35 @@ def test_depth_process_fits_metres_to_the_front_tof(bus_config, depth_model):
         "device": "cpu",
     }
     assert node.info["depth"]["conversion"] == "tof-fit"
+    assert node.info["depth"]["fit"]["pairs"] >= 2
     assert "tof_fallback" not in node.errors
+
+
+def test_node_conversion_is_right_away_from_the_beam(bus_config):
+    """The node's own conversion path (to_metres: min-max for display, the fit on the
+    raw disparity) on a 0.5-4 m scene with the beam on 2 m, then nearer and farther:
+    1 m and 3 m come out right."""
+    cfg = _with(bus_config, "mode=hardware", "depth.tof_percentile=50.0", "depth.camera_pitch_deg=0.0",
+                "depth.tof_offset_fwd_m=0.0", "depth.tof_offset_up_m=0.0")
+    node = DepthNode(cfg)
+    K = [300.0, 300.0, 160.0, 120.0]
+    cols = np.linspace(0.5, 4.0, 320, dtype=np.float32)
+    md = None
+    try:
+        for k, beam_m in enumerate([2.0, 1.5, 2.5, 1.2, 3.0, 2.0]):
+            z = np.tile(cols, (240, 1))
+            x1, y1, x2, y2 = (int(round(v)) for v in node.beam_box(_frame(k, intrinsics=K), 320, 240))
+            z[y1:y2, x1:x2] = beam_m
+            raw = 2.5 / z + 0.7  # disparity up to an unknown scale and shift
+            node.tof_history.append((1000.0 + k, int(beam_m * 1000)))
+            md = node.to_metres(raw, _frame(k, stamp=1000.0 + k, intrinsics=K))
+            assert md.conversion == "tof-fit"
+    finally:
+        node._health.close()
+    for target in (1.0, 3.0):
+        col = int(np.argmin(abs(cols - target)))
+        assert md.metres[0, col] == pytest.approx(cols[col], rel=0.01)
+    assert node.last_range is not None  # min-max of the raw map, kept for display
 
 
 def test_without_tof_the_affine_map_is_used_and_counted(bus_config, depth_model):

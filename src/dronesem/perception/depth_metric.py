@@ -1,22 +1,35 @@
 """Relative depth to metres, in one place (docs/architecture.md §6), and the paper's region depth.
 
-Depth Anything V2 outputs relative inverse depth (larger = nearer). The paper
-min-max normalises it to [0, 1] (``normalise``: 1 = nearest, 0 = farthest).
-Metres come from one of:
+Depth Anything V2 outputs relative inverse depth: disparity up to an unknown
+scale **and shift**, ``d = a / z + b`` (larger = nearer). Two consequences:
 
-- ``tof_fit`` (default): a scale fitted per frame to the front ToF reading
-  where its beam falls in the image. The normalised map is treated as inverse
-  depth up to that scale, ``metres = scale / n``, with
-  ``scale = tof_front_m * n_beam`` (n_beam the median normalised value inside
-  the beam), so the map agrees with the ToF exactly at the beam. One reading
-  fixes one unknown; min-max normalisation puts n = 0 at the farthest pixel, so
-  metres are clipped to [min_m, max_m] there.
-- ``affine``: a configured linear map ``metres = scale (1 - n) + offset``
-  (``depth.affine_scale``, ``depth.affine_offset``), for a camera whose map was
-  calibrated against a ruler.
-- ``from_ground_truth``: a metric map that needs no conversion (the simulator).
+- the paper's min-max normalisation (``normalise``: 1 = nearest, 0 = farthest)
+  is for display only: it shifts the disparity by its minimum, so
+  ``metres = scale / normalised`` bends every depth away from the one point it
+  was fitted at (in a 0.5-4 m scene with the ToF beam on 2 m, 1 m came out as
+  0.67 m and 3 m as 6 m);
+- one ToF reading fixes one unknown, so scale and shift are fitted together,
+  in disparity space, over a window of recent frames (``TofFit``): each frame
+  adds the pair (disparity where the front ToF's beam falls, 1 / the ToF
+  depth); a robust line through the pairs (RANSAC over pairs, then weighted
+  least squares on the inliers) gives ``1 / z = s d + t``. Residuals are
+  relative (an error of 8 % in depth weighs the same at 0.5 m and at 4 m).
+  While the pairs do not spread enough to separate scale from shift (hovering
+  in front of one wall) the shift is held at its previous value and the scale
+  alone is fitted, so the fit degrades gracefully, never to nonsense.
 
-``MetricDepth.conversion`` says which was used; it goes into the depth message.
+The ToF beam in the image (``tof_beam_box``) is centred on the direction the
+beam points, which for a camera pitched down by ``pitch_deg`` is above the
+principal point; the ToF depth is converted to the camera's depth along its
+optical axis (``tof_camera_z``: the sensor sits behind and below the camera).
+The sensor reports the nearest surface in its cone, so the beam's disparity is
+a high percentile (the near end) of the map inside the beam box.
+
+Other conversions: ``affine`` (a configured map on the normalised map,
+``metres = scale (1 - n) + offset``, for a camera calibrated against a ruler,
+and the fallback with no ToF fit) and ``from_ground_truth`` (the simulator's
+depth buffer, already metric). ``MetricDepth.conversion`` says which was used;
+it goes into the depth message.
 """
 
 from __future__ import annotations
@@ -30,18 +43,13 @@ import numpy as np
 METHODS = ("point", "median", "mean", "min")
 
 
-class DepthFitError(ValueError):
-    """The ToF reading cannot fix the scale of this frame (no reading, or the beam
-    falls on the farthest part of the map)."""
-
-
 @dataclass
 class MetricDepth:
     metres: np.ndarray  # float32 (H, W)
     kind: str = "metric"
     conversion: str = "tof-fit"  # "tof-fit" | "affine" | "ground-truth"
-    scale: float = 1.0
-    offset: float = 0.0
+    scale: float = 1.0  # tof-fit: s of 1/z = s d + t; affine: metres per unit of (1 - n)
+    offset: float = 0.0  # tof-fit: t (1/m); affine: metres at n = 1
     note: str = ""  # why a fallback was taken, when one was
 
 
@@ -123,14 +131,23 @@ def region_value(
 
 
 def tof_beam_box(
-    K: np.ndarray, width: int, height: int, fov_deg: float = 27.0
+    K: np.ndarray,
+    width: int,
+    height: int,
+    fov_deg: float = 27.0,
+    pitch_deg: float = 0.0,
+    vfov_deg: float | None = None,
 ) -> tuple[float, float, float, float]:
-    """Where a forward ToF beam of full angle fov_deg falls in the image: a box around
-    the principal point (the sensor's offset from the camera is neglected; at 0.3 m
-    and beyond it is a few pixels). 27 degrees is the VL53L1X's field of view."""
+    """Where a forward ToF beam of full angle fov_deg (across) and vfov_deg (up-down;
+    fov_deg when None, a cone) falls in the image: a box around the beam's direction,
+    which is ``pitch_deg`` above the optical axis for a camera tilted down by that
+    much (the sensor's offset from the camera is neglected: at 0.3 m and beyond it
+    is a few pixels). 27 degrees is the VL53L1X's field of view."""
     t = math.tan(math.radians(fov_deg) / 2)
-    hx, hy = K[0, 0] * t, K[1, 1] * t
-    cx, cy = K[0, 2], K[1, 2]
+    tv = math.tan(math.radians(fov_deg if vfov_deg is None else vfov_deg) / 2)
+    hx, hy = K[0, 0] * t, K[1, 1] * tv
+    cx = K[0, 2]
+    cy = K[1, 2] - K[1, 1] * math.tan(math.radians(pitch_deg))
     return (
         max(cx - hx, 0.0),
         max(cy - hy, 0.0),
@@ -139,40 +156,163 @@ def tof_beam_box(
     )
 
 
-def tof_fit(
-    normalised: np.ndarray,
-    tof_front_m: float | None,
-    beam_box: Sequence[float],
-    *,
-    min_m: float = 0.05,
-    max_m: float = 20.0,
-    fallback: tuple[float, float] | None = None,
-) -> MetricDepth:
-    """metres = scale / n with scale fitted so that the map equals the front ToF
-    reading (m) at the median of the beam region; clipped to [min_m, max_m].
+def tof_camera_z(
+    tof_m: float, offset_fwd_m: float = 0.0, offset_up_m: float = 0.0, pitch_deg: float = 0.0
+) -> float:
+    """The depth along the camera's optical axis of the point a forward ToF reads
+    ``tof_m`` away: the ToF ray is horizontal from the sensor; the camera sits
+    ``offset_fwd_m`` ahead of and ``offset_up_m`` above it, tilted down by pitch_deg."""
+    p = math.radians(pitch_deg)
+    return (float(tof_m) - offset_fwd_m) * math.cos(p) + offset_up_m * math.sin(p)
 
-    When the reading is missing or the beam falls where n is ~0, the frame cannot
-    be fitted: with ``fallback=(scale, offset)`` the affine map is used (and said
-    so in ``conversion`` and ``note``), else DepthFitError is raised."""
-    n = np.asarray(normalised, dtype=np.float32)
-    why = ""
-    if tof_front_m is None or not math.isfinite(tof_front_m) or tof_front_m <= 0:
-        why = "no valid front ToF reading"
+
+def beam_disparity(raw: np.ndarray, box: Sequence[float], percentile: float = 90.0) -> float | None:
+    """The near end (``percentile`` of the disparity, larger = nearer) of the map
+    inside the beam box: what a sensor that reports the nearest surface in its cone
+    sees. None when the box holds no finite pixel."""
+    H, W = raw.shape[:2]
+    x1, y1, x2, y2 = (float(v) for v in box)
+    xa, ya = max(math.floor(x1), 0), max(math.floor(y1), 0)
+    xb, yb = min(math.ceil(x2), W), min(math.ceil(y2), H)
+    if xb <= xa or yb <= ya:
+        return None
+    R = np.asarray(raw[ya:yb, xa:xb], dtype=np.float64)
+    R = R[np.isfinite(R)]
+    if R.size == 0:
+        return None
+    return float(np.percentile(R, percentile))
+
+
+def fit_scale_shift(
+    d: Sequence[float],
+    inv_z: Sequence[float],
+    prior_shift: float = 0.0,
+    min_spread: float = 0.15,
+    tol: float = 0.08,
+) -> tuple[float, float, np.ndarray] | None:
+    """A robust ``1 / z = s d + t`` through (disparity, inverse depth) pairs.
+
+    RANSAC over every pair of points (and every point with the prior shift) picks
+    the line with the most pairs within ``tol`` relative error; least squares on
+    those inliers then minimises the relative residuals ``(s d + t - 1/z) / (1/z)``.
+    When the inliers' depths spread by less than ``min_spread`` (max/min - 1) they
+    cannot separate scale from shift: the shift is held at ``prior_shift`` and the
+    scale alone is fitted. Returns (s, t, inlier mask), or None with no pair or no
+    line of positive scale."""
+    d = np.asarray(d, dtype=np.float64)
+    y = np.asarray(inv_z, dtype=np.float64)
+    ok = np.isfinite(d) & np.isfinite(y) & (y > 0)
+    d, y = d[ok], y[ok]
+    n = len(d)
+    if n == 0:
+        return None
+    cands: list[tuple[float, float]] = []
+    for i in range(n):
+        if abs(d[i]) > 1e-12:
+            cands.append(((y[i] - prior_shift) / d[i], prior_shift))
+        for j in range(i + 1, n):
+            dd = d[j] - d[i]
+            if abs(dd) > 1e-9 * max(abs(d[i]), abs(d[j]), 1e-12):
+                s_ = (y[j] - y[i]) / dd
+                cands.append((s_, y[i] - s_ * d[i]))
+    best, best_key = None, None
+    for s_, t_ in cands:
+        if not s_ > 0:
+            continue
+        rel = np.abs(s_ * d + t_ - y) / y
+        inl = rel < tol
+        key = (int(inl.sum()), -float(np.minimum(rel, tol).sum()))
+        if best_key is None or key > best_key:
+            best, best_key = inl, key
+    if best is None:
+        return None
+    di, yi = d[best], y[best]
+    w = 1.0 / yi  # relative residuals
+    spread = float(yi.max() / yi.min() - 1.0)
+    if spread >= min_spread and np.ptp(di) > 0:
+        A = np.stack([di * w, w], axis=1)
+        (s_, t_), *_ = np.linalg.lstsq(A, yi * w, rcond=None)
     else:
-        n_beam = region_value(n, beam_box, "median")
-        if not n_beam > 1e-3:
-            why = f"the ToF beam falls on the farthest part of the map (n = {n_beam:.4f})"
-    if why:
-        if fallback is None:
-            raise DepthFitError(f"cannot fit depth scale: {why}")
-        out = affine(n, *fallback)
-        out.note = why
-        return out
-    scale = float(tof_front_m) * n_beam
-    with np.errstate(divide="ignore"):
-        metres = np.float32(scale) / n
-    np.clip(metres, min_m, max_m, out=metres)
-    return MetricDepth(metres.astype(np.float32, copy=False), "metric", "tof-fit", scale, 0.0)
+        t_ = prior_shift
+        a = di * w
+        s_ = float(a @ ((yi - t_) * w) / (a @ a)) if a @ a > 0 else 0.0
+    if not s_ > 0:
+        return None
+    mask = np.zeros(len(ok), dtype=bool)
+    mask[np.flatnonzero(ok)[best]] = True
+    return float(s_), float(t_), mask
+
+
+def disparity_to_metres(
+    raw: np.ndarray, scale: float, shift: float, min_m: float = 0.05, max_m: float = 20.0
+) -> np.ndarray:
+    """metres = 1 / (scale d + shift), clipped to [min_m, max_m]; a non-positive
+    inverse depth (beyond infinity) is max_m."""
+    inv = np.asarray(raw, dtype=np.float32) * np.float32(scale) + np.float32(shift)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        metres = np.where(inv > 0, np.float32(1.0) / inv, np.float32(max_m))
+    metres = np.nan_to_num(metres, nan=max_m, posinf=max_m, neginf=max_m)
+    return np.clip(metres, min_m, max_m).astype(np.float32, copy=False)
+
+
+class TofFit:
+    """Scale and shift of the relative disparity, fitted to the front ToF over the
+    last ``window`` frames (at most ``max_age_s`` old), robustly (``fit_scale_shift``).
+
+    Per frame: ``add(raw, box, tof_z, t)`` with the model's raw map, the beam box
+    and the ToF's depth along the camera axis (``tof_camera_z``; None when there is
+    no reading), then ``convert(raw, t)``: a MetricDepth, or None while there is no
+    fit yet (the caller falls back to the affine map). The previous fit's shift is
+    the prior of the next one."""
+
+    def __init__(
+        self,
+        window: int = 12,
+        max_age_s: float = 5.0,
+        percentile: float = 90.0,
+        tol: float = 0.08,
+        min_spread: float = 0.15,
+        min_m: float = 0.05,
+        max_m: float = 20.0,
+    ):
+        self.window, self.max_age_s, self.percentile = int(window), float(max_age_s), float(percentile)
+        self.tol, self.min_spread, self.min_m, self.max_m = tol, min_spread, min_m, max_m
+        self.pairs: list[tuple[float, float, float]] = []  # (t, disparity, 1/z)
+        self.scale: float | None = None
+        self.shift = 0.0
+        self.inliers = 0
+        self.fit_t: float | None = None
+
+    def add(self, raw: np.ndarray, box: Sequence[float], tof_z: float | None, t: float) -> bool:
+        """Add this frame's pair when there is a valid reading; refit. True when added."""
+        self.pairs = [p for p in self.pairs if t - p[0] <= self.max_age_s]
+        if tof_z is None or not math.isfinite(tof_z) or tof_z <= 0:
+            return False
+        dv = beam_disparity(raw, box, self.percentile)
+        if dv is None:
+            return False
+        self.pairs.append((float(t), dv, 1.0 / float(tof_z)))
+        self.pairs = self.pairs[-self.window:]
+        fit = fit_scale_shift([p[1] for p in self.pairs], [p[2] for p in self.pairs],
+                              prior_shift=self.shift, min_spread=self.min_spread, tol=self.tol)
+        if fit is not None:
+            self.scale, self.shift, mask = fit
+            self.inliers = int(mask.sum())
+            self.fit_t = float(t)
+        return True
+
+    def valid(self, t: float) -> bool:
+        return self.scale is not None and self.fit_t is not None and t - self.fit_t <= self.max_age_s
+
+    def convert(self, raw: np.ndarray, t: float) -> MetricDepth | None:
+        if not self.valid(t):
+            return None
+        metres = disparity_to_metres(raw, self.scale, self.shift, self.min_m, self.max_m)
+        return MetricDepth(metres, "metric", "tof-fit", float(self.scale), float(self.shift))
+
+    def reset(self) -> None:
+        self.pairs.clear()
+        self.scale, self.shift, self.inliers, self.fit_t = None, 0.0, 0, None
 
 
 def affine(normalised: np.ndarray, scale: float, offset: float) -> MetricDepth:

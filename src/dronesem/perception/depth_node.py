@@ -1,8 +1,9 @@
 """The `depth` process: Depth Anything V2 on the newest frame, in metres.
 
 Paper §Depth Estimation: the model's relative inverse depth is min-max
-normalised to [0, 1]; docs/architecture.md §6: metres come from one place
-(``depth_metric``), fitted per frame to the front ToF reading (default) or an
+normalised to [0, 1] for display; docs/architecture.md §6: metres come from one
+place (``depth_metric``): scale and shift of the disparity fitted to the front
+ToF over a window of recent frames (``depth_metric.TofFit``, default), or an
 affine map from the config, and the message says which (``kind``,
 ``conversion``). The map is published at the frame's size so a bounding box in
 frame pixels indexes it directly.
@@ -118,6 +119,14 @@ class DepthNode(Node):
         self.last_conversion = ""
         self._cam_key: tuple | None = None
         self._cam = None
+        self.fit = depth_metric.TofFit(int(d["tof_window"]), float(d["tof_window_s"]),
+                                       float(d["tof_percentile"]))
+        # The camera's tilt against the ToF beam: the simulator knows its own.
+        sim = config.get("sim", {})
+        self.pitch_deg = float(sim["camera_pitch_deg"]) if config.get("mode") == "sim" and \
+            "camera_pitch_deg" in sim else float(d["camera_pitch_deg"])
+        self.tof_history: collections.deque[tuple[float, int | None]] = collections.deque(maxlen=256)
+        self.last_range: tuple[float, float] | None = None
 
     # --- setup -----------------------------------------------------------------------------
     def setup(self) -> None:
@@ -145,29 +154,56 @@ class DepthNode(Node):
             self.sim_sub = self.subscriber("sim_camera", self._sim_sub)
 
     # --- metres, in one place -------------------------------------------------------------
-    def front_tof_m(self) -> float | None:
+    def _take_sensors(self) -> None:
+        for m in self.sm.msgs.get("sensors", []):
+            t = m.src_stamp if m.src_stamp is not None else m.stamp
+            self.tof_history.append((float(t), m.tof_mm.front))
+
+    def front_tof_m(self, at: float | None = None) -> float | None:
+        """The front ToF reading (m) taken nearest to ``at`` (the frame's capture time),
+        if at most depth.tof_max_age_s from it; else (no ``at``, or stamps from
+        another clock) the newest reading if it arrived at most that long ago."""
+        max_age = float(self.cfg["tof_max_age_s"])
+        if at is not None:
+            best = min(self.tof_history, key=lambda r: abs(r[0] - at), default=None)
+            if best is not None and abs(best[0] - at) <= max_age:
+                return None if best[1] is None else best[1] / 1000.0
         sub = self.sm.subs["sensors"]
-        msg = sub.latest
-        if msg is None:
-            return None
-        age = sub.age_s()
-        if age is None or age > float(self.cfg["tof_max_age_s"]):
+        msg, age = sub.latest, sub.age_s()
+        if msg is None or age is None or age > max_age:
             return None
         mm = msg.tof_mm.front
         return None if mm is None else mm / 1000.0
 
+    def beam_box(self, frame: Frame, w: int, h: int) -> tuple[float, float, float, float]:
+        return depth_metric.tof_beam_box(self.camera_for(frame).K, w, h, float(self.cfg["tof_fov_deg"]),
+                                         self.pitch_deg, float(self.cfg["tof_vfov_deg"]))
+
     def to_metres(self, raw: np.ndarray, frame: Frame) -> depth_metric.MetricDepth:
+        """The model's raw disparity -> metres. tof-fit: this frame's (beam disparity,
+        1/ToF depth) pair joins the window and the window's scale and shift convert
+        the raw map (never the min-max normalised one, which is for display); with no
+        fit yet (no recent ToF reading) the affine map on the normalised map."""
         norm = depth_metric.normalise(raw)
+        finite = raw[np.isfinite(raw)]
+        self.last_range = (float(finite.min()), float(finite.max())) if finite.size else None
         scale, offset = float(self.cfg["affine_scale"]), float(self.cfg["affine_offset"])
         if self.cfg["conversion"] == "affine":
             return depth_metric.affine(norm, scale, offset)
-        h, w = norm.shape
-        box = depth_metric.tof_beam_box(
-            self.camera_for(frame).K, w, h, float(self.cfg["tof_fov_deg"])
-        )
-        md = depth_metric.tof_fit(norm, self.front_tof_m(), box, fallback=(scale, offset))
-        if md.note:
-            self.count_error("tof_fallback", f"depth scale not fitted ({md.note}): affine map used")
+        h, w = raw.shape
+        t = frame.src_stamp if frame.src_stamp is not None else time.time()
+        tof = self.front_tof_m(frame.src_stamp)
+        z = None
+        if tof is not None:
+            z = depth_metric.tof_camera_z(tof, float(self.cfg["tof_offset_fwd_m"]),
+                                          float(self.cfg["tof_offset_up_m"]), self.pitch_deg)
+        self.fit.add(raw, self.beam_box(frame, w, h), z, t)
+        md = self.fit.convert(raw, t)
+        if md is None:
+            why = "no valid front ToF reading" if z is None else "the ToF pairs fit no positive scale"
+            md = depth_metric.affine(norm, scale, offset)
+            md.note = why
+            self.count_error("tof_fallback", f"depth scale not fitted ({why}): affine map used")
         return md
 
     def camera_for(self, frame: Frame):
@@ -186,6 +222,7 @@ class DepthNode(Node):
 
     def step(self) -> None:
         self.sm.update(0)
+        self._take_sensors()
         if self.standin:
             self._take_sim()
         frame = self.sm["frames"]
@@ -209,6 +246,9 @@ class DepthNode(Node):
             "conversion": msg.conversion,
             "note": self.last_conversion if self.last_conversion != msg.conversion else "",
         }
+        if msg.conversion == "tof-fit":
+            self.info["depth"]["fit"] = {"scale": round(self.fit.scale, 6), "shift": round(self.fit.shift, 6),
+                                         "pairs": len(self.fit.pairs), "inliers": self.fit.inliers}
 
     def _message(
         self, frame: Frame, metres: np.ndarray, kind: str, conversion: str, standin: bool
