@@ -58,7 +58,7 @@ def test_layout_ultralytics_and_depth_trainer_read(rendered):
 
     root, _, _ = rendered
     data = yaml.safe_load((root / "data.yaml").read_text())
-    assert data["names"][len(worldgen.CLASSES) - 1] == "landing pad" and data["train"] == "images/train"
+    assert data["names"][len(worldgen.CLASSES) - 1] == "landing_pad" and data["train"] == "images/train"
     good, bad = dataset.check_split(root, "train", need_depth=True)
     assert len(good) == 12 and not bad
     labelled = [it for it in good if len(it.boxes)]

@@ -79,7 +79,7 @@ ROOM_TYPES: dict[str, list[tuple[str, float]]] = {
 SINGLE = {"bed", "bathtub", "refrigerator", "toilet"}
 
 # The detector's classes, in label order: every class the generator places, then the pad.
-PAD_CLASS = "landing pad"
+PAD_CLASS = "landing_pad"  # the simulator's body name and mission.pad_class
 CLASSES: list[str] = ["bed", "chair", "sofa", "table", "bookshelf", "refrigerator", "toilet", "bathtub",
                       "potted plant", "person", PAD_CLASS]
 
