@@ -33,9 +33,12 @@ def test_crc_fast_matches_definition(data):
 
 
 def test_crc_vectors():
+    """Published check values of CRC-16/CCITT-FALSE, not values this code computed."""
+    assert len(VECTORS["crc"]) >= 4
     for v in VECTORS["crc"]:
         data = v["ascii"].encode() if "ascii" in v else bytes.fromhex(v["hex"])
         assert c.crc16_ccitt_false(data) == v["crc"]
+        assert c.crc16_ccitt_false_reference(data) == v["crc"]
 
 
 # --- round trips -----------------------------------------------------------------------------------
@@ -132,10 +135,24 @@ def test_stream_vectors_whole_and_bytewise(v):
 
 
 def test_vectors_file_is_current():
-    """The committed file is what the codec builds: regenerate it on purpose only."""
+    """The committed file is what vectors.py (hand-written expectations) builds."""
     from dronesem.link import vectors
 
     assert vectors.build() == VECTORS
+
+
+def test_vectors_do_not_grade_the_codec_against_itself():
+    """vectors.py lays the frames out by hand and writes the expected results down;
+    it must not call the codec it is there to check."""
+    import ast
+    import inspect
+
+    from dronesem.link import vectors
+
+    tree = ast.parse(inspect.getsource(vectors))
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom)) for a in n.names}
+    modules = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert "codec" not in imported and not any(m and "codec" in m for m in modules), (imported, modules)
 
 
 # --- fuzzing ------------------------------------------------------------------------------------
