@@ -325,3 +325,37 @@ def test_control_reaches_the_bus(bus_config, state):
         sender.close()
         sub.close()
         broker.close()
+
+
+def test_system_cpu_is_measured_not_a_first_call_zero(state, bus_config, control):
+    """A busy process reads busy and an idle one idle on the very first request, and
+    again on a request right after it (a short gap between requests is no window)."""
+    import subprocess
+    import sys
+
+    from dronesem.api.app import SystemSampler
+
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    idle = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    sampler = SystemSampler("off", interval_s=0.3)
+    try:
+        time.sleep(0.3)  # let both start
+        now = time.time()
+        state.ingest("health", Health(process="busy", pid=busy.pid), now)
+        state.ingest("health", Health(process="idle", pid=idle.pid), now)
+        client = create_app(state, bus_config, control, token=TOKEN, system=sampler).test_client()
+        for _ in range(2):
+            procs = {p["name"]: p for p in client.get("/api/system").get_json()["processes"]}
+            # A spinning process gets at least a tenth of a core even on a loaded machine.
+            assert procs["busy"]["cpu_percent"] > 10.0, procs["busy"]
+            assert procs["idle"]["cpu_percent"] < 5.0, procs["idle"]
+        time.sleep(0.7)  # the background sampler's figures, over full intervals
+        body = client.get("/api/system").get_json()
+        procs = {p["name"]: p for p in body["processes"]}
+        assert procs["busy"]["cpu_percent"] > 10.0 and procs["idle"]["cpu_percent"] < 5.0
+        assert body["cpu_percent"] is not None and body["cpu_interval_s"] == 0.3
+    finally:
+        sampler.close()
+        for p in (busy, idle):
+            p.kill()
+            p.wait()

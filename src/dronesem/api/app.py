@@ -152,60 +152,93 @@ def _nvidia_smi() -> list[dict[str, Any]]:
 class SystemSampler:
     """CPU and memory of the machine and of each known process, by psutil.
 
-    psutil's CPU percentages are measured between two calls, so the
-    ``Process`` objects are kept from one request to the next."""
+    psutil measures a CPU percentage between two calls on the same ``Process``
+    object, and its first call returns 0.0. So a background thread measures
+    every known process (and the machine) every ``interval_s`` and a request
+    reads the latest figures: each is the real share over a full interval, no
+    matter how close together requests come. A process seen for the first time
+    is measured once over ``warmup_s`` in the request that finds it, so no
+    answer carries a made-up 0."""
 
-    def __init__(self, gpu_probe: str = "auto", gpu_every_s: float = 5.0):
+    warmup_s = 0.25
+
+    def __init__(self, gpu_probe: str = "auto", gpu_every_s: float = 5.0, interval_s: float = 1.0):
         import psutil
 
         self.psutil = psutil
         self.gpu_probe = gpu_probe
         self.gpu_every_s = gpu_every_s
+        self.interval_s = float(interval_s)
         self._procs: dict[int, Any] = {}
+        self._cpu: dict[int, float] = {}  # pid -> percent of one core over the last interval
+        self._machine_cpu: float | None = None
         self._gpu: tuple[float, list] | None = None
         self._lock = threading.Lock()
-        self._since = time.monotonic()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._t_machine = time.monotonic()
         psutil.cpu_percent(None)
 
-    # The first CPU figure of a process is measured over this long (psutil
-    # reports 0.0 for a first call), so no request answers with a made-up 0.
-    warmup_s = 0.1
+    def _measure(self, pids) -> None:
+        ps = self.psutil
+        for pid in list(pids):
+            p = self._procs.get(pid)
+            if p is None:
+                continue
+            try:
+                self._cpu[pid] = p.cpu_percent(None)
+            except (ps.NoSuchProcess, ps.ZombieProcess, ps.AccessDenied):
+                self._procs.pop(pid, None)
+                self._cpu.pop(pid, None)
 
-    def _proc(self, pid: int):
-        p = self._procs.get(pid)
-        if p is None:
-            p = self._procs[pid] = self.psutil.Process(pid)
-            p.cpu_percent(None)
-        return p
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            with self._lock:
+                self._measure(list(self._procs))
+                self._machine_cpu = self.psutil.cpu_percent(None)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
 
     def sample(self, pids: dict[str, int]) -> dict[str, Any]:
         ps = self.psutil
         with self._lock:
-            new = False
+            new = []
             for pid in set(pids.values()):
                 if pid not in self._procs:
                     try:
-                        self._proc(pid)
-                        new = True
+                        p = self._procs[pid] = ps.Process(pid)
+                        p.cpu_percent(None)
+                        new.append(pid)
                     except (ps.NoSuchProcess, ps.AccessDenied):
                         pass
-            if new or time.monotonic() - self._since < self.warmup_s:
+            first = self._machine_cpu is None
+            if new or first:
                 time.sleep(self.warmup_s)
+                self._measure(new)
+                if first:
+                    self._machine_cpu = ps.cpu_percent(None)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="api-cpu-sampler", daemon=True)
+                self._thread.start()
             vm = ps.virtual_memory()
             procs = []
             for name, pid in sorted(pids.items()):
                 row: dict[str, Any] = {"name": name, "pid": pid}
                 try:
-                    p = self._proc(pid)
+                    p = self._procs.get(pid) or ps.Process(pid)
                     with p.oneshot():
                         row.update(
-                            cpu_percent=round(p.cpu_percent(None), 1),
+                            cpu_percent=round(self._cpu.get(pid, 0.0), 1),
                             rss_mb=round(p.memory_info().rss / 2**20, 1),
                             threads=p.num_threads(),
                             status=p.status(),
                         )
                 except (ps.NoSuchProcess, ps.ZombieProcess):
                     self._procs.pop(pid, None)
+                    self._cpu.pop(pid, None)
                     row["error"] = "no such process"
                 except ps.AccessDenied:
                     row["error"] = "access denied"
@@ -222,8 +255,9 @@ class SystemSampler:
                 if row["pid"] in gpu_mem:
                     row["gpu_memory_mb"] = gpu_mem[row["pid"]]
             return {
-                "cpu_percent": ps.cpu_percent(None),
+                "cpu_percent": self._machine_cpu,
                 "cpu_count": ps.cpu_count(),
+                "cpu_interval_s": self.interval_s,
                 "load_avg": load,
                 "memory": {
                     "total_mb": round(vm.total / 2**20, 1),
