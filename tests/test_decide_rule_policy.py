@@ -182,3 +182,42 @@ def test_same_inputs_same_decisions(bus_config):
         pol = rule_policy.RulePolicy(bus_config)
         runs.append([(d.vx, d.vy, d.vz, d.yaw, d.reason) for d in (pol.decide(a, [], bus_config) for a in seq)])
     assert runs[0] == runs[1]
+
+
+# --- the state machine ---------------------------------------------------------------------------
+
+def test_the_six_states_are_an_enum_and_each_a_method(bus_config):
+    Mode = rule_policy.Mode
+    assert [m.value for m in Mode] == ["seek", "follow", "pass", "turn_in", "enter", "turn"]
+    pol = rule_policy.RulePolicy(bus_config)
+    assert pol.state.mode is Mode.SEEK
+    pol.decide(ROOM, [], bus_config)
+    assert pol.state.mode is Mode.FOLLOW
+    pol.decide({**ROOM, "front": 300}, [], bus_config)
+    assert pol.state.mode is Mode.TURN and pol.state.turn_sign == -1.0  # left is roomier
+    # A state's method returns the decision and the next state.
+    x = pol._inputs({**ROOM, "front": 300}, [], bus_config, 0.0)
+    decision, nxt = pol._turn(x)
+    assert isinstance(decision, rule_policy.RuleDecision) and nxt is Mode.TURN and decision.yaw < 0
+
+
+def test_hand_overs_happen_within_one_call(bus_config, monkeypatch):
+    """decide() never calls itself: the end of a wall (FOLLOW to PASS) and a pass
+    that cannot go on (PASS to SEEK) hand over inside one decision."""
+    pol = rule_policy.RulePolicy(bus_config)
+    calls = []
+    real = rule_policy.RulePolicy.decide
+
+    def counting(self, *a, **kw):
+        calls.append(1)
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(rule_policy.RulePolicy, "decide", counting)
+    for _ in range(3):
+        pol.decide(ROOM, [], bus_config)
+    d = pol.decide({**ROOM, "right": None}, [], bus_config)  # the wall ends: FOLLOW hands over to PASS
+    assert pol.state.mode is rule_policy.Mode.PASS and "opening on the right" in d.reason
+    # boxed in at the sides: PASS cannot fly on, hands over to SEEK, which decides
+    d = pol.decide({**ROOM, "right": None, "left": 150}, [], bus_config)
+    assert pol.state.mode in (rule_policy.Mode.SEEK, rule_policy.Mode.FOLLOW) and d.vx == 0.0
+    assert len(calls) == 5

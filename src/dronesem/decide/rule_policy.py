@@ -15,9 +15,12 @@ wall (the right one on a tie) at ``rule_wall_mm``, turns toward the roomier
 side when the way ahead is blocked (and keeps turning that way until it opens),
 and when the followed side's clearance jumps (a doorway or the end of the
 wall) it flies past the edge, turns into the opening and goes through. When the
-front sees far (its cone fits through an opening) it flies straight at it. The
-state is a few fields of :class:`RulePolicy`, updated once per decision: no
-clock, no randomness, so the same readings give the same decisions.
+front sees far (its cone fits through an opening) it flies straight at it.
+
+It is a state machine over :class:`Mode` (seek, follow, pass, turn_in, enter,
+turn): each state is a method of :class:`RulePolicy` that returns the decision
+and the next state. The state is a few fields of the policy, updated once per
+decision: no clock, no randomness, so the same readings give the same decisions.
 
 On the paper's worked example (left 1243, right 1911, front 3592 mm, a table
 2 m and a sofa 3.6 m ahead) the policy agrees with the paper's label on the
@@ -33,6 +36,7 @@ keeps the paper's label (decide/llm/prompt.py).
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field
 
@@ -69,9 +73,22 @@ def front_clearance_with_objects(
     return best, blocker
 
 
+class Mode(enum.StrEnum):
+    """The policy's states. Each is a method of RulePolicy that returns this
+    decision and the next state; a state may also hand over to the next one
+    within the same decision (it returns no decision then)."""
+
+    SEEK = "seek"  # no wall within reach: fly where the front is clear
+    FOLLOW = "follow"  # keep the followed wall at rule_wall_mm
+    PASS = "pass"  # the followed wall ended: fly past the edge of the opening
+    TURN_IN = "turn_in"  # turn in place into the opening
+    ENTER = "enter"  # go through the opening, centring between its jambs
+    TURN = "turn"  # the way ahead is blocked: turn toward the roomier side until it opens
+
+
 @dataclass
 class _State:
-    mode: str = "seek"  # seek | follow | pass | turn | enter
+    mode: Mode = Mode.SEEK
     turn_sign: float = 0.0  # +1 right, -1 left while turning in place
     steps: int = 0  # decisions spent in the current mode
     travelled_mm: float = 0.0  # forward distance commanded in the current mode
@@ -81,12 +98,65 @@ class _State:
     prev_v: tuple[float, float] = (0.0, 0.0)  # the last decision's vx, vy
 
 
+@dataclass
+class _Inputs:
+    """One decision's view of the readings, shared by the states it visits."""
+
+    known: dict[str, int]  # horizontal clearances (mm) with a value; front shortened by objects ahead
+    front: int | None
+    left: int | None
+    right: int | None
+    blocked: bool  # the way ahead is blocked (by a wall, or an object)
+    blocker: DetectedObject | None  # the object that shortened the front, if one did
+    note: str  # what shortened the front, for the reason
+    vz: float  # vertical centring
+    wall_c: int | None  # the followed side's clearance when the decision began
+    prev_c: int | None  # ... at the last decision
+    # limits and settings
+    vmax: float
+    yaw_max: float
+    stop: float
+    slow: float
+    turn: float
+    wall: float
+    block: float
+    period: float
+
+    def speed_for(self, c: float) -> float:
+        f = max(0.0, min(1.0, (c - self.stop) / max(self.slow - self.stop, 1.0)))
+        # Slow down near objects: the nearest horizontal clearance caps the speed too
+        # (a wall at the following distance does not).
+        nearest = min(v for s, v in self.known.items() if s != "back")
+        if nearest < self.stop / 2:
+            return 0.0  # a corner of the frame could touch: only slide away
+        return self.vmax * f * max(0.3, min(1.0, (nearest - self.stop) / max(self.wall - self.stop, 1.0)))
+
+
+_SIGN_OF = {"right": 1.0, "left": -1.0}
+
+
 class RulePolicy:
-    """Greatest clearance plus right-hand wall following, with its small state."""
+    """Greatest clearance plus wall following: a state machine over :class:`Mode`.
+
+    ``decide`` reads the clearances once (``_inputs``), switches to ``TURN``
+    from any other state when the way ahead is blocked, then runs the current
+    state's method. A method returns ``(decision, next_mode)``; with no decision
+    it hands over to ``next_mode`` within the same decision (TURN to FOLLOW or
+    SEEK once the front opens, FOLLOW to PASS at the end of the wall, PASS to
+    SEEK when it cannot fly on, TURN_IN to ENTER). Entering a new state resets
+    its step and distance counters."""
 
     def __init__(self, config: dict):
         self.config = config
         self.state = _State()
+        self._states = {
+            Mode.SEEK: self._seek,
+            Mode.FOLLOW: self._follow,
+            Mode.PASS: self._pass,
+            Mode.TURN_IN: self._turn_in,
+            Mode.ENTER: self._enter_opening,
+            Mode.TURN: self._turn,
+        }
 
     def reset(self) -> None:
         self.state = _State()
@@ -111,172 +181,209 @@ class RulePolicy:
             out[s] = far if last is None or last >= float(oc["rule_stop_mm"]) / 2 else 0
         return out
 
+    def _inputs(self, adjusted: dict[str, int | None], objects: list[DetectedObject], cfg: dict,
+                vz: float) -> _Inputs | None:
+        oc, lim = cfg["orchestrator"], cfg["limits"]
+        st = self.state
+        offsets = cfg["shield"]["offsets_mm"]
+        clear = self._clearances(adjusted, offsets)
+        front_eff, blocker = front_clearance_with_objects(
+            clear["front"], objects, float(offsets["front"]), float(oc["rule_corridor_deg"]))
+        clear["front"] = front_eff
+        known = {s: c for s, c in clear.items() if c is not None}
+        if not known:
+            return None
+        front, slow, block = known.get("front"), float(oc["rule_slow_mm"]), float(oc["rule_block_mm"])
+        wall_c = known.get(st.side)
+        prev_c, st.prev_side = st.prev_side, wall_c
+        yaw_max = float(lim["yaw"])
+        return _Inputs(
+            known=known, front=front, left=known.get("left"), right=known.get("right"),
+            # An object ahead blocks from farther away than a wall: it may be wider than the beam.
+            blocked=front is None or front < block or (blocker is not None and front < slow * 2 / 3),
+            blocker=blocker,
+            note=f"; front limited to {front_eff} mm by {blocker.class_name}" if blocker is not None else "",
+            vz=vz, wall_c=wall_c, prev_c=prev_c,
+            vmax=float(lim["vxy"]), yaw_max=yaw_max, stop=float(oc["rule_stop_mm"]), slow=slow,
+            turn=min(float(oc["rule_turn_rad"]), yaw_max), wall=float(oc["rule_wall_mm"]), block=block,
+            period=1.0 / float(oc["decision_hz"]),
+        )
+
     # --- the decision ---------------------------------------------------------------------------
     def decide(self, adjusted: dict[str, int | None], objects: list[DetectedObject],
                config: dict | None = None) -> RuleDecision:
         cfg = config or self.config
         self.config = cfg
         oc, lim = cfg["orchestrator"], cfg["limits"]
-        st = self.state
-        vmax, vz_max, yaw_max = float(lim["vxy"]), float(lim["vz"]), float(lim["yaw"])
-        stop, slow = float(oc["rule_stop_mm"]), float(oc["rule_slow_mm"])
-        turn = min(float(oc["rule_turn_rad"]), yaw_max)
-        wall, block = float(oc["rule_wall_mm"]), float(oc["rule_block_mm"])
-        period = 1.0 / float(oc["decision_hz"])
-        vz = shield.centring_vz(adjusted, float(oc["centre_deadband_mm"]), vz_max)
-        offsets = cfg["shield"]["offsets_mm"]
-
-        clear = self._clearances(adjusted, offsets)
-        front_eff, blocker = front_clearance_with_objects(
-            clear["front"], objects, float(offsets["front"]), float(oc["rule_corridor_deg"]))
-        clear["front"] = front_eff
-        known = {s: c for s, c in clear.items() if c is not None}
-        note = f"; front limited to {front_eff} mm by {blocker.class_name}" if blocker is not None else ""
-        if not known:
+        vz = shield.centring_vz(adjusted, float(oc["centre_deadband_mm"]), float(lim["vz"]))
+        x = self._inputs(adjusted, objects, cfg, vz)
+        if x is None:
             self.reset()
             return RuleDecision(0.0, 0.0, vz, 0.0, "rule: no valid horizontal clearance, hold position")
+        st = self.state
+        if x.blocked and st.mode is not Mode.TURN:
+            self._begin_turn(x)
+        for _ in range(len(Mode)):
+            decision, nxt = self._states[st.mode](x)
+            if nxt is not st.mode:
+                self._enter(nxt)
+            if decision is not None:
+                return decision
+        raise RuntimeError(f"rule policy: no state decided (ended in {st.mode})")  # a loop of hand-overs
 
-        def speed_for(c: float) -> float:
-            f = max(0.0, min(1.0, (c - stop) / max(slow - stop, 1.0)))
-            # Slow down near objects: the nearest horizontal clearance caps the speed too
-            # (a wall at the following distance does not).
-            nearest = min(v for s, v in known.items() if s != "back")
-            if nearest < stop / 2:
-                return 0.0  # a corner of the frame could touch: only slide away
-            return vmax * f * max(0.3, min(1.0, (nearest - stop) / max(wall - stop, 1.0)))
+    def _begin_turn(self, x: _Inputs) -> None:
+        """Blocked ahead: turn toward the roomier side, the side with the most room
+        when that is left or right, and keep that direction until the way opens."""
+        st, known = self.state, x.known
+        self._enter(Mode.TURN)
+        best = max(known, key=lambda s: known[s])
+        st.turn_sign = 1.0 if (x.right or 0) >= (x.left or 0) else -1.0
+        if best in ("left", "right"):
+            st.turn_sign = 1.0 if best == "right" else -1.0
 
-        front = known.get("front")
-        left, right = known.get("left"), known.get("right")
-        # An object ahead blocks from farther away than a wall: it may be wider than the beam.
-        blocked = front is None or front < block or (blocker is not None and front < slow * 2 / 3)
-        sign_of = {"right": 1.0, "left": -1.0}
-        wall_c = known.get(st.side)
-        prev_c, st.prev_side = st.prev_side, wall_c
-
-        vx = vy = yaw = 0.0
-        target: str | None = None
-        reason = ""
-        if blocked and st.mode != "turn":
-            self._enter("turn")
-            best = max(known, key=lambda s: known[s])
-            st.turn_sign = 1.0 if (right or 0) >= (left or 0) else -1.0
-            if best in ("left", "right"):
-                st.turn_sign = 1.0 if best == "right" else -1.0
-        if st.mode == "turn":
-            opened = front is not None and front >= block + 300 and (blocker is None or front >= slow)
-            if opened and st.steps > 0:
-                self._follow_or_seek(left, right, wall)
-            else:
-                st.steps += 1
-                side = "right" if st.turn_sign > 0 else "left"
-                c = known.get(side, 0)
-                back = known.get("back", 0)
-                if back > max(c, 0) and back == max(known.values()) and c < slow:
-                    # the way out is behind: turn round faster
-                    yaw = st.turn_sign * min(math.pi / 2, yaw_max)
-                    reason = f"rule: back has the greatest clearance ({back} mm), turning {side}"
-                    target = "back"
-                else:
-                    yaw = st.turn_sign * turn
-                    sp = speed_for(c) if c > stop else 0.0
-                    if sp == 0.0 and c >= slow:
-                        sp = 0.2  # pressed against something: slide toward the open side
-                    vy = st.turn_sign * sp / 2
-                    target = side
-                    if sp > 0:
-                        reason = (f"rule: way ahead blocked ({front} mm); {side} has room ({c} mm), "
-                                  f"moving and yawing {side}")
-                    else:
-                        reason = f"rule: way ahead blocked ({front} mm), turning {side} in place"
-                return self._out(vx, vy, vz, yaw, reason + note, target, yaw_max)
-
-        if st.mode == "pass":
-            # flying past the edge of an opening on the right before turning into it
-            st.steps += 1
-            vx = min(speed_for(front), float(oc["rule_door_speed"]))
-            st.travelled_mm += vx * period * 1000
-            if vx == 0.0 or st.steps > 4 * int(oc["rule_turn_in_steps"]):
-                self._enter("seek")  # cannot fly on past it: give it up
-                return self.decide(adjusted, objects, cfg)
-            if st.travelled_mm >= float(oc["rule_pass_mm"]):
-                self._enter("turn_in")
-            return self._out(vx, 0.0, vz, 0.0, f"rule: opening on the {st.side} ({wall_c} mm), flying past its edge"
-                             + note, "front", yaw_max)
-        if st.mode == "turn_in":
-            st.steps += 1
-            looks_through = front is not None and front >= slow
-            if (looks_through and st.steps > 2) or st.steps > int(oc["rule_turn_in_steps"]):
-                self._enter("enter")
-            else:
-                return self._out(0.0, 0.0, vz, sign_of[st.side] * turn,
-                                 f"rule: turning {st.side} into the opening (front {front} mm)" + note, st.side, yaw_max)
-        if st.mode == "enter":
-            st.steps += 1
-            vx = min(speed_for(front), float(oc["rule_door_speed"]))
-            st.travelled_mm += vx * period * 1000
-            if left is not None and right is not None and left < slow and right < slow:
-                vy = max(-vmax, min(vmax, 0.001 * (right - left) / 2))  # centre in the doorway
-            if st.travelled_mm >= float(oc["rule_enter_mm"]) or st.steps > 4 * int(oc["rule_turn_in_steps"]):
-                self._follow_or_seek(left, right, wall)
-            return self._out(vx, vy, vz, 0.0, "rule: going through the opening" + note, "front", yaw_max)
-
-        # seek / follow
-        if st.mode != "follow":
-            self._follow_or_seek(left, right, wall)
-            wall_c = known.get(st.side)
-        elif wall_c is not None and wall_c > wall * 2:
-            if wall_c >= slow:  # the wall ends: a doorway or a corner to go round
-                self._enter("pass")
-                return self.decide(adjusted, objects, cfg)
+    # --- the states: each returns (decision or None, next mode) ---------------------------------
+    def _turn(self, x: _Inputs) -> tuple[RuleDecision | None, Mode]:
+        st, known, front = self.state, x.known, x.front
+        opened = front is not None and front >= x.block + 300 and (x.blocker is None or front >= x.slow)
+        if opened and st.steps > 0:
+            return None, self._wall_to_follow(x)
         st.steps += 1
-        vx = speed_for(front)
+        side = "right" if st.turn_sign > 0 else "left"
+        c = known.get(side, 0)
+        back = known.get("back", 0)
+        vy = yaw = 0.0
+        if back > max(c, 0) and back == max(known.values()) and c < x.slow:
+            # the way out is behind: turn round faster
+            yaw = st.turn_sign * min(math.pi / 2, x.yaw_max)
+            reason = f"rule: back has the greatest clearance ({back} mm), turning {side}"
+            target = "back"
+        else:
+            yaw = st.turn_sign * x.turn
+            sp = x.speed_for(c) if c > x.stop else 0.0
+            if sp == 0.0 and c >= x.slow:
+                sp = 0.2  # pressed against something: slide toward the open side
+            vy = st.turn_sign * sp / 2
+            target = side
+            if sp > 0:
+                reason = (f"rule: way ahead blocked ({front} mm); {side} has room ({c} mm), "
+                          f"moving and yawing {side}")
+            else:
+                reason = f"rule: way ahead blocked ({front} mm), turning {side} in place"
+        return self._out(0.0, vy, x.vz, yaw, reason + x.note, target, x.yaw_max), Mode.TURN
+
+    def _pass(self, x: _Inputs) -> tuple[RuleDecision | None, Mode]:
+        """Flying past the edge of an opening on the followed side before turning into it."""
+        st, oc = self.state, self.config["orchestrator"]
+        st.steps += 1
+        vx = min(x.speed_for(x.front), float(oc["rule_door_speed"]))
+        st.travelled_mm += vx * x.period * 1000
+        if vx == 0.0 or st.steps > 4 * int(oc["rule_turn_in_steps"]):
+            self._afresh(x)
+            return None, Mode.SEEK  # cannot fly on past it: give it up
+        nxt = Mode.TURN_IN if st.travelled_mm >= float(oc["rule_pass_mm"]) else Mode.PASS
+        return self._out(vx, 0.0, x.vz, 0.0, f"rule: opening on the {st.side} ({x.wall_c} mm), flying past "
+                         f"its edge" + x.note, "front", x.yaw_max), nxt
+
+    def _turn_in(self, x: _Inputs) -> tuple[RuleDecision | None, Mode]:
+        st, oc = self.state, self.config["orchestrator"]
+        st.steps += 1
+        looks_through = x.front is not None and x.front >= x.slow
+        if (looks_through and st.steps > 2) or st.steps > int(oc["rule_turn_in_steps"]):
+            return None, Mode.ENTER
+        return self._out(0.0, 0.0, x.vz, _SIGN_OF[st.side] * x.turn,
+                         f"rule: turning {st.side} into the opening (front {x.front} mm)" + x.note, st.side,
+                         x.yaw_max), Mode.TURN_IN
+
+    def _enter_opening(self, x: _Inputs) -> tuple[RuleDecision | None, Mode]:
+        st, oc = self.state, self.config["orchestrator"]
+        left, right = x.left, x.right
+        st.steps += 1
+        vx = min(x.speed_for(x.front), float(oc["rule_door_speed"]))
+        st.travelled_mm += vx * x.period * 1000
+        vy = 0.0
+        if left is not None and right is not None and left < x.slow and right < x.slow:
+            vy = max(-x.vmax, min(x.vmax, 0.001 * (right - left) / 2))  # centre in the doorway
+        nxt = Mode.ENTER
+        if st.travelled_mm >= float(oc["rule_enter_mm"]) or st.steps > 4 * int(oc["rule_turn_in_steps"]):
+            nxt = self._wall_to_follow(x)
+        return self._out(vx, vy, x.vz, 0.0, "rule: going through the opening" + x.note, "front", x.yaw_max), nxt
+
+    def _seek(self, x: _Inputs) -> tuple[RuleDecision | None, Mode]:
+        """No wall followed: follow one within reach from this decision on, else fly
+        where the front is clear."""
+        nxt = self._wall_to_follow(x)
+        x.wall_c = x.known.get(self.state.side)
+        return self._cruise(x, nxt), nxt
+
+    def _follow(self, x: _Inputs) -> tuple[RuleDecision | None, Mode]:
+        if x.wall_c is not None and x.wall_c > x.wall * 2 and x.wall_c >= x.slow:
+            # the wall ends: a doorway or a corner to go round
+            self._afresh(x)
+            return None, Mode.PASS
+        return self._cruise(x, Mode.FOLLOW), Mode.FOLLOW
+
+    # --- shared by SEEK and FOLLOW --------------------------------------------------------------
+    def _cruise(self, x: _Inputs, mode: Mode) -> RuleDecision:
+        st, oc = self.state, self.config["orchestrator"]
+        left, right, front, wall_c, vmax = x.left, x.right, x.front, x.wall_c, x.vmax
+        st.steps += 1
+        vx = x.speed_for(front)
+        vy = yaw = 0.0
         # In a doorway both jambs are close; farther off, a slanted side cone
         # sees the wall around the door and would pull the drone off centre.
-        narrow = left is not None and right is not None and left + right < wall
+        narrow = left is not None and right is not None and left + right < x.wall
         if narrow:
             # a doorway or a gap: centre in it, straight on
             vy = max(-vmax / 2, min(vmax / 2, 0.001 * (right - left) / 2))
             vx = min(vx, float(oc["rule_door_speed"]))
             reason = f"rule: through a narrow passage (left {left}, right {right} mm), centring"
-        elif st.mode == "follow" and wall_c is not None:
-            k = sign_of[st.side]
-            err = wall_c - wall
+        elif mode is Mode.FOLLOW and wall_c is not None:
+            k = _SIGN_OF[st.side]
+            err = wall_c - x.wall
             # gently toward the wall (what lies ahead on that side is unseen), firmly away
             vy = k * max(-vmax / 2, min(0.3 * vmax, 0.0007 * err))
             pvx, pvy = st.prev_v
-            if prev_c is not None and pvx > 0.05:
+            if x.prev_c is not None and pvx > 0.05:
                 # The wall coming closer as it flies (beyond the last sideways step):
                 # it is turned toward the wall; yaw back parallel.
-                drift = (wall_c - prev_c + k * pvy * period * 1000) / (pvx * period * 1000)
-                yaw = k * max(-turn, min(turn, float(oc["rule_align_gain"]) * math.atan(drift)))
+                drift = (wall_c - x.prev_c + k * pvy * x.period * 1000) / (pvx * x.period * 1000)
+                yaw = k * max(-x.turn, min(x.turn, float(oc["rule_align_gain"]) * math.atan(drift)))
             reason = f"rule: following the wall on the {st.side} ({wall_c} mm), front {front} mm"
         else:
             reason = f"rule: front has the greatest clearance ({front} mm)"
         see_through = front is not None and front >= float(oc["rule_see_through_mm"])
-        if see_through and not narrow and min(left or 0, right or 0) > stop / 2:
+        if see_through and not narrow and min(left or 0, right or 0) > x.stop / 2:
             # The front ToF sees far only when its cone fits through the opening ahead:
             # fly straight at it; a sideways step or a yaw now would bring a door
             # jamb into the corner of the frame, which no ToF sees.
             vy = yaw = 0.0
             reason += "; seeing through ahead, straight on"
         for side, sign in (("right", -1.0), ("left", 1.0)):
-            c = known.get(side)
-            if vx == 0.0 and c is not None and c < stop / 2:
+            c = x.known.get(side)
+            if vx == 0.0 and c is not None and c < x.stop / 2:
                 vy = sign * 0.1  # too close to reach forward: edge away first
                 reason += f"; edging away from the {side} ({c} mm)"
-        return self._out(vx, vy, vz, yaw, reason + note, "front", yaw_max)
+        return self._out(vx, vy, x.vz, yaw, reason + x.note, "front", x.yaw_max)
 
-    def _follow_or_seek(self, left: int | None, right: int | None, wall: float) -> None:
-        """Follow the nearer wall within reach (the right one on a tie), else seek one."""
-        near = {s: c for s, c in (("right", right), ("left", left)) if c is not None and c <= wall * 2}
+    # --- transitions ----------------------------------------------------------------------------
+    def _afresh(self, x: _Inputs) -> None:
+        """A hand-over that starts the decision again in the next state: the followed
+        side's clearance is read again, and the one the last decision saw is this
+        decision's (so no drift is seen along the wall)."""
+        st = self.state
+        x.wall_c = x.known.get(st.side)
+        x.prev_c, st.prev_side = st.prev_side, x.wall_c
+
+    def _wall_to_follow(self, x: _Inputs) -> Mode:
+        """FOLLOW the nearer wall within reach (the right one on a tie), else SEEK."""
+        near = {s: c for s, c in (("right", x.right), ("left", x.left)) if c is not None and c <= x.wall * 2}
         if not near:
-            self._enter("seek")
-            return
+            return Mode.SEEK
         self.state.side = min(near, key=lambda s: (near[s], s != "right"))
         self.state.prev_side = near[self.state.side]
-        self._enter("follow")
+        return Mode.FOLLOW
 
-    def _enter(self, mode: str) -> None:
+    def _enter(self, mode: Mode) -> None:
         st = self.state
         st.mode, st.steps, st.travelled_mm = mode, 0, 0.0
 
