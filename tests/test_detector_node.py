@@ -271,13 +271,44 @@ def test_sim_boxes_from_the_segmentation_mask():
 
 
 # --- the real YOLO -------------------------------------------------------------------------
-def test_random_yolo11n_loads_and_tracks(yolo_random):
+def test_random_yolo11n_loads_and_keeps_to_its_threshold(yolo_random):
+    """Random weights: the model loads with its class names, and none of its (weak)
+    detections clears conf 0.25, while below the threshold it has plenty: the
+    empty list is the threshold at work, not a pipeline that returns nothing."""
     import cv2
+    from ultralytics import YOLO
 
     det = YoloTracker(yolo_random, 0.25, 0.45, 320, "bytetrack.yaml", "cpu")
-    assert det.names[0] == "chair" and len(det.names) == 80
-    boxes = det(cv2.imread(str(FRAMES[0])))
-    assert isinstance(boxes, list)  # random weights: few or none above conf 0.25
+    assert det.names[0] == "chair" and det.names[5] == "sofa" and len(det.names) == 80
+    img = cv2.imread(str(FRAMES[0]))
+    assert det(img) == []
+    weak = YOLO(str(yolo_random)).predict(img, conf=1e-6, iou=0.45, imgsz=320, verbose=False)[0].boxes
+    assert len(weak) > 0 and float(weak.conf.max()) < 0.25
+
+
+def test_yolo_tracker_boxes_are_the_detections_with_lasting_track_ids(yolo_confident):
+    """The confident tiny model: the tracker's boxes are the model's own detections
+    (same boxes, scores and class, in the frame's pixels), each with a track id that
+    stays the same on the next frame of the same scene."""
+    import cv2
+    from ultralytics import YOLO
+
+    img = cv2.imread(str(FRAMES[0]))
+    h, w = img.shape[:2]
+    det = YoloTracker(yolo_confident, 0.25, 0.45, 320, "bytetrack.yaml", "cpu")
+    first, second = det(img), det(img)
+    ref = YOLO(str(yolo_confident)).predict(img, conf=0.25, iou=0.45, imgsz=320, verbose=False)[0].boxes
+    assert len(first) == len(ref) >= 1
+    key = lambda bb: tuple(round(v, 1) for v in bb)  # noqa: E731
+    assert sorted(key(b.bbox) for b in first) == sorted(key(bb) for bb in ref.xyxy.numpy().tolist())
+    assert sorted(round(b.score, 4) for b in first) == sorted(round(float(c), 4) for c in ref.conf)
+    for b in first:
+        x1, y1, x2, y2 = b.bbox
+        assert 0 <= x1 < x2 <= w and 0 <= y1 < y2 <= h, b.bbox
+        assert (b.class_id, b.class_name) == (0, "chair") and 0.25 <= b.score <= 1.0
+    ids = [b.track_id for b in first]
+    assert None not in ids and len(set(ids)) == len(ids)
+    assert {b.track_id: key(b.bbox) for b in second} == {b.track_id: key(b.bbox) for b in first}
 
 
 def _collect(sub, n, timeout_s=30.0, feed=None):
