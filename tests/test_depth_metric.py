@@ -177,7 +177,9 @@ def test_no_reading_no_fit_and_an_old_fit_expires():
         assert not fit.add(_disparity(z), box, bad, t=0.0)
     assert fit.convert(_disparity(z), t=0.0) is None
     assert fit.add(_disparity(z), box, 2.0, t=0.0)
-    assert fit.convert(_disparity(z), t=1.0) is not None
+    md = fit.convert(_disparity(z), t=1.0)  # one second later the fit still holds
+    assert md.conversion == "tof-fit" and md.kind == "metric"
+    assert region_value(md.metres, box) == pytest.approx(2.0, rel=1e-2)  # the beam is at the ToF reading
     assert fit.convert(_disparity(z), t=3.0) is None  # the fit is too old
 
 

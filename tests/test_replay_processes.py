@@ -103,7 +103,11 @@ def test_api_serves_the_recorded_streams(bus_config):
     r = client.get("/api/topics/sensors/latest")
     assert r.status_code == 200
     body = r.get_json()
-    assert body["message"]["tof_mm"]["up"] is not None
+    # the last sample of the recording, as recorded
+    (last,) = [s for _, _, s in messages(LOG, ["sensors"])][-1:]
+    assert body["message"]["tof_mm"] == {k: getattr(last.tof_mm, k) for k in body["message"]["tof_mm"]}
+    assert set(body["message"]["tof_mm"]) == {"front", "back", "right", "left", "up", "down"}
+    assert body["message"]["sender_seq"] == last.sender_seq
     r = client.get("/api/frame.jpg")
     assert r.status_code == 200 and r.data[:2] == b"\xff\xd8"
     lat = client.get("/api/latency").get_json()

@@ -245,7 +245,7 @@ def test_guided_timeout_and_land(gcs):
     assert v.hover_timeouts == 1 and abs(v.state.vel[0]) < 0.05
     assert gcs.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
     hb = gcs.wait("HEARTBEAT", cond=lambda m: m.custom_mode == MODES["LAND"])
-    assert hb
+    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED  # still armed while it descends
     gcs.wait("HEARTBEAT", 6.0, cond=lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
     assert v.phase == "ground" and not gcs.sim.fc.armed  # LAND disarms on touchdown
     ext = gcs.wait("EXTENDED_SYS_STATE")

@@ -97,8 +97,8 @@ def test_h_found_at_any_scale_yaw_and_slant(size, angle, squash):
 
 def test_light_h_on_dark_pad_and_gray_input():
     img = place(poster(dark_h=False), 90, 0.3)
-    assert find_h_marker(img) is not None
-    assert find_h_marker(cv2.cvtColor(place(poster(), 90), cv2.COLOR_BGR2GRAY)) is not None
+    for hit in (find_h_marker(img), find_h_marker(cv2.cvtColor(place(poster(), 90), cv2.COLOR_BGR2GRAY))):
+        assert hit is not None and hit.center_px == pytest.approx((W / 2, H / 2), abs=9)
 
 
 @pytest.mark.parametrize("shape", ["T", "E", "U", "L", "box", "ring", "X", "short-T"])
@@ -121,7 +121,8 @@ def test_noise_and_plain_frames_are_not_an_h():
 def test_jpeg_frame_message():
     ok, jpeg = cv2.imencode(".jpg", place(poster(), 80, 0.4, 0.7), [cv2.IMWRITE_JPEG_QUALITY, 80])
     assert ok
-    assert find_h_marker(Frame(frame_id=1, width=W, height=H, jpeg=jpeg.tobytes())) is not None
+    hit = find_h_marker(Frame(frame_id=1, width=W, height=H, jpeg=jpeg.tobytes()))
+    assert hit is not None and hit.center_px == pytest.approx((W / 2, H / 2), abs=8)
     with pytest.raises(ValueError, match="JPEG"):
         find_h_marker(Frame(frame_id=1, width=W, height=H, jpeg=b"not a jpeg"))
 
