@@ -40,7 +40,8 @@ calibration:
 
 depth:
   enabled: true
-  model: models/depth-anything-v2-small   # a transformers save_pretrained folder
+  model: auto               # a transformers save_pretrained folder; auto: models/depth-anything-v2-sim (trained in the simulator) in mode sim, models/depth-anything-v2-small otherwise
+  ground_truth: false       # mode sim: the simulator's depth buffer instead of the network
   input_size: 266
   rate_hz: 4.0
   conversion: tof-fit       # tof-fit (disparity scale and shift fitted to the front ToF) | affine
@@ -60,7 +61,8 @@ depth:
   tof_offset_up_m: 0.04     # camera above the front ToF
 
 detector:
-  model: models/yolo11n.pt
+  model: auto               # any YOLO .pt; auto: models/yolo11n-sim.pt (trained in the simulator) in mode sim, models/yolo11n.pt otherwise
+  ground_truth: false       # mode sim: boxes from the simulator's segmentation instead of the network
   imgsz: 320
   conf: 0.25
   iou: 0.45

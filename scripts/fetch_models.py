@@ -122,9 +122,12 @@ def fetch_hf_file(repo: str, filename: str, target: Path) -> None:
 def plan(config: dict, yolo_url: str = YOLO_URL) -> list[tuple[str, str, str, Path, object]]:
     """(role, registry role, what, target path, fetch()) for every file the paper's models need."""
     from dronesem.config import resolve_path
+    from dronesem.models import configured_path
 
-    det = resolve_path(config["detector"]["model"])
-    depth = resolve_path(config["depth"]["model"])
+    # The paper's models are the hardware ones: ``auto`` means models/yolo11n.pt and
+    # models/depth-anything-v2-small (the simulator-trained ones ship with the project).
+    det = resolve_path(configured_path(config, "detector", mode="hardware"))
+    depth = resolve_path(configured_path(config, "depth", mode="hardware"))
     vlm = resolve_path(config["vlm"]["model"])
     mmproj = resolve_path(config["vlm"]["mmproj"])
     return [

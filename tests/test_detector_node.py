@@ -199,13 +199,14 @@ def test_a_mixed_frame_matches_the_per_box_equations():
     np.testing.assert_allclose([bed2.state, person2.state], lifter.tracks.states([7, 8]))
 
 
-def test_true_sizes_are_kept_and_a_repeated_track_id_is_filtered_once():
+def test_true_sizes_are_not_used_and_a_repeated_track_id_is_filtered_once():
     depth = np.full((240, 320), 2.0, np.float32)
     lifter = Lifter(PRIORS, "median", 1.0)
     a = Box2D([100, 100, 140, 140], 0.9, 0, "chair", 4, dims_m=[1.0, 0.5, 0.25])
     b = Box2D([200, 100, 240, 140], 0.9, 0, "chair", 4)
     first, second = lifter.objects([a, b], depth, CAM, t=0.0)
-    assert first.dims_m == pytest.approx([1.0, 0.5, 0.25]) and first.state[3:6] == pytest.approx([0.5, 1.0, 0.25])
+    # Sized by the chair prior, not by the (simulator's) true size the box carries.
+    assert first.dims_m == pytest.approx([0.83, 0.55, 0.59]) and first.state[3:6] == pytest.approx([0.55, 0.83, 0.59])
     assert second.state == [] and second.track_id == 4 and second.dims_m == pytest.approx([0.83, 0.55, 0.59])
     assert lifter.tracks.tracks[4].hits == 1
 
@@ -439,7 +440,7 @@ def test_sim_standin_goes_through_the_same_3d_path(bus_config, tmp_path):
     assert o.bbox == [140.0, 100.0, 200.0, 160.0]
     # p = z K^-1 [c, 1] with the frame's own intrinsics: c = (170, 130), z = 3.
     assert o.center_m == pytest.approx([0.15, 0.15, 3.0], abs=1e-3)
-    assert o.dims_m == pytest.approx([0.8, 0.9, 1.9], abs=1e-6)  # the true size
+    assert o.dims_m == pytest.approx([0.85, 0.92, 1.87], abs=1e-6)  # the sofa prior, not the true [0.8, 0.9, 1.9]
     assert o.yaw_rad == pytest.approx(math.atan2(0.15, 3.0), abs=1e-3)  # sofa: theta_ray
     assert len(o.state) == 11 and len(o.corners_px) == 8
     assert node.info["model"]["standin"] is True

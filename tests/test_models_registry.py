@@ -211,3 +211,35 @@ def test_fetch_list_fetches_nothing(tmp_path):
     assert r.returncode == 0
     assert "Depth-Anything-V2-Small-hf" in r.stdout and str(tmp_path / "d") in r.stdout
     assert "missing" in r.stdout and list(tmp_path.iterdir()) == []
+
+
+def test_auto_is_the_simulator_trained_model_in_sim_and_the_paper_model_on_hardware(tmp_path):
+    sim = load_config(overrides=["mode=sim"])
+    hw = load_config(overrides=["mode=hardware"])
+    assert sim["detector"]["model"] == "auto" and sim["depth"]["model"] == "auto"
+    assert models.configured_path(sim, "detector") == "models/yolo11n-sim.pt"
+    assert models.configured_path(sim, "depth") == "models/depth-anything-v2-sim"
+    assert models.configured_path(hw, "detector") == "models/yolo11n.pt"
+    assert models.configured_path(sim, "depth", mode="hardware") == "models/depth-anything-v2-small"
+    st = models.status(sim, "detector")
+    assert st.path.endswith("models/yolo11n-sim.pt") and "auto" in st.note
+    assert models.status(hw, "detector").path.endswith("models/yolo11n.pt")
+    # A path of one's own is taken as it is.
+    own = load_config(overrides=["mode=sim", f"detector.model={tmp_path / 'x.pt'}"])
+    assert models.configured_path(own, "detector") == str(tmp_path / "x.pt")
+
+
+def test_ground_truth_only_when_the_config_asks(tmp_path):
+    weights = tmp_path / "det.pt"
+    weights.write_bytes(b"weights")
+    base = [f"detector.model={weights}"]
+    st = models.status(load_config(overrides=["mode=sim", *base]), "detector")
+    assert st.in_use == "model"
+    st = models.status(load_config(overrides=["mode=sim", "detector.ground_truth=true", *base]), "detector")
+    assert st.present and st.in_use == "standin" and st.note == "detector.ground_truth: true"
+    assert "using stand-in" in st.line and "not used" in st.line
+    # On hardware there is no ground truth to ask for.
+    st = models.status(load_config(overrides=["mode=hardware", "detector.ground_truth=true", *base]), "detector")
+    assert st.in_use == "model"
+    st = models.status(load_config(overrides=["mode=sim", "depth.ground_truth=true"]), "depth")
+    assert st.in_use == "standin"

@@ -131,7 +131,7 @@ class DepthNode(Node):
     # --- setup -----------------------------------------------------------------------------
     def setup(self) -> None:
         st = models.status(self.config, "depth")
-        if st.present:
+        if st.in_use == "model":
             device = pick_device(self.cfg["device"])
             self.log.info("loading depth model %s on %s", st.path, device)
             self.model = DepthAnything(st.path, self.cfg["input_size"], device)

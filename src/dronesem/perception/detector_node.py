@@ -10,10 +10,11 @@ the depth captured nearest in time to the frame, at most
 used); a Kalman filter per track id smooths it; its 8 corners are projected
 with P for drawing.
 
-Stand-in (docs/architecture.md §9): with no weights and ``mode: sim``, boxes come from
-the simulator's segmentation mask and object list for the same frame_id
-(class names, true sizes), marked ``standin``; the 3D and Kalman code path is
-the same.
+Stand-in (docs/architecture.md §9): with ``detector.ground_truth: true`` (or no
+weights) and ``mode: sim``, boxes come from the simulator's segmentation mask and
+object list for the same frame_id (class names), marked ``standin``; the 3D and
+Kalman code path is the same, sizes included (the priors and rules, not the
+true sizes).
 """
 
 from __future__ import annotations
@@ -51,7 +52,9 @@ class Box2D:
     class_id: int
     class_name: str
     track_id: int | None = None
-    dims_m: list[float] | None = None  # true [h, w, l] when known (simulator ground truth)
+    # The true [h, w, l] when known (the simulator's ground truth), for evaluation only:
+    # the 3D box is always sized by the paper's priors and rules (docs/architecture.md §5).
+    dims_m: list[float] | None = None
 
 
 class Lifter:
@@ -62,11 +65,11 @@ class Lifter:
 
     Per frame, all boxes at once: the region depth of each box
     (``depth_metric.region_value``), the paper's equations
-    (``geometry.estimate_boxes``; a box with true dims, the simulator's, keeps
-    them), one Kalman step for every tracked box (``Tracks3D.step_arrays``,
+    (``geometry.estimate_boxes``), one Kalman step for every tracked box (``Tracks3D.step_arrays``,
     which also drops tracks unseen for ``max_age_s``) and one projection of the
-    shown boxes, the filtered one where a track has a filter, with P. A box
-    without a usable depth (none, or not > 0) stays 2D; a track id seen twice
+    shown boxes, the filtered one where a track has a filter, with P. Every box
+    is sized by the priors and rules, the stand-in's too (its true sizes are
+    not used). A box without a usable depth (none, or not > 0) stays 2D; a track id seen twice
     in one frame is filtered for its first box only."""
 
     def __init__(self, priors: Priors | None, region: str = "median", max_age_s: float = 1.0):
@@ -101,9 +104,6 @@ class Lifter:
         centers, dims, yaws = estimate_boxes(
             np.array([boxes[i].bbox for i in rows], dtype=np.float64),
             [boxes[i].class_name for i in rows], np.array(zs), cal.K, self.priors)
-        for j, i in enumerate(rows):
-            if boxes[i].dims_m is not None:
-                dims[j] = boxes[i].dims_m
         tracked, ids, seen = [], [], set()
         for j, i in enumerate(rows):
             tid = boxes[i].track_id
@@ -281,7 +281,7 @@ class DetectorNode(Node):
             priors, self.config["depth"]["region"], float(self.cfg["track_max_age_s"])
         )
         st = models.status(self.config, "detector")
-        if st.present:
+        if st.in_use == "model":
             device = pick_device(self.cfg["device"])
             self.log.info("loading detector %s on %s", st.path, device)
             self.detector = YoloTracker(
