@@ -9,7 +9,7 @@ mode: sim
 bus:
   bind_host: 127.0.0.1      # where publishers bind; 0.0.0.0 to serve other machines
   connect_host: 127.0.0.1   # where subscribers look for publishers
-  port_offset: 0            # added to every bus port (a second system beside this one also needs its own api.port and sim.mavlink_udp)
+  port_offset: 0            # added to every bus port, api.port and sim.mavlink_udp's port, and put in sim.serial_link: a second system beside this one needs only its own
   hosts: {}                 # per-topic host for subscribers, e.g. {detections: 10.0.0.5}
   ports: {}                 # per-topic port overrides, e.g. {frames: 6556}
 
@@ -149,7 +149,7 @@ limits:
   yaw: 3.141592653589793    # |yaw| rad
 
 mavlink:
-  url: bridge               # bridge (through the ESP32 receiver) | udpout:127.0.0.1:14550 | tcp:... | /dev/ttyACM0
+  url: bridge               # bridge (through the ESP32 receiver) | udpout:127.0.0.1:14551 (the simulator's FC: follows bus.port_offset) | tcp:... | /dev/ttyACM0
   baud: 57600
   control: guided           # guided | guided_nogps | rc_override (ALT_HOLD, old boards)
   version: 2                # MAVLink 2 | 1 (what is sent; both are read): 1 for MAVLink-1-only boards such as an APM 2.8
@@ -200,7 +200,7 @@ mission:
 api:
   enabled: true
   host: 127.0.0.1
-  port: 5000
+  port: 5000                # + bus.port_offset; 0: any free port
   token: ""                 # empty: generated and printed at start
   latency_samples: 200      # per stage, for the median and 95th percentile
   latency_window_s: 30.0    # samples older than this are left out
@@ -221,8 +221,8 @@ sim:
   world: configs/world.yaml
   rate_hz: 240.0
   realtime: true
-  mavlink_udp: 127.0.0.1:14551   # the simulated flight controller also listens here
-  serial_link: runs/sim-serial   # symlink to the simulated receiver's pty (sensors.port: sim opens it)
+  mavlink_udp: 127.0.0.1:14551   # the simulated flight controller also listens here (port + bus.port_offset; 0: any free port)
+  serial_link: runs/sim-serial-{port_offset}  # symlink to the simulated receiver's pty (sensors.port: sim opens it); {port_offset}: bus.port_offset
   seed: 0
   speed: 1.0                # with realtime: simulated seconds per wall second (2.0 = twice as fast)
   duration_s: 0.0           # stop (and write the flight report) after this many simulated s; 0 = never

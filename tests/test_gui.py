@@ -111,9 +111,10 @@ def test_no_display_is_a_one_line_error(monkeypatch):
 
 
 def test_api_url_from_config(bus_config):
-    assert api_url(bus_config) == "http://127.0.0.1:5000"
+    off = bus_config["bus"]["port_offset"]  # the API's port follows it, as the bus does
+    assert api_url(bus_config) == f"http://127.0.0.1:{5000 + off}"
     cfg = dict(bus_config, api=dict(bus_config["api"], host="0.0.0.0", port=5123))
-    assert api_url(cfg) == "http://127.0.0.1:5123"
+    assert api_url(cfg) == f"http://127.0.0.1:{5123 + off}"
 
 
 def test_mavlink_tx_is_decoded_by_pymavlink(window):

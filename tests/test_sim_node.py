@@ -71,7 +71,8 @@ def test_uses_a_simulator_that_already_runs(bus_config, tmp_path):
 
     cfg, run = configure(bus_config, tmp_path, "ext", realtime=True, duration_s=0.0)
     first = Simulation(cfg, camera=False)
-    cfg["sim"]["mavlink_udp"] = f"127.0.0.1:{first.udp.port}"
+    # the running one's port, as this config names it (its port + bus.port_offset)
+    cfg["sim"]["mavlink_udp"] = f"127.0.0.1:{first.udp.port - cfg['bus']['port_offset']}"
     target = str(Path(cfg["sim"]["serial_link"]).resolve())
     try:
         node = SimNode(cfg)

@@ -140,7 +140,8 @@ def test_udp_port_in_use_says_so(bus_config, tmp_path):
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     bus_config["sim"].update({"serial_link": str(tmp_path / "serial"),
-                              "mavlink_udp": f"127.0.0.1:{s.getsockname()[1]}"})
+                              # the busy port, as this config names it (port + bus.port_offset)
+                              "mavlink_udp": f"127.0.0.1:{s.getsockname()[1] - bus_config['bus']['port_offset']}"})
     try:
         with pytest.raises(OSError, match="another simulator"):
             Simulation(bus_config, camera=False, receiver=False)

@@ -11,6 +11,7 @@ import threading
 
 from werkzeug.serving import make_server
 
+from .. import endpoints
 from ..node import Node
 from .app import ApiConfigError, ControlSender, check_bind, create_app
 from .state import BusState
@@ -52,11 +53,12 @@ class ApiNode(Node):
         # One log line per request would flood the run's log under a polling dashboard.
         logging.getLogger("werkzeug").setLevel(logging.WARNING)
         try:
-            self.server = make_server(self.cfg["host"], self.cfg["port"], app, threaded=True)
+            port = endpoints.api_port(self.config)  # api.port + bus.port_offset
+            self.server = make_server(self.cfg["host"], port, app, threaded=True)
         except OSError as e:
             raise OSError(
-                f"cannot serve the API on {self.cfg['host']}:{self.cfg['port']}: {e.strerror or e}; "
-                "another program uses the port (is dronesem already running?) or set api.port"
+                f"cannot serve the API on {self.cfg['host']}:{port}: {e.strerror or e}; "
+                "another program uses the port (is dronesem already running?) or set api.port or bus.port_offset"
             ) from None
         self._thread = threading.Thread(target=self.server.serve_forever, name="api-http", daemon=True)
         self._thread.start()

@@ -7,6 +7,7 @@ import secrets
 import time
 from pathlib import Path
 
+from .. import endpoints
 from ..bus import port_of
 from ..cli import add_config_args
 from ..config import load_config, resolve_path
@@ -73,7 +74,7 @@ def cmd_up(args) -> int:
              f"; disabled: {', '.join(sup.disabled)}" if sup.disabled else "")
     log.info("bus: %s", ", ".join(f"{t.name}:{port_of(t, config)}" for t in TOPICS.values()))
     if config["api"]["enabled"] and "api" in sup.procs:
-        log.info("status API on http://%s:%d/api/status", config["api"]["host"], config["api"]["port"])
+        log.info("status API on http://%s:%d/api/status", config["api"]["host"], endpoints.api_port(config))
     try:
         sup.start()
     except OSError as e:

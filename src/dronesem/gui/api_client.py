@@ -9,6 +9,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 from PyQt6.QtCore import QObject, pyqtSignal
 
+from .. import endpoints
+
 
 def api_url(config: dict) -> str:
     if config["gui"]["api_url"]:
@@ -17,7 +19,7 @@ def api_url(config: dict) -> str:
     if host in ("0.0.0.0", "::", ""):  # bound everywhere: reach it on loopback
         host = "127.0.0.1"
     host = f"[{host}]" if ":" in host else host
-    return f"http://{host}:{config['api']['port']}"
+    return f"http://{host}:{endpoints.api_port(config)}"
 
 
 class ApiClient(QObject):

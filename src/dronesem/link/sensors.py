@@ -25,8 +25,9 @@ from typing import Any
 import serial
 import zmq
 
+from .. import endpoints
 from ..bus import Publisher, Subscriber
-from ..config import ConfigError, resolve_path
+from ..config import ConfigError
 from ..messages import Sensors, Telemetry, Tof
 from ..node import Node
 from . import codec
@@ -40,7 +41,7 @@ def port_url(config: dict) -> str:
     """The pyserial URL or device path that ``sensors.port`` names ("sim": the simulator's link)."""
     port = config["sensors"]["port"]
     if port == "sim":
-        return str(resolve_path(config["sim"]["serial_link"]))
+        return str(endpoints.serial_link(config))  # sim.serial_link, {port_offset} filled in
     return port
 
 

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import endpoints
 from ..config import resolve_path
 from ..node import Node
 from . import report as rep
@@ -117,7 +118,7 @@ class Simulation:
                                is_ground=lambda uid: uid in ground, name_of=self.world.name_of)
         self.fc = FlightController(self.vehicle, home_xy=(sx, sy))
         if udp:
-            host, port = parse_hostport(sc["mavlink_udp"])
+            host, port = endpoints.sim_mavlink_udp(config)  # its port + bus.port_offset
             self.udp = self.fc.add_link(UdpLink(host, port))
         self.tof = TofModel(self.client, self.rng, sc["tof_noise_mm"], sc["tof_noise_per_m"], sc["tof_fov_deg"])
         self.receiver = Receiver(self.fc, serial_link_path(config), self.rng) if receiver else None
@@ -283,7 +284,7 @@ class SimNode(Node):
             link = serial_link_path(self.config)
             self.info["sim"] = {"external": True, "serial_link": str(link), "pty": os.readlink(link)}
             self.log.warning("a simulator is already running (%s -> %s, MAVLink UDP %s); using it",
-                             link, os.readlink(link), sc["mavlink_udp"])
+                             link, os.readlink(link), "%s:%d" % endpoints.sim_mavlink_udp(self.config))
             return
         if use_proc:
             from .camera import RenderProcess

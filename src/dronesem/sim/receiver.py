@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import resolve_path
+from .. import endpoints
 from ..link import codec
 from .flight_controller import FlightController, Link
 
@@ -41,8 +41,9 @@ SIDES = codec.TOF_ORDER  # front, back, right, left, up, down
 
 
 def serial_link_path(config: dict) -> Path:
-    """Where the symlink to the simulated receiver's pty lives (``sensors.port: sim``)."""
-    return resolve_path(config["sim"]["serial_link"])
+    """Where the symlink to the simulated receiver's pty lives (``sensors.port: sim``):
+    sim.serial_link, with ``{port_offset}`` replaced by bus.port_offset."""
+    return endpoints.serial_link(config)
 
 
 class TofModel:

@@ -25,6 +25,8 @@ import select
 import time
 from typing import Any, Callable
 
+from .. import endpoints
+
 log = logging.getLogger("dronesem.vehicle")
 
 # pymavlink picks its dialect module from the environment at import time;
@@ -160,7 +162,8 @@ def open_transport(config: dict, url: str | None = None, ctx=None,
                    factory: Callable[..., Transport] | None = None) -> Transport:
     """The transport for ``url`` (default ``config["mavlink"]["url"]``)."""
     mcfg = config["mavlink"]
-    url = (url if url is not None else mcfg["url"]).strip()
+    # The simulated flight controller's address follows bus.port_offset, so must a URL naming it.
+    url = endpoints.mavlink_url(config, url)
     if not url:
         raise TransportError("mavlink.url is empty; set it to 'bridge' or a pymavlink URL such as 'udpout:127.0.0.1:14550'")
     if factory is not None:
