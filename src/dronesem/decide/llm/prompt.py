@@ -35,8 +35,20 @@ EXAMPLE_INPUT = (
 EXAMPLE_OUTPUT = '{"output":{"vx":0.0,"vy":0.5,"vz":0.0,"yaw":-0.14}}'
 
 
-def messages(dynamic: str, example: bool = True) -> list[dict]:
-    """The chat: system instructions, the worked example, then J_k."""
+# ``llm.prompt: short``: the one line a fine-tuned model was trained with
+# (scripts/finetune_llm.py); it knows the rest from its training, and each
+# training step pays for ~25 system tokens instead of ~270.
+SYSTEM_SHORT = "You pilot a small indoor drone. Answer each JSON input with the velocity command as JSON."
+PROMPTS = ("full", "short")
+
+
+def messages(dynamic: str, example: bool = True, prompt: str = "full") -> list[dict]:
+    """The chat: system instructions, the worked example, then J_k. With
+    ``prompt="short"``: the short system line and J_k only (no example)."""
+    if prompt not in PROMPTS:
+        raise ValueError(f"llm.prompt must be one of {', '.join(PROMPTS)}, got {prompt!r}")
+    if prompt == "short":
+        return [{"role": "system", "content": SYSTEM_SHORT}, {"role": "user", "content": dynamic}]
     out = [{"role": "system", "content": SYSTEM}]
     if example:
         out += [
