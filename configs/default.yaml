@@ -237,6 +237,12 @@ sim:
   accel_noise: 0.05         # IMU noise sigma, m/s^2 and rad/s
   gyro_noise: 0.005
   report: true              # write the flight report into run.dir when the simulator stops
+  start_jitter_m: 0.0       # each seed moves the start this far (at most) within room 1; dronesem eval flights sets it
+  start_jitter_deg: 0.0     # ... and turns it this much (at most)
+  sync:                     # synchronous mode (dronesem eval flights, tests): the simulator's clock drives the trial
+    latency_s: 0.438        # simulated seconds charged per LLM decision (the paper's 438 ms); 0 = the measured latency
+    wall_timeout_s: 120.0   # a part that does not answer within this wall time fails the trial (it hangs)
+    render_fps: 5.0         # camera renders per simulated s in a synchronous trial
   vehicle:                  # DJI F450-sized quadcopter
     mass_kg: 1.2
     size_m: 0.32            # frame square: 0.45 m motor-to-motor diagonal

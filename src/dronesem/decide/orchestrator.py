@@ -26,10 +26,10 @@ from __future__ import annotations
 import logging
 import queue
 import threading
-import time
 from dataclasses import dataclass
 from typing import Any
 
+from .. import clock
 from ..messages import Command
 from ..node import Node
 from . import output, rule_policy, shield
@@ -45,7 +45,7 @@ class _Job:
     seq: int
     j: StructuredInput
     objects: list
-    started: float  # time.monotonic()
+    started: float  # clock.monotonic()
 
 
 @dataclass
@@ -151,7 +151,7 @@ class Orchestrator(Node):
         self.worker: _LlmWorker | None = None
 
         self.latest: dict[str, Any] = {}
-        self.arrived: dict[str, float] = {}  # topic -> time.monotonic() of the newest message
+        self.arrived: dict[str, float] = {}  # topic -> clock.monotonic() of the newest message
         self.adjusted: dict[str, int | None] = {}
         self.reflex_active = False
         self._reflex_last_send = 0.0
@@ -161,13 +161,18 @@ class Orchestrator(Node):
         self._hold_last_send = 0.0
         self.operator_hover = False
         self.landing = False
-        self.last_valid_decision = time.monotonic()
-        self.next_decision = time.monotonic()
+        self.last_valid_decision = clock.monotonic()
+        self.next_decision = clock.monotonic()
         self._job_seq = 0
         self._late_job: int | None = None  # a job already replaced by a fallback
         self.counts = {"reflex": 0, "llm": 0, "fallback": 0, "rule": 0, "hover": 0, "land": 0,
                        "not_exploring": 0}
         self.last_llm_ms: float | None = None
+        # Synchronous simulation: an answer reaches the vehicle only once its
+        # latency has passed in simulated time (the budget, or the measured one).
+        self.latency_budget_s: float | None = (
+            float(config["sim"]["sync"]["latency_s"]) if clock.virtual() else None)
+        self._held: _Result | None = None
 
     # --- set-up ------------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -189,7 +194,7 @@ class Orchestrator(Node):
         else:
             self.info["llm"] = {"policy": "rule", "standin": False, "why": "orchestrator.policy: rule"}
         self.info["policy"] = self.policy
-        self.last_valid_decision = time.monotonic()
+        self.last_valid_decision = clock.monotonic()
 
     def _on_loaded(self) -> None:
         if self.worker and self.worker.load_error:
@@ -225,7 +230,7 @@ class Orchestrator(Node):
     # --- the loop --------------------------------------------------------------------------------------
     def step(self) -> None:
         self.sm.update(5)
-        now = time.monotonic()
+        now = clock.monotonic()
         for t in self.topics:
             if self.sm.updated[t]:
                 self.arrived[t] = now
@@ -256,25 +261,31 @@ class Orchestrator(Node):
     # --- layer 2: the reflex ---------------------------------------------------------------------------
     def on_sensors(self, s) -> None:
         self.adjusted = shield.adjust(s.tof_mm, self.scfg["offsets_mm"])
-        r = shield.reflex(self.adjusted, float(self.scfg["reflex_mm"]), float(self.scfg["reflex_speed"]),
+        seen = self.adjusted
+        if self._phase() == "takeoff":
+            # Climbing off the floor: the floor is near by design, not an obstacle.
+            seen = {**seen, "down": None}
+        r = shield.reflex(seen, float(self.scfg["reflex_mm"]), float(self.scfg["reflex_speed"]),
                           float(self.limits["vz"]), float(self.oc["centre_deadband_mm"]))
+        if self.mission is not None:
+            self.mission.reflex_active = r is not None and self._airborne()
         if r is None:
             if self.reflex_active:
                 # The last decision predates the reflex: hover until a new one comes.
                 self.reflex_active = False
                 self._reflex_last_cmd = None
                 self._send_hover("reflex cleared, waiting for a new decision", "hover", force=True)
-                self.next_decision = time.monotonic()
+                self.next_decision = clock.monotonic()
             return
         self.reflex_active = True
         self.counts["reflex"] += 1
         cmd = self._command(r.vx, r.vy, r.vz, 0.0, "reflex", r.reason, src=[s.src_stamp])
-        now = time.monotonic()
+        now = clock.monotonic()
         key = (round(cmd.vx, 3), round(cmd.vy, 3), round(cmd.vz, 3))
         # A new or changed reflex goes out at once; a held one at reflex_send_hz,
         # so a slow radio is not flooded at the sensor rate.
         if key != self._reflex_last_cmd or now - self._reflex_last_send >= 1.0 / float(self.oc["reflex_send_hz"]):
-            self._to_vehicle(cmd)
+            self._to_vehicle(cmd, reflex=True)
             self._reflex_last_cmd, self._reflex_last_send = key, now
         self.pub.send(cmd)
 
@@ -331,8 +342,8 @@ class Orchestrator(Node):
         if not w.loaded.is_set():
             self._publish_rule(j, objects, "fallback", "LLM loading")
             return
-        if w.busy_since is not None:
-            late = now - w.busy_since
+        if w.busy_since is not None or self._held is not None:
+            late = now - (w.busy_since if w.busy_since is not None else self._held.job.started)
             if late > float(self.oc["llm_timeout_s"]) and self._late_job != self._job_seq:
                 self._late_job = self._job_seq
                 self._publish_rule(j, objects, "fallback", f"LLM late ({late * 1000:.0f} ms)")
@@ -344,11 +355,26 @@ class Orchestrator(Node):
         if self.worker is None:
             return
         while True:
-            try:
-                res = self.worker.results.get_nowait()
-            except queue.Empty:
-                return
+            if self._held is None:
+                try:
+                    self._held = self.worker.results.get_nowait()
+                except queue.Empty:
+                    return
+            res = self._held
+            if self.latency_budget_s is not None:
+                charge = self.latency_budget_s
+                if charge <= 0:
+                    charge = (res.reply.ms / 1000.0) if res.reply is not None else 0.0
+                if now < res.job.started + charge:
+                    return  # still "thinking" in simulated time
+            self._held = None
             self._handle_result(res, now)
+
+    @property
+    def deciding(self) -> bool:
+        """An LLM answer is being computed (wall time) and not yet collected."""
+        w = self.worker
+        return w is not None and w.busy_since is not None
 
     def _handle_result(self, res: _Result, now: float) -> None:
         job = res.job
@@ -395,7 +421,7 @@ class Orchestrator(Node):
 
     def _accept(self, cmd: Command) -> None:
         self.counts[cmd.source] = self.counts.get(cmd.source, 0) + 1
-        self.last_valid_decision = time.monotonic()
+        self.last_valid_decision = clock.monotonic()
         self.hold = ""
         self._to_vehicle(cmd)
         self.pub.send(cmd)
@@ -404,7 +430,7 @@ class Orchestrator(Node):
     def _send_hover(self, reason: str, source: str, force: bool = False, key: str | None = None) -> None:
         """Hover, repeated at the decision rate while the same cause (``key``) holds."""
         key = key or reason
-        now = time.monotonic()
+        now = clock.monotonic()
         period = 1.0 / float(self.oc["decision_hz"])
         if not force and self.hold == key and now - self._hold_last_send < period:
             return
@@ -426,7 +452,7 @@ class Orchestrator(Node):
             self._send_hover("operator hover", "hover", force=True)
         elif action == "resume":
             self.operator_hover = False
-            self.last_valid_decision = self.next_decision = time.monotonic()
+            self.last_valid_decision = self.next_decision = clock.monotonic()
             log.info("resume (from %s)", origin or "?")
         elif action == "land":
             self._land(f"operator land ({origin or '?'})")
@@ -460,7 +486,7 @@ class Orchestrator(Node):
     def _command(self, vx, vy, vz, yaw, source: str, reason: str, src: list, llm_ms=None, raw=None) -> Command:
         v = output.clamp(vx, vy, vz, yaw, self.limits)  # never a command outside the limits
         stamps = [t for t in src if t]
-        e2e = (time.time() - min(stamps)) * 1000 if stamps else None
+        e2e = (clock.time() - min(stamps)) * 1000 if stamps else None
         return Command(vx=v.vx, vy=v.vy, vz=v.vz, yaw=v.yaw, source=source, reason=reason,
                        llm_ms=None if llm_ms is None else round(llm_ms, 2),
                        e2e_ms=None if e2e is None else round(e2e, 2), raw=raw,
@@ -474,10 +500,28 @@ class Orchestrator(Node):
         except Exception:
             return False
 
-    def _to_vehicle(self, cmd: Command) -> None:
+    def _phase(self) -> str:
+        if self.mission is None:
+            return ""
+        try:
+            return str(self.mission.phase)
+        except Exception:
+            return ""
+
+    def _airborne(self) -> bool:
+        """The shield's reflex flies whenever the drone is in the air: take-off
+        and the synchronisation hover as well as exploring (docs/architecture.md §8)."""
+        if self.mission is None:
+            return True
+        try:
+            return bool(self.mission.airborne())
+        except Exception:
+            return False
+
+    def _to_vehicle(self, cmd: Command, reflex: bool = False) -> None:
         if self.vehicle is None:
             return
-        if not self._exploring():
+        if not (self._airborne() if reflex else self._exploring()):
             self.counts["not_exploring"] += 1
             return
         try:

@@ -224,19 +224,10 @@ class SensorsNode(Node):
             if 0 < gap < 1_000_000:  # a huge "gap" is a sender reboot, not a loss
                 self.errors["samples_lost"] = self.errors.get("samples_lost", 0) + gap
         self._last_seq = s.sender_seq
-        accel, gyro = _imu(s.accel_mps2), _imu(s.gyro_rps)
-        if not all(map(math.isfinite, accel + gyro)):
+        msg = sensors_message(s, t_rx)
+        if not all(map(math.isfinite, msg.accel_mps2 + msg.gyro_rps)):
             self.count_error("imu_nonfinite", "the sender's IMU reading is not finite (NaN/inf); check the MPU6050")
-        self.pub_sensors.send(
-            Sensors(
-                tof_mm=Tof(**s.tof_mm()),
-                accel_mps2=accel,
-                gyro_rps=gyro,
-                sender_seq=s.sender_seq,
-                sender_ms=s.sender_ms,
-                src_stamp=t_rx,
-            )
-        )
+        self.pub_sensors.send(msg)
         self.samples += 1
 
     def _mavlink_parser(self):
@@ -290,6 +281,18 @@ class SensorsNode(Node):
 
     def teardown(self) -> None:
         self._close_port()
+
+
+def sensors_message(s: codec.SensorSample, t_rx: float) -> Sensors:
+    """The ``sensors`` message of one parsed sample, received at ``t_rx``."""
+    return Sensors(
+        tof_mm=Tof(**s.tof_mm()),
+        accel_mps2=_imu(s.accel_mps2),
+        gyro_rps=_imu(s.gyro_rps),
+        sender_seq=s.sender_seq,
+        sender_ms=s.sender_ms,
+        src_stamp=t_rx,
+    )
 
 
 def _imu(values) -> list[float]:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import clock
 from .. import endpoints
 from ..config import resolve_path
 from ..node import Node
@@ -113,7 +114,7 @@ class Simulation:
         self.world = World(self.plan, self.client)
         self.world.build()
         ground = {self.world.floor} | ({self.world.pad_uid} if self.world.pad_uid is not None else set())
-        sx, sy, syaw = self.plan.start
+        sx, sy, syaw = self.start = self.jittered_start(sc)
         self.vehicle = Airframe(self.client, (sx, sy, math.radians(syaw)), VehicleParams.from_config(sc["vehicle"]),
                                is_ground=lambda uid: uid in ground, name_of=self.world.name_of)
         self.fc = FlightController(self.vehicle, home_xy=(sx, sy))
@@ -139,6 +140,25 @@ class Simulation:
         self.render_s = 0.0
         self.last_tof: list[int] = [0] * 6
         self._seq = 0  # the receiver's sender_seq of each sample
+
+    def jittered_start(self, sc: dict) -> tuple[float, float, float]:
+        """The floor plan's start moved by up to ``start_jitter_m`` (staying 0.5 m
+        inside the start room and clear of its furniture) and turned by up to
+        ``start_jitter_deg``; drawn from the seed, so each trial has its own."""
+        sx, sy, syaw = self.plan.start
+        r_max, a_max = float(sc["start_jitter_m"]), float(sc["start_jitter_deg"])
+        if r_max <= 0 and a_max <= 0:
+            return sx, sy, syaw
+        room = self.plan.room(self.plan.start_room)
+        for _ in range(100):
+            r, a = r_max * math.sqrt(self.rng.uniform()), self.rng.uniform(0, 2 * math.pi)
+            x, y = sx + r * math.cos(a), sy + r * math.sin(a)
+            inside = room.x0 + 0.5 <= x <= room.x1 - 0.5 and room.y0 + 0.5 <= y <= room.y1 - 0.5
+            clear = all(math.hypot(x - o.x, y - o.y) > 0.5 + max(o.dims[1], o.dims[2]) / 2
+                        for o in self.plan.objects)
+            if inside and clear:
+                return x, y, syaw + float(self.rng.uniform(-a_max, a_max))
+        return sx, sy, syaw + float(self.rng.uniform(-a_max, a_max))
 
     # --- stepping -------------------------------------------------------------------------------
     def poll_links(self) -> None:
@@ -172,7 +192,7 @@ class Simulation:
                 self.frames_dropped += 1
             else:
                 t0 = time.perf_counter()
-                frame = self.camera.frame(v.state.pos, v.state.yaw, time.time(), hide_uid=v.uid)
+                frame = self.camera.frame(v.state.pos, v.state.yaw, clock.time(), hide_uid=v.uid)
                 self.render_s += time.perf_counter() - t0
                 self.frames += 1
         return frame

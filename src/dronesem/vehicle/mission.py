@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from typing import Any
 
+from .. import clock
 from .vehicle import CONTROL_MODE, Vehicle, VehicleCommandError, VehicleLinkError
 
 log = logging.getLogger("dronesem.vehicle")
@@ -73,7 +73,9 @@ class Mission:
         self._pad_hits = 0
         self.explore_started: float | None = None
         self.link_lost = False
-        self.history: list[tuple[float, str]] = []  # (time.monotonic(), phase)
+        self.history: list[tuple[float, str]] = []  # (clock.monotonic(), phase)
+        self.reflex_active = False  # set by the orchestrator: the shield flies, the hold hover waits
+        self.resumed = False  # started with the vehicle already flying (an orchestrator restart)
 
     # --- public ----------------------------------------------------------------------
     @property
@@ -85,12 +87,17 @@ class Mission:
         if self._thread is not None:
             return
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="mission", daemon=True)
-        self._thread.start()
+        self._thread = clock.start_thread(self._run, "mission")
 
     def exploring(self) -> bool:
         with self._lock:
             return self._phase == "explore" and self._land_reason is None
+
+    def airborne(self) -> bool:
+        """In the air under this mission (take-off, synchronisation, exploring):
+        where the shield's reflex may move the drone."""
+        with self._lock:
+            return self._phase in ("takeoff", "sync", "explore") and self._land_reason is None
 
     def pad_seen(self, detections: Any, frame: Any = None) -> bool:
         """True once the landing pad was seen in ``pad_confirm`` calls in a row
@@ -150,6 +157,8 @@ class Mission:
         leaves the vehicle hovering (the orchestrator or the pilot decides)."""
         self._stop.set()
         self._wake.set()
+        if clock.virtual():
+            clock.get().settle()  # in simulated time the woken thread runs only when handed the baton
         if self._thread is not None:
             self._thread.join(timeout=3.0)
             self._thread = None
@@ -169,7 +178,7 @@ class Mission:
             self._phase = phase
             if reason:
                 self.reason = reason
-            self.history.append((time.monotonic(), phase))
+            self.history.append((clock.monotonic(), phase))
         log.info("mission: %s%s", phase, f" ({reason})" if reason else "")
 
     def _check(self) -> None:
@@ -181,7 +190,7 @@ class Mission:
             return self._land_reason is not None
 
     def _sleep(self, s: float) -> None:
-        self._wake.wait(max(s, 0.0))
+        clock.wait_event(self._wake, max(s, 0.0))
         self._wake.clear()
         self._check()
 
@@ -191,11 +200,22 @@ class Mission:
         try:
             self._set("connecting")
             timeout = float(self.cfg.get("connect_timeout_s", 30.0))
-            deadline = time.monotonic() + timeout
+            deadline = clock.monotonic() + timeout
             while not v.wait_heartbeat(0.2):
                 self._check()
-                if timeout > 0 and time.monotonic() > deadline:
+                if timeout > 0 and clock.monotonic() > deadline:
                     raise VehicleLinkError(f"no heartbeat from the flight controller within {timeout:.0f} s")
+            if self._in_flight():
+                # A restarted orchestrator finds the drone flying: carry on exploring,
+                # never arm or take off again in the air.
+                airborne = True
+                self.resumed = True
+                st = v.state
+                self._set("explore", f"resumed in flight ({st.mode}, {st.alt_m:.2f} m)")
+                self.explore_started = clock.monotonic()
+                self._explore()
+                self._land()
+                return
             if self._land_wanted():
                 self._set("landed", "land requested before take-off")
                 return
@@ -214,7 +234,7 @@ class Mission:
 
             if not self._land_wanted():
                 self._set("explore")
-                self.explore_started = time.monotonic()
+                self.explore_started = clock.monotonic()
                 self._explore()
 
             self._land()
@@ -235,6 +255,17 @@ class Mission:
                     log.error("emergency LAND failed too: %s", e2)
             self._set("failed", str(e))
 
+    def _in_flight(self) -> bool:
+        """Armed, in this mission's flight mode and at height: a flight already under way."""
+        v = self.vehicle
+        if not v.state.armed:
+            return False
+        # The altitude comes with the streams a moment after the first heartbeat.
+        clock.wait_until(lambda: v.state.alt_source != "", 2.0)
+        st = v.state
+        reach = float(self.cfg["takeoff_m"]) * float(self.cfg.get("takeoff_tolerance", 0.9))
+        return st.mode == CONTROL_MODE[self.control] and st.alt_m >= 0.5 * reach
+
     def _hover_period(self) -> float:
         return 1.0 / max(float(self.cfg.get("hover_hz", 5.0)), 0.1)
 
@@ -243,7 +274,7 @@ class Mission:
         target = float(self.cfg["takeoff_m"])
         reach = target * float(self.cfg.get("takeoff_tolerance", 0.9))
         timeout = float(self.cfg.get("takeoff_timeout_s", 20.0))
-        deadline = time.monotonic() + timeout
+        deadline = clock.monotonic() + timeout
         how = self.takeoff_how
         use_command = how == "command" or (how == "auto" and self.control == "guided")
         if use_command:
@@ -252,7 +283,7 @@ class Mission:
         while v.state.alt_m < reach:
             if self._land_wanted():
                 return
-            if time.monotonic() > deadline:
+            if clock.monotonic() > deadline:
                 raise TimeoutError(f"take-off: altitude {v.state.alt_m:.2f} m after {timeout:.0f} s, wanted {target:.2f} m")
             if not use_command:
                 v.send_velocity(0.0, 0.0, climb, 0.0)
@@ -260,10 +291,11 @@ class Mission:
         v.hover()
 
     def _hold(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end and not self._land_wanted():
-            self.vehicle.hover()
-            self._sleep(min(self._hover_period(), end - time.monotonic()))
+        end = clock.monotonic() + seconds
+        while clock.monotonic() < end and not self._land_wanted():
+            if not self.reflex_active:  # a hover now would cancel the reflex's escape
+                self.vehicle.hover()
+            self._sleep(min(self._hover_period(), end - clock.monotonic()))
 
     def _explore(self) -> None:
         max_s = float(self.cfg.get("max_flight_s", 600.0))
@@ -279,7 +311,7 @@ class Mission:
                 warned = False
             with self._lock:
                 self.link_lost = not st.connected
-            if max_s > 0 and time.monotonic() - (self.explore_started or 0) > max_s:
+            if max_s > 0 and clock.monotonic() - (self.explore_started or 0) > max_s:
                 self.request_land(f"max flight time {max_s:.0f} s")
                 break
             if st.mode in ("LAND", "RTL", "SMART_RTL"):
@@ -298,9 +330,9 @@ class Mission:
         if v.state.mode != "LAND":
             v.land()
         timeout = float(self.cfg.get("land_timeout_s", 30.0))
-        deadline = time.monotonic() + timeout
+        deadline = clock.monotonic() + timeout
         while v.state.armed:  # ArduCopter disarms on its own once landed
-            if time.monotonic() > deadline:
+            if clock.monotonic() > deadline:
                 raise TimeoutError(f"landing: still armed after {timeout:.0f} s (altitude {v.state.alt_m:.2f} m)")
             self._sleep(0.1)
         if self.control == "rc_override":

@@ -45,11 +45,11 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from .. import clock
 from .. import mavlink_wire
 from .transport import Transport, open_transport
 
@@ -115,7 +115,7 @@ class VehicleLinkError(RuntimeError):
 class Ack:
     command: int
     result: int
-    t: float  # time.monotonic() of arrival
+    t: float  # clock.monotonic() of arrival
 
     @property
     def result_name(self) -> str:
@@ -214,7 +214,8 @@ class Vehicle:
         self._cond = threading.Condition()  # guards the state fields below
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._boot = time.monotonic()
+        self._boot = clock.monotonic()
+        self._changes = 0  # bumped with every notify of _cond
 
         self._hb_time: float | None = None
         self._target = (int(m.get("target_system", 0)), int(m.get("target_component", 0)))
@@ -251,8 +252,7 @@ class Vehicle:
             )
             self.mav.robust_parsing = True
             self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="vehicle-io", daemon=True)
-            self._thread.start()
+            self._thread = clock.start_thread(self._run, "vehicle-io")
             log.info("MAVLink link open: %s (control %s)", self.transport.describe, self.control)
         if timeout_s > 0 and not self.wait_heartbeat(timeout_s):
             raise VehicleLinkError(
@@ -279,18 +279,18 @@ class Vehicle:
     def wait_heartbeat(self, timeout_s: float) -> bool:
         """True as soon as the autopilot's heartbeat is fresh (younger than
         ``mavlink.link_timeout_s``); False after ``timeout_s`` without one."""
-        deadline = time.monotonic() + timeout_s
+        deadline = clock.monotonic() + timeout_s
         with self._cond:
-            while self._hb_time is None or time.monotonic() - self._hb_time >= self.link_timeout_s:
-                left = deadline - time.monotonic()
+            while self._hb_time is None or clock.monotonic() - self._hb_time >= self.link_timeout_s:
+                left = deadline - clock.monotonic()
                 if left <= 0:
                     return False
-                self._cond.wait(left)
+                self._cond_wait(left)
         return True
 
     @property
     def state(self) -> VehicleState:
-        now = time.monotonic()
+        now = clock.monotonic()
         with self._cond:
             age = None if self._hb_time is None else now - self._hb_time
             alt, src = self._altitude()
@@ -318,22 +318,41 @@ class Vehicle:
                 return self._alt[src], src
         return 0.0, ""
 
+    def _notify(self) -> None:
+        """Wake the waiters on ``_cond`` (called with it held)."""
+        self._changes += 1
+        self._cond.notify_all()
+
+    def _cond_wait(self, timeout_s: float) -> None:
+        """``_cond.wait`` on the process's clock (called with ``_cond`` held). In
+        synchronous mode the wait ends at the first change the I/O thread
+        makes, at a simulated instant, so a trial replays exactly."""
+        if not clock.virtual():
+            self._cond.wait(timeout_s)
+            return
+        seen = self._changes
+        self._cond.release()
+        try:
+            clock.wait_until(lambda: self._changes != seen, timeout_s)
+        finally:
+            self._cond.acquire()
+
     # --- I/O thread ------------------------------------------------------------------------
     def _run(self) -> None:
-        next_hb = time.monotonic()
+        next_hb = clock.monotonic()
         assert self.transport is not None and self.mav is not None
         while not self._stop.is_set():
-            now = time.monotonic()
+            now = clock.monotonic()
             if now >= next_hb:
                 self._send_heartbeat()
                 next_hb = max(next_hb + self.heartbeat_period_s, now)
             if self._hb_time is not None and self._streams_due(now):
                 self._request_streams(now)
             try:
-                data = self.transport.read(min(0.05, max(next_hb - time.monotonic(), 0.001)))
+                data = self.transport.read(min(0.05, max(next_hb - clock.monotonic(), 0.001)))
             except Exception as e:  # a failing link must not kill the thread
                 log.warning("MAVLink read failed: %s", e)
-                time.sleep(0.05)
+                clock.sleep(0.05)
                 continue
             if data:
                 try:
@@ -359,14 +378,14 @@ class Vehicle:
                 if src is not None and self._target[0] == 0:
                     self._target = (src[0], src[1])
                     log.info("flight controller: system %d component %d", *src)
-                self._hb_time = time.monotonic()
+                self._hb_time = clock.monotonic()
                 self._armed = bool(int(f.get("base_mode", 0)) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                 self._custom_mode = int(f.get("custom_mode", -1))
                 self._system_status = int(f.get("system_status", 0))
-                self._cond.notify_all()
+                self._notify()
             elif t == "ATTITUDE":
                 self._att = (float(f["roll"]), float(f["pitch"]), float(f["yaw"]))
-                self._att_time = time.monotonic()
+                self._att_time = clock.monotonic()
             elif t == "LOCAL_POSITION_NED":
                 self._alt["local"] = -float(f["z"])  # NED z is down
             elif t == "GLOBAL_POSITION_INT":
@@ -383,10 +402,10 @@ class Vehicle:
             elif t == "DISTANCE_SENSOR" and int(f.get("orientation", -1)) == mavlink.MAV_SENSOR_ROTATION_PITCH_270:
                 self._alt["rangefinder"] = float(f["current_distance"]) / 100.0  # cm, facing down
             elif t == "COMMAND_ACK":
-                ack = Ack(int(f["command"]), int(f["result"]), time.monotonic())
+                ack = Ack(int(f["command"]), int(f["result"]), clock.monotonic())
                 self._last_ack = ack
                 self._acks.append(ack)
-                self._cond.notify_all()
+                self._notify()
             elif t == "STATUSTEXT":
                 text = f.get("text", "")
                 if isinstance(text, bytes):
@@ -443,7 +462,7 @@ class Vehicle:
         self._send(self.mav.request_data_stream_encode(ts, tc, mavlink.MAV_DATA_STREAM_ALL, hz, 1))
 
     def _ms(self) -> int:
-        return int((time.monotonic() - self._boot) * 1000) & 0xFFFFFFFF
+        return int((clock.monotonic() - self._boot) * 1000) & 0xFFFFFFFF
 
     # --- commands -------------------------------------------------------------------------------
     def command(self, cmd: int, *params: float, name: str | None = None,
@@ -465,7 +484,7 @@ class Vehicle:
         with self._cmd_lock:
             for attempt in range(retries + 1):
                 ts, tc = self._target
-                sent = time.monotonic()
+                sent = clock.monotonic()
                 self._send(self.mav.command_long_encode(ts, tc, cmd, min(attempt, 255), *p))
                 if attempt:
                     log.info("%s: no ACK, re-sent (%d/%d)", name, attempt, retries)
@@ -480,7 +499,7 @@ class Vehicle:
         raise VehicleCommandError(name, None, f"no COMMAND_ACK after {retries + 1} tries of {timeout_s:.2f} s")
 
     def _log_command(self, name: str, result: int | None, tries: int) -> None:
-        entry = {"t": time.time(), "command": name,
+        entry = {"t": clock.time(), "command": name,
                  "result": "TIMEOUT" if result is None else RESULT_NAMES.get(result, str(result)),
                  "tries": tries}
         with self._cond:
@@ -519,10 +538,10 @@ class Vehicle:
                             break
                         self._acks.remove(ack)
                         return ack
-                left = deadline - time.monotonic()
+                left = deadline - clock.monotonic()
                 if left <= 0:
                     return None
-                self._cond.wait(left)
+                self._cond_wait(left)
 
     def arm(self, force: bool | None = None) -> None:
         force = bool(self.mcfg.get("force_arm", False)) if force is None else force
@@ -552,7 +571,7 @@ class Vehicle:
             log.info("%s: %s; falling back to the SET_MODE message", label, e.result_name)
         # ArduPilot answers SET_MODE with a COMMAND_ACK whose command is the
         # message id (11); old firmware answers nothing, so the heartbeat decides.
-        sent = time.monotonic()
+        sent = clock.monotonic()
         self._send(self.mav.set_mode_encode(self._target[0], mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, num))
         deadline = sent + self.ack_timeout_s * (self.retries + 1)
         with self._cond:
@@ -564,11 +583,11 @@ class Vehicle:
                             self._log_command(label, ack.result, 1)
                             raise VehicleCommandError(label, ack.result, "SET_MODE message")
                         break
-                left = deadline - time.monotonic()
+                left = deadline - clock.monotonic()
                 if left <= 0:
                     self._log_command(label, None, 1)
                     raise VehicleCommandError(label, None, f"heartbeat still reports mode {MODE_NAMES.get(self._custom_mode, self._custom_mode)}")
-                self._cond.wait(min(left, 0.1))
+                self._cond_wait(min(left, 0.1))
         self._log_command(label, mavlink.MAV_RESULT_ACCEPTED, 1)
 
     def takeoff(self, alt_m: float) -> None:
