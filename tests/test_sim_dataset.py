@@ -116,3 +116,20 @@ def test_make_dataset_check_reports_and_fails(rendered, tmp_path, capsys):
     out = capsys.readouterr().out
     assert str(victim) in out and "val: 4 frames readable, 1 skipped" in out
     assert mod.main(["--check", str(root)]) == 0
+
+
+def test_meta_has_the_true_size_of_each_label(rendered):
+    root, plan, _ = rendered
+    meta = dataset.read_meta(root, "train")
+    good, _ = dataset.check_split(root, "train")
+    sizes = {(o.class_name, o.dims) for o in plan.objects}
+    n = 0
+    for it in good:
+        objs = meta[it.name]["objects"]
+        assert len(objs) == len(it.boxes)
+        for row, o in zip(it.boxes, objs):
+            assert worldgen.class_index(o["class"]) == int(row[0])
+            if o["class"] != "landing_pad":
+                assert (o["class"], tuple(o["dims"])) in {(c, tuple(round(v, 4) for v in d)) for c, d in sizes}
+            n += 1
+    assert n > 0

@@ -10,7 +10,8 @@ written in the layouts the trainers read:
     <root>/images/<split>/<name>.jpg    JPEG at the camera node's quality (80)
     <root>/labels/<split>/<name>.txt    YOLO: class cx cy w h (normalised), from the mask
     <root>/depth/<split>/<name>.png     16-bit PNG, millimetres (0: no surface)
-    <root>/meta/<split>.jsonl           one line per frame: world, pose, K, front/down ToF
+    <root>/meta/<split>.jsonl           one line per frame: world, pose, K, front/down ToF,
+                                        the true [h, w, l] of each labelled object
     <root>/data.yaml                    class names for ultralytics
 
 Labels come from the segmentation mask: every object of the detector's classes
@@ -198,10 +199,10 @@ def walk_poses(plan, rng: np.random.Generator, length: int, step_m: float = 0.12
 # --- rendering -------------------------------------------------------------------------------------
 def boxes_from_seg(seg: np.ndarray, classes_by_uid: dict[int, int], min_pixels: int = MIN_PIXELS,
                    min_side: int = MIN_SIDE_PX, full: dict[int, tuple] | None = None,
-                   min_visible: float = MIN_VISIBLE) -> np.ndarray:
+                   min_visible: float = MIN_VISIBLE, uids_out: list | None = None) -> np.ndarray:
     """(N, 5) [class, cx, cy, w, h] normalised, around each labelled uid's visible pixels.
     ``full``: uid -> the object's whole projected box (x1, y1, x2, y2) px, for the
-    visible-share test."""
+    visible-share test. ``uids_out``: a list that receives each row's uid."""
     h, w = seg.shape
     uids, counts = np.unique(seg, return_counts=True)
     rows = []
@@ -219,6 +220,8 @@ def boxes_from_seg(seg: np.ndarray, classes_by_uid: dict[int, int], min_pixels: 
             if fa > 0 and (x2 - x1) * (y2 - y1) < min_visible * fa:
                 continue
         rows.append([cls, (x1 + x2) / 2 / w, (y1 + y2) / 2 / h, (x2 - x1) / w, (y2 - y1) / h])
+        if uids_out is not None:
+            uids_out.append(int(uid))
     return np.array(rows, dtype=np.float64).reshape(-1, 5)
 
 
@@ -326,7 +329,8 @@ def render_plan(plan, root: Path, split: str, prefix: str, poses: list[Pose], se
     try:
         for i, pose in enumerate(poses):
             rgb, depth, seg, raw, truth = r.render(pose)
-            boxes = boxes_from_seg(seg, r.classes_by_uid, full=r.projected_boxes(pose))
+            uids: list[int] = []
+            boxes = boxes_from_seg(seg, r.classes_by_uid, full=r.projected_boxes(pose), uids_out=uids)
             front = raw[0] if raw[0] not in (codec.TOF_OUT_OF_RANGE,) and 30 <= raw[0] <= 4000 else None
             down = raw[5] if 30 <= raw[5] <= 4000 else None
             meta = {
@@ -338,6 +342,9 @@ def render_plan(plan, root: Path, split: str, prefix: str, poses: list[Pose], se
                 "tof_front_true_m": None if not math.isfinite(truth[0]) else round(float(truth[0]), 4),
                 "tof_down_m": None if down is None else down / 1000.0,
             }
+            # The true size of each labelled object, line by line (for the 3D size error).
+            meta["objects"] = [{"class": r.world.bodies[u].class_name,
+                                "dims": [round(float(v), 4) for v in r.world.bodies[u].dims]} for u in uids]
             if sequence is not None:
                 meta["sequence"] = sequence
             write_frame(root, split, f"{prefix}_{i:04d}", rgb, depth, boxes, meta)
