@@ -1,0 +1,128 @@
+"""`dronesem eval perception` on a tiny held-out set with tiny models in the real
+formats: the report's fields, the matching and AP, the depth metrics through the
+depth process's conversion, the size table, and the latency of a recording."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tiny_models
+
+pytest.importorskip("pybullet")
+
+from dronesem.config import load_config  # noqa: E402
+from dronesem.evaluation import perception  # noqa: E402
+from dronesem.perception.priors import Priors  # noqa: E402
+from dronesem.sim import dataset, worldgen  # noqa: E402
+from dronesem.sim.world import load_floor_plan  # noqa: E402
+
+FLIGHT = Path(__file__).parent / "data" / "sim_flight.dslog"
+
+
+@pytest.fixture(scope="module")
+def heldout(tmp_path_factory):
+    root = tmp_path_factory.mktemp("paper")
+    plan = load_floor_plan("configs/world.yaml")
+    for k in range(2):
+        poses = dataset.walk_poses(plan, np.random.default_rng([3, k]), 3)
+        dataset.render_plan(plan, root, "val", f"paper_s{k:03d}", poses, seed=k, sequence=k, width=160, height=120)
+    dataset.write_data_yaml(root, ["val"])
+    return root
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    d = tmp_path_factory.mktemp("models")
+    return tiny_models.yolo(d, confident=True), tiny_models.depth_anything(d)
+
+
+def test_matching_and_ap_are_ultralytics():
+    gt = np.array([[0, 0, 10, 10], [20, 20, 30, 30]], float)
+    pred = np.array([[0, 0, 10, 10], [21, 21, 30, 30], [0, 0, 10, 10]], float)
+    iou = perception.box_iou(gt, pred)
+    assert iou[0, 0] == pytest.approx(1.0) and iou[1, 1] == pytest.approx(81 / 100)
+    correct = perception.match(np.array([1, 2, 1]), np.array([1, 2]), iou)
+    assert correct[0].all()  # exact
+    assert correct[1, :7].all() and not correct[1, 7:].any()  # IoU 0.81: right up to 0.8
+    assert not correct[2].any()  # a duplicate of a claimed box
+
+
+def test_perfect_detections_give_map_1(heldout):
+    class Truth:
+        def __call__(self, paths, conf):
+            out = []
+            for p in paths:
+                it = next(i for i in items if str(i.image) == p)
+                xyxy = perception._xyxy(it.boxes, 160, 120)
+                lab = it.boxes[:, 0].astype(int)
+                out.append((xyxy, np.ones(len(lab)), lab, [worldgen.CLASSES[c] for c in lab]))
+            return out
+
+    items, _ = dataset.check_split(heldout, "val")
+    r = perception.eval_detector(Truth(), items, worldgen.CLASSES)
+    assert r["instances"] > 0 and r["map50"] == pytest.approx(0.995, abs=1e-3) and r["map50_95"] > 0.99  # 101-point AP
+    # The same with true boxes for the sizes: the rules alone against the true sizes.
+    s = perception.eval_sizes(None, items, dataset.read_meta(heldout, "val"), worldgen.CLASSES,
+                              Priors.load("configs/priors.yaml"), 0.25, None)
+    assert s["all"]["n"] > 0
+    for c, v in s["per_class"].items():
+        assert v["rule"] in ("prior", "plant", "person") and v["n"] > 0
+        if c == "bed":  # the paper's bed is the prior's bed
+            assert abs(v["mean_pct"]) < 1.0
+
+
+def test_depth_metrics():
+    acc = perception._Acc()
+    t = np.linspace(0.5, 4.0, 100)
+    acc.add(t * 1.1, t)
+    r = acc.result()
+    assert r["mae_cm"] == pytest.approx(100 * 0.1 * t.mean(), rel=1e-6)
+    assert r["delta_1_25"] == 1.0 and r["pearson_r"] == pytest.approx(1.0)
+    assert r["pearson_r_30_bins"] == pytest.approx(1.0)
+
+
+def test_latency_of_a_recording():
+    lat = perception.latency_record(str(FLIGHT))
+    assert lat["source"].startswith("recording") and "sensors" in lat["stages"]
+    assert all(v["median_ms"] >= 0 and v["n"] > 0 for v in lat["stages"].values())
+
+
+def test_eval_perception_command_on_tiny_models(heldout, tiny, capsys, tmp_path):
+    yolo, depth = tiny
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers()
+    perception.register(sub)
+    args = ap.parse_args(["perception", "--data", str(heldout), "--detector", str(yolo), "--depth", str(depth),
+                          "--record", str(FLIGHT), "--json"])
+    assert args.func(args) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    r = json.loads(last)
+    assert r["frames"] == 6 and r["skipped"] == 0
+    d = r["detector"]
+    assert set(d) >= {"map50", "map50_95", "per_class", "model"} and 0.0 <= d["map50"] <= 1.0
+    dp = r["depth"]
+    assert dp["frames"] == 6 and dp["vs_truth"]["n"] > 0 and dp["vs_tof"]["n"] > 0
+    for k in ("mae_cm", "rmse_cm", "delta_1_25", "pearson_r"):
+        assert k in dp["vs_truth"] and k in dp["vs_truth_aligned_per_frame"]
+    # A per-frame least-squares alignment is never worse in RMSE of inverse depth; in MAE it is
+    # at least not far off what the ToF fit gives for a random network.
+    assert dp["tof_vs_truth"]["mae_cm"] < 5.0  # the simulated ToF: ~1.4 cm
+    assert r["sizes"]["boxes"] == "detector" and r["latency"]["stages"]
+    # The table reads the same report.
+    text = perception.format_table(r)
+    assert "mAP50" in text and "simulator depth (ToF fit, as run)" in text and "latency per stage" in text
+
+
+def test_a_bad_model_is_one_line(heldout, tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+    ap = argparse.ArgumentParser()
+    perception.register(ap.add_subparsers())
+    args = ap.parse_args(["perception", "--data", str(heldout), "--detector", str(bad), "--no-depth"])
+    assert args.func(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(bad) in err and len(err.splitlines()) == 1
