@@ -153,3 +153,43 @@ def test_http_vlm_node_over_sockets(bus_config):
         for s_ in (frames, det_pub, sub):
             s_.close()
         srv.close()
+
+
+def test_in_process_smolvlm_on_a_tiny_random_model(bus_config, tmp_path):
+    """The default backend (llama: SmolVLM GGUF + mmproj in llama-cpp-python's mtmd
+    handler) end to end on a tiny random SmolVLM in the real files: the frame goes in
+    as the paper's JPEG data URL, the model's own text comes out on `scene`."""
+    import tiny_models
+
+    model, mmproj = tiny_models.smolvlm(tmp_path)
+    bus_config["vlm"].update(backend="llama", model=str(model), mmproj=str(mmproj), rate_hz=20.0, n_ctx=512,
+                             max_tokens=6, n_threads=1)
+    b = backends.LlamaVlm(model, mmproj, n_ctx=512, n_threads=1)
+    b.load()
+    img = cv2.imdecode(np.frombuffer(jpeg(320, 240), np.uint8), cv2.IMREAD_COLOR)
+    req = backends.request(PROMPT, backends.jpeg_data_url(img, 80), 6)
+    text = b.describe(req)
+    assert isinstance(text, str) and text == b.describe(req)  # greedy: the same answer twice
+    other = img.copy()
+    other[:] = (255, 255, 255)
+    outs = {b.describe(backends.request(PROMPT, backends.jpeg_data_url(o, 80), 6)) for o in (img, other)}
+    assert len(outs) == 2  # the image reaches the model: another image, another answer
+
+    frames = Publisher("frames", bus_config)
+    sub = Subscriber("scene", bus_config)
+    node = VlmNode(bus_config)
+    t = run_node(node)
+    ids = iter(range(1, 10**6))
+
+    def feed():
+        frames.send(Frame(frame_id=next(ids), width=320, height=240, jpeg=jpeg(320, 240), src_stamp=time.time()))
+    try:
+        s = wait_scene(sub, feed, lambda s: not s.standin, timeout=20.0)
+        assert s.description == text and s.frame_id >= 1 and s.vlm_ms > 0
+        assert node.info["model"] == {"role": "vlm", "backend": "llama", "path": str(model), "mmproj": str(mmproj),
+                                      "standin": False}
+    finally:
+        node.stop()
+        t.join(5)
+        frames.close()
+        sub.close()

@@ -105,3 +105,139 @@ def depth_anything(root: Path) -> Path:
     proc.save_pretrained(str(path))
     _cache["depth"] = path
     return path
+
+
+# SmolVLM-500M-Instruct's chat template (the image part is the mtmd media marker the
+# llama-cpp-python handler puts in a text part).
+SMOLVLM_TEMPLATE = (
+    "<|im_start|>{% for message in messages %}{{message['role'] | capitalize}}"
+    "{% if message['content'][0]['type'] == 'image' %}{{':'}}{% else %}{{': '}}{% endif %}"
+    "{% for line in message['content'] %}{% if line['type'] == 'text' %}{{line['text']}}"
+    "{% elif line['type'] == 'image' %}{{ '<image>' }}{% endif %}{% endfor %}<end_of_utterance>\n{% endfor %}"
+    "{% if add_generation_prompt %}{{ 'Assistant:' }}{% endif %}"
+)
+
+
+def _smolvlm_text(path: Path, n_embd: int, seed: int) -> None:
+    """A tiny llama-architecture text model with SmolVLM's image tokens in its vocabulary
+    (mtmd looks ``<fake_token_around_image>``, ``<global-img>`` and the line breaks up by
+    their text) and SmolVLM's chat template."""
+    import gguf
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    specials = ["<unk>", "<s>", "<end_of_utterance>", "<|im_start|>", "<fake_token_around_image>",
+                "<global-img>", "<image>"]
+    tokens = [s.encode() for s in specials]
+    types = [gguf.TokenType.UNKNOWN] + [gguf.TokenType.CONTROL] * 3 + [gguf.TokenType.USER_DEFINED] * 3
+    for b in range(256):
+        tokens.append(f"<0x{b:02X}>".encode())
+        types.append(gguf.TokenType.BYTE)
+    for piece in ["\u2581", "\n\n"] + [chr(c) for c in range(33, 127)]:
+        tokens.append(piece.encode())
+        types.append(gguf.TokenType.NORMAL)
+    n_vocab, n_ff, n_head = len(tokens), 2 * n_embd, 2
+    w = gguf.GGUFWriter(str(path), "llama")
+    w.add_name("dronesem-tiny-smolvlm")
+    w.add_context_length(2048)
+    w.add_embedding_length(n_embd)
+    w.add_block_count(1)
+    w.add_feed_forward_length(n_ff)
+    w.add_head_count(n_head)
+    w.add_head_count_kv(n_head)
+    w.add_rope_dimension_count(n_embd // n_head)
+    w.add_layer_norm_rms_eps(1e-5)
+    w.add_vocab_size(n_vocab)
+    w.add_file_type(gguf.LlamaFileType.ALL_F32)
+    w.add_tokenizer_model("llama")
+    w.add_token_list(tokens)
+    w.add_token_scores([0.0] * n_vocab)
+    w.add_token_types(types)
+    w.add_bos_token_id(1)
+    w.add_eos_token_id(2)
+    w.add_unk_token_id(0)
+    w.add_add_bos_token(False)
+    w.add_add_space_prefix(False)
+    w.add_chat_template(SMOLVLM_TEMPLATE)
+
+    def t(name, *shape, ones=False):
+        w.add_tensor(name, np.ones(shape, np.float32) if ones else (rng.standard_normal(shape) * 0.2).astype(np.float32))
+
+    t("token_embd.weight", n_vocab, n_embd)
+    t("output_norm.weight", n_embd, ones=True)
+    t("output.weight", n_vocab, n_embd)
+    t("blk.0.attn_norm.weight", n_embd, ones=True)
+    for k in ("attn_q", "attn_k", "attn_v", "attn_output"):
+        t(f"blk.0.{k}.weight", n_embd, n_embd)
+    t("blk.0.ffn_norm.weight", n_embd, ones=True)
+    t("blk.0.ffn_gate.weight", n_ff, n_embd)
+    t("blk.0.ffn_up.weight", n_ff, n_embd)
+    t("blk.0.ffn_down.weight", n_embd, n_ff)
+    w.write_header_to_file()
+    w.write_kv_data_to_file()
+    w.write_tensors_to_file()
+    w.close()
+
+
+def _smolvlm_mmproj(path: Path, text_embd: int, seed: int, n_embd: int = 32, image_size: int = 32,
+                    patch: int = 8, scale: int = 2) -> None:
+    """SmolVLM's image projector in llama.cpp's mmproj format (projector type idefics3:
+    a SigLIP ViT, pixel shuffle by ``scale``, one linear layer), tiny and random."""
+    import gguf
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    w = gguf.GGUFWriter(str(path), "clip")
+    w.add_string("general.name", "dronesem-tiny-smolvlm-mmproj")
+    w.add_bool("clip.has_vision_encoder", True)
+    w.add_string("clip.projector_type", "idefics3")
+    w.add_uint32("clip.vision.image_size", image_size)
+    w.add_uint32("clip.vision.preproc_image_size", image_size)
+    w.add_uint32("clip.vision.patch_size", patch)
+    w.add_uint32("clip.vision.embedding_length", n_embd)
+    w.add_uint32("clip.vision.feed_forward_length", 2 * n_embd)
+    w.add_uint32("clip.vision.block_count", 1)
+    w.add_uint32("clip.vision.projection_dim", text_embd)
+    w.add_uint32("clip.vision.attention.head_count", 2)
+    w.add_float32("clip.vision.attention.layer_norm_epsilon", 1e-6)
+    w.add_array("clip.vision.image_mean", [0.5, 0.5, 0.5])
+    w.add_array("clip.vision.image_std", [0.5, 0.5, 0.5])
+    w.add_uint32("clip.vision.projector.scale_factor", scale)
+    w.add_bool("clip.use_gelu", True)
+
+    def t(name, *shape, fill=None):
+        a = np.full(shape, fill, np.float32) if fill is not None else (rng.standard_normal(shape) * 0.2).astype(np.float32)
+        w.add_tensor(name, a)
+
+    t("v.patch_embd.weight", n_embd, 3, patch, patch)
+    t("v.patch_embd.bias", n_embd, fill=0.0)
+    t("v.position_embd.weight", (image_size // patch) ** 2, n_embd)
+    for nm in ("ln1", "ln2"):
+        t(f"v.blk.0.{nm}.weight", n_embd, fill=1.0)
+        t(f"v.blk.0.{nm}.bias", n_embd, fill=0.0)
+    for nm in ("attn_q", "attn_k", "attn_v", "attn_out"):
+        t(f"v.blk.0.{nm}.weight", n_embd, n_embd)
+        t(f"v.blk.0.{nm}.bias", n_embd, fill=0.0)
+    t("v.blk.0.ffn_up.weight", 2 * n_embd, n_embd)
+    t("v.blk.0.ffn_up.bias", 2 * n_embd, fill=0.0)
+    t("v.blk.0.ffn_down.weight", n_embd, 2 * n_embd)
+    t("v.blk.0.ffn_down.bias", n_embd, fill=0.0)
+    t("v.post_ln.weight", n_embd, fill=1.0)
+    t("v.post_ln.bias", n_embd, fill=0.0)
+    t("mm.model.fc.weight", text_embd, n_embd * scale * scale)
+    w.write_header_to_file()
+    w.write_kv_data_to_file()
+    w.write_tensors_to_file()
+    w.close()
+
+
+def smolvlm(root: Path) -> tuple[Path, Path]:
+    """A tiny random SmolVLM in the files the vlm process loads: the text model GGUF
+    and its mmproj GGUF (llama.cpp's formats)."""
+    if "smolvlm" in _cache:
+        return _cache["smolvlm"]
+    model, mmproj = root / "tiny-smolvlm.gguf", root / "mmproj-tiny-smolvlm.gguf"
+    _smolvlm_text(model, 32, 0)
+    _smolvlm_mmproj(mmproj, 32, 1)
+    _cache["smolvlm"] = (model, mmproj)
+    return model, mmproj
