@@ -133,6 +133,8 @@ llm:
   temperature: 0.0
   constrain: forced         # forced (keys written for the model, numbers decoded) | grammar (GBNF)
   example: true             # put the paper's worked example in the cached static prompt
+  prompt: full              # full (instructions and llm.example) | short (one line: what a fine-tuned adapter was trained with)
+  lora: ""                  # a llama.cpp LoRA adapter GGUF applied on llm.model (scripts/finetune_llm.py); missing or corrupt: the base model, with an error line
   http_url: http://127.0.0.1:8080/v1
   http_model: smollm2
   http_key: ""

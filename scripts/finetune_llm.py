@@ -42,6 +42,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+# Idle OpenMP threads sleep instead of spinning: on a shared 2-core machine a
+# spinning torch thread steals the core its partner waits for (measured 5x slower).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from dronesem.decide.llm.locate import default_llm_path  # noqa: E402
 from dronesem.evaluation.scenes import read_jsonl  # noqa: E402

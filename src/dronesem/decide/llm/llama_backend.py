@@ -19,6 +19,11 @@ Two ways to constrain the answer to ``{"output":{"vx":..,"vy":..,"vz":..,"yaw":.
 - ``grammar``: llama.cpp's own GBNF sampler over the whole object (output.GBNF);
   used when ``llm.constrain: grammar`` or when the vocabulary does not allow
   ``forced``.
+
+A LoRA adapter in llama.cpp's GGUF format (``llm.lora``, e.g. the fine-tuned
+one that scripts/finetune_llm.py exports) is applied on top of the model. A
+missing or unreadable adapter is one error line naming the file, and the
+base model decides alone (``describe()`` says so in ``lora_error``).
 """
 
 from __future__ import annotations
@@ -65,10 +70,17 @@ class LlamaCppBackend(LlmBackend):
         n_threads_batch: int = 0,
         max_decimals: int | list[int] = 2,
         limits: dict | None = None,
+        lora: str | Path | None = None,
+        prompt: str = "full",
     ):
         if constrain not in ("forced", "grammar"):
             raise ValueError(f"llm.constrain must be forced or grammar, got {constrain!r}")
         self.model_path = Path(model_path)
+        self.lora_path = Path(lora) if lora else None
+        self.lora_error = ""
+        if prompt not in prompt_mod.PROMPTS:
+            raise ValueError(f"llm.prompt must be one of {', '.join(prompt_mod.PROMPTS)}, got {prompt!r}")
+        self.prompt = prompt
         self.n_ctx, self.n_threads = n_ctx, n_threads
         self.max_tokens, self.temperature = max_tokens, temperature
         self.constrain = constrain
@@ -98,11 +110,16 @@ class LlamaCppBackend(LlmBackend):
         from .locate import resolve_llm_path
 
         c = config["llm"]
+        lora = c.get("lora") or None
+        if lora:
+            from ...config import resolve_path
+
+            lora = resolve_path(lora)
         return cls(
             resolve_llm_path(config), n_ctx=c["n_ctx"], n_threads=c["n_threads"],
             max_tokens=c["max_tokens"], temperature=c["temperature"], constrain=c["constrain"],
             example=c["example"], flash_attn=c["flash_attn"], n_threads_batch=c["n_threads_batch"],
-            max_decimals=c["max_decimals"], limits=config["limits"],
+            max_decimals=c["max_decimals"], limits=config["limits"], lora=lora, prompt=c.get("prompt", "full"),
         )
 
     # --- loading ---------------------------------------------------------------------------------
@@ -116,12 +133,17 @@ class LlamaCppBackend(LlmBackend):
         if not self.model_path.is_file():
             raise BackendError(f"LLM weights not found: {self.model_path}; set llm.model to a GGUF file")
         t0 = time.perf_counter()
+        kw = dict(model_path=str(self.model_path), n_ctx=self.n_ctx, n_threads=self.n_threads,
+                  n_threads_batch=self.n_threads_batch, seed=self.seed, verbose=False, flash_attn=self.flash_attn)
+        lora = self._check_lora()
         try:
-            self.llm = Llama(
-                model_path=str(self.model_path), n_ctx=self.n_ctx, n_threads=self.n_threads,
-                n_threads_batch=self.n_threads_batch, seed=self.seed, verbose=False,
-                flash_attn=self.flash_attn,
-            )
+            try:
+                self.llm = Llama(**kw, **({"lora_path": str(lora)} if lora else {}))
+            except RuntimeError as e:
+                if not lora or "LoRA" not in str(e):
+                    raise
+                self._lora_failed(f"llama.cpp cannot apply it ({e})")
+                self.llm = Llama(**kw)
         except (ValueError, RuntimeError) as e:
             raise BackendError(f"llama.cpp cannot load {self.model_path.name}: {e}") from None
         self.load_ms = (time.perf_counter() - t0) * 1000
@@ -137,6 +159,30 @@ class LlamaCppBackend(LlmBackend):
         log.info("LLM %s loaded in %.0f ms; %d static prompt tokens cached in %.0f ms (%s)",
                  self.model_path.name, self.load_ms, len(self.static_tokens), self.warm_ms, self.constrain)
 
+    def _check_lora(self) -> Path | None:
+        """The adapter to apply, or None (none set, or it is missing or no
+        LoRA GGUF: said in one error line, and the base model is used)."""
+        p = self.lora_path
+        if p is None:
+            return None
+        if not p.is_file():
+            return self._lora_failed("no such file")
+        try:
+            from gguf import GGUFReader
+
+            field = GGUFReader(str(p)).fields.get("general.type")
+            kind = bytes(field.parts[field.data[0]]).decode("utf-8", "replace") if field is not None else ""
+        except Exception as e:  # truncated, not GGUF at all, ...
+            return self._lora_failed(f"not a readable GGUF file ({type(e).__name__}: {str(e)[:80]})")
+        if kind != "adapter":
+            return self._lora_failed(f"not a LoRA adapter (general.type {kind or 'missing'!r})")
+        return p
+
+    def _lora_failed(self, why: str) -> None:
+        self.lora_error = f"LLM adapter {self.lora_path}: {why}; using the base model {self.model_path.name}"
+        log.error("%s", self.lora_error)
+        return None
+
     def _template(self) -> str:
         tpl = (self.llm.metadata or {}).get("tokenizer.chat_template") or ""
         return tpl or CHATML
@@ -148,7 +194,7 @@ class LlamaCppBackend(LlmBackend):
         eos = llm.detokenize([llm.token_eos()]).decode("utf-8", "ignore") if llm.token_eos() >= 0 else ""
         bos = llm.detokenize([llm.token_bos()]).decode("utf-8", "ignore") if llm.token_bos() >= 0 else ""
         fmt = Jinja2ChatFormatter(self._template(), eos_token=eos, bos_token=bos)
-        text = fmt(messages=prompt_mod.messages(SENTINEL, example=self.example)).prompt
+        text = fmt(messages=prompt_mod.messages(SENTINEL, example=self.example, prompt=self.prompt)).prompt
         if SENTINEL not in text:
             raise BackendError("the model's chat template drops the user message; set llm.model to another GGUF")
         static, suffix = text.split(SENTINEL, 1)
@@ -327,6 +373,9 @@ class LlamaCppBackend(LlmBackend):
             "backend": self.name, "path": str(self.model_path), "model": self.model_path.name,
             "constrain": self.constrain, "static_tokens": len(self.static_tokens),
             "load_ms": round(self.load_ms), "warm_ms": round(self.warm_ms), "standin": False,
+            "prompt": self.prompt,
+            "lora": str(self.lora_path) if self.lora_path and not self.lora_error else None,
+            "lora_error": self.lora_error or None,
         }
 
     def close(self) -> None:

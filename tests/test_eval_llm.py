@@ -1,0 +1,245 @@
+"""`dronesem eval llm`: the teacher's rule, scenes built as the pipeline builds
+J_k, the held-out set, the metrics, the adapter loading of the llama backend,
+and the fine-tuning data format. Nothing here trains."""
+
+import json
+import math
+
+import pytest
+
+from dronesem.cli import main as cli_main
+from dronesem.config import load_config
+from dronesem.decide import shield
+from dronesem.decide.llm import prompt
+from dronesem.decide.llm.llama_backend import LlamaCppBackend
+from dronesem.decide.llm.tiny_gguf import write_tiny_llama
+from dronesem.decide.output import parse
+from dronesem.evaluation import llm_eval
+from dronesem.evaluation.scenes import (PAPER_LABEL, SceneMaker, paper_example, read_jsonl,
+                                        write_jsonl)
+from dronesem.evaluation.sft import answer_text, number_text
+from dronesem.evaluation.teacher import Teacher
+from dronesem.sim.world import load_floor_plan
+
+HELDOUT = "configs/eval/llm_heldout.jsonl"
+OPEN = {"front": 3000, "back": 1500, "left": 1200, "right": 1500, "up": 1200, "down": 1150}
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_config()
+
+
+@pytest.fixture(scope="module")
+def house():
+    return load_floor_plan("configs/world.yaml")
+
+
+@pytest.fixture(scope="module")
+def teacher(config, house):
+    return Teacher(house, config)
+
+
+# --- the teacher ------------------------------------------------------------------------------------
+def test_teacher_leads_from_the_porch_through_the_living_room_to_the_pad(teacher):
+    # Facing east in the porch: the route goes east to the door into room 2.
+    lab = teacher.label(2.0, 2.0, 0.0, OPEN)
+    assert lab.why == "route" and lab.vx > 0.3 and abs(lab.yaw) < 0.1
+    assert 3.0 < lab.waypoint[0] < 4.2
+    # In the living room facing east, the way on is north (the door to the hall): turn left.
+    lab = teacher.label(5.0, 2.0, 0.0, OPEN)
+    assert lab.yaw < -0.3 and lab.vy < 0
+    # Facing west, the same place: turn right.
+    lab = teacher.label(5.0, 2.0, math.pi, OPEN)
+    assert lab.yaw > 0.3
+    # The cost to go falls along the route 1 -> 2 -> 4 -> 6.
+    costs = [teacher.label(x, y, 0.0, OPEN).cost_to_go_m for x, y in ((2, 2), (6, 3.5), (6, 6), (9, 6))]
+    assert costs == sorted(costs, reverse=True)
+
+
+def test_teacher_hovers_on_the_pad_and_obeys_the_shield(teacher, config):
+    assert teacher.label(10.0, 5.6, 0.0, OPEN).as_dict() == {"vx": 0.0, "vy": 0.0, "vz": 0.0, "yaw": 0.0}
+    tight = dict(OPEN, left=20)
+    lab = teacher.label(2.0, 2.0, 0.0, tight)
+    r = shield.reflex(tight, 30, config["shield"]["reflex_speed"], 0.3, 300)
+    assert lab.why == "reflex" and lab.vy == round(r.vy, 1) > 0 and lab.yaw == 0.0
+    # A near wall slows the drone and pushes it away; vertical centring climbs.
+    near = dict(OPEN, right=150, up=1500, down=700)
+    lab = teacher.label(2.0, 2.0, 0.0, near)
+    assert lab.vy < 0 and lab.vx < teacher.label(2.0, 2.0, 0.0, OPEN).vx and lab.vz > 0
+    # Labels carry the model's precision.
+    for v, d in zip(lab.as_dict().values(), (1, 1, 1, 2)):
+        assert round(v, d) == v
+
+
+# --- scenes ------------------------------------------------------------------------------------------
+def test_scenes_are_built_by_the_pipeline_and_labelled_by_the_teacher(config, house):
+    maker = SceneMaker(config, house, seed=3, world_name="configs/world.yaml")
+    try:
+        obs = maker.observe(2.0, 2.0, 1.0, 0.0, 0.0)
+        data = json.loads(obs.j.text)
+        adjusted = shield.adjust(obs.sensors.tof_mm, config["shield"]["offsets_mm"])
+        assert data["response"]["sensor_data"]["Left Clearance"] == adjusted["left"]
+        assert 1400 < adjusted["left"] + 250 < 2300  # the porch is 4 m wide: ~2 m to each side
+        assert data["response"]["depth_ahead_m"] and data["response"]["Context where the detected objects are"]
+        recs = list(maker.rollouts(6, steps=3))
+    finally:
+        maker.close()
+    assert len(recs) == 6
+    for r in recs:
+        x, y, _, yaw_deg = r["pose"]
+        adj = llm_eval.adjusted_from_input(r["input"])
+        assert r["label"] == Teacher(house, config).label(x, y, math.radians(yaw_deg), adj).as_dict() or \
+            abs(math.radians(yaw_deg)) > 3.1  # (the pose's yaw is rounded to 0.1 deg)
+
+
+def test_the_paper_example_is_the_prompt_example_with_the_paper_label(config):
+    r = paper_example(config)
+    assert r["input"] == prompt.EXAMPLE_INPUT
+    assert r["label"] == PAPER_LABEL == {"vx": 0.0, "vy": 0.5, "vz": 0.0, "yaw": -0.14}
+    assert math.isclose(math.degrees(-0.14), -8.02, abs_tol=0.01)
+
+
+def test_heldout_set_is_the_paper_house_with_its_example_first(config):
+    scenes = read_jsonl(HELDOUT)
+    assert len(scenes) >= 200
+    assert scenes[0]["input"] == prompt.EXAMPLE_INPUT and scenes[0]["label"] == PAPER_LABEL
+    assert {s["world"] for s in scenes[1:]} == {"configs/world.yaml"}
+    assert len({s["room"] for s in scenes[1:]}) == 6  # every room of the house
+    for s in scenes:
+        parse(answer_text(s["label"]), config["limits"])  # labels are valid commands
+
+
+def test_malformed_lines_are_reported_with_their_number_and_skipped(tmp_path):
+    p = tmp_path / "train.jsonl"
+    good = {"input": "{}", "label": {"vx": 0.1, "vy": 0.0, "vz": 0.0, "yaw": 0.0}}
+    write_jsonl([good], p)
+    with p.open("a") as f:
+        f.write("{not json\n")
+        f.write(json.dumps({"input": "{}", "label": {"vx": "fast"}}) + "\n")
+        f.write("\n")
+        f.write(json.dumps(good) + "\n")
+    bad = []
+    assert len(read_jsonl(p, on_bad=lambda n, why: bad.append((n, why)))) == 2
+    assert [n for n, _ in bad] == [2, 3]
+    assert "label.vx" in bad[1][1]
+
+
+# --- metrics -------------------------------------------------------------------------------------------
+LABELS = [(0.4, 0.0, 0.0, -0.2), (0.0, 0.5, 0.0, -0.14), (0.2, -0.1, 0.3, 0.5)]
+
+
+def test_perfect_answers_score_one_and_invalid_ones_zero():
+    perfect = llm_eval.score(LABELS, llm_eval.Answers("p", values=list(LABELS), ms=[100.0, 200.0, 300.0]))
+    for k in ("accuracy", "all4", "f1", "em", "pm", "paper_pm10", "paper_em10"):
+        assert perfect[k] == pytest.approx(1.0), k
+    assert perfect["bleu"] == pytest.approx(1.0) and perfect["rouge_l"] == pytest.approx(1.0)
+    assert perfect["median_ms"] == 200.0 and perfect["invalid"] == 0.0
+    none = llm_eval.score(LABELS, llm_eval.Answers("n", values=[None] * 3, ms=[1.0] * 3))
+    assert none["accuracy"] == none["em"] == none["pm"] == none["bleu"] == 0.0 and none["invalid"] == 1.0
+
+
+def test_direction_and_match_definitions():
+    # Right direction on every key, values off by 0.1: direction 100 %, EM 0, PM (±0.1) 100 %.
+    near = [(0.3, 0.0, 0.0, -0.3), (0.0, 0.4, 0.0, -0.24), (0.3, -0.2, 0.2, 0.4)]
+    r = llm_eval.score(LABELS, llm_eval.Answers("a", values=near, ms=[1.0] * 3))
+    assert r["accuracy"] == 1.0 and r["em"] == 0.0 and r["pm"] == 1.0
+    # The paper's 10 %: 0.45 for 0.5 matches, 0.3 for 0.4 does not, 0 needs 0.
+    assert llm_eval.within_10pct(0.45, 0.5) and not llm_eval.within_10pct(0.3, 0.4)
+    assert llm_eval.within_10pct(0.0, 0.0) and not llm_eval.within_10pct(0.1, 0.0)
+    # Inside the dead band is "no motion".
+    assert llm_eval.direction(0.04, 0.05) == 0 and llm_eval.direction(-0.1, 0.05) == -1
+    assert llm_eval.command_text((0.0, 0.5, 0.0, -0.14)) == "vx: 0.0, vy: 0.5, vz: 0.0, yaw: -0.14"
+    assert llm_eval.macro_f1([1, 1, 0, -1], [1, 0, 0, -1]) == pytest.approx((2 / 3 + 2 / 3 + 1) / 3)
+
+
+def test_eval_llm_command_scores_the_rule_policy(capsys):
+    assert cli_main(["eval", "llm", "--policy", "rule", "--limit", "12", "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    summary = json.loads(out[-1])
+    row = summary["policies"]["rule policy"]
+    assert summary["scenes"] == 12 and 0.0 <= row["accuracy"] <= 1.0 and row["invalid"] == 0.0
+    assert any(line.startswith("| rule policy |") for line in out)
+
+
+def test_eval_llm_refuses_a_missing_model_or_scenes_file(capsys, tmp_path):
+    assert cli_main(["eval", "llm", "--model", str(tmp_path / "none.gguf"), "--limit", "1"]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert cli_main(["eval", "llm", "--policy", "rule", "--scenes", str(tmp_path / "x.jsonl")]) == 2
+    assert "not found" in capsys.readouterr().err
+
+
+def test_eval_llm_runs_a_model_through_the_backend(tmp_path, capsys):
+    tiny = write_tiny_llama(tmp_path / "tiny.gguf")
+    assert cli_main(["eval", "llm", "--model", str(tiny), "--limit", "3", "--json", "--set", "llm.example=false",
+                     "--set", "llm.n_ctx=4096"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["policies"]["tiny.gguf"]
+    assert row["scenes"] == 3 and row["median_ms"] > 0 and row["invalid"] == 0.0
+
+
+# --- the adapter ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("content", [None, b"GGUF\x03\x00garbage", b"not even gguf"])
+def test_missing_or_corrupt_adapter_falls_back_to_the_base_model(tmp_path, caplog, content):
+    tiny = write_tiny_llama(tmp_path / "tiny.gguf")
+    adapter = tmp_path / "adapter.gguf"
+    if content is not None:
+        adapter.write_bytes(content)
+    b = LlamaCppBackend(tiny, n_ctx=4096, example=False, lora=adapter)
+    with caplog.at_level("ERROR", logger="dronesem.llm"):
+        b.load()
+    try:
+        err = b.describe()["lora_error"]
+        assert str(adapter) in err and "using the base model tiny.gguf" in err and "\n" not in err
+        assert any(str(adapter) in r.getMessage() for r in caplog.records)
+        assert b.describe()["lora"] is None
+        parse(b.decide(prompt.EXAMPLE_INPUT).text, {"vxy": 0.5, "vz": 0.3, "yaw": 3.15})
+    finally:
+        b.close()
+
+
+def test_a_model_gguf_is_no_adapter(tmp_path):
+    tiny = write_tiny_llama(tmp_path / "tiny.gguf")
+    b = LlamaCppBackend(tiny, n_ctx=4096, example=False, lora=tiny)
+    b.load()
+    try:
+        assert "not a LoRA adapter" in b.describe()["lora_error"]
+    finally:
+        b.close()
+    assert not llm_eval.is_adapter(tiny)
+
+
+def test_short_prompt_has_no_example():
+    msgs = prompt.messages("J", prompt="short")
+    assert [m["role"] for m in msgs] == ["system", "user"] and msgs[0]["content"] == prompt.SYSTEM_SHORT
+    with pytest.raises(ValueError, match="llm.prompt"):
+        prompt.messages("J", prompt="long")
+
+
+# --- fine-tuning sequences --------------------------------------------------------------------------
+def test_answer_text_is_what_the_forced_decode_writes():
+    assert answer_text({"vx": 0.0, "vy": 0.5, "vz": -0.0, "yaw": -0.14}) == prompt.EXAMPLE_OUTPUT
+    assert number_text(1) == "1.0" and number_text(-0.3) == "-0.3"
+
+
+@pytest.mark.model
+def test_training_sequences_are_the_backends_tokens():
+    """The fine-tuning sequence of a scene is token for token what the llama
+    backend evaluates with llm.prompt short (HF tokenizer from the same GGUF)."""
+    from transformers import AutoTokenizer
+
+    from dronesem.decide.llm.locate import default_llm_path
+    from dronesem.evaluation.sft import Formatter
+
+    gguf = default_llm_path()
+    fmt = Formatter(AutoTokenizer.from_pretrained(str(gguf.parent), gguf_file=gguf.name), prompt="short")
+    b = LlamaCppBackend(gguf, n_ctx=2048, prompt="short", example=False)
+    b.load()
+    try:
+        label = {"vx": 0.4, "vy": -0.1, "vz": 0.0, "yaw": -0.37}
+        ids, labels = fmt.tokens(prompt.EXAMPLE_INPUT, label)
+        backend = b.prompt_tokens(prompt.EXAMPLE_INPUT) + b.prefix_tokens
+        assert ids[:len(backend)] == backend
+        answer = [t for t in labels if t != -100]
+        assert b.llm.detokenize(answer).decode() == answer_text(label)
+    finally:
+        b.close()
