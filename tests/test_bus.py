@@ -117,11 +117,11 @@ def test_alive_and_on_time_flip_when_the_stream_stops(bus_config):
     pub = Publisher("sensors", bus_config)
     sub = Subscriber("sensors", bus_config)
     assert not sub.alive and not sub.on_time
-    t_end = time.monotonic() + 1.5
-    while time.monotonic() < t_end:
+    t0 = time.monotonic()
+    for k in range(150):  # 100 Hz, as the table expects, on a schedule (a loaded machine oversleeps)
         pub.send(sample("sensors"))
         sub.drain()
-        time.sleep(0.01)  # ~100 Hz, as the table expects
+        time.sleep(max(0.0, t0 + (k + 1) * 0.01 - time.monotonic()))
     assert sub.alive
     assert sub.on_time, f"rate {sub.meter.rate():.1f} Hz"
     time.sleep(0.1)
@@ -182,3 +182,64 @@ def test_second_publisher_on_a_port_gets_a_clear_error(bus_config):
     with pytest.raises(OSError, match="already publishes"):
         Publisher("commands", bus_config)
     pub.close()
+
+
+# --- the sensors stream's zlib: one stored block, read without inflating ---------------------------
+
+def test_sensors_travel_as_one_stored_zlib_block():
+    import zlib
+
+    from dronesem.bus import zlib_inflate, zlib_stored
+
+    msg = sample("sensors")
+    (frame,) = encode(topic("sensors"), msg)
+    body = msgspec.msgpack.encode(msg)
+    assert len(frame) == len(body) + 11 and frame[:3] == b"\x78\x01\x01"  # zlib header, final stored block
+    assert zlib.decompress(frame) == body  # any zlib reads it
+    assert zlib_inflate(frame) == body
+    # other writers' streams (compressed, or ISA-L's) are inflated
+    from isal import isal_zlib
+
+    for other in (zlib.compress(body, 6), zlib.compress(body, 0), isal_zlib.compress(body, 0)):
+        assert zlib_inflate(other) == body
+        assert decode(topic("sensors"), [other]).tof_mm.left == 1243
+    big = bytes(range(256)) * 300  # beyond one stored block
+    assert zlib.decompress(zlib_stored(big)) == big and zlib_inflate(zlib_stored(big)) == big
+    assert zlib.decompress(zlib_stored(b"")) == b""
+
+
+def test_a_bad_checksum_or_length_is_malformed():
+    (frame,) = encode(topic("sensors"), sample("sensors"))
+    bad_adler = frame[:-1] + bytes([frame[-1] ^ 1])
+    bad_len = frame[:3] + bytes([frame[3] ^ 1]) + frame[4:]
+    for bad in (bad_adler, bad_len, frame[:-3]):
+        with pytest.raises(MalformedMessage, match="sensors"):
+            decode(topic("sensors"), [bad])
+
+
+def test_multipart_encoding_leaves_the_message_whole():
+    msg = sample("frames")
+    jpeg = msg.jpeg
+    header, blob = encode(topic("frames"), msg)
+    assert msg.jpeg is jpeg and blob is jpeg
+    assert msgspec.msgpack.decode(header)["jpeg"] == b""
+
+
+def test_rate_meter_keeps_a_bounded_history():
+    from dronesem.bus import RateMeter
+
+    rm = RateMeter(window_s=2.0)
+    for k in range(10000):
+        rm.tick(k * 0.0001)  # 10 kHz for 1 s
+    assert len(rm._times) <= RateMeter.MAX_TIMES and rm.count == 10000
+    assert rm.rate(1.0) == pytest.approx(10000, rel=0.01)
+    assert rm.rate(10.0) == 0.0  # everything left the window
+
+
+def test_wrong_payload_type_is_refused(bus_config):
+    pub = Publisher("sensors", bus_config)
+    try:
+        with pytest.raises(TypeError, match="carries Sensors"):
+            pub.send(sample("commands"))
+    finally:
+        pub.close()

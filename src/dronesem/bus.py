@@ -15,6 +15,7 @@ Malformed messages are dropped and counted (``errors``), never raised.
 from __future__ import annotations
 
 import logging
+import struct
 import threading
 import time
 import zlib
@@ -45,6 +46,47 @@ class MalformedMessage(ValueError):
 
 
 # --- encoding ----------------------------------------------------------------------------
+# --- zlib(msgpack) ------------------------------------------------------------------------------
+# A sensor sample is ~200 bytes of msgpack: deflate cannot shrink it (ISA-L's
+# fastest level made it 300 bytes), and setting up a deflate or inflate stream
+# costs more than the whole one-way trip through ZeroMQ. So the bus writes the
+# sample as a zlib stream of one stored block (RFC 1950/1951: header 78 01, the
+# final stored block 01 LEN ~LEN, the bytes, their Adler-32), which every zlib
+# reads, and reads such a stream back by checking its header, lengths and
+# Adler-32 (~0.5 us instead of ~1.5 us with ISA-L, ~9 us with zlib); any other
+# zlib stream (another writer's, compressed) goes through ISA-L's inflate.
+_STORED_HEAD = struct.Struct("<BBBHH")  # CMF, FLG, block header, LEN, NLEN
+_ADLER = struct.Struct(">I")
+_STORED_MAX = 0xFFFF
+
+
+_stored_heads: dict[int, bytes] = {}
+
+
+def zlib_stored(data: bytes) -> bytes:
+    """data as a zlib stream of stored blocks (no compression)."""
+    n = len(data)
+    head = _stored_heads.get(n)
+    if head is None:
+        if n > _STORED_MAX:
+            return zlib.compress(data, 0)
+        head = _stored_heads[n] = _STORED_HEAD.pack(0x78, 0x01, 0x01, n, n ^ 0xFFFF)
+    return head + data + _ADLER.pack(zlib.adler32(data))
+
+
+def zlib_inflate(data: bytes) -> bytes:
+    """The bytes of a zlib stream: a single stored block read directly, anything else inflated."""
+    n = len(data) - 11
+    if n >= 0:
+        cmf, flg, block, length, nlength = _STORED_HEAD.unpack_from(data)
+        if block == 0x01 and length == n and length ^ nlength == 0xFFFF and cmf == 0x78 and flg == 0x01:
+            body = data[7:-4]
+            if zlib.adler32(body) != _ADLER.unpack_from(data, n + 7)[0]:
+                raise MalformedMessage("zlib stream: Adler-32 does not match")
+            return body
+    return isal_zlib.decompress(data)
+
+
 def encode(t: Topic, msg: msgspec.Struct) -> list[bytes]:
     """Message -> list of ZeroMQ frames, by the topic's encoding."""
     if not isinstance(msg, t.payload):
@@ -52,23 +94,63 @@ def encode(t: Topic, msg: msgspec.Struct) -> list[bytes]:
     if t.encoding == "msgpack":
         return [_encoder.encode(msg)]
     if t.encoding == "zlib-msgpack":
-        # ISA-L's fastest level writes standard zlib streams in ~2 us where
-        # zlib's own deflate set-up alone costs ~20 us per 200-byte sample.
-        return [isal_zlib.compress(_encoder.encode(msg), 0)]
+        return [zlib_stored(_encoder.encode(msg))]
     if t.encoding == "multipart":
+        # The header without its blobs: they travel as parts of their own. Emptied
+        # on the message for the encoding and put back (no copy of the message).
         blobs = [getattr(msg, f) for f in t.blobs]
-        header = msgspec.structs.replace(msg, **{f: b"" for f in t.blobs})
-        return [_encoder.encode(header), *blobs]
+        try:
+            for f in t.blobs:
+                setattr(msg, f, b"")
+            header = _encoder.encode(msg)
+        finally:
+            for f, b in zip(t.blobs, blobs):
+                setattr(msg, f, b)
+        return [header, *blobs]
     raise ValueError(f"topic {t.name!r}: unknown encoding {t.encoding!r}")
+
+
+_DECODE_ERRORS = (MalformedMessage, msgspec.DecodeError, msgspec.ValidationError, zlib.error, isal_zlib.error)
 
 
 def decode(t: Topic, parts: list[bytes]) -> Any:
     """ZeroMQ frames -> message; raises MalformedMessage naming the topic and the reason."""
     try:
         return _decode(t, parts)
-    except (MalformedMessage, msgspec.DecodeError, msgspec.ValidationError, zlib.error,
-            isal_zlib.error) as e:
+    except _DECODE_ERRORS as e:
         raise MalformedMessage(f"{t.name}: {e}") from None
+
+
+def _fast_decoder(t: Topic):
+    """decode for one topic as a closure, for the subscriber's hot path: the same
+    result and the same errors (unwrapped: the caller names the topic)."""
+    if t.encoding == "zlib-msgpack":
+        dec = _decoder(t).decode
+        head, adler, check = _STORED_HEAD.unpack_from, zlib.adler32, _ADLER.unpack_from
+
+        def run(parts: list[bytes]) -> Any:
+            if len(parts) != 1:
+                raise MalformedMessage(f"expected 1 frame, got {len(parts)}")
+            data = parts[0]
+            n = len(data) - 11  # zlib_inflate, inlined: a 100 Hz stream
+            if n >= 0:
+                cmf, flg, block, length, nlength = head(data)
+                if block == 0x01 and length == n and length ^ nlength == 0xFFFF and cmf == 0x78 and flg == 0x01:
+                    body = data[7:-4]
+                    if adler(body) != check(data, n + 7)[0]:
+                        raise MalformedMessage("zlib stream: Adler-32 does not match")
+                    return dec(body)
+            return dec(isal_zlib.decompress(data))
+        return run
+    if t.encoding == "msgpack":
+        dec = _decoder(t).decode
+
+        def run(parts: list[bytes]) -> Any:
+            if len(parts) != 1:
+                raise MalformedMessage(f"expected 1 frame, got {len(parts)}")
+            return dec(parts[0])
+        return run
+    return lambda parts: _decode(t, parts)
 
 
 def _decode(t: Topic, parts: list[bytes]) -> Any:
@@ -79,8 +161,7 @@ def _decode(t: Topic, parts: list[bytes]) -> Any:
     if t.encoding == "zlib-msgpack":
         if len(parts) != 1:
             raise MalformedMessage(f"expected 1 frame, got {len(parts)}")
-        # ISA-L inflates its own level-0 streams ~3x faster than zlib does.
-        return _decoder(t).decode(isal_zlib.decompress(parts[0]))
+        return _decoder(t).decode(zlib_inflate(parts[0]))
     if t.encoding == "multipart":
         if len(parts) != 1 + len(t.blobs):
             raise MalformedMessage(
@@ -138,9 +219,14 @@ def context() -> zmq.Context:
 class RateMeter:
     """Messages per second over a sliding window of recent arrival times."""
 
+    # Arrival times kept: enough for the window at up to 2,000 messages per second;
+    # beyond that the rate is taken over the newest MAX_TIMES arrivals. Old times
+    # leave on the next rate(), so tick() is an append.
+    MAX_TIMES = 4096
+
     def __init__(self, window_s: float = 2.0):
         self.window_s = window_s
-        self._times: deque[float] = deque()
+        self._times: deque[float] = deque(maxlen=self.MAX_TIMES)
         self.count = 0
         self.last: float | None = None
 
@@ -149,7 +235,6 @@ class RateMeter:
         self._times.append(now)
         self.count += 1
         self.last = now
-        self._trim(now)
 
     def _trim(self, now: float) -> None:
         while self._times and now - self._times[0] > self.window_s:
@@ -198,13 +283,25 @@ class Publisher:
                 ) from None
         self.seq = 0
         self.meter = RateMeter()
+        # One frame (msgpack, zlib(msgpack)): encoded and sent here directly, the hot path
+        # of the 100 Hz sensors; several (multipart): through encode(), blobs without a copy.
+        t = self.topic
+        self._one_frame = None
+        if t.encoding == "msgpack":
+            self._one_frame = _encoder.encode
+        elif t.encoding == "zlib-msgpack":
+            self._one_frame = lambda msg, enc=_encoder.encode: zlib_stored(enc(msg))
 
     def send(self, msg: msgspec.Struct) -> None:
         msg.seq = self.seq
         self.seq += 1
         if not msg.stamp:
             msg.stamp = time.time()
-        self.sock.send_multipart(encode(self.topic, msg), copy=False)
+        one = self._one_frame
+        if one is not None and type(msg) is self.topic.payload:
+            self.sock.send(one(msg))
+        else:
+            self.sock.send_multipart(encode(self.topic, msg), copy=False)  # also raises on a wrong type
         self.meter.tick()
 
     def send_raw(self, parts: list[bytes]) -> None:
@@ -252,8 +349,8 @@ class Subscriber:
         self.errors = 0
         self.last_error = ""
         self.latest: Any = None
-        self.last_recv_wall: float | None = None
         self._rcvtimeo = -1
+        self._decode = _fast_decoder(self.topic)
 
     def _recv_parts(self) -> list[bytes] | None:
         try:
@@ -269,16 +366,15 @@ class Subscriber:
 
     def _accept(self, parts: list[bytes]) -> Any:
         try:
-            msg = decode(self.topic, parts)
-        except MalformedMessage as e:
+            msg = self._decode(parts)
+        except _DECODE_ERRORS as e:
             self.errors += 1
-            self.last_error = str(e)
+            self.last_error = f"{self.name}: {e}"
             if self.errors <= 3 or self.errors % 100 == 0:
                 log.warning("dropped malformed %s message (%d so far): %s", self.name, self.errors, e)
             return None
         self.meter.tick()
         self.latest = msg
-        self.last_recv_wall = time.time()
         return msg
 
     def drain(self) -> list[Any]:
@@ -306,7 +402,7 @@ class Subscriber:
             msg = self._accept(parts)
             if msg is not None:
                 return msg
-            left = int((deadline - time.monotonic()) * 1000)
+            left = int((deadline - time.monotonic()) * 1000)  # a malformed one: wait on
             if left <= 0:
                 return None
 

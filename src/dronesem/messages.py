@@ -85,7 +85,9 @@ class Scene(Message):
 TOF_SIDES = ("front", "back", "right", "left", "up", "down")
 
 
-class Tof(msgspec.Struct, kw_only=True):
+# gc=False: no cycle can run through these, and at 100 Hz the garbage
+# collector need not track them (msgspec: faster to build and decode).
+class Tof(msgspec.Struct, kw_only=True, gc=False):
     front: int | None = None
     back: int | None = None
     right: int | None = None
@@ -94,7 +96,7 @@ class Tof(msgspec.Struct, kw_only=True):
     down: int | None = None
 
 
-class Sensors(Message):
+class Sensors(Message, gc=False):
     tof_mm: Tof
     accel_mps2: list[float]
     gyro_rps: list[float]
