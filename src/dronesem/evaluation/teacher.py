@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..conventions import wrap_pi
 from ..decide import output, shield
 from ..sim.world import FloorPlan
 
@@ -84,10 +85,6 @@ class Label:
 
     def as_dict(self) -> dict:
         return {"vx": self.vx, "vy": self.vy, "vz": self.vz, "yaw": self.yaw}
-
-
-def wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def round_label(vx: float, vy: float, vz: float, yaw: float, decimals=(1, 1, 1, 2)) -> tuple:
