@@ -191,6 +191,9 @@ mission:
   pad_min_score: 0.5
   pad_max_distance_m: 0.0   # > 0: only a pad nearer than this lands
   pad_confirm: 3            # detections in a row before landing
+  approach_speed: 0.3       # m/s: a confirmed pad with a 3D position is flown onto before landing
+  land_within_m: 0.3        # land once the pad is this near (or its last sighting's distance is flown)
+  camera_pitch_deg: 0.0     # the camera's downward tilt on a real drone (the simulator uses sim.camera_pitch_deg)
   connect_timeout_s: 30.0   # no heartbeat this long: the mission fails (0: wait for ever)
   takeoff: auto             # auto: MAV_CMD_NAV_TAKEOFF in GUIDED, else climb | command | climb
   takeoff_tolerance: 0.9    # take-off is done at this fraction of takeoff_m

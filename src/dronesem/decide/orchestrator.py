@@ -33,6 +33,7 @@ from .. import clock
 from ..messages import Command
 from ..node import Node
 from . import output, rule_policy, shield
+from .pad_approach import PadApproach
 from .structured_input import StructuredInput, build
 
 log = logging.getLogger("dronesem.orchestrator")
@@ -145,6 +146,7 @@ class Orchestrator(Node):
         self.vehicle = vehicle
         self.mission = mission
         self.rule = rule_policy.RulePolicy(config)  # holds the exploration state
+        self.approach = PadApproach(config)
         self._next_vehicle_info = 0.0
         self._connect_vehicle = connect_vehicle and vehicle is None
         self.backend = backend
@@ -322,6 +324,11 @@ class Orchestrator(Node):
         if self.reflex_active:
             self.last_valid_decision = now  # the reflex is in charge; it is not a missing decision
             return
+        if self.approach.active:
+            if now >= self.next_decision:
+                self.next_decision = now + 1.0 / float(self.oc["decision_hz"])
+                self._approach(now)
+            return
         if now >= self.next_decision:
             self.next_decision = now + 1.0 / float(self.oc["decision_hz"])
             self._decide(now)
@@ -477,10 +484,29 @@ class Orchestrator(Node):
         if self.mission is None or self.landing:
             return
         try:
-            if self.mission.pad_seen(det, frame=frame):
-                self._land("landing pad seen")
+            if not self.mission.pad_seen(det, frame=frame):
+                return
         except Exception as e:
             self.count_error("mission", f"pad check failed: {e}")
+            return
+        was = self.approach.active
+        if self.approach.sighting(det, clock.monotonic()):
+            if not was:
+                t = self.approach.target
+                log.info("landing pad seen %.1f m ahead, %.1f m right: flying onto it", t.forward_m, t.right_m)
+                self.next_decision = clock.monotonic()
+        elif not was:
+            self._land("landing pad seen")  # a marker sighting alone places no pad: land here
+
+    def _approach(self, now: float) -> None:
+        v = self.approach.command(now)
+        if v is None:
+            self._land("over the landing pad")
+            return
+        t = self.approach.target
+        cmd = self._command(v[0], v[1], 0.0, v[2], "land",
+                            f"approaching the landing pad ({t.distance_m:.1f} m at the last sighting)", src=[])
+        self._accept(cmd)
 
     # --- commands ----------------------------------------------------------------------------------------
     def _command(self, vx, vy, vz, yaw, source: str, reason: str, src: list, llm_ms=None, raw=None) -> Command:

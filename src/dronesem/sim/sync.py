@@ -82,6 +82,7 @@ class LocalSubscriber:
         self.last_error = ""
         self.latest: Any = None
         self.expected_hz = self.topic.rate_hz
+        self._bus = bus
         bus.subs[name].append(self)
 
     def _put(self, msg) -> None:
@@ -123,7 +124,9 @@ class LocalSubscriber:
         return None if self.meter.last is None else clock.monotonic() - self.meter.last
 
     def close(self) -> None:
-        pass
+        subs = self._bus.subs[self.name]
+        if self in subs:
+            subs.remove(self)
 
 
 class LocalSubMaster:
@@ -156,7 +159,8 @@ class LocalSubMaster:
         return {}
 
     def close(self) -> None:
-        pass
+        for s in self.subs.values():
+            s.close()
 
 
 class LocalBus:
@@ -302,6 +306,10 @@ class SyncTrial:
         self.error = ""
         self.decisions_waited = 0
         self.wall_waiting_s = 0.0
+        self.backend = backend
+        self._classes = (Orchestrator, CameraNode, DepthNode, DetectorNode, SimSource, Mission, Vehicle, VlmNode)
+        self.restarts: list[dict] = []
+        self._pending: list[tuple[float, str, dict]] = []  # (simulated time, process, its restart record)
         try:
             self.sim = s = Simulation(c, gui=False, camera=True, receiver=False, udp=False)
             s.receiver = MemoryReceiver(s.fc, s.rng)
@@ -309,38 +317,10 @@ class SyncTrial:
             self.cam_pub = bus.pub("sim_camera")
             self.transport = SerialTransport(s.receiver)
             self.host = HostSerial(s.receiver, self.transport, bus.pub("sensors"))
-
-            def health():
-                return bus.pub("health")
-
-            self.camera = CameraNode(c, source=SimSource(c, subscriber=bus.sub("sim_camera")),
-                                     frames=bus.pub("frames"), health=health())
-            self.depth = DepthNode(c, depth=bus.pub("depth"), sm=bus.submaster(["frames", "sensors"]),
-                                   sim_sub=bus.sub("sim_camera"), health=health())
-            self.detector = DetectorNode(c, detections=bus.pub("detections"), sm=bus.submaster(["frames"]),
-                                         sim_sub=bus.sub("sim_camera"), depth_sub=bus.sub("depth"), health=health())
-            self.vlm = VlmNode(c, health=health(), sm=bus.submaster(["frames", "detections", "depth"]),
-                               scene=bus.pub("scene"))
-            self.perception = [self.camera, self.depth, self.detector]
-            for n in (*self.perception, self.vlm):
-                n.setup()
-            self.nodes = [*self.perception, self.vlm]
-
-            transport = self.transport
-            self.vehicle = Vehicle(c, transport_factory=lambda _cfg, _url: transport)
-            self.mission = Mission(self.vehicle, c)
-            from ..decide.orchestrator import INPUT_TOPICS
-
-            topics = INPUT_TOPICS + (("frames",) if c["mission"]["pad_detect"] in ("marker", "either") else ())
-            self.orch = Orchestrator(c, sm=bus.submaster(topics), commands=bus.pub("commands"),
-                                     health=health(), vehicle=self.vehicle, mission=self.mission,
-                                     backend=backend, connect_vehicle=False)
             self.commands = bus.sub("commands")
-            self.orch.setup()
-            self.nodes.append(self.orch)
-            self._wait_llm_loaded()
-            self.vehicle.connect(timeout_s=0)
-            self.mission.start()
+            for name in ("camera", "depth", "detector", "vlm"):
+                self._start(name)
+            self._start("orchestrator")
         except BaseException:
             self.close()
             raise
@@ -348,6 +328,102 @@ class SyncTrial:
         self._next_vlm = 0.0
         self.command_log: list[dict] = []
         self.llm_ms: list[float] = []
+
+    # --- the processes ----------------------------------------------------------------------------
+    PROCESSES = ("camera", "depth", "detector", "vlm", "orchestrator")
+
+    def _start(self, name: str) -> None:
+        Orchestrator, CameraNode, DepthNode, DetectorNode, SimSource, Mission, Vehicle, VlmNode = self._classes
+        self._stop(name)  # never two of one process
+        c, bus = self.config, self.bus
+        health = bus.pub("health")
+        if name == "camera":
+            self.camera = CameraNode(c, source=SimSource(c, subscriber=bus.sub("sim_camera")),
+                                     frames=bus.pub("frames"), health=health)
+            node = self.camera
+        elif name == "depth":
+            self.depth = node = DepthNode(c, depth=bus.pub("depth"), sm=bus.submaster(["frames", "sensors"]),
+                                          sim_sub=bus.sub("sim_camera"), health=health)
+        elif name == "detector":
+            self.detector = node = DetectorNode(c, detections=bus.pub("detections"), sm=bus.submaster(["frames"]),
+                                                sim_sub=bus.sub("sim_camera"), depth_sub=bus.sub("depth"),
+                                                health=health)
+        elif name == "vlm":
+            self.vlm = node = VlmNode(c, health=health, sm=bus.submaster(["frames", "detections", "depth"]),
+                                      scene=bus.pub("scene"))
+        elif name == "orchestrator":
+            from ..decide.orchestrator import INPUT_TOPICS
+
+            self.transport.closed = False
+            transport = self.transport
+            self.vehicle = Vehicle(c, transport_factory=lambda _cfg, _url: transport)
+            self.mission = Mission(self.vehicle, c)
+            topics = INPUT_TOPICS + (("frames",) if c["mission"]["pad_detect"] in ("marker", "either") else ())
+            self.orch = node = Orchestrator(c, sm=bus.submaster(topics), commands=bus.pub("commands"),
+                                            health=health, vehicle=self.vehicle, mission=self.mission,
+                                            backend=self.backend, connect_vehicle=False)
+        else:
+            raise ValueError(f"no process {name!r} in a synchronous trial; one of {', '.join(self.PROCESSES)}")
+        node.setup()
+        if name == "orchestrator":
+            self._wait_llm_loaded()
+            self.vehicle.connect(timeout_s=0)
+            self.mission.start()
+        self.nodes = [n for n in self.nodes if n.name != node.name] + [node]
+
+    def _stop(self, name: str) -> None:
+        node = next((n for n in self.nodes if n.name == name), None)
+        if node is None:
+            return
+        self.nodes.remove(node)
+        if name == "orchestrator":
+            self._stop_vehicle()
+            self.orch = None
+        try:
+            node.teardown()
+        finally:
+            node.close()
+        if name == "orchestrator" and self.backend is not None and self.orch is None:
+            self.backend = None  # a restarted process loads its model again
+
+    def _stop_vehicle(self) -> None:
+        if self.mission is not None:
+            self.mission.stop()
+        if self.vehicle is not None:
+            self.vehicle._stop.set()  # the I/O thread ends at its next wake...
+        self.transport.close()  # ...which a closed link is
+        if self.vehicle is not None:
+            self.clock.settle()
+            self.vehicle.close()
+        self.transport.inbox.clear()
+
+    def kill(self, name: str, down_s: float = 0.25) -> dict:
+        """What a SIGKILL and the supervisor's restart do to the flight: the
+        process is gone at once and a fresh one starts ``down_s`` simulated
+        seconds later (the supervisor's first restart delay)."""
+        if name not in self.PROCESSES:
+            raise ValueError(f"no process {name!r} in a synchronous trial; one of {', '.join(self.PROCESSES)}")
+        self._stop(name)
+        # Killed again before its restart: the supervisor starts it once, later.
+        for p in self._pending:
+            if p[1] == name:
+                p[2]["restarted_t"] = "killed again first"
+        self._pending = [p for p in self._pending if p[1] != name]
+        rec = {"process": name, "killed_t": round(self.sim.t, 3), "restarted_t": None}
+        self.restarts.append(rec)
+        self._pending.append((self.sim.t + down_s, name, rec))
+        return rec
+
+    def _restart_due(self) -> None:
+        for item in list(self._pending):
+            t, name, rec = item
+            if self.sim.t + 1e-9 >= t:
+                self._pending.remove(item)
+                self._start(name)
+                rec["restarted_t"] = round(self.sim.t, 3)
+
+    def _running(self, name: str) -> bool:
+        return any(n.name == name for n in self.nodes)
 
     def _wait_llm_loaded(self) -> None:
         w = self.orch.worker
@@ -362,16 +438,21 @@ class SyncTrial:
         frame = s.tick(render=True)
         self.host.pump()
         self.clock.advance_to(s.t)
+        if self._pending:
+            self._restart_due()
         if frame is not None:
             self.cam_pub.send(frame)
-            for n in self.perception:
-                n.step()
+            for name in ("camera", "depth", "detector"):
+                if self._running(name):
+                    getattr(self, name).step()
         if s.t + 1e-9 >= self._next_vlm:
             self._next_vlm += self.vlm_period
-            self.vlm.step()
-        self.orch.step()
-        if self.orch.deciding:
-            self._wait_decision()
+            if self._running("vlm"):
+                self.vlm.step()
+        if self.orch is not None:
+            self.orch.step()
+            if self.orch.deciding:
+                self._wait_decision()
         self.clock.settle()
         for cmd in self.commands.drain():
             self.command_log.append({"t": round(s.t, 3), "source": cmd.source, "vx": cmd.vx, "vy": cmd.vy,
@@ -395,7 +476,8 @@ class SyncTrial:
         self.wall_waiting_s += wall.monotonic() - t0
 
     def finished(self) -> bool:
-        return self.mission.phase in TRIAL_END_PHASES and not self.sim.vehicle.airborne
+        return (self.orch is not None and self.mission.phase in TRIAL_END_PHASES
+                and not self.sim.vehicle.airborne)
 
     def run(self, max_s: float) -> None:
         s = self.sim
@@ -416,7 +498,8 @@ class SyncTrial:
             "mission_history": [[round(t, 3), p] for t, p in self.mission.history],
             "commands_by_source": dict(counts),
             "llm_ms": list(self.llm_ms),
-            "orchestrator_counts": dict(self.orch.counts),
+            "orchestrator_counts": dict(self.orch.counts) if self.orch is not None else {},
+            "restarts": self.restarts,
             "start": [round(v, 3) for v in self.sim.start],
             "seed": int(self.config["sim"]["seed"]),
         })
@@ -426,15 +509,8 @@ class SyncTrial:
             return
         self.closed = True
         try:
-            if self.mission is not None:
-                self.mission.stop()
-            if self.vehicle is not None:
-                self.vehicle._stop.set()  # the I/O thread ends at its next wake...
             if getattr(self, "transport", None) is not None:
-                self.transport.close()  # ...which a closed link is
-            if self.vehicle is not None:
-                self.clock.settle()
-                self.vehicle.close()
+                self._stop_vehicle()
             for n in self.nodes:
                 try:
                     n.teardown()
