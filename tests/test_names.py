@@ -84,8 +84,6 @@ def test_the_other_mode_tables_agree():
     assert flight_controller.MODES == conventions.COPTER_MODES
 
 
-@pytest.mark.xfail(strict=True, reason="vehicle/vehicle.py and sim/flight_controller.py still spell out their own "
-                                       "mode table; they should import conventions.COPTER_MODES (then drop this mark)")
 def test_one_mode_table():
     assert mode_tables() == ["conventions.py"]
 

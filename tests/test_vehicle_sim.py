@@ -76,7 +76,8 @@ class SimRunner:
 def sim_setup(bus_config):
     cfg = copy.deepcopy(bus_config)
     port = free_udp_port()
-    cfg["sim"]["mavlink_udp"] = f"127.0.0.1:{port}"
+    # sim.mavlink_udp follows bus.port_offset: configure the port that lands on the free one.
+    cfg["sim"]["mavlink_udp"] = f"127.0.0.1:{port - int(cfg['bus']['port_offset'])}"
     cfg["sim"]["report"] = False
     cfg["mavlink"].update({"ack_timeout_s": 0.5, "retries": 3, "stream_hz": 0})
     cfg["mission"].update({"sync_s": 0.3, "takeoff_m": 1.0, "pad_confirm": 1, "connect_timeout_s": 5.0,

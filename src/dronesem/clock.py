@@ -1,4 +1,4 @@
-"""The process's clock: real time, or the simulator's (docs/architecture.md, "two clocks").
+"""The process's clock: real time, or the simulator's (docs/architecture.md §10).
 
 Everything that stamps a message, checks freshness, times a failsafe or waits
 asks this module instead of ``time``::

@@ -1,4 +1,4 @@
-"""`dronesem eval`: the paper's experiments (docs/architecture.md, "evaluation").
+"""`dronesem eval`: the paper's experiments (docs/architecture.md §12).
 
 - ``eval flights``: seeded trials of the mission in the synchronous simulator;
 - ``eval llm``: the LLM table on the held-out scenario set;

@@ -1,5 +1,5 @@
 """`dronesem eval flights`: seeded trials of the paper's mission in the
-synchronous simulator (docs/architecture.md, "evaluation").
+synchronous simulator (docs/architecture.md §12).
 
 Each trial is its own OS process running ``sim.sync.SyncTrial`` (arm, take off
 to 1 m, synchronise, explore, land on the "H" pad), with the seed moving the
@@ -240,8 +240,10 @@ def load_trial(path: Path) -> dict | None:
 
 
 def run_trials(base: dict, policies: list[str], seeds: list[int], max_s: float, jobs: int, out: Path,
-               trial_timeout_s: float, say=print) -> list[dict]:
-    """Every (policy, seed) trial not already in ``out``, ``jobs`` at a time."""
+               trial_timeout_s: float, say=print, target=None) -> list[dict]:
+    """Every (policy, seed) trial not already in ``out``, ``jobs`` at a time;
+    ``target(config, max_s, result_path)`` runs one (a process of its own)."""
+    target = target or _trial_process
     (out / "trials").mkdir(parents=True, exist_ok=True)
     todo = []
     for p in policies:
@@ -256,7 +258,7 @@ def run_trials(base: dict, policies: list[str], seeds: list[int], max_s: float, 
     while todo or running:
         while todo and len(running) < jobs:
             p, s, i, path = todo.pop(0)
-            proc = ctx.Process(target=_trial_process, args=(trial_config(base, p, s, i), max_s, str(path)),
+            proc = ctx.Process(target=target, args=(trial_config(base, p, s, i), max_s, str(path)),
                                name=f"trial-{p}-{s}", daemon=True)
             proc.start()
             running.append((proc, p, s, path, time.monotonic()))

@@ -38,17 +38,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..mavlink_wire import check_version, packet_version
 from ..mavlink_wire import pack as pack_packet
-from .vehicle import Vehicle, wrap_pi
+from ..conventions import COPTER_MODES as MODES, MODE_NAMES, wrap_pi
+from .vehicle import Airframe
 
 log = logging.getLogger("dronesem.sim.fc")
 
 M = mavlink
-MODES = {
-    "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
-    "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16,
-    "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21,
-}
-MODE_NAMES = {v: k for k, v in MODES.items()}
 # Modes this simulation flies; the others are refused as a copter without a
 # mission, GPS or the needed sensors would refuse them.
 SUPPORTED_MODES = {0, 2, 4, 5, 9, 16, 17, 20}
@@ -158,9 +153,9 @@ def parse_hostport(s: str) -> tuple[str, int]:
 
 
 class FlightController:
-    """ArduCopter's MAVLink behaviour on top of a simulated ``Vehicle``."""
+    """ArduCopter's MAVLink behaviour on top of a simulated ``Airframe``."""
 
-    def __init__(self, vehicle: Vehicle, home_xy: tuple[float, float] = (0.0, 0.0), system: int = 1):
+    def __init__(self, vehicle: Airframe, home_xy: tuple[float, float] = (0.0, 0.0), system: int = 1):
         self.v = vehicle
         self.home = home_xy
         self.system = system

@@ -1,5 +1,5 @@
 """Synchronous simulation: one trial, the simulator's clock driving every part
-(docs/architecture.md, "two clocks"; CARLA's synchronous mode, ROS's ``use_sim_time``).
+(docs/architecture.md §10; CARLA's synchronous mode, ROS's ``use_sim_time``).
 
 ``SyncTrial`` runs the processes of ``dronesem up`` — camera, depth, detector,
 vlm, orchestrator (with its vehicle layer and mission) — as their real node

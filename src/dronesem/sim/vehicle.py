@@ -316,9 +316,3 @@ class Airframe:
         a_fwd = st.acc[0] * c + st.acc[1] * s
         a_right = st.acc[0] * s - st.acc[1] * c
         return [a_fwd, a_right, st.acc[2] + GRAVITY], [0.0, 0.0, -st.yaw_rate]
-
-
-# The old name, only for ``sim/flight_controller.py``'s import of it
-# (``from .vehicle import Vehicle, wrap_pi``); remove it when that line imports
-# Airframe (and wrap_pi from ..conventions).
-Vehicle = Airframe

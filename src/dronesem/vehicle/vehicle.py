@@ -57,14 +57,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402  (afte
 
 log = logging.getLogger("dronesem.vehicle")
 
-# ArduCopter custom_mode numbers (ArduCopter/mode.h, Mode::Number).
-COPTER_MODES: dict[str, int] = {
-    "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
-    "RTL": 6, "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14,
-    "AUTOTUNE": 15, "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19,
-    "GUIDED_NOGPS": 20, "SMART_RTL": 21,
-}
-MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
+from ..conventions import COPTER_MODES, MODE_NAMES  # noqa: E402  (ArduCopter/mode.h, Mode::Number)
 
 # MAV_RESULT names, for errors people can read.
 RESULT_NAMES = {
