@@ -38,12 +38,17 @@ class FakeVehicle:
 
 
 class FakeMission:
-    def __init__(self, exploring=True):
+    def __init__(self, exploring=True, phase=None):
         self._exploring = exploring
+        self.phase = phase or ("explore" if exploring else "sync")
         self.land_reasons = []
+        self.reflex_active = False
 
     def exploring(self):
         return self._exploring and not self.land_reasons
+
+    def airborne(self):
+        return self.phase in ("takeoff", "sync", "explore") and not self.land_reasons
 
     def pad_seen(self, det, frame=None):
         return det is not None and any(o.class_name == "landing_pad" for o in det.objects)
@@ -134,11 +139,41 @@ def test_commands_reach_the_vehicle_only_while_exploring(bus_config, io):
     bus_config["orchestrator"].update(policy="rule", decision_hz=20.0)
     pub, sub = io
     veh = FakeVehicle()
-    with running(bus_config, vehicle=veh, mission=FakeMission(exploring=False)) as node:
+    # On the ground (before arming): neither decisions nor the reflex move it.
+    with running(bus_config, vehicle=veh, mission=FakeMission(exploring=False, phase="arming")) as node:
         wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
         wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(front=260)))
         assert veh.calls == []
         assert node.counts["not_exploring"] >= 2
+
+
+@pytest.mark.parametrize("phase", ["takeoff", "sync"])
+def test_the_reflex_flies_during_take_off_and_the_synchronisation_hover(bus_config, io, phase):
+    """Airborne but not yet exploring: the shield's reflex reaches the vehicle
+    (decisions do not), and the mission's hold hover waits while it acts."""
+    bus_config["orchestrator"].update(policy="rule", decision_hz=20.0)
+    pub, sub = io
+    veh = FakeVehicle()
+    mission = FakeMission(exploring=False, phase=phase)
+    with running(bus_config, vehicle=veh, mission=mission) as node:
+        wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
+        assert veh.of("velocity") == []  # a decision is not sent before exploring
+        c = wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(left=260)))
+        time.sleep(0.05)
+        sent = veh.of("velocity")
+        assert sent and sent[-1][2] > 0  # away from the left wall, to the right
+        assert mission.reflex_active
+        assert node.counts["not_exploring"] >= 1  # the rule decisions stayed on the ground station
+
+
+def test_the_floor_is_no_obstacle_while_taking_off(bus_config, io):
+    bus_config["orchestrator"].update(policy="rule", decision_hz=20.0)
+    pub, sub = io
+    veh = FakeVehicle()
+    with running(bus_config, vehicle=veh, mission=FakeMission(exploring=False, phase="takeoff")):
+        wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors(down=150)))
+        time.sleep(0.1)
+        assert veh.of("velocity") == []
 
 
 def test_control_hover_resume_land(bus_config, io):
@@ -182,13 +217,38 @@ def test_landing_pad_requests_land(bus_config, io):
     pub, sub = io
     det = Publisher("detections", bus_config)
     mission = FakeMission()
+    # 1.5 m along the optical axis, 0.5 m below it: with the simulator's 10° camera
+    # pitch, 1.5 cos 10° - 0.5 sin 10° = 1.39 m ahead, 0.2 m to the right.
     pad = Detections(frame_id=1, objects=[DetectedObject(bbox=[0, 0, 9, 9], score=0.9, class_id=80,
-                                                         class_name="landing_pad", center_m=[0, 0.5, 1.5])])
+                                                         class_name="landing_pad", center_m=[0.2, 0.5, 1.5])])
     try:
         with running(bus_config, vehicle=FakeVehicle(), mission=mission):
             wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))  # connected
             c = wait_for(sub, lambda c: c.source == "land",
                          feed=lambda: (pub.send(sensors()), det.send(pad)))
+            # It flies onto the pad first, straight at it, at mission.approach_speed...
+            assert c.reason.startswith("approaching the landing pad (1.4 m")
+            assert c.vx == pytest.approx(0.3 * 1.39 / 1.404, abs=0.01) and c.vy == pytest.approx(0.3 * 0.2 / 1.404, abs=0.01)
+            assert mission.land_reasons == []
+            # ...and lands once that distance is flown (1.4 m at 0.3 m/s: ~4.7 s).
+            c = wait_for(sub, lambda c: c.source == "land" and c.reason == "over the landing pad",
+                         feed=lambda: pub.send(sensors()), timeout=10.0)
+            assert mission.land_reasons == ["over the landing pad"]
+    finally:
+        det.close()
+
+
+def test_a_marker_sighting_alone_lands_where_the_drone_is(bus_config, io):
+    bus_config["orchestrator"]["policy"] = "rule"
+    pub, sub = io
+    mission = FakeMission()
+    mission.pad_seen = lambda det, frame=None: True  # the "H" on the frame: no 3D position
+    det = Publisher("detections", bus_config)
+    try:
+        with running(bus_config, vehicle=FakeVehicle(), mission=mission):
+            wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))  # connected
+            c = wait_for(sub, lambda c: c.source == "land",
+                         feed=lambda: (pub.send(sensors()), det.send(Detections(frame_id=1, objects=[]))))
             assert c.reason == "landing pad seen" and mission.land_reasons == ["landing pad seen"]
     finally:
         det.close()
@@ -265,18 +325,51 @@ def test_invalid_llm_output_falls_back_to_the_rule_policy(bus_config, io):
         assert c.vx > 0 and c.raw == '{"output": {"vx": NaN'
 
 
+class GatedBackend(LlmBackend):
+    """A model that answers only when the test opens the gate: "still busy" is a
+    fact the test controls, not a guess about how long an answer takes."""
+
+    name = "gated"
+
+    def __init__(self, text):
+        self.text = text
+        self.gate = threading.Event()
+        self.started = threading.Event()
+        self.returned = threading.Event()
+
+    def load(self):
+        pass
+
+    def decide(self, dynamic):
+        self.started.set()
+        self.gate.wait(60)
+        self.returned.set()
+        return LlmReply(text=self.text, ms=1.0, prompt_tokens=10, evaluated_tokens=5, output_tokens=3)
+
+    def describe(self):
+        return {"backend": self.name, "standin": False}
+
+
 def test_late_llm_falls_back_and_reflex_does_not_wait(bus_config, io):
-    bus_config["orchestrator"].update(decision_hz=10.0, llm_timeout_s=0.2, no_decision_hover_s=5.0)
+    """Ordered by cause, not by the clock: the model is held busy until the test
+    lets it answer, so the late fallback and the reflex must both come out while
+    it is busy, however slowly the machine runs (timeouts are only upper bounds)."""
+    bus_config["orchestrator"].update(decision_hz=10.0, llm_timeout_s=0.2, no_decision_hover_s=60.0)
     pub, sub = io
-    backend = ScriptedBackend('{"output":{"vx":0.1,"vy":0,"vz":0,"yaw":0}}', delay_s=1.0)
-    with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
-        c = wait_for(sub, lambda c: c.source == "fallback" and "late" in c.reason,
-                     feed=lambda: pub.send(sensors()))
-        # the model is still busy with its 1 s answer; the reflex comes out anyway
-        busy = []
-        wait_for(sub, lambda c: c.source == "reflex" and not busy.append(node.worker.busy_since is not None),
-                 feed=lambda: pub.send(sensors(left=260)))
-        assert busy[-1], "the reflex waited for the model"
+    backend = GatedBackend('{"output":{"vx":0.1,"vy":0,"vz":0,"yaw":0}}')
+    try:
+        with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
+            wait_for(sub, lambda c: c.source == "fallback" and "late" in c.reason,
+                     feed=lambda: pub.send(sensors()), timeout=30)
+            assert backend.started.is_set() and not backend.returned.is_set()
+            # the model is still busy (the gate is shut); the reflex comes out anyway
+            busy = []
+            wait_for(sub, lambda c: c.source == "reflex" and not busy.append(
+                         (node.worker.busy_since is not None, backend.returned.is_set())),
+                     feed=lambda: pub.send(sensors(left=260)), timeout=30)
+            assert busy[-1] == (True, False), "the reflex waited for the model"
+    finally:
+        backend.gate.set()
 
 
 def test_llm_policy_with_a_real_tiny_model(bus_config, io, tmp_path):
