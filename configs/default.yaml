@@ -99,6 +99,7 @@ orchestrator:
   policy: llm               # llm (rule policy when late or invalid) | rule
   decision_hz: 2.0
   llm_timeout_s: 1.5
+  fallback: rule            # rule: while the LLM is busy or late the rule policy answers at once | none: no answer (the no-decision hover acts)
   stale_sensors_s: 0.2      # older sensors -> hover
   no_decision_hover_s: 1.5  # no valid decision this long -> hover
   reflex_send_hz: 20.0      # a held reflex is re-sent to the vehicle this often (a new one at once)

@@ -9,7 +9,7 @@ import pytest
 
 from dronesem.bus import Broker, Publisher, Subscriber
 from dronesem.decide.llm.base import LlmBackend, LlmReply
-from dronesem.decide.orchestrator import Orchestrator
+from dronesem.decide.orchestrator import Mode, Orchestrator, Snapshot, select_mode
 from dronesem.messages import Control, DetectedObject, Detections, Frame, Sensors, Tof
 
 CLEAR = dict(front=3000, back=2000, right=1800, left=1500, up=1200, down=1100)
@@ -357,8 +357,8 @@ def test_late_llm_falls_back_and_reflex_does_not_wait(bus_config, io):
     bus_config["orchestrator"].update(decision_hz=10.0, llm_timeout_s=0.2, no_decision_hover_s=60.0)
     pub, sub = io
     backend = GatedBackend('{"output":{"vx":0.1,"vy":0,"vz":0,"yaw":0}}')
-    try:
-        with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
+        try:
             wait_for(sub, lambda c: c.source == "fallback" and "late" in c.reason,
                      feed=lambda: pub.send(sensors()), timeout=30)
             assert backend.started.is_set() and not backend.returned.is_set()
@@ -368,8 +368,8 @@ def test_late_llm_falls_back_and_reflex_does_not_wait(bus_config, io):
                          (node.worker.busy_since is not None, backend.returned.is_set())),
                      feed=lambda: pub.send(sensors(left=260)), timeout=30)
             assert busy[-1] == (True, False), "the reflex waited for the model"
-    finally:
-        backend.gate.set()
+        finally:
+            backend.gate.set()  # let the model answer, so that the node can stop
 
 
 def test_llm_policy_with_a_real_tiny_model(bus_config, io, tmp_path):
@@ -413,6 +413,7 @@ def test_no_decision_failsafe_hovers_after_the_default_1_5_s(bus_config, io):
     (the first moment a decision was due) the orchestrator publishes a hover
     and sends it to the vehicle."""
     assert bus_config["orchestrator"]["no_decision_hover_s"] == 1.5
+    bus_config["orchestrator"]["fallback"] = "none"  # nothing else answers: the failsafe must
     pub, sub = io
     veh = FakeVehicle()
     backend = SilentBackend()
@@ -442,3 +443,42 @@ def test_no_decision_failsafe_hovers_after_the_default_1_5_s(bus_config, io):
             assert veh.of("hover")  # the vehicle was told to hover too
         finally:
             backend.release.set()
+
+
+def test_the_loop_never_starves_while_the_llm_is_busy(bus_config, io):
+    """The default fallback: a model that never answers does not leave the drone
+    without decisions: each decision tick the rule policy answers at once."""
+    pub, sub = io
+    backend = SilentBackend()
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
+        try:
+            wait_for(sub, lambda c: c.source == "fallback" and "LLM busy" in c.reason,
+                     feed=lambda: pub.send(sensors()))
+            seen = []
+            t_end = time.monotonic() + 2.5
+            while time.monotonic() < t_end:
+                pub.send(sensors())
+                c = sub.recv(20)
+                if c is not None:
+                    seen.append(c)
+            reasons = [c.reason for c in seen]
+            assert not any("no valid decision" in r for r in reasons), reasons
+            assert sum(c.source == "fallback" for c in seen) >= 3  # 2 Hz for 2.5 s
+            assert any("LLM late" in r for r in reasons)  # past llm_timeout_s it says so
+            assert backend.calls == 1  # one job in flight, never a queue of them
+        finally:
+            backend.release.set()
+
+
+@pytest.mark.parametrize("snap, mode", [
+    (dict(sensors_age_s=None), Mode.NO_SENSORS),
+    (dict(sensors_age_s=0.5, landing=True, reflex=True), Mode.STALE),
+    (dict(landing=True, operator_hold=True, reflex=True), Mode.LANDING),
+    (dict(operator_hold=True, reflex=True), Mode.OPERATOR_HOLD),
+    (dict(reflex=True, approaching=True), Mode.REFLEX),
+    (dict(approaching=True), Mode.APPROACH),
+    (dict(), Mode.DECIDING),
+])
+def test_select_mode_priorities(snap, mode):
+    base = dict(sensors_age_s=0.01, landing=False, operator_hold=False, reflex=False, approaching=False)
+    assert select_mode(Snapshot(**{**base, **snap}), 0.2) is mode

@@ -27,6 +27,7 @@ import logging
 import queue
 import threading
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any
 
 from .. import clock
@@ -39,6 +40,46 @@ from .structured_input import StructuredInput, build
 log = logging.getLogger("dronesem.orchestrator")
 
 INPUT_TOPICS = ("detections", "scene", "sensors", "depth", "telemetry", "control")
+
+
+class Mode(str, Enum):
+    """What the orchestrator is doing, highest priority first (``select_mode``)."""
+
+    NO_SENSORS = "no sensors"  # hover: nothing to act on yet
+    STALE = "stale"  # hover: the newest sensors are older than stale_sensors_s
+    LANDING = "landing"  # the mission lands; nothing is sent
+    OPERATOR_HOLD = "operator hold"  # hover until the operator resumes
+    REFLEX = "reflex"  # the shield's reflex flies (sent from on_sensors, at sensor rate)
+    APPROACH = "approach"  # flying onto a confirmed landing pad
+    DECIDING = "deciding"  # the policy (LLM, rule fallback) decides at decision_hz
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The inputs of the safety logic, their freshness already measured."""
+
+    sensors_age_s: float | None
+    landing: bool
+    operator_hold: bool
+    reflex: bool
+    approaching: bool
+
+
+def select_mode(s: Snapshot, stale_sensors_s: float) -> Mode:
+    """The whole priority order of docs/architecture.md §8, in one place."""
+    if s.sensors_age_s is None:
+        return Mode.NO_SENSORS
+    if s.sensors_age_s > stale_sensors_s:
+        return Mode.STALE
+    if s.landing:
+        return Mode.LANDING
+    if s.operator_hold:
+        return Mode.OPERATOR_HOLD
+    if s.reflex:
+        return Mode.REFLEX
+    if s.approaching:
+        return Mode.APPROACH
+    return Mode.DECIDING
 
 
 @dataclass
@@ -111,6 +152,10 @@ class _LlmWorker:
 
     def stop(self) -> None:
         try:
+            self.jobs.get_nowait()  # a job not started yet is dropped, so the stop fits in the queue
+        except queue.Empty:
+            pass
+        try:
             self.jobs.put_nowait(None)
         except queue.Full:
             pass
@@ -138,6 +183,8 @@ class Orchestrator(Node):
         self.policy = self.oc["policy"]
         if self.policy not in ("llm", "rule"):
             raise ValueError(f"orchestrator.policy must be llm or rule, got {self.policy!r}")
+        if self.oc["fallback"] not in ("rule", "none"):
+            raise ValueError(f"orchestrator.fallback must be rule or none, got {self.oc['fallback']!r}")
         # Frames only for the "H" marker check: decoding 30 Hz JPEGs is not free.
         self.topics = INPUT_TOPICS + (
             ("frames",) if config["mission"]["pad_detect"] in ("marker", "either") else ())
@@ -163,10 +210,10 @@ class Orchestrator(Node):
         self._hold_last_send = 0.0
         self.operator_hover = False
         self.landing = False
+        self.mode = Mode.NO_SENSORS
         self.last_valid_decision = clock.monotonic()
         self.next_decision = clock.monotonic()
         self._job_seq = 0
-        self._late_job: int | None = None  # a job already replaced by a fallback
         self.counts = {"reflex": 0, "llm": 0, "fallback": 0, "rule": 0, "hover": 0, "land": 0,
                        "not_exploring": 0}
         self.last_llm_ms: float | None = None
@@ -309,32 +356,31 @@ class Orchestrator(Node):
         t = self.arrived.get("sensors")
         return None if t is None else now - t
 
+    def snapshot(self, now: float) -> Snapshot:
+        return Snapshot(sensors_age_s=self.sensors_age(now), landing=self.landing,
+                        operator_hold=self.operator_hover, reflex=self.reflex_active,
+                        approaching=self.approach.active)
+
     def _tick(self, now: float) -> None:
-        age = self.sensors_age(now)
-        if age is None or age > float(self.oc["stale_sensors_s"]):
+        """One pass of the safety logic: the mode the inputs put it in, and what that mode does."""
+        self.mode = mode = select_mode(self.snapshot(now), float(self.oc["stale_sensors_s"]))
+        if mode in (Mode.NO_SENSORS, Mode.STALE):
+            age = self.sensors_age(now)
             what = "no sensors yet" if age is None else f"sensors stale ({age * 1000:.0f} ms old)"
-            self._send_hover(what, "hover", key="no sensors" if age is None else "stale")
+            self._send_hover(what, "hover", key=mode.value)
             self.last_valid_decision = now  # hovering is the decision; do not also count it missing
-            return
-        if self.landing:
-            return
-        if self.operator_hover:
+        elif mode is Mode.OPERATOR_HOLD:
             self._send_hover("operator hover", "hover")
-            return
-        if self.reflex_active:
+        elif mode is Mode.REFLEX:
             self.last_valid_decision = now  # the reflex is in charge; it is not a missing decision
-            return
-        if self.approach.active:
+        elif mode in (Mode.APPROACH, Mode.DECIDING):
             if now >= self.next_decision:
                 self.next_decision = now + 1.0 / float(self.oc["decision_hz"])
-                self._approach(now)
-            return
-        if now >= self.next_decision:
-            self.next_decision = now + 1.0 / float(self.oc["decision_hz"])
-            self._decide(now)
-        if now - self.last_valid_decision > float(self.oc["no_decision_hover_s"]):
-            self._send_hover(f"no valid decision for {now - self.last_valid_decision:.1f} s", "hover",
-                             key="no decision")
+                (self._approach if mode is Mode.APPROACH else self._decide)(now)
+            if now - self.last_valid_decision > float(self.oc["no_decision_hover_s"]):
+                self._send_hover(f"no valid decision for {now - self.last_valid_decision:.1f} s", "hover",
+                                 key="no decision")
+        # Mode.LANDING: the mission flies the landing; nothing to send.
 
     def _decide(self, now: float) -> None:
         j, objects = self._inputs(now)
@@ -351,9 +397,11 @@ class Orchestrator(Node):
             return
         if w.busy_since is not None or self._held is not None:
             late = now - (w.busy_since if w.busy_since is not None else self._held.job.started)
-            if late > float(self.oc["llm_timeout_s"]) and self._late_job != self._job_seq:
-                self._late_job = self._job_seq
-                self._publish_rule(j, objects, "fallback", f"LLM late ({late * 1000:.0f} ms)")
+            if self.oc["fallback"] == "rule":
+                # The loop never starves: while the model works on the last input,
+                # the rule policy answers this one at once.
+                what = "late" if late > float(self.oc["llm_timeout_s"]) else "busy"
+                self._publish_rule(j, objects, "fallback", f"LLM {what} ({late * 1000:.0f} ms)")
             return
         self._job_seq += 1
         w.submit(_Job(self._job_seq, j, objects, now))
@@ -399,10 +447,10 @@ class Orchestrator(Node):
         if self.landing or self.reflex_active or self.operator_hover:
             return  # the world moved on while the model thought
         if elapsed > float(self.oc["llm_timeout_s"]):
-            if self._late_job != job.seq:
-                j, objects = self._inputs(now)
-                self._publish_rule(j, objects, "fallback", f"LLM late ({elapsed * 1000:.0f} ms)",
-                                   raw=reply.text, llm_ms=reply.ms)
+            # Too old to fly: the rule policy answered the ticks it took; this one too.
+            j, objects = self._inputs(now)
+            self._publish_rule(j, objects, "fallback", f"LLM late ({elapsed * 1000:.0f} ms)",
+                               raw=reply.text, llm_ms=reply.ms)
             self.count_error("llm_late")
             return
         try:
@@ -420,6 +468,9 @@ class Orchestrator(Node):
 
     def _publish_rule(self, j: StructuredInput, objects: list, source: str, why: str,
                       raw: str | None = None, llm_ms: float | None = None) -> None:
+        if source == "fallback" and self.oc["fallback"] == "none":
+            self.counts["no_fallback"] = self.counts.get("no_fallback", 0) + 1
+            return  # no answer: the no-decision hover acts after no_decision_hover_s
         d = self.rule.decide(j.adjusted, objects, self.config)
         reason = f"{why}; {d.reason}" if why else d.reason
         cmd = self._command(d.vx, d.vy, d.vz, d.yaw, source, reason, src=j.src_stamps,
