@@ -139,12 +139,12 @@ def test_commands_reach_the_vehicle_only_while_exploring(bus_config, io):
     bus_config["orchestrator"].update(policy="rule", decision_hz=20.0)
     pub, sub = io
     veh = FakeVehicle()
-    # On the ground (before arming): neither decisions nor the reflex move it.
+    # On the ground (before arming): no decisions are made, and the reflex does not move it.
     with running(bus_config, vehicle=veh, mission=FakeMission(exploring=False, phase="arming")) as node:
-        wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
         wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(front=260)))
         assert veh.calls == []
-        assert node.counts["not_exploring"] >= 2
+        assert node.counts["not_exploring"] >= 1 and node.counts["rule"] == 0
+        assert node.mode in (Mode.WAITING, Mode.REFLEX)
 
 
 @pytest.mark.parametrize("phase", ["takeoff", "sync"])
@@ -156,24 +156,26 @@ def test_the_reflex_flies_during_take_off_and_the_synchronisation_hover(bus_conf
     veh = FakeVehicle()
     mission = FakeMission(exploring=False, phase=phase)
     with running(bus_config, vehicle=veh, mission=mission) as node:
-        wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
-        assert veh.of("velocity") == []  # a decision is not sent before exploring
+        for _ in range(20):
+            pub.send(sensors())
+            time.sleep(0.01)
+        assert veh.of("velocity") == [] and node.counts["rule"] == 0  # no decisions before exploring
         c = wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(left=260)))
         time.sleep(0.05)
         sent = veh.of("velocity")
         assert sent and sent[-1][2] > 0  # away from the left wall, to the right
         assert mission.reflex_active
-        assert node.counts["not_exploring"] >= 1  # the rule decisions stayed on the ground station
 
 
 def test_the_floor_is_no_obstacle_while_taking_off(bus_config, io):
     bus_config["orchestrator"].update(policy="rule", decision_hz=20.0)
     pub, sub = io
     veh = FakeVehicle()
-    with running(bus_config, vehicle=veh, mission=FakeMission(exploring=False, phase="takeoff")):
-        wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors(down=150)))
-        time.sleep(0.1)
-        assert veh.of("velocity") == []
+    with running(bus_config, vehicle=veh, mission=FakeMission(exploring=False, phase="takeoff")) as node:
+        for _ in range(30):
+            pub.send(sensors(down=150))
+            time.sleep(0.01)
+        assert veh.of("velocity") == [] and node.counts["reflex"] == 0
 
 
 def test_control_hover_resume_land(bus_config, io):
@@ -476,7 +478,8 @@ def test_the_loop_never_starves_while_the_llm_is_busy(bus_config, io):
     (dict(landing=True, operator_hold=True, reflex=True), Mode.LANDING),
     (dict(operator_hold=True, reflex=True), Mode.OPERATOR_HOLD),
     (dict(reflex=True, approaching=True), Mode.REFLEX),
-    (dict(approaching=True), Mode.APPROACH),
+    (dict(approaching=True, exploring=False), Mode.APPROACH),
+    (dict(exploring=False), Mode.WAITING),
     (dict(), Mode.DECIDING),
 ])
 def test_select_mode_priorities(snap, mode):

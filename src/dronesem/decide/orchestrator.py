@@ -51,6 +51,7 @@ class Mode(str, Enum):
     OPERATOR_HOLD = "operator hold"  # hover until the operator resumes
     REFLEX = "reflex"  # the shield's reflex flies (sent from on_sensors, at sensor rate)
     APPROACH = "approach"  # flying onto a confirmed landing pad
+    WAITING = "waiting"  # the mission is not exploring (on the ground, taking off, synchronising)
     DECIDING = "deciding"  # the policy (LLM, rule fallback) decides at decision_hz
 
 
@@ -63,6 +64,7 @@ class Snapshot:
     operator_hold: bool
     reflex: bool
     approaching: bool
+    exploring: bool = True
 
 
 def select_mode(s: Snapshot, stale_sensors_s: float) -> Mode:
@@ -79,6 +81,8 @@ def select_mode(s: Snapshot, stale_sensors_s: float) -> Mode:
         return Mode.REFLEX
     if s.approaching:
         return Mode.APPROACH
+    if not s.exploring:
+        return Mode.WAITING  # a decision could not fly: the model's time is not spent on it
     return Mode.DECIDING
 
 
@@ -359,7 +363,7 @@ class Orchestrator(Node):
     def snapshot(self, now: float) -> Snapshot:
         return Snapshot(sensors_age_s=self.sensors_age(now), landing=self.landing,
                         operator_hold=self.operator_hover, reflex=self.reflex_active,
-                        approaching=self.approach.active)
+                        approaching=self.approach.active, exploring=self._exploring())
 
     def _tick(self, now: float) -> None:
         """One pass of the safety logic: the mode the inputs put it in, and what that mode does."""
@@ -380,6 +384,8 @@ class Orchestrator(Node):
             if now - self.last_valid_decision > float(self.oc["no_decision_hover_s"]):
                 self._send_hover(f"no valid decision for {now - self.last_valid_decision:.1f} s", "hover",
                                  key="no decision")
+        elif mode is Mode.WAITING:
+            self.last_valid_decision = self.next_decision = now  # decide at once when exploring starts
         # Mode.LANDING: the mission flies the landing; nothing to send.
 
     def _decide(self, now: float) -> None:
