@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import zmq
 
+from dronesem import clock
 from dronesem import messages as m
 from dronesem.bus import Broker, MalformedMessage, Publisher, Subscriber, SubMaster, bind_address, decode, encode
 from dronesem.topics import TOPICS, topic
@@ -113,35 +114,82 @@ def test_malformed_message_is_dropped_and_counted(bus_config):
     sub.close()
 
 
-def test_alive_and_on_time_flip_when_the_stream_stops(bus_config):
+@pytest.fixture
+def virtual_clock():
+    """The process's clock made virtual for one test: the bus's flags are read on
+    it (docs/architecture.md §10), so time moves only when the test says."""
+    vc = clock.VirtualClock()
+    previous = clock.get()
+    clock.use(vc)
+    try:
+        yield vc
+    finally:
+        clock.use(previous)
+
+
+def _connected(pub, sub, vc):
+    """Past ZeroMQ's slow joiner: send until one arrives (at virtual t = 0)."""
+    for _ in range(200):
+        pub.send(sample("sensors"))
+        if sub.recv(50) is not None:
+            sub.drain()
+            return
+    raise AssertionError("the subscriber never connected")
+
+
+def _stream(pub, sub, vc, t0, hz, n):
+    """n messages at hz in virtual time from t0, each received before time moves on."""
+    for k in range(n):
+        vc.advance_to(t0 + k / hz)
+        pub.send(sample("sensors"))
+        assert sub.recv(10_000) is not None, f"message {k} never arrived"
+    return t0 + (n - 1) / hz
+
+
+def test_alive_and_on_time_flip_when_the_stream_stops(bus_config, virtual_clock):
+    vc = virtual_clock
     pub = Publisher("sensors", bus_config)
     sub = Subscriber("sensors", bus_config)
-    assert not sub.alive and not sub.on_time
-    t0 = time.monotonic()
-    for k in range(150):  # 100 Hz, as the table expects, on a schedule (a loaded machine oversleeps)
-        pub.send(sample("sensors"))
-        sub.drain()
-        time.sleep(max(0.0, t0 + (k + 1) * 0.01 - time.monotonic()))
+    assert not sub.alive and not sub.on_time and sub.age_s() is None
+    _connected(pub, sub, vc)
+    last = _stream(pub, sub, vc, 10.0, 100.0, 150)  # 1.5 s at the table's 100 Hz
     assert sub.alive
     assert sub.on_time, f"rate {sub.meter.rate():.1f} Hz"
-    time.sleep(0.1)
-    sub.drain()  # what was still in flight
-    time.sleep(0.6)  # > 10 periods of 100 Hz and > 0.5 s
+    assert sub.age_s() == 0.0
+    vc.advance_to(last + 0.49)  # alive for 10 periods, at least 0.5 s
+    assert sub.alive and sub.age_s() == pytest.approx(0.49)
+    vc.advance_to(last + 0.51)
     assert not sub.drain()
     assert not sub.alive and not sub.on_time
     pub.close()
     sub.close()
 
 
-def test_slow_stream_is_alive_but_not_on_time(bus_config):
+def test_slow_stream_is_alive_but_not_on_time(bus_config, virtual_clock):
+    vc = virtual_clock
     pub = Publisher("sensors", bus_config)
     sub = Subscriber("sensors", bus_config)
-    t_end = time.monotonic() + 1.0
-    while time.monotonic() < t_end:
-        pub.send(sample("sensors"))
-        sub.drain()
-        time.sleep(0.05)  # 20 Hz where 100 Hz is expected
+    _connected(pub, sub, vc)
+    _stream(pub, sub, vc, 10.0, 20.0, 20)  # 20 Hz where 100 Hz is expected
     assert sub.alive and not sub.on_time
+    assert sub.meter.rate() == pytest.approx(20.0)
+    # 89 Hz is still late, 91 Hz on time (90 % of the table's rate)
+    _stream(pub, sub, vc, 20.0, 89.0, 200)
+    assert sub.alive and not sub.on_time
+    _stream(pub, sub, vc, 30.0, 91.0, 200)
+    assert sub.alive and sub.on_time
+    pub.close()
+    sub.close()
+
+
+def test_publisher_stamps_on_the_process_clock(bus_config, virtual_clock):
+    pub = Publisher("sensors", bus_config)
+    sub = Subscriber("sensors", bus_config)
+    _connected(pub, sub, virtual_clock)
+    virtual_clock.advance_to(3.0)
+    pub.send(sample("sensors"))
+    got = sub.recv(10_000)
+    assert got.stamp == virtual_clock.epoch + 3.0
     pub.close()
     sub.close()
 
@@ -158,9 +206,10 @@ def test_large_stream_keeps_only_the_newest_and_a_bounded_queue(bus_config):
         f = sample("frames")
         f.frame_id = 1000 + i
         pub.send(f)
-    time.sleep(0.3)
-    sm.update(100)
-    assert len(sm.msgs["frames"]) == 1
+    deadline = time.monotonic() + 20.0  # a bound for a loaded machine, not a timing window
+    while sm["frames"].frame_id != 1099 and time.monotonic() < deadline:
+        if sm.update(100):
+            assert len(sm.msgs["frames"]) == 1
     assert sm["frames"].frame_id == 1099
     # A consumer that stops reading holds at most a bounded queue.
     hwm = topic("frames").hwm

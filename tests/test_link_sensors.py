@@ -59,6 +59,9 @@ class Pty:
             self.link.unlink()
 
 
+LOADED = 30.0  # an upper bound on a wait in s, for a machine under load; never a window
+
+
 def wait_for(pred, timeout=5.0, every=None, what="condition"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -239,7 +242,9 @@ def test_mavlink_relay_both_ways_over_pty(bus_config, pty_link):
 
 def test_link_status_and_outage_on_health(bus_config, tmp_path):
     """No port yet, then a port, then USB pulled (pty closed, link removed), then
-    back on a new pty: the node never dies and health tells the story."""
+    back on a new pty: the node never dies and health tells the story. Each step
+    waits for the one before it to have happened (never for a fixed time); the
+    timeouts are only bounds for a loaded machine."""
     link = tmp_path / "receiver"
     broker = Broker(bus_config)
     health = Subscriber("health", bus_config)
@@ -252,34 +257,36 @@ def test_link_status_and_outage_on_health(bus_config, tmp_path):
         return mine[-1] if mine else None
 
     try:
-        with Running(node):
+        with Running(node, duration_s=4 * LOADED):
             h = wait_for(lambda: (lambda m: m if m and m.info["port"]["last_error"] != "not opened yet"
-                                  else None)(sensors_health()), what="a heartbeat while the port is missing")
+                                  else None)(sensors_health()), timeout=LOADED, what="a heartbeat while the port is missing")
             assert h.info["port"]["open"] is False and "does not exist" in h.info["port"]["last_error"]
-            wait_for(lambda: node.errors.get("port_open_failed", 0) >= 2, what="open retried")
+            wait_for(lambda: node.errors.get("port_open_failed", 0) >= 2, timeout=LOADED, what="open retried")
 
             first = Pty(link)
             seq = iter(range(1, 100_000))
-            recv_while(sub, lambda: first.write(sample_frame(next(seq))), what="sample on the first pty")
+            recv_while(sub, lambda: first.write(sample_frame(next(seq))), timeout=LOADED, what="sample on the first pty")
             first.write(codec.encode_link_status(500, 3, -58))
             h = wait_for(lambda: (lambda m: m if m and m.info.get("link") else None)(sensors_health()),
-                         timeout=5, what="link status on health")
+                         timeout=LOADED, what="link status on health")
             assert h.info["link"]["espnow_ok"] == 500 and h.info["link"]["rssi_dbm"] == -58
             assert h.info["port"]["open"] is True
 
             first.write(sample_frame(next(seq))[:20])  # cut off mid-frame by the unplug
-            time.sleep(0.05)
+            # Unplug only once the node holds the cut frame (read, waiting for its rest):
+            # the order the test asserts, whatever the machine's load.
+            wait_for(lambda: node.parser.pending == 20, timeout=LOADED, what="the cut frame read")
             first.close()  # the receiver is unplugged: reads fail with EIO
-            wait_for(lambda: not node.info["port"]["open"], what="outage noticed")
+            wait_for(lambda: not node.info["port"]["open"], timeout=LOADED, what="outage noticed")
             h = wait_for(lambda: (lambda m: m if m and not m.info["port"]["open"] else None)(sensors_health()),
-                         what="outage on health")
+                         timeout=LOADED, what="outage on health")
             assert h.errors["port_lost"] >= 1
-            wait_for(lambda: node.info["port"]["down_s"] > 0.2, what="outage duration")
+            wait_for(lambda: node.info["port"]["down_s"] > 0.2, timeout=LOADED, what="outage duration")
 
             second = Pty(link)  # plugged back in (a new tty, the same path)
             try:
                 sub.drain()
-                msg = recv_while(sub, lambda: second.write(sample_frame(next(seq))), what="sample after reopen")
+                msg = recv_while(sub, lambda: second.write(sample_frame(next(seq))), timeout=LOADED, what="sample after reopen")
                 assert msg.tof_mm.front == 1243
                 assert node.info["port"]["open"] is True and node.info["port"]["opens"] == 2
                 assert node.errors.get("link_truncated", 0) >= 1

@@ -26,6 +26,7 @@ import msgspec
 import zmq
 from isal import isal_zlib
 
+from . import clock
 from .topics import TOPICS, Topic, topic as lookup_topic
 
 log = logging.getLogger(__name__)
@@ -217,7 +218,11 @@ def context() -> zmq.Context:
 
 # --- rate meter ----------------------------------------------------------------------------------------
 class RateMeter:
-    """Messages per second over a sliding window of recent arrival times."""
+    """Messages per second over a sliding window of recent arrival times.
+
+    Times come from the process's clock (``clock.monotonic``: real time unless a
+    virtual clock is in use, docs/architecture.md §10), or are passed in.
+    """
 
     # Arrival times kept: enough for the window at up to 2,000 messages per second;
     # beyond that the rate is taken over the newest MAX_TIMES arrivals. Old times
@@ -231,7 +236,7 @@ class RateMeter:
         self.last: float | None = None
 
     def tick(self, now: float | None = None) -> None:
-        now = time.monotonic() if now is None else now
+        now = clock.monotonic() if now is None else now
         self._times.append(now)
         self.count += 1
         self.last = now
@@ -241,7 +246,7 @@ class RateMeter:
             self._times.popleft()
 
     def rate(self, now: float | None = None) -> float:
-        now = time.monotonic() if now is None else now
+        now = clock.monotonic() if now is None else now
         self._trim(now)
         n = len(self._times)
         if n < 2:
@@ -296,7 +301,7 @@ class Publisher:
         msg.seq = self.seq
         self.seq += 1
         if not msg.stamp:
-            msg.stamp = time.time()
+            msg.stamp = clock.time()
         one = self._one_frame
         if one is not None and type(msg) is self.topic.payload:
             self.sock.send(one(msg))
@@ -315,7 +320,9 @@ class Publisher:
 # --- subscriber ---------------------------------------------------------------------------------------------
 class Subscriber:
     """One topic. ``alive``: a message within 10 periods (at least 0.5 s);
-    ``on_time``: the measured rate is at least 90 % of the expected one.
+    ``on_time``: the measured rate is at least 90 % of the expected one. Both,
+    and ``age_s``, are read on the process's clock (``clock.monotonic``), so a
+    virtual clock decides them in simulated time.
 
     Large streams are newest-only: their queue (``hwm`` messages, several
     seconds of the stream) is drained on every read and only the newest kept,
@@ -421,7 +428,7 @@ class Subscriber:
             return False
         if self.expected_hz <= 0:
             return True
-        return time.monotonic() - last < max(10.0 / self.expected_hz, 0.5)
+        return clock.monotonic() - last < max(10.0 / self.expected_hz, 0.5)
 
     @property
     def on_time(self) -> bool:
@@ -430,7 +437,7 @@ class Subscriber:
         return self.alive and self.meter.rate() >= 0.9 * self.expected_hz
 
     def age_s(self) -> float | None:
-        return None if self.meter.last is None else time.monotonic() - self.meter.last
+        return None if self.meter.last is None else clock.monotonic() - self.meter.last
 
     def close(self) -> None:
         self.sock.close(0)
