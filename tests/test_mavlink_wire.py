@@ -81,7 +81,7 @@ def test_version_is_validated():
 
     cfg = load_config()
     cfg["mavlink"]["version"] = 0
-    with pytest.raises(ValueError, match="mavlink.version is 0"):
+    with pytest.raises(ConfigError, match=r"^config key .mavlink.version. must be one of 1, 2, got 0$"):
         Vehicle(cfg)
 
 

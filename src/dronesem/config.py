@@ -2,7 +2,8 @@
 
 Types come from the defaults: a user value must have the default's type (an
 int is accepted where a float is expected); an empty mapping in the defaults
-is free-form. An unknown key or a wrong type raises ConfigError naming the key.
+is free-form. An unknown key or a wrong type raises ConfigError naming the key;
+a value outside what a section allows (``dronesem.settings``) does too.
 """
 
 from __future__ import annotations
@@ -127,30 +128,20 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-# Keys whose value must be one of a few (beyond the type the default gives).
-CHOICES: dict[str, tuple] = {
-    "mavlink.version": (1, 2),
-}
-
-
-def _check_choices(config: dict) -> dict:
-    for dotted, allowed in CHOICES.items():
-        try:
-            value = get(config, dotted)
-        except KeyError:
-            continue
-        if value not in allowed or isinstance(value, bool):
-            raise ConfigError(f"config key {dotted!r} must be one of {', '.join(map(str, allowed))}, got {value!r}")
-    return config
-
-
 def load_config(path: str | os.PathLike | None = None, overrides: Iterable[str] = ()) -> dict:
-    """The validated configuration: defaults, then the file at ``path``, then ``overrides``."""
+    """The validated configuration: defaults, then the file at ``path``, then ``overrides``.
+
+    Beyond keys and types, the typed sections (``dronesem.settings``: allowed
+    values, ranges) are built once here, so a wrong value stops the start."""
+    from . import settings  # it needs ConfigError from here
+
     base = defaults()
     user: dict = _read_yaml(Path(path)) if path else {}
     for item in overrides:
         _apply_set(user, item)
-    return _check_choices(_check(base, _merge({}, user), "") if user else copy.deepcopy(base))
+    config = _check(base, _merge({}, user), "") if user else copy.deepcopy(base)
+    settings.load(config)
+    return config
 
 
 def resolve_path(p: str | os.PathLike) -> Path:

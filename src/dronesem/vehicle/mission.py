@@ -28,6 +28,7 @@ import threading
 from typing import Any
 
 from .. import clock
+from ..settings import MavlinkSettings, MissionSettings
 from .vehicle import CONTROL_MODE, Vehicle, VehicleCommandError, VehicleLinkError
 
 log = logging.getLogger("dronesem.vehicle")
@@ -42,26 +43,17 @@ class _Stopped(Exception):
 class Mission:
     def __init__(self, vehicle: Vehicle, config: dict):
         self.vehicle = vehicle
-        self.cfg = config["mission"]
-        self.control = config["mavlink"]["control"]
-        self.pad_class = str(self.cfg.get("pad_class", "landing_pad"))
-        self.pad_min_score = float(self.cfg.get("pad_min_score", 0.5))
-        self.pad_max_distance_m = float(self.cfg.get("pad_max_distance_m", 0.0))
-        self.pad_confirm = max(1, int(self.cfg.get("pad_confirm", 3)))
-        self.pad_detect = self.cfg.get("pad_detect", "class")
+        # The typed sections: wrong settings fail here (ConfigError naming the key),
+        # on the ground, not half-way up.
+        s = self.settings = MissionSettings.from_config(config)
+        self.control = MavlinkSettings.from_config(config).control
+        self.pad_class = s.pad_class
+        self.pad_min_score = s.pad_min_score
+        self.pad_max_distance_m = s.pad_max_distance_m
+        self.pad_confirm = s.pad_confirm
+        self.pad_detect = s.pad_detect
+        self.takeoff_how = s.takeoff
         self.last_marker = None
-        # Wrong settings fail here, on the ground, not half-way up.
-        if self.pad_detect not in ("class", "marker", "either"):
-            raise ValueError(f"mission.pad_detect is {self.pad_detect!r}; use class, marker or either")
-        self.takeoff_how = self.cfg.get("takeoff", "auto")
-        if self.takeoff_how not in ("auto", "command", "climb"):
-            raise ValueError(f"mission.takeoff is {self.takeoff_how!r}; use auto, command or climb")
-        if self.control not in CONTROL_MODE:
-            raise ValueError(f"mavlink.control is {self.control!r}; use one of {', '.join(CONTROL_MODE)}")
-        if self.cfg.get("land_on", "pad") not in ("pad", "never"):
-            raise ValueError(f"mission.land_on is {self.cfg.get('land_on')!r}; use pad or never")
-        if float(self.cfg["takeoff_m"]) <= 0:
-            raise ValueError("mission.takeoff_m must be above 0 m")
         self._lock = threading.Lock()
         self._phase = "idle"
         self.reason = ""  # why the last phase change happened (failure text, land reason)
@@ -108,7 +100,7 @@ class Mission:
         ``detections``; ``marker`` runs the "H" marker check on ``frame`` (a
         messages.Frame, a SimFrame or an image array); ``either`` takes both.
         A call with neither input leaves the count as it is."""
-        if self.cfg.get("land_on", "pad") != "pad":
+        if self.settings.land_on != "pad":
             return False
         use_class = self.pad_detect in ("class", "either") and detections is not None
         use_marker = self.pad_detect in ("marker", "either") and frame is not None
@@ -124,7 +116,7 @@ class Mission:
         from .pad_marker import find_h_marker
 
         try:
-            m = find_h_marker(frame, min_area_px=float(self.cfg.get("pad_marker_min_px", 60.0)))
+            m = find_h_marker(frame, min_area_px=self.settings.pad_marker_min_px)
         except ValueError as e:
             log.warning("pad marker check skipped: %s", e)
             return False
@@ -199,7 +191,7 @@ class Mission:
         airborne = False
         try:
             self._set("connecting")
-            timeout = float(self.cfg.get("connect_timeout_s", 30.0))
+            timeout = self.settings.connect_timeout_s
             deadline = clock.monotonic() + timeout
             while not v.wait_heartbeat(0.2):
                 self._check()
@@ -230,7 +222,7 @@ class Mission:
 
             if not self._land_wanted():
                 self._set("sync")
-                self._hold(float(self.cfg["sync_s"]))
+                self._hold(self.settings.sync_s)
 
             if not self._land_wanted():
                 self._set("explore")
@@ -263,23 +255,24 @@ class Mission:
         # The altitude comes with the streams a moment after the first heartbeat.
         clock.wait_until(lambda: v.state.alt_source != "", 2.0)
         st = v.state
-        reach = float(self.cfg["takeoff_m"]) * float(self.cfg.get("takeoff_tolerance", 0.9))
+        reach = self.settings.takeoff_m * self.settings.takeoff_tolerance
         return st.mode == CONTROL_MODE[self.control] and st.alt_m >= 0.5 * reach
 
     def _hover_period(self) -> float:
-        return 1.0 / max(float(self.cfg.get("hover_hz", 5.0)), 0.1)
+        return 1.0 / self.settings.hover_hz
 
     def _takeoff(self) -> None:
         v = self.vehicle
-        target = float(self.cfg["takeoff_m"])
-        reach = target * float(self.cfg.get("takeoff_tolerance", 0.9))
-        timeout = float(self.cfg.get("takeoff_timeout_s", 20.0))
+        s = self.settings
+        target = s.takeoff_m
+        reach = target * s.takeoff_tolerance
+        timeout = s.takeoff_timeout_s
         deadline = clock.monotonic() + timeout
         how = self.takeoff_how
         use_command = how == "command" or (how == "auto" and self.control == "guided")
         if use_command:
             v.takeoff(target)
-        climb = float(self.cfg.get("climb_mps", 0.3))
+        climb = s.climb_mps
         while v.state.alt_m < reach:
             if self._land_wanted():
                 return
@@ -298,7 +291,7 @@ class Mission:
             self._sleep(min(self._hover_period(), end - clock.monotonic()))
 
     def _explore(self) -> None:
-        max_s = float(self.cfg.get("max_flight_s", 600.0))
+        max_s = self.settings.max_flight_s
         warned = False
         while not self._land_wanted():
             st = self.vehicle.state
@@ -329,7 +322,7 @@ class Mission:
         self._set("landing", reason)
         if v.state.mode != "LAND":
             v.land()
-        timeout = float(self.cfg.get("land_timeout_s", 30.0))
+        timeout = self.settings.land_timeout_s
         deadline = clock.monotonic() + timeout
         while v.state.armed:  # ArduCopter disarms on its own once landed
             if clock.monotonic() > deadline:

@@ -26,6 +26,7 @@ import time
 from typing import Any, Callable
 
 from .. import endpoints
+from ..settings import MavlinkSettings
 
 log = logging.getLogger("dronesem.vehicle")
 
@@ -160,8 +161,8 @@ class MavutilTransport(Transport):
 
 def open_transport(config: dict, url: str | None = None, ctx=None,
                    factory: Callable[..., Transport] | None = None) -> Transport:
-    """The transport for ``url`` (default ``config["mavlink"]["url"]``)."""
-    mcfg = config["mavlink"]
+    """The transport for ``url`` (default ``mavlink.url``)."""
+    m = MavlinkSettings.from_config(config)
     # The simulated flight controller's address follows bus.port_offset, so must a URL naming it.
     url = endpoints.mavlink_url(config, url)
     if not url:
@@ -170,5 +171,4 @@ def open_transport(config: dict, url: str | None = None, ctx=None,
         return factory(config, url)
     if url == "bridge":
         return BridgeTransport(config, ctx)
-    return MavutilTransport(url, int(mcfg["baud"]), int(mcfg["source_system"]),
-                            int(mcfg.get("source_component", 190)))
+    return MavutilTransport(url, m.baud, m.source_system, m.source_component)

@@ -47,10 +47,11 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, get_args
 
 from .. import clock
 from .. import mavlink_wire
+from ..settings import AltSource, Control, MavlinkSettings
 from .transport import Transport, open_transport
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402  (after the env set-up)
@@ -77,10 +78,10 @@ FRAMES = {
     "body_offset_ned": mavlink.MAV_FRAME_BODY_OFFSET_NED,  # 9
     "body_ned": mavlink.MAV_FRAME_BODY_NED,  # 8
 }
-CONTROLS = ("guided", "guided_nogps", "rc_override")
+CONTROLS: tuple[str, ...] = get_args(Control)  # mavlink.control (settings.MavlinkSettings)
 # Altitude above the take-off point, best first: the EKF's local position, the
 # relative altitude of GLOBAL_POSITION_INT, a downward rangefinder, VFR_HUD.
-ALT_SOURCES = ("local", "relative", "rangefinder", "hud")
+ALT_SOURCES: tuple[str, ...] = tuple(a for a in get_args(AltSource) if a != "auto")
 CONTROL_MODE = {"guided": "GUIDED", "guided_nogps": "GUIDED_NOGPS", "rc_override": "ALT_HOLD"}
 
 GCS_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
@@ -176,28 +177,21 @@ class Vehicle:
     def __init__(self, config: dict, ctx=None, url: str | None = None,
                  transport_factory: Callable[[dict, str], Transport] | None = None):
         self.config = config
-        m = config["mavlink"]
-        self.mcfg = m
-        self.url = url if url is not None else m["url"]
+        # The typed mavlink section: a wrong value raises ConfigError naming the key.
+        m = self.settings = MavlinkSettings.from_config(config)
+        self.url = url if url is not None else m.url
         self.ctx = ctx
-        self.control = m["control"]
-        if self.control not in CONTROLS:
-            raise ValueError(f"mavlink.control is {self.control!r}; use one of {', '.join(CONTROLS)}")
-        frame = m.get("frame", "body_offset_ned")
-        if frame not in FRAMES:
-            raise ValueError(f"mavlink.frame is {frame!r}; use one of {', '.join(FRAMES)}")
-        self.frame = FRAMES[frame]
-        self.yaw_mode = m.get("yaw_mode", "relative")
-        if self.yaw_mode not in ("relative", "rate"):
-            raise ValueError(f"mavlink.yaw_mode is {self.yaw_mode!r}; use 'relative' or 'rate'")
-        self.ack_timeout_s = float(m["ack_timeout_s"])
-        self.retries = int(m["retries"])
+        self.control = m.control
+        self.frame = FRAMES[m.frame]
+        self.yaw_mode = m.yaw_mode
+        self.ack_timeout_s = m.ack_timeout_s
+        self.retries = m.retries
         # After IN_PROGRESS a long action (a take-off, a calibration) may take a
         # while; the final ACK is awaited this long after each progress update.
-        self.progress_timeout_s = float(m.get("progress_timeout_s", 5.0))
-        self.heartbeat_period_s = 1.0 / max(float(m.get("heartbeat_hz", 1.0)), 1e-3)
-        self.link_timeout_s = float(m.get("link_timeout_s", 3.0))
-        self.mav_version = mavlink_wire.check_version(m.get("version", 2))
+        self.progress_timeout_s = m.progress_timeout_s
+        self.heartbeat_period_s = 1.0 / m.heartbeat_hz
+        self.link_timeout_s = m.link_timeout_s
+        self.mav_version = m.version
         self._transport_factory = transport_factory
         self.transport: Transport | None = None
         self.mav: mavlink.MAVLink | None = None
@@ -211,16 +205,14 @@ class Vehicle:
         self._changes = 0  # bumped with every notify of _cond
 
         self._hb_time: float | None = None
-        self._target = (int(m.get("target_system", 0)), int(m.get("target_component", 0)))
+        self._target = (m.target_system, m.target_component)
         self._armed = False
         self._custom_mode = -1
         self._system_status = 0
         self._att = (0.0, 0.0, 0.0)
         self._alt: dict[str, float] = {}
         self._hud_ground: float | None = None
-        self.alt_source = m.get("alt_source", "auto")
-        if self.alt_source not in ("auto", *ALT_SOURCES):
-            raise ValueError(f"mavlink.alt_source is {self.alt_source!r}; use auto or one of {', '.join(ALT_SOURCES)}")
+        self.alt_source = m.alt_source
         self._last_ack: Ack | None = None
         self._acks: deque[Ack] = deque(maxlen=32)
         self._statustext: deque[str] = deque(maxlen=8)
@@ -240,8 +232,8 @@ class Vehicle:
         if self._thread is None:
             self.transport = open_transport(self.config, self.url, self.ctx, self._transport_factory)
             self.mav = mavlink.MAVLink(
-                _Writer(self), srcSystem=int(self.mcfg["source_system"]),
-                srcComponent=int(self.mcfg.get("source_component", GCS_COMPONENT)),
+                _Writer(self), srcSystem=self.settings.source_system,
+                srcComponent=self.settings.source_component,
             )
             self.mav.robust_parsing = True
             self._stop.clear()
@@ -437,7 +429,7 @@ class Vehicle:
             log.debug("heartbeat send failed: %s", e)
 
     def _streams_due(self, now: float) -> bool:
-        if int(self.mcfg.get("stream_hz", 10)) <= 0:
+        if self.settings.stream_hz <= 0:
             return False
         if self._streams_asked is None:
             return True
@@ -447,7 +439,7 @@ class Vehicle:
         return quiet and now - self._streams_asked > 5.0
 
     def _request_streams(self, now: float) -> None:
-        hz = int(self.mcfg.get("stream_hz", 10))
+        hz = self.settings.stream_hz
         self._streams_asked = now
         ts, tc = self._target
         # ArduPilot streams by its SRn_ parameters; asking keeps a fresh board
@@ -537,7 +529,7 @@ class Vehicle:
                 self._cond_wait(left)
 
     def arm(self, force: bool | None = None) -> None:
-        force = bool(self.mcfg.get("force_arm", False)) if force is None else force
+        force = self.settings.force_arm if force is None else force
         # 21196 is ArduPilot's magic number that skips the pre-arm checks.
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196 if force else 0, name="arm()")
 
@@ -630,20 +622,19 @@ class Vehicle:
         if self.yaw_mode == "relative":
             mask, yaw_f, rate_f = TYPE_MASK_VEL_YAW, _clamp(yaw, math.pi), 0.0
         else:
-            period = max(float(self.mcfg.get("yaw_rate_period_s", 1.0)), 1e-3)
-            mask, yaw_f, rate_f = TYPE_MASK_VEL_YAW_RATE, 0.0, yaw / period
+            mask, yaw_f, rate_f = TYPE_MASK_VEL_YAW_RATE, 0.0, yaw / self.settings.yaw_rate_period_s
         return self.mav.set_position_target_local_ned_encode(
             self._ms(), ts, tc, self.frame, mask,
             0, 0, 0, vx, vy, vz_ned, 0, 0, 0, yaw_f, rate_f)
 
     def attitude_target_msg(self, vx: float, vy: float, vz_up: float, yaw: float):
         ts, tc = self._target
-        k = math.radians(float(self.mcfg.get("nogps_tilt_deg_per_mps", 10.0)))
-        lim = math.radians(float(self.mcfg.get("nogps_max_tilt_deg", 15.0)))
+        s = self.settings
+        k = math.radians(s.nogps_tilt_deg_per_mps)
+        lim = math.radians(s.nogps_max_tilt_deg)
         pitch = _clamp(-k * vx, lim)  # nose down flies forward
         roll = _clamp(k * vy, lim)  # right wing down flies right
-        climb = max(float(self.mcfg.get("nogps_climb_mps", 2.5)), 1e-3)
-        thrust = min(1.0, max(0.0, 0.5 + 0.5 * vz_up / climb))
+        thrust = min(1.0, max(0.0, 0.5 + 0.5 * vz_up / s.nogps_climb_mps))
         with self._cond:
             heading = self._att[2]
         q = _euler_to_quat(roll, pitch, heading + _clamp(yaw, math.pi))
@@ -652,11 +643,9 @@ class Vehicle:
 
     def rc_override_msg(self, vx: float, vy: float, vz_up: float, yaw: float):
         ts, tc = self._target
-        gxy = float(self.mcfg.get("rc_gain_xy", 300.0))
-        gz = float(self.mcfg.get("rc_gain_z", 500.0))
-        gyaw = float(self.mcfg.get("rc_gain_yaw", 150.0))
-        lim = float(self.mcfg.get("rc_limit_pwm", 400.0))
-        rc_map = list(self.mcfg.get("rc_map", [1, 2, 3, 4]))  # roll, pitch, throttle, yaw
+        s = self.settings
+        gxy, gz, gyaw, lim = s.rc_gain_xy, s.rc_gain_z, s.rc_gain_yaw, s.rc_limit_pwm
+        rc_map = s.rc_map  # roll, pitch, throttle, yaw
 
         def pwm(delta: float) -> int:
             return int(round(1500 + _clamp(delta, lim)))
