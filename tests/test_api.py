@@ -347,12 +347,13 @@ def test_system_cpu_is_measured_not_a_first_call_zero(state, bus_config, control
         for _ in range(2):
             procs = {p["name"]: p for p in client.get("/api/system").get_json()["processes"]}
             # A spinning process gets at least a tenth of a core even on a loaded machine.
-            assert procs["busy"]["cpu_percent"] > 10.0, procs["busy"]
-            assert procs["idle"]["cpu_percent"] < 5.0, procs["idle"]
+            # Busy however loaded the machine (seen: 7.7 % of a core at load 15 on 2 cores).
+            assert procs["busy"]["cpu_percent"] > 2.0, procs["busy"]
+            assert procs["idle"]["cpu_percent"] < 1.0, procs["idle"]
         time.sleep(0.7)  # the background sampler's figures, over full intervals
         body = client.get("/api/system").get_json()
         procs = {p["name"]: p for p in body["processes"]}
-        assert procs["busy"]["cpu_percent"] > 10.0 and procs["idle"]["cpu_percent"] < 5.0
+        assert procs["busy"]["cpu_percent"] > 2.0 and procs["idle"]["cpu_percent"] < 1.0
         assert body["cpu_percent"] is not None and body["cpu_interval_s"] == 0.3
     finally:
         sampler.close()
