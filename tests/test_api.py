@@ -346,7 +346,6 @@ def test_system_cpu_is_measured_not_a_first_call_zero(state, bus_config, control
         client = create_app(state, bus_config, control, token=TOKEN, system=sampler).test_client()
         for _ in range(2):
             procs = {p["name"]: p for p in client.get("/api/system").get_json()["processes"]}
-            # A spinning process gets at least a tenth of a core even on a loaded machine.
             # Busy however loaded the machine (seen: 7.7 % of a core at load 15 on 2 cores).
             assert procs["busy"]["cpu_percent"] > 2.0, procs["busy"]
             assert procs["idle"]["cpu_percent"] < 1.0, procs["idle"]
