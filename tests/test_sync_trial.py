@@ -13,8 +13,13 @@ from dronesem.config import load_config
 from dronesem.sim.sync import SyncTrial
 
 
+# Perception from the simulator's ground truth: these flights test the loop, not
+# the trained networks (whose weights may change), and stay fast.
+GROUND_TRUTH = ["detector.ground_truth=true", "depth.ground_truth=true"]
+
+
 def trial_config(*extra: str) -> dict:
-    return load_config(None, ["orchestrator.policy=rule", "mission.sync_s=5", *extra])
+    return load_config(None, ["orchestrator.policy=rule", "mission.sync_s=5", *GROUND_TRUTH, *extra])
 
 
 def fly(config: dict, seconds: float) -> tuple[dict, SyncTrial]:

@@ -15,8 +15,10 @@ from pathlib import Path
 
 HERE = Path(__file__).parent
 SECONDS = 50.0
+# Perception from the simulator's ground truth, so that retrained networks do not change the log.
 OVERRIDES = ["orchestrator.policy=rule", "mission.sync_s=5", "sim.seed=5",
-             "sim.start_jitter_m=0.4", "sim.start_jitter_deg=20"]
+             "sim.start_jitter_m=0.4", "sim.start_jitter_deg=20",
+             "detector.ground_truth=true", "depth.ground_truth=true"]
 
 
 def fly() -> list[dict]:
