@@ -187,8 +187,14 @@ def run_trial(config: dict, max_s: float) -> dict:
     t0 = time.monotonic()
     trial = None
     failed_reason = ""
+    label = f"{config['orchestrator']['policy']} seed {config['sim']['seed']}"
+
+    def progress(t: float) -> None:
+        if int(round(t)) % 30 == 0:  # a line every 30 simulated seconds: a long trial is visibly alive
+            print(f"  {label}: {t:.0f} s simulated, {time.monotonic() - t0:.0f} s wall", flush=True)
+
     try:
-        trial = SyncTrial(config)
+        trial = SyncTrial(config, progress=progress)
         try:
             trial.run(max_s)
         except Exception as e:  # noqa: BLE001 - a trial that breaks is a failed trial, with its reason
