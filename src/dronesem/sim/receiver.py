@@ -119,6 +119,19 @@ class Receiver:
         self.fc = fc
         self.rng = rng
         self.link_path = None
+        self._open_port(link_path)
+        self.parser = codec.FrameParser()
+        self.link = fc.add_link(Link("serial", self._send_mavlink))
+        self.link.active = True  # a UART carries the FC's streams whether or not anyone listens
+        self.seq = 0
+        self.espnow_ok = 0
+        self.espnow_fail = 0
+        self.written = 0
+        self.dropped = 0
+        self.flushes = 0
+
+    def _open_port(self, link_path: Path | None) -> None:
+        """The pty the host's sensors process opens, and its symlink at ``link_path``."""
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)  # no echo, no newline translation: it is a binary link
         os.set_blocking(self.master, False)
@@ -134,15 +147,6 @@ class Receiver:
                 link_path.unlink()  # left by a simulator that was killed
             link_path.symlink_to(self.slave_name)
             self.link_path = link_path
-        self.parser = codec.FrameParser()
-        self.link = fc.add_link(Link("serial", self._send_mavlink))
-        self.link.active = True  # a UART carries the FC's streams whether or not anyone listens
-        self.seq = 0
-        self.espnow_ok = 0
-        self.espnow_fail = 0
-        self.written = 0
-        self.dropped = 0
-        self.flushes = 0
 
     def _write(self, data: bytes) -> None:
         try:

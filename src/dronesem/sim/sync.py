@@ -36,7 +36,6 @@ from ..link import codec
 from ..link.sensors import sensors_message
 from ..topics import topic as lookup_topic
 from ..vehicle.transport import Transport
-from .flight_controller import Link
 from .receiver import Receiver
 
 log = logging.getLogger("dronesem.sim.sync")
@@ -181,21 +180,9 @@ class LocalBus:
 class MemoryReceiver(Receiver):
     """The simulated ESP32 receiver with a byte buffer for a pty."""
 
-    def __init__(self, fc, rng):  # noqa: D107 - no pty: nothing of Receiver.__init__ applies
-        self.fc = fc
-        self.rng = rng
-        self.link_path = None
-        self.to_host = bytearray()
-        self.from_host = bytearray()
-        self.parser = codec.FrameParser()
-        self.link = fc.add_link(Link("serial", self._send_mavlink))
-        self.link.active = True
-        self.seq = 0
-        self.espnow_ok = 0
-        self.espnow_fail = 0
-        self.written = 0
-        self.dropped = 0
-        self.flushes = 0
+    def _open_port(self, link_path) -> None:
+        self.to_host = bytearray()  # what the host reads
+        self.from_host = bytearray()  # what the host wrote
 
     def _write(self, data: bytes) -> None:
         self.to_host += data
@@ -312,7 +299,7 @@ class SyncTrial:
         self._pending: list[tuple[float, str, dict]] = []  # (simulated time, process, its restart record)
         try:
             self.sim = s = Simulation(c, gui=False, camera=True, receiver=False, udp=False)
-            s.receiver = MemoryReceiver(s.fc, s.rng)
+            s.receiver = MemoryReceiver(s.fc, None, s.rng)
             bus = self.bus = LocalBus()
             self.cam_pub = bus.pub("sim_camera")
             self.transport = SerialTransport(s.receiver)
