@@ -381,33 +381,27 @@ def plots(summary: dict, out: Path) -> dict[str, str]:
 
     files = {}
     pols = list(summary)
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    w = 0.8 / max(len(pols), 1)
-    for i, p in enumerate(pols):
-        ax.bar([j + i * w for j in range(len(OUTCOMES))], [summary[p]["outcomes"][o] for o in OUTCOMES], w, label=p)
-    ax.set_xticks([j + w * (len(pols) - 1) / 2 for j in range(len(OUTCOMES))])
-    ax.set_xticklabels([OUTCOME_LABELS[o] for o in OUTCOMES], rotation=15, fontsize=8)
-    ax.set_ylabel("trials")
-    ax.set_title("Navigation outcomes")
-    ax.legend()
-    fig.tight_layout()
-    files["outcomes"] = str(out / "outcomes.png")
-    fig.savefig(files["outcomes"], dpi=110)
-    plt.close(fig)
 
+    def grouped_bars(name: str, labels: list[str], values, title: str, ylabel: str, size) -> None:
+        fig, ax = plt.subplots(figsize=size)
+        w = 0.8 / max(len(pols), 1)
+        for i, p in enumerate(pols):
+            ax.bar([j + i * w for j in range(len(labels))], values(summary[p]), w, label=p)
+        ax.set_xticks([j + w * (len(pols) - 1) / 2 for j in range(len(labels))])
+        ax.set_xticklabels(labels, rotation=15 if len(labels) < 6 else 0, fontsize=8)
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.legend()
+        fig.tight_layout()
+        files[name] = str(out / f"{name}.png")
+        fig.savefig(files[name], dpi=110)
+        plt.close(fig)
+
+    grouped_bars("outcomes", [OUTCOME_LABELS[o] for o in OUTCOMES], lambda s: [s["outcomes"][o] for o in OUTCOMES],
+                 "Navigation outcomes", "trials", (7, 3.5))
     sides = ["front", "back", "right", "left", "up", "down"]
-    fig, ax = plt.subplots(figsize=(6, 3.2))
-    for i, p in enumerate(pols):
-        ax.bar([j + i * w for j in range(6)], [summary[p]["shield_breaches_by_side"].get(s, 0) for s in sides], w, label=p)
-    ax.set_xticks([j + w * (len(pols) - 1) / 2 for j in range(6)])
-    ax.set_xticklabels(sides)
-    ax.set_ylabel("breaches")
-    ax.set_title("Shield breaches per side")
-    ax.legend()
-    fig.tight_layout()
-    files["breaches"] = str(out / "breaches.png")
-    fig.savefig(files["breaches"], dpi=110)
-    plt.close(fig)
+    grouped_bars("breaches", sides, lambda s: [s["shield_breaches_by_side"].get(x, 0) for x in sides],
+                 "Shield breaches per side", "breaches", (6, 3.2))
 
     fig, ax = plt.subplots(figsize=(6, 3.2))
     centres = [(a + b) / 2 for a, b in zip(HIST_BINS, HIST_BINS[1:])]
