@@ -318,7 +318,31 @@ class Publisher:
 
 
 # --- subscriber ---------------------------------------------------------------------------------------------
-class Subscriber:
+class Liveness:
+    """``alive``: a message within 10 periods (at least 0.5 s); ``on_time``: the
+    measured rate at least 90 % of the expected one; from ``meter`` and
+    ``expected_hz``, on the process's clock."""
+
+    @property
+    def alive(self) -> bool:
+        last = self.meter.last
+        if last is None:
+            return False
+        if self.expected_hz <= 0:
+            return True
+        return clock.monotonic() - last < max(10.0 / self.expected_hz, 0.5)
+
+    @property
+    def on_time(self) -> bool:
+        if self.expected_hz <= 0:
+            return self.alive
+        return self.alive and self.meter.rate() >= 0.9 * self.expected_hz
+
+    def age_s(self) -> float | None:
+        return None if self.meter.last is None else clock.monotonic() - self.meter.last
+
+
+class Subscriber(Liveness):
     """One topic. ``alive``: a message within 10 periods (at least 0.5 s);
     ``on_time``: the measured rate is at least 90 % of the expected one. Both,
     and ``age_s``, are read on the process's clock (``clock.monotonic``), so a
@@ -420,24 +444,6 @@ class Subscriber:
             first = self.recv(timeout_ms)
             msgs = [first] + self.drain() if first is not None else []
         return msgs[-1] if msgs else None
-
-    @property
-    def alive(self) -> bool:
-        last = self.meter.last
-        if last is None:
-            return False
-        if self.expected_hz <= 0:
-            return True
-        return clock.monotonic() - last < max(10.0 / self.expected_hz, 0.5)
-
-    @property
-    def on_time(self) -> bool:
-        if self.expected_hz <= 0:
-            return self.alive
-        return self.alive and self.meter.rate() >= 0.9 * self.expected_hz
-
-    def age_s(self) -> float | None:
-        return None if self.meter.last is None else clock.monotonic() - self.meter.last
 
     def close(self) -> None:
         self.sock.close(0)

@@ -194,10 +194,16 @@ class Receiver:
                 break
             if not chunk:
                 break
-            for d in self.parser.feed(chunk):
-                if d.ftype == codec.TYPE_MAVLINK:
-                    self.fc.feed(self.link, d.value)
-                    n += 1
+            n += self.to_fc(chunk)
+        return n
+
+    def to_fc(self, chunk: bytes) -> int:
+        """Bytes from the host: MAVLink frames go to the flight controller."""
+        n = 0
+        for d in self.parser.feed(chunk):
+            if d.ftype == codec.TYPE_MAVLINK:
+                self.fc.feed(self.link, d.value)
+                n += 1
         return n
 
     def close(self) -> None:

@@ -31,7 +31,7 @@ from collections import defaultdict, deque
 from typing import Any, Callable, Iterable
 
 from .. import clock
-from ..bus import RateMeter
+from ..bus import Liveness, RateMeter
 from ..link import codec
 from ..link.sensors import sensors_message
 from ..topics import topic as lookup_topic
@@ -69,7 +69,7 @@ class LocalPublisher:
         pass
 
 
-class LocalSubscriber:
+class LocalSubscriber(Liveness):
     def __init__(self, bus: "LocalBus", name: str):
         self.topic = lookup_topic(name)
         self.name = name
@@ -105,22 +105,6 @@ class LocalSubscriber:
     def recv_latest(self, timeout_ms: int = 0):
         msgs = self.drain()
         return msgs[-1] if msgs else None
-
-    @property
-    def alive(self) -> bool:
-        last = self.meter.last
-        if last is None:
-            return False
-        if self.expected_hz <= 0:
-            return True
-        return clock.monotonic() - last < max(10.0 / self.expected_hz, 0.5)
-
-    @property
-    def on_time(self) -> bool:
-        return self.alive
-
-    def age_s(self) -> float | None:
-        return None if self.meter.last is None else clock.monotonic() - self.meter.last
 
     def close(self) -> None:
         subs = self._bus.subs[self.name]
@@ -193,12 +177,7 @@ class MemoryReceiver(Receiver):
             return 0
         chunk = bytes(self.from_host)
         self.from_host.clear()
-        n = 0
-        for d in self.parser.feed(chunk):
-            if d.ftype == codec.TYPE_MAVLINK:
-                self.fc.feed(self.link, d.value)
-                n += 1
-        return n
+        return self.to_fc(chunk)
 
     def close(self) -> None:
         pass
