@@ -9,6 +9,9 @@ import sys
 import pytest
 
 from dronesem import clock
+
+# Whole flights: seconds to minutes of wall time on a loaded 2-core machine.
+pytestmark = pytest.mark.timeout(900)
 from dronesem.config import load_config
 from dronesem.sim.sync import SyncTrial
 
