@@ -409,42 +409,53 @@ class SilentBackend(LlmBackend):
         return {"backend": self.name, "standin": False}
 
 
-def test_no_decision_failsafe_hovers_after_the_default_1_5_s(bus_config, io):
-    """The default config (no_decision_hover_s 1.5): a model that never answers
-    leaves the drone without a valid decision; 1.5 s after the sensors came in
-    (the first moment a decision was due) the orchestrator publishes a hover
-    and sends it to the vehicle."""
-    assert bus_config["orchestrator"]["no_decision_hover_s"] == 1.5
-    bus_config["orchestrator"]["fallback"] = "none"  # nothing else answers: the failsafe must
-    pub, sub = io
-    veh = FakeVehicle()
+def test_no_decision_failsafe_hovers_after_the_default_1_5_s():
+    """The default no_decision_hover_s (1.5 s), on a virtual clock so that the
+    host's load cannot move it: a model that never answers, and no rule
+    fallback, leave the drone without a valid decision; the first step past
+    1.5 s after the orchestrator began publishes a hover and sends it to the vehicle."""
+    from dronesem import clock
+    from dronesem.config import load_config
+    from dronesem.sim.sync import LocalBus
+
+    cfg = load_config(None, ["orchestrator.fallback=none"])
+    assert cfg["orchestrator"]["no_decision_hover_s"] == 1.5
+    vc = clock.VirtualClock()
+    previous = clock.get()
+    clock.use(vc)
     backend = SilentBackend()
-    with running(bus_config, vehicle=veh, backend=backend) as node:
-        try:
-            # Up and listening: without sensors it holds the drone ("no sensors yet").
-            wait_for(sub, lambda c: c.source == "hover" and "no sensors" in c.reason)
-            t0 = time.monotonic()
-            seen = []  # (monotonic time received, command)
-            hover = None
-            while time.monotonic() < t0 + 5.0 and hover is None:
-                pub.send(sensors())
-                c = sub.recv(20)
-                if c is not None:
-                    seen.append((time.monotonic(), c))
-                    if c.source == "hover" and "no valid decision" in c.reason:
-                        hover = seen[-1]
-            assert hover is not None, [(c.source, c.reason) for _, c in seen][-10:]
-            t_hover, cmd = hover
-            assert 1.45 <= t_hover - t0 <= 1.9, t_hover - t0
-            assert (cmd.vx, cmd.vy, cmd.vz, cmd.yaw) == (0.0, 0.0, 0.0, 0.0)
-            assert cmd.reason.startswith("no valid decision for 1.5 s"), cmd.reason
-            before = [c.source for t, c in seen if t < t_hover]
-            assert "llm" not in before and "fallback" not in before  # nothing valid came from the model
-            assert backend.calls == 1 and node.worker.busy_since is not None  # it is still "thinking"
-            time.sleep(0.05)
-            assert veh.of("hover")  # the vehicle was told to hover too
-        finally:
-            backend.release.set()
+    bus = LocalBus()
+    sensors_pub, commands = bus.pub("sensors"), bus.sub("commands")
+    veh = FakeVehicle()
+    node = Orchestrator(cfg, sm=bus.submaster(["detections", "scene", "sensors", "depth", "telemetry",
+                                                "control", "frames"]),
+                        commands=bus.pub("commands"), health=bus.pub("health"), vehicle=veh,
+                        mission=FakeMission(), backend=backend, connect_vehicle=False)
+    try:
+        node.setup()
+        assert node.worker.loaded.wait(10)
+        seen = []
+        t = 0.0
+        while t < 3.0:
+            t = round(t + 0.01, 2)
+            vc.advance_to(t)
+            sensors_pub.send(sensors())
+            node.step()
+            seen += [(t, c) for c in commands.drain()]
+        hovers = [(t, c) for t, c in seen if c.source == "hover" and "no valid decision" in c.reason]
+        assert hovers, [(t, c.source, c.reason) for t, c in seen][:10]
+        t_hover, cmd = hovers[0]
+        assert t_hover == pytest.approx(1.51, abs=1e-6)  # the first step past 1.5 s since it began (t = 0)
+        assert (cmd.vx, cmd.vy, cmd.vz, cmd.yaw) == (0.0, 0.0, 0.0, 0.0)
+        assert cmd.reason.startswith("no valid decision for 1.5 s"), cmd.reason
+        before = [c.source for tt, c in seen if tt < t_hover]
+        assert "llm" not in before and "fallback" not in before  # nothing valid came from the model
+        assert backend.calls == 1 and node.worker.busy_since is not None  # it is still "thinking"
+        assert veh.of("hover")  # the vehicle was told to hover too
+    finally:
+        backend.release.set()
+        node.teardown()
+        clock.use(previous)
 
 
 def test_the_loop_never_starves_while_the_llm_is_busy(bus_config, io):
