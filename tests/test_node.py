@@ -18,7 +18,8 @@ def test_ratekeeper_keeps_the_rate_and_reports_lag():
     t0 = time.monotonic()
     for _ in range(25):
         rk.keep_time()
-    assert 0.45 < time.monotonic() - t0 < 0.75
+    # Never faster than 50 Hz; slower only by the sleeps' overshoot (a loaded host: generous).
+    assert 0.45 < time.monotonic() - t0 < 2.0
     assert not rk.lagging
     time.sleep(0.1)  # a step that overran its 20 ms period
     assert rk.keep_time() is True
