@@ -101,10 +101,11 @@ def loss_of(model, batch, smoothing: float, bf16: bool = False):
     import torch
     import torch.nn.functional as F
 
-    ids, lab, att = batch
+    device = next(model.parameters()).device
+    ids, lab, att = (t.to(device) for t in batch)
     answer = (lab != IGNORE).any(dim=0).nonzero()
     keep = ids.shape[1] - int(answer[0]) + 1 if len(answer) else 1  # the answer and the token before it
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
         logits = model(input_ids=ids, attention_mask=att, logits_to_keep=keep).logits[:, :-1]
     target = lab[:, -keep + 1:] if keep > 1 else lab[:, :0]
     return F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), target.reshape(-1), ignore_index=IGNORE,
@@ -182,6 +183,7 @@ def train(args) -> int:
         cfg = LoraConfig(r=args.r, lora_alpha=args.alpha, lora_dropout=args.dropout,
                          target_modules=["q_proj", "v_proj"], task_type="CAUSAL_LM", bias="none")
         model = get_peft_model(base, cfg)
+    model.to(args.device)
     model.train()
     params = [p for p in model.parameters() if p.requires_grad]
     n_train = sum(p.numel() for p in params)
@@ -291,7 +293,7 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
         "first_val_loss": va[0][1] if va else None, "final_val_loss": va[-1][1] if va else None,
         "best_val_loss": best if math.isfinite(best) else None,
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                    "threads": args.threads, "python": platform.python_version()},
+                    "threads": args.threads, "device": args.device, "python": platform.python_version()},
     }
     (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
 
@@ -315,6 +317,11 @@ def export(args) -> int:
         _, tok, model = load_base(torch.float32)
         model.config.save_pretrained(str(base_dir))
         tok.save_pretrained(str(base_dir))
+        # As a transformers checkpoint of the model would say it (not "loaded from a GGUF").
+        cfg = json.loads((base_dir / "config.json").read_text())
+        cfg.pop("quantization_config", None)
+        cfg["architectures"] = [type(model).__name__]
+        (base_dir / "config.json").write_text(json.dumps(cfg, indent=2))
     dst = Path(args.gguf)
     dst.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=str(llama_cpp / "gguf-py") + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -345,6 +352,7 @@ def main(argv=None) -> int:
     ap.add_argument("--val-size", type=int, default=96)
     ap.add_argument("--limit", type=int, default=0, help="use only the first N training scenes")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default="cpu", help="cpu, or cuda where a GPU is lent (the same run, faster)")
     ap.add_argument("--fp32", dest="bf16", action="store_false",
                     help="compute in float32 (default: bfloat16 autocast, the CPU analogue of the paper's FP16)")
     ap.add_argument("--print-every", type=int, default=5)

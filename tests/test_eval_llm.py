@@ -243,3 +243,23 @@ def test_training_sequences_are_the_backends_tokens():
         assert b.llm.detokenize(answer).decode() == answer_text(label)
     finally:
         b.close()
+
+
+@pytest.mark.model
+def test_the_committed_adapter_loads_on_the_real_model(bus_config):
+    """models/ holds the fine-tuned adapter; llama.cpp applies it to SmolLM2-135M
+    and the answers keep the schema."""
+    from dronesem.decide.llm import make_backend
+    from dronesem.config import resolve_path
+
+    adapter = resolve_path(llm_eval.DEFAULT_ADAPTER)
+    assert adapter.is_file() and llm_eval.is_adapter(adapter)
+    bus_config["llm"]["lora"], bus_config["llm"]["prompt"] = str(adapter), "short"
+    b = make_backend(bus_config)
+    b.load()
+    try:
+        info = b.describe()
+        assert info["lora"] == str(adapter) and info["lora_error"] is None and info["prompt"] == "short"
+        parse(b.decide(prompt.EXAMPLE_INPUT).text, bus_config["limits"])
+    finally:
+        b.close()
