@@ -189,13 +189,14 @@ def train(args) -> int:
     n_train = sum(p.numel() for p in params)
     opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.0)
     sched = get_cosine_schedule_with_warmup(opt, args.warmup, args.max_steps)
-    step, best, bad_evals, epoch = 0, math.inf, 0, 0
+    step, best, bad_evals, epoch, consumed = 0, math.inf, 0, 0, 0
     log_path = out / "log.jsonl"
     if args.resume and (ckpt / "state.pt").is_file():
         st = torch.load(ckpt / "state.pt", weights_only=False)
         opt.load_state_dict(st["opt"])
         sched.load_state_dict(st["sched"])
         step, best, bad_evals, epoch = st["step"], st["best"], st["bad_evals"], st["epoch"]
+        consumed = st.get("consumed", 0)
         random.setstate(st["py_rng"])
         torch.set_rng_state(st["torch_rng"])
         print(f"resumed at step {step} (best validation loss {best:.4f})", flush=True)
@@ -209,6 +210,8 @@ def train(args) -> int:
         spent0 = json.loads((out / "report.json").read_text()).get("train_s", 0.0)
     stop = ""
     micro = batches(tr, args.batch, rng)
+    for _ in range(consumed):  # a resumed run goes on where the epoch was
+        next(micro, None)
     if step == 0:
         v = evaluate(model, va, tok.pad_token_id, args.batch, args.smoothing, args.bf16)
         logf.write(json.dumps({"step": 0, "val_loss": v}) + "\n")
@@ -221,10 +224,11 @@ def train(args) -> int:
             try:
                 b = next(micro)
             except StopIteration:
-                epoch += 1
+                epoch, consumed = epoch + 1, 0
                 rng = random.Random(args.seed + epoch)
                 micro = batches(tr, args.batch, rng)
                 b = next(micro)
+            consumed += 1
             loss = loss_of(model, collate(b, tok.pad_token_id), args.smoothing, args.bf16) / args.accum
             loss.backward()
             acc += float(loss.detach())
@@ -253,7 +257,7 @@ def train(args) -> int:
                 bad_evals += 1
             model.save_pretrained(str(ckpt))
             torch.save({"opt": opt.state_dict(), "sched": sched.state_dict(), "step": step, "best": best,
-                        "bad_evals": bad_evals, "epoch": epoch, "py_rng": random.getstate(),
+                        "bad_evals": bad_evals, "epoch": epoch, "consumed": consumed, "py_rng": random.getstate(),
                         "torch_rng": torch.get_rng_state()}, ckpt / "state.pt")
             _report(out, args, gguf, len(tr), len(va), n_train, step, best, spent, "running", lens)
             plot(log_path, out / "loss.png")
