@@ -204,15 +204,18 @@ def is_adapter(path: Path) -> bool:
 
 def model_config(config: dict, model: str) -> tuple[str, dict]:
     """(name, config) for ``--model``: ``base`` (the configured or packaged
-    model, the full prompt, no adapter), a LoRA adapter GGUF (on the base
-    model, with the short prompt it was trained with) or a model GGUF."""
+    model, the full prompt, no adapter), ``base:short`` (the same with the
+    short prompt: what an adapter adds, measured against its own prompt), a
+    LoRA adapter GGUF (on the base model, with the short prompt it was trained
+    with) or a model GGUF."""
     from ..config import ConfigError, resolve_path
 
     cfg = copy.deepcopy(config)
     llm = cfg["llm"]
-    if model == "base":
-        llm["lora"], llm["prompt"] = "", "full"
-        return "base SmolLM2-135M" if not llm["model"] else f"base {Path(llm['model']).name}", cfg
+    if model in ("base", "base:short"):
+        llm["lora"], llm["prompt"] = "", "short" if model == "base:short" else "full"
+        name = "base SmolLM2-135M" if not llm["model"] else f"base {Path(llm['model']).name}"
+        return name + (", short prompt" if model == "base:short" else ""), cfg
     p = resolve_path(model)
     if not p.is_file():
         raise ConfigError(f"--model {model!r}: no such file; give 'base', a GGUF model or a LoRA adapter GGUF")
@@ -257,7 +260,8 @@ def register(sub) -> None:
                                    "direction accuracy, F1, exact and partial match, the paper's 10 %% match, "
                                    "BLEU, ROUGE-L, response time.")
     p.add_argument("--model", action="append", default=[], metavar="M",
-                   help="base, a GGUF model or a LoRA adapter GGUF (repeatable); default: base and "
+                   help="base, base:short (short prompt), a GGUF model or a LoRA adapter GGUF (repeatable); "
+                        "default: base and "
                         f"{DEFAULT_ADAPTER} when it exists")
     p.add_argument("--policy", action="append", default=[], choices=["rule"],
                    help="also score the rule policy (on by default when no --model is given)")
