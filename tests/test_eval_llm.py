@@ -12,7 +12,7 @@ from dronesem.config import load_config
 from dronesem.decide import shield
 from dronesem.decide.llm import prompt
 from dronesem.decide.llm.llama_backend import LlamaCppBackend
-from dronesem.decide.llm.tiny_gguf import write_tiny_llama
+from dronesem.decide.llm.tiny_gguf import write_tiny_llama, write_tiny_lora
 from dronesem.decide.output import parse
 from dronesem.evaluation import llm_eval
 from dronesem.evaluation.scenes import (PAPER_LABEL, SceneMaker, paper_example, read_jsonl,
@@ -195,6 +195,25 @@ def test_missing_or_corrupt_adapter_falls_back_to_the_base_model(tmp_path, caplo
         parse(b.decide(prompt.EXAMPLE_INPUT).text, {"vxy": 0.5, "vz": 0.3, "yaw": 3.15})
     finally:
         b.close()
+
+
+def test_an_adapter_is_applied_to_the_model(tmp_path, capsys):
+    tiny = write_tiny_llama(tmp_path / "tiny.gguf")
+    adapter = write_tiny_lora(tmp_path / "tiny-lora.gguf")
+    assert llm_eval.is_adapter(adapter)
+    b = LlamaCppBackend(tiny, n_ctx=4096, example=False, lora=adapter, prompt="short")
+    b.load()
+    try:
+        info = b.describe()
+        assert info["lora"] == str(adapter) and info["lora_error"] is None and info["prompt"] == "short"
+        assert b.decide(prompt.EXAMPLE_INPUT).text.startswith('{"output":{"vx":')
+    finally:
+        b.close()
+    # eval llm puts an adapter on the base model (here: the tiny one) with the short prompt.
+    assert cli_main(["eval", "llm", "--model", str(adapter), "--limit", "2", "--json", "--set",
+                     f"llm.model={tiny}", "--set", "llm.n_ctx=4096"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["policies"]["fine-tuned (tiny-lora.gguf)"]
+    assert row["info"]["lora"] == str(adapter) and row["info"]["prompt"] == "short"
 
 
 def test_a_model_gguf_is_no_adapter(tmp_path):

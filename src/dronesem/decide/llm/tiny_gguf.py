@@ -84,3 +84,27 @@ def write_tiny_llama(path: str | Path, *, n_embd: int = 32, n_layer: int = 1, n_
     w.write_tensors_to_file()
     w.close()
     return path
+
+
+def write_tiny_lora(path: str | Path, *, n_embd: int = 32, n_layer: int = 1, r: int = 2, alpha: float = 4.0,
+                    seed: int = 0) -> Path:
+    """A LoRA adapter for ``write_tiny_llama``'s model in llama.cpp's adapter
+    GGUF format (what convert_lora_to_gguf.py writes): random A and B on
+    attn_q and attn_v of every layer."""
+    import gguf
+
+    path = Path(path)
+    rng = np.random.default_rng(seed)
+    w = gguf.GGUFWriter(str(path), "llama")
+    w.add_string("general.type", "adapter")
+    w.add_string("adapter.type", "lora")
+    w.add_float32("adapter.lora.alpha", float(alpha))
+    for i in range(n_layer):
+        for t in ("attn_q", "attn_v"):
+            w.add_tensor(f"blk.{i}.{t}.weight.lora_a", rng.normal(0, 0.1, (r, n_embd)).astype(np.float32))
+            w.add_tensor(f"blk.{i}.{t}.weight.lora_b", rng.normal(0, 0.1, (n_embd, r)).astype(np.float32))
+    w.write_header_to_file()
+    w.write_kv_data_to_file()
+    w.write_tensors_to_file()
+    w.close()
+    return path
