@@ -4,6 +4,10 @@ frames rendered from generated houses (scripts/make_dataset.py), and install it.
 
     nice -n 19 python scripts/train_detector.py --data runs/data/sim --epochs 30
     nice -n 19 python scripts/train_detector.py --resume        # after an interruption
+    # a second phase from a run's weights: a short fine-tune without mosaic, lower rate
+    nice -n 19 python scripts/train_detector.py --weights runs/train/yolo11n-sim/weights/last.pt \
+        --name yolo11n-sim-ft --epochs 2 --mosaic 0 --close-mosaic 0 --warmup-epochs 0 \
+        --optimizer AdamW --lr0 0.0002 --lrf 0.5
     python scripts/train_detector.py --install runs/train/yolo11n-sim   # copy a finished run
 
 The dataset is read back first (dronesem.sim.dataset.check_split): a corrupt
@@ -86,6 +90,14 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--patience", type=int, default=100)
+    ap.add_argument("--weights", type=Path, help="start from these weights (a run's last.pt: a second "
+                    "phase, e.g. a short fine-tune without mosaic) instead of yolo11n.yaml's random ones")
+    ap.add_argument("--optimizer", default="auto", help="ultralytics' optimizer (auto: AdamW for short runs)")
+    ap.add_argument("--lr0", type=float, help="initial learning rate (default: ultralytics' choice)")
+    ap.add_argument("--lrf", type=float, default=0.01, help="final learning rate, a fraction of lr0")
+    ap.add_argument("--mosaic", type=float, default=1.0)
+    ap.add_argument("--close-mosaic", type=int, default=10, help="the last N epochs without mosaic")
+    ap.add_argument("--warmup-epochs", type=float, default=3.0)
     ap.add_argument("--project", type=Path, default=ROOT / "runs" / "train")
     ap.add_argument("--name", default="yolo11n-sim")
     ap.add_argument("--resume", action="store_true", help="continue the run's last.pt")
@@ -109,12 +121,16 @@ def main(argv=None) -> int:
         model.train(resume=True)
     else:
         data_yaml = lists(args.data, run)
-        model = YOLO("yolo11n.yaml")  # the architecture only: random weights
+        # The architecture only (random weights), or a first phase's weights.
+        model = YOLO(str(args.weights) if args.weights else "yolo11n.yaml")
+        extra = {"lr0": args.lr0, "optimizer": args.optimizer if args.optimizer != "auto" else None}
         model.train(
             data=str(data_yaml), epochs=args.epochs, imgsz=args.imgsz, batch=args.batch, seed=args.seed,
             deterministic=True, workers=args.workers, device=args.device, project=str(args.project.resolve()),
-            name=args.name, exist_ok=True, pretrained=False, amp=False, plots=True, patience=args.patience,
-            verbose=True,
+            name=args.name, exist_ok=True, pretrained=bool(args.weights), amp=False, plots=True,
+            patience=args.patience, verbose=True, lrf=args.lrf, mosaic=args.mosaic,
+            close_mosaic=args.close_mosaic, warmup_epochs=args.warmup_epochs,
+            **{k: v for k, v in extra.items() if v is not None},
         )
     took = time.time() - t0
     # Time over all sessions of a resumed run: ultralytics keeps it in results.csv.
