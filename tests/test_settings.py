@@ -144,3 +144,82 @@ def test_the_grep_finds_a_fallback(tmp_path):
     p = tmp_path / "old.py"
     p.write_text('timeout = float(self.cfg.get("land_timeout_s", 30.0))\nx = f.get("type")\n')
     assert [r for _, r in _get_calls(p) if r not in GET_ALLOWED_ON] == ["self.cfg"]
+
+
+# --- the decision sections: orchestrator, shield, limits ----------------------------------------------
+DECIDE_DIR = Path(settings.__file__).parent / "decide"
+
+
+@pytest.mark.parametrize("override,message", [
+    ("orchestrator.policy=foo", "config key 'orchestrator.policy' must be one of llm, rule, got 'foo'"),
+    ("orchestrator.fallback=maybe", "config key 'orchestrator.fallback' must be one of rule, none, got 'maybe'"),
+    ("limits.vxy=-0.5", "config key 'limits.vxy' must be at least 0, got -0.5"),
+    ("limits.vz=-1", "config key 'limits.vz' must be at least 0, got -1.0"),
+    ("orchestrator.decision_hz=0", "config key 'orchestrator.decision_hz' must be above 0, got 0.0"),
+    ("orchestrator.llm_timeout_s=-1", "config key 'orchestrator.llm_timeout_s' must be above 0, got -1.0"),
+    ("orchestrator.max_detections=-1", "config key 'orchestrator.max_detections' must be at least 0, got -1"),
+    ("shield.reflex_speed=-0.3", "config key 'shield.reflex_speed' must be at least 0, got -0.3"),
+    ("shield.offsets_mm.front=-5", "config key 'shield.offsets_mm.front' must be at least 0, got -5"),
+])
+def test_a_wrong_decision_value_fails_at_load_in_one_line(override, message):
+    with pytest.raises(ConfigError) as e:
+        load_config(overrides=[override])
+    assert "\n" not in str(e.value)
+    assert str(e.value) == message
+
+
+@pytest.mark.parametrize("cls", [settings.OrchestratorSettings, settings.ShieldSettings, settings.LimitsSettings])
+def test_the_decision_sections_hold_default_yaml_exactly(cls):
+    d = defaults()[cls.SECTION]
+    s = cls.from_config(load_config())
+    assert [f.name for f in dataclasses.fields(cls)] == list(d)
+    assert {f.name: getattr(s, f.name) for f in dataclasses.fields(cls)} == d
+
+
+def test_the_decision_sections_are_typed_and_read_only():
+    s = settings.load(load_config(overrides=["orchestrator.policy=rule", "limits.vz=1"]))
+    assert s.orchestrator.policy == "rule" and s.orchestrator.fallback == "rule"
+    assert s.limits.vz == 1.0 and type(s.limits.vz) is float
+    assert type(s.shield.reflex_mm) is float and type(s.orchestrator.centre_deadband_mm) is float
+    assert dict(s.shield.offsets_mm) == defaults()["shield"]["offsets_mm"]
+    with pytest.raises(TypeError):
+        s.shield.offsets_mm["front"] = 0  # type: ignore[index]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.limits.vxy = 9.0  # type: ignore[misc]
+
+
+def test_the_orchestrator_refuses_a_dict_changed_after_load():
+    from dronesem.decide.orchestrator import Orchestrator
+
+    bad = load_config()
+    bad["orchestrator"]["fallback"] = "maybe"
+    with pytest.raises(ConfigError, match=r"^config key 'orchestrator.fallback' must be one of rule, none"):
+        Orchestrator(bad, connect_vehicle=False)
+
+
+def _section_casts_and_lookups(path: Path) -> list[tuple[int, str]]:
+    """float(self.oc[...]) style casts, and any self.oc / self.scfg / self.limits subscript."""
+    typed = {"self.oc", "self.scfg", "self.limits"}
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Subscript) and ast.unparse(node.value) in typed:
+            out.append((node.lineno, ast.unparse(node)))
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("float", "int")
+              and node.args and any(ast.unparse(node.args[0]).startswith(t) for t in typed)):
+            out.append((node.lineno, ast.unparse(node)))
+    return out
+
+
+def test_no_casts_or_string_lookups_of_the_decision_sections_in_the_orchestrator():
+    path = DECIDE_DIR / "orchestrator.py"
+    assert not _section_casts_and_lookups(path), \
+        f"orchestrator.py: {_section_casts_and_lookups(path)}: read the typed sections' attributes"
+    text = path.read_text()
+    for section in ("orchestrator", "shield"):
+        assert f'["{section}"]' not in text, f"orchestrator.py reads config[{section!r}]: use the typed section"
+
+
+def test_the_scan_finds_the_old_casts(tmp_path):
+    p = tmp_path / "old.py"
+    p.write_text('a = float(self.oc["decision_hz"])\nb = self.scfg["offsets_mm"]\nc = self.oc.decision_hz\n')
+    assert sorted({line for line, _ in _section_casts_and_lookups(p)}) == [1, 2]

@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, ClassVar, Literal, get_args, get_origin, get_type_hints
 
 from .config import ConfigError
@@ -35,6 +37,8 @@ YawMode = Literal["relative", "rate"]
 LandOn = Literal["pad", "never"]
 PadDetect = Literal["either", "class", "marker"]
 TakeoffHow = Literal["auto", "command", "climb"]
+Policy = Literal["llm", "rule"]
+Fallback = Literal["rule", "none"]
 
 
 # --- ranges, as field metadata ----------------------------------------------------------------
@@ -87,10 +91,19 @@ def _value(key: str, hint: Any, value: Any) -> Any:
         elif len(value) != len(args):
             raise ConfigError(f"config key {key!r} must be a list of {len(args)}, got {value!r}")
         return tuple(_value(f"{key}[{i}]", a, v) for i, (a, v) in enumerate(zip(args, value)))
+    if origin is Mapping:
+        kt, vt = get_args(hint)
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"config key {key!r} must be a mapping, got {value!r}")
+        return MappingProxyType({_value(key, kt, k): _value(f"{key}.{k}", vt, v) for k, v in value.items()})
     raise TypeError(f"{key}: no check for the annotation {hint!r}")  # a bug in a section class
 
 
-def _range(key: str, meta: Any, value: float) -> None:
+def _range(key: str, meta: Any, value: Any) -> None:
+    if isinstance(value, Mapping):  # a range on a mapping applies to each of its values
+        for k, v in value.items():
+            _range(f"{key}.{k}", meta, v)
+        return
     if "above" in meta and not value > meta["above"]:
         raise ConfigError(f"config key {key!r} must be above {_fmt(meta['above'])}, got {value!r}")
     lo, hi = meta.get("at_least"), meta.get("at_most")
@@ -200,15 +213,77 @@ class MissionSettings(Section):
     land_timeout_s: float = above(0)
 
 
-SECTIONS: tuple[type[Section], ...] = (MavlinkSettings, MissionSettings)
+@dataclass(frozen=True)
+class OrchestratorSettings(Section):
+    """``orchestrator``: decisions, failsafes and the LLM input (decide/orchestrator.py).
+
+    The ``rule_*`` keys and the input sizes are read by the rule policy and the
+    structured input from the config dict; they are checked here all the same."""
+
+    SECTION: ClassVar[str] = "orchestrator"
+
+    policy: Policy
+    decision_hz: float = above(0)
+    llm_timeout_s: float = above(0)
+    fallback: Fallback
+    stale_sensors_s: float = above(0)
+    no_decision_hover_s: float = above(0)
+    reflex_send_hz: float = above(0)
+    max_detections: int = at_least(0)
+    context_max_chars: int = at_least(0)
+    detections_max_age_s: float = at_least(0)
+    scene_max_age_s: float = at_least(0)
+    depth_max_age_s: float = at_least(0)
+    rule_stop_mm: int = at_least(0)
+    rule_slow_mm: int = at_least(0)
+    rule_turn_rad: float = at_least(0)
+    rule_corridor_deg: float = within(0, 180)
+    rule_wall_mm: int = at_least(0)
+    rule_block_mm: int = at_least(0)
+    rule_door_speed: float = at_least(0)
+    rule_pass_mm: int = at_least(0)
+    rule_turn_in_steps: int = at_least(0)
+    rule_enter_mm: int = at_least(0)
+    rule_align_gain: float = at_least(0)
+    rule_see_through_mm: int = at_least(0)
+    centre_deadband_mm: float = at_least(0)
+
+
+@dataclass(frozen=True)
+class ShieldSettings(Section):
+    """``shield``: the protective shield (decide/shield.py, decide/orchestrator.py)."""
+
+    SECTION: ClassVar[str] = "shield"
+
+    offsets_mm: Mapping[str, int] = at_least(0)  # per side; read-only
+    reflex_mm: float = at_least(0)
+    reflex_speed: float = at_least(0)
+
+
+@dataclass(frozen=True)
+class LimitsSettings(Section):
+    """``limits``: the bounds every command is clamped to (decide/output.py)."""
+
+    SECTION: ClassVar[str] = "limits"
+
+    vxy: float = at_least(0)
+    vz: float = at_least(0)
+    yaw: float = at_least(0)
+
+
+SECTIONS: tuple[type[Section], ...] = (MavlinkSettings, MissionSettings, OrchestratorSettings,
+                                       ShieldSettings, LimitsSettings)
 
 
 @dataclass(frozen=True)
 class Settings:
     mavlink: MavlinkSettings
     mission: MissionSettings
+    orchestrator: OrchestratorSettings
+    shield: ShieldSettings
+    limits: LimitsSettings
 
 
 def load(config: dict) -> Settings:
     """Every typed section of ``config``; the first wrong value raises ConfigError."""
-    return Settings(mavlink=MavlinkSettings.from_config(config), mission=MissionSettings.from_config(config))
+    return Settings(**{cls.SECTION: cls.from_config(config) for cls in SECTIONS})

@@ -33,6 +33,7 @@ from typing import Any
 from .. import clock
 from ..messages import Command
 from ..node import Node
+from ..settings import LimitsSettings, OrchestratorSettings, ShieldSettings
 from . import output, rule_policy, shield
 from .pad_approach import PadApproach
 from .structured_input import StructuredInput, build
@@ -181,14 +182,11 @@ class Orchestrator(Node):
     def __init__(self, config: dict, *, ctx=None, health=None, sm=None, commands=None,
                  vehicle=None, mission=None, backend=None, connect_vehicle: bool = True):
         super().__init__(config, ctx=ctx, health=health)
-        self.oc = config["orchestrator"]
-        self.scfg = config["shield"]
-        self.limits = config["limits"]
-        self.policy = self.oc["policy"]
-        if self.policy not in ("llm", "rule"):
-            raise ValueError(f"orchestrator.policy must be llm or rule, got {self.policy!r}")
-        if self.oc["fallback"] not in ("rule", "none"):
-            raise ValueError(f"orchestrator.fallback must be rule or none, got {self.oc['fallback']!r}")
+        # Typed, validated sections (dronesem.settings): a wrong value is a ConfigError here.
+        self.oc = OrchestratorSettings.from_config(config)
+        self.scfg = ShieldSettings.from_config(config)
+        self.limits = LimitsSettings.from_config(config)
+        self.policy = self.oc.policy
         # Frames only for the "H" marker check: decoding 30 Hz JPEGs is not free.
         self.topics = INPUT_TOPICS + (
             ("frames",) if config["mission"]["pad_detect"] in ("marker", "either") else ())
@@ -313,13 +311,13 @@ class Orchestrator(Node):
 
     # --- layer 2: the reflex ---------------------------------------------------------------------------
     def on_sensors(self, s) -> None:
-        self.adjusted = shield.adjust(s.tof_mm, self.scfg["offsets_mm"])
+        self.adjusted = shield.adjust(s.tof_mm, self.scfg.offsets_mm)
         seen = self.adjusted
         if self._phase() == "takeoff":
             # Climbing off the floor: the floor is near by design, not an obstacle.
             seen = {**seen, "down": None}
-        r = shield.reflex(seen, float(self.scfg["reflex_mm"]), float(self.scfg["reflex_speed"]),
-                          float(self.limits["vz"]), float(self.oc["centre_deadband_mm"]))
+        r = shield.reflex(seen, self.scfg.reflex_mm, self.scfg.reflex_speed,
+                          self.limits.vz, self.oc.centre_deadband_mm)
         if self.mission is not None:
             self.mission.reflex_active = r is not None and self._airborne()
         if r is None:
@@ -337,7 +335,7 @@ class Orchestrator(Node):
         key = (round(cmd.vx, 3), round(cmd.vy, 3), round(cmd.vz, 3))
         # A new or changed reflex goes out at once; a held one at reflex_send_hz,
         # so a slow radio is not flooded at the sensor rate.
-        if key != self._reflex_last_cmd or now - self._reflex_last_send >= 1.0 / float(self.oc["reflex_send_hz"]):
+        if key != self._reflex_last_cmd or now - self._reflex_last_send >= 1.0 / self.oc.reflex_send_hz:
             self._to_vehicle(cmd, reflex=True)
             self._reflex_last_cmd, self._reflex_last_send = key, now
         self.pub.send(cmd)
@@ -350,9 +348,9 @@ class Orchestrator(Node):
         return self.latest.get(topic)
 
     def _inputs(self, now: float) -> tuple[StructuredInput, list]:
-        det = self._fresh("detections", float(self.oc["detections_max_age_s"]), now)
-        scene = self._fresh("scene", float(self.oc["scene_max_age_s"]), now)
-        depth = self._fresh("depth", float(self.oc["depth_max_age_s"]), now)
+        det = self._fresh("detections", self.oc.detections_max_age_s, now)
+        scene = self._fresh("scene", self.oc.scene_max_age_s, now)
+        depth = self._fresh("depth", self.oc.depth_max_age_s, now)
         j = build(self.latest.get("sensors"), det, scene, depth, self.config)
         return j, (list(det.objects) if det is not None else [])
 
@@ -367,7 +365,7 @@ class Orchestrator(Node):
 
     def _tick(self, now: float) -> None:
         """One pass of the safety logic: the mode the inputs put it in, and what that mode does."""
-        self.mode = mode = select_mode(self.snapshot(now), float(self.oc["stale_sensors_s"]))
+        self.mode = mode = select_mode(self.snapshot(now), self.oc.stale_sensors_s)
         if mode in (Mode.NO_SENSORS, Mode.STALE):
             age = self.sensors_age(now)
             what = "no sensors yet" if age is None else f"sensors stale ({age * 1000:.0f} ms old)"
@@ -379,9 +377,9 @@ class Orchestrator(Node):
             self.last_valid_decision = now  # the reflex is in charge; it is not a missing decision
         elif mode in (Mode.APPROACH, Mode.DECIDING):
             if now >= self.next_decision:
-                self.next_decision = now + 1.0 / float(self.oc["decision_hz"])
+                self.next_decision = now + 1.0 / self.oc.decision_hz
                 (self._approach if mode is Mode.APPROACH else self._decide)(now)
-            if now - self.last_valid_decision > float(self.oc["no_decision_hover_s"]):
+            if now - self.last_valid_decision > self.oc.no_decision_hover_s:
                 self._send_hover(f"no valid decision for {now - self.last_valid_decision:.1f} s", "hover",
                                  key="no decision")
         elif mode is Mode.WAITING:
@@ -403,10 +401,10 @@ class Orchestrator(Node):
             return
         if w.busy_since is not None or self._held is not None:
             late = now - (w.busy_since if w.busy_since is not None else self._held.job.started)
-            if self.oc["fallback"] == "rule":
+            if self.oc.fallback == "rule":
                 # The loop never starves: while the model works on the last input,
                 # the rule policy answers this one at once.
-                what = "late" if late > float(self.oc["llm_timeout_s"]) else "busy"
+                what = "late" if late > self.oc.llm_timeout_s else "busy"
                 self._publish_rule(j, objects, "fallback", f"LLM {what} ({late * 1000:.0f} ms)")
             return
         self._job_seq += 1
@@ -452,7 +450,7 @@ class Orchestrator(Node):
                                  "output_tokens": reply.output_tokens}
         if self.landing or self.reflex_active or self.operator_hover:
             return  # the world moved on while the model thought
-        if elapsed > float(self.oc["llm_timeout_s"]):
+        if elapsed > self.oc.llm_timeout_s:
             # Too old to fly: the rule policy answered the ticks it took; this one too.
             j, objects = self._inputs(now)
             self._publish_rule(j, objects, "fallback", f"LLM late ({elapsed * 1000:.0f} ms)",
@@ -460,7 +458,7 @@ class Orchestrator(Node):
             self.count_error("llm_late")
             return
         try:
-            v = output.parse(reply.text, self.limits)
+            v = output.parse(reply.text, self.config["limits"])
         except output.OutputError as e:
             self.count_error("llm_invalid", f"invalid LLM output: {e}")
             j, objects = self._inputs(now)
@@ -474,7 +472,7 @@ class Orchestrator(Node):
 
     def _publish_rule(self, j: StructuredInput, objects: list, source: str, why: str,
                       raw: str | None = None, llm_ms: float | None = None) -> None:
-        if source == "fallback" and self.oc["fallback"] == "none":
+        if source == "fallback" and self.oc.fallback == "none":
             self.counts["no_fallback"] = self.counts.get("no_fallback", 0) + 1
             return  # no answer: the no-decision hover acts after no_decision_hover_s
         d = self.rule.decide(j.adjusted, objects, self.config)
@@ -495,7 +493,7 @@ class Orchestrator(Node):
         """Hover, repeated at the decision rate while the same cause (``key``) holds."""
         key = key or reason
         now = clock.monotonic()
-        period = 1.0 / float(self.oc["decision_hz"])
+        period = 1.0 / self.oc.decision_hz
         if not force and self.hold == key and now - self._hold_last_send < period:
             return
         if self.hold != key:
@@ -567,7 +565,7 @@ class Orchestrator(Node):
 
     # --- commands ----------------------------------------------------------------------------------------
     def _command(self, vx, vy, vz, yaw, source: str, reason: str, src: list, llm_ms=None, raw=None) -> Command:
-        v = output.clamp(vx, vy, vz, yaw, self.limits)  # never a command outside the limits
+        v = output.clamp(vx, vy, vz, yaw, self.config["limits"])  # never a command outside the limits
         stamps = [t for t in src if t]
         e2e = (clock.time() - min(stamps)) * 1000 if stamps else None
         return Command(vx=v.vx, vy=v.vy, vz=v.vz, yaw=v.yaw, source=source, reason=reason,
