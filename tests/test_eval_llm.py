@@ -216,6 +216,19 @@ def test_an_adapter_is_applied_to_the_model(tmp_path, capsys):
     assert row["info"]["lora"] == str(adapter) and row["info"]["prompt"] == "short"
 
 
+def test_an_adapter_of_another_model_is_refused_not_crashed_on(tmp_path):
+    """llama.cpp segfaults on an adapter whose shapes do not fit the model."""
+    tiny = write_tiny_llama(tmp_path / "tiny.gguf")
+    other = write_tiny_lora(tmp_path / "wide.gguf", n_embd=64)
+    b = LlamaCppBackend(tiny, n_ctx=4096, example=False, lora=other)
+    b.load()
+    try:
+        assert "made for another model" in b.describe()["lora_error"] and b.describe()["lora"] is None
+        assert b.decide(prompt.EXAMPLE_INPUT).text.startswith('{"output"')
+    finally:
+        b.close()
+
+
 def test_a_model_gguf_is_no_adapter(tmp_path):
     tiny = write_tiny_llama(tmp_path / "tiny.gguf")
     b = LlamaCppBackend(tiny, n_ctx=4096, example=False, lora=tiny)

@@ -176,7 +176,27 @@ class LlamaCppBackend(LlmBackend):
             return self._lora_failed(f"not a readable GGUF file ({type(e).__name__}: {str(e)[:80]})")
         if kind != "adapter":
             return self._lora_failed(f"not a LoRA adapter (general.type {kind or 'missing'!r})")
+        why = self._lora_mismatch(p)
+        if why:  # llama.cpp crashes on an adapter of another model: refuse it here
+            return self._lora_failed(f"made for another model ({why})")
         return p
+
+    def _lora_mismatch(self, adapter: Path) -> str:
+        """'' when every A/B pair of the adapter fits a tensor of the model, else what does not."""
+        from gguf import GGUFReader
+
+        model = {t.name: [int(v) for v in t.shape] for t in GGUFReader(str(self.model_path)).tensors}
+        lora = {t.name: [int(v) for v in t.shape] for t in GGUFReader(str(adapter)).tensors}
+        for name, a in lora.items():
+            if not name.endswith(".lora_a"):
+                continue
+            base = name[: -len(".lora_a")]
+            b, m = lora.get(base + ".lora_b"), model.get(base)
+            if m is None:
+                return f"the model has no tensor {base}"
+            if b is None or len(a) != 2 or len(b) != 2 or a[0] != m[0] or b[1] != m[1] or a[1] != b[0]:
+                return f"{base}: adapter {a} x {b}, model {m}"
+        return ""
 
     def _lora_failed(self, why: str) -> None:
         self.lora_error = f"LLM adapter {self.lora_path}: {why}; using the base model {self.model_path.name}"
