@@ -51,6 +51,9 @@ from dronesem.evaluation.scenes import read_jsonl  # noqa: E402
 from dronesem.evaluation.sft import IGNORE, Formatter  # noqa: E402
 
 
+BASE_NAME = "HuggingFaceTB/SmolLM2-135M-Instruct"
+
+
 def load_records(path: Path) -> list[dict]:
     def bad(n: int, why: str) -> None:
         print(f"{path}:{n}: skipped, {why}", file=sys.stderr)
@@ -326,6 +329,13 @@ def export(args) -> int:
         cfg.pop("quantization_config", None)
         cfg["architectures"] = [type(model).__name__]
         (base_dir / "config.json").write_text(json.dumps(cfg, indent=2))
+    # The adapter names its base by where it was loaded from (a path of this
+    # machine); the GGUF metadata gets the model's own name instead.
+    acfg = json.loads((src / "adapter_config.json").read_text())
+    if acfg.get("base_model_name_or_path") != BASE_NAME:
+        acfg["base_model_name_or_path"] = BASE_NAME
+        (src / "adapter_config.json").write_text(json.dumps(acfg, indent=2))
+    (src / "README.md").unlink(missing_ok=True)
     dst = Path(args.gguf)
     dst.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=str(llama_cpp / "gguf-py") + os.pathsep + os.environ.get("PYTHONPATH", ""))
