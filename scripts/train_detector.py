@@ -89,6 +89,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1,
+                    help="torch threads for CPU training (ultralytics would use all cores but one)")
     ap.add_argument("--patience", type=int, default=100)
     ap.add_argument("--weights", type=Path, help="start from these weights (a run's last.pt: a second "
                     "phase, e.g. a short fine-tune without mosaic) instead of yolo11n.yaml's random ones")
@@ -110,7 +112,10 @@ def main(argv=None) -> int:
         return 0
 
     from ultralytics import YOLO
+    from ultralytics.utils import torch_utils
 
+    # ultralytics sets torch's threads to its NUM_THREADS (cores - 1: one thread on 2 cores).
+    torch_utils.NUM_THREADS = max(1, args.threads)
     run = (args.project / args.name).resolve()
     t0 = time.time()
     if args.resume:
