@@ -450,6 +450,11 @@ def test_no_decision_failsafe_hovers_after_the_default_1_5_s():
         assert cmd.reason.startswith("no valid decision for 1.5 s"), cmd.reason
         before = [c.source for tt, c in seen if tt < t_hover]
         assert "llm" not in before and "fallback" not in before  # nothing valid came from the model
+        # The worker is a real thread: on a loaded machine it may take up the request
+        # only after the steps above (wall time), so wait for it, but not for long.
+        deadline = time.monotonic() + 10
+        while backend.calls == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert backend.calls == 1 and node.worker.busy_since is not None  # it is still "thinking"
         assert veh.of("hover")  # the vehicle was told to hover too
     finally:
