@@ -17,7 +17,11 @@ ultralytics' deterministic mode, CPU unless ``--device``; checkpoints every
 epoch in runs/train/<name>/weights (``--resume`` continues from last.pt).
 At the end the best weights go to models/yolo11n-sim.pt and ultralytics'
 report (results.csv, curves, args.yaml) to models/yolo11n-sim-report/ with
-train_summary.json (command, seed, time taken, final metrics).
+train_summary.json (command, seed, time taken, final metrics) and, for a run
+started from another run's weights, every phase back to the first (its
+command, seed, epochs, time; its results.csv as results-<run>.csv; phases.png
+plots them all). Paths of this machine in the weights and the report are
+written relative to the repository.
 """
 
 from __future__ import annotations
@@ -63,21 +67,155 @@ def lists(data: Path, run: Path) -> Path:
     return y
 
 
+def rel(v):
+    """Paths of this machine in the run's files, as paths relative to the repository."""
+    if isinstance(v, str) and v.startswith(str(ROOT)):
+        return os.path.relpath(v, ROOT)
+    if isinstance(v, dict):
+        return {k: rel(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return type(v)(rel(x) for x in v)
+    return v
+
+
+def session_time_s(rows: list[dict]) -> float:
+    """Training time of a run from ultralytics' results.csv: its ``time`` column is
+    cumulative within a session and starts again at each --resume."""
+    total, last = 0.0, 0.0
+    for r in rows:
+        t = float(r.get("time") or 0)
+        if t < last:
+            total += last
+        last = t
+    return total + last
+
+
+def results_rows(run: Path) -> list[dict]:
+    import csv
+
+    f = run / "results.csv"
+    if not f.is_file():
+        return []
+    return [{k.strip(): v.strip() for k, v in r.items()} for r in csv.DictReader(f.open())]
+
+
+def phases(run: Path) -> list[dict]:
+    """The run and the runs whose weights it started from, first phase first: per phase
+    its command (train_summary.json; a run that was interrupted has none), seed, start,
+    epochs, time and the last epoch's metrics on the generated val split."""
+    import yaml
+
+    out, seen = [], set()
+    while run is not None and run.resolve() not in seen and (run / "args.yaml").is_file():
+        seen.add(run.resolve())
+        args = yaml.safe_load((run / "args.yaml").read_text())
+        rows = results_rows(run)
+        summ = json.loads((run / "train_summary.json").read_text()) if (run / "train_summary.json").is_file() else {}
+        last = rows[-1] if rows else {}
+        start = "yolo11n.yaml (random weights)" if not args.get("pretrained") else rel(str(args.get("model")))
+        cmd = summ.get("command")
+        if cmd and cmd.startswith("python train_detector.py"):  # as the first version of this script wrote it
+            cmd = cmd.replace("python train_detector.py", "python scripts/train_detector.py", 1)
+        if not cmd:  # a run stopped before its end writes no summary: its name and length, from args.yaml
+            cmd = (f"python scripts/train_detector.py --name {run.name} --epochs {args.get('epochs')} "
+                   f"(stopped after {len(rows)} epochs; the hyperparameters below are ultralytics' record)")
+        out.append({
+            "run": rel(str(run.resolve())), "command": cmd, "start": start,
+            "seed": args.get("seed"), "epochs_done": len(rows), "epochs_planned": args.get("epochs"),
+            "took_s": round(session_time_s(rows), 1),
+            "hyperparameters": {k: args.get(k) for k in ("imgsz", "batch", "optimizer", "lr0", "lrf", "mosaic",
+                                                          "close_mosaic", "warmup_epochs", "deterministic")},
+            "final_val": {k: float(v) for k, v in last.items() if k.startswith("metrics/")},
+        })
+        nxt = None
+        if args.get("pretrained") and args.get("model"):
+            w = Path(str(args["model"]))
+            w = w if w.is_absolute() else ROOT / w
+            if w.parent.name == "weights":
+                nxt = w.parent.parent
+        run = nxt
+    return out[::-1]
+
+
+def plot_phases(runs: list[Path], out: Path) -> None:
+    """mAP50 / mAP50-95 on the generated val split and the training losses over the
+    epochs of every phase, one after the other."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    e0 = 0
+    for run in runs:
+        rows = results_rows(run)
+        if not rows:
+            continue
+        ep = [e0 + i + 1 for i in range(len(rows))]
+        a.plot(ep, [float(r["metrics/mAP50(B)"]) for r in rows], "o-", label=f"mAP50 ({run.name})")
+        a.plot(ep, [float(r["metrics/mAP50-95(B)"]) for r in rows], "s--", label=f"mAP50-95 ({run.name})")
+        for k in ("train/box_loss", "train/cls_loss", "train/dfl_loss"):
+            b.plot(ep, [float(r[k]) for r in rows], label=f"{k.split('/')[1]} ({run.name})")
+        if e0:
+            for ax in (a, b):
+                ax.axvline(e0 + 0.5, color="grey", lw=0.8)
+        e0 = ep[-1]
+    a.set(xlabel="epoch", ylabel="generated val split", title="YOLO11n: validation mAP")
+    b.set(xlabel="epoch", ylabel="loss", title="training losses")
+    a.legend(fontsize=7)
+    b.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
 def install(run: Path, model_out: Path, report_out: Path, summary: dict | None = None) -> None:
+    """Copy the run's best.pt (its paths made relative to the repository) and ultralytics'
+    report, with every phase's results.csv, a plot over all phases and train_summary.json."""
+    import torch
+    import yaml
+
+    run = run.resolve()
     best = run / "weights" / "best.pt"
     if not best.is_file():
         raise SystemExit(f"{best}: no best.pt; is {run} a finished ultralytics run?")
+    ckpt = torch.load(best, map_location="cpu", weights_only=False)
+    if ckpt.get("optimizer") is not None:
+        raise SystemExit(f"{best}: still holds the optimizer (an unfinished run); finish it or --resume it")
+    for k in ("train_args", "git"):
+        if k in ckpt:
+            ckpt[k] = rel(ckpt[k])
+    for k in ("model", "ema"):  # the model keeps the training arguments too
+        m = ckpt.get(k)
+        if getattr(m, "args", None) is not None:
+            m.args = rel(dict(m.args))
+        if isinstance(getattr(m, "pt_path", None), str):
+            m.pt_path = rel(m.pt_path)
     model_out.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(best, model_out)
-    report_out.mkdir(parents=True, exist_ok=True)
+    torch.save(ckpt, model_out)
+    if report_out.exists():
+        shutil.rmtree(report_out)
+    report_out.mkdir(parents=True)
     for f in REPORT_FILES:
         if (run / f).is_file():
             shutil.copyfile(run / f, report_out / f)
+    if (run / "args.yaml").is_file():
+        args = rel(yaml.safe_load((run / "args.yaml").read_text()))
+        (report_out / "args.yaml").write_text(yaml.safe_dump(args, sort_keys=False))
     if summary is None and (run / "train_summary.json").is_file():
         summary = json.loads((run / "train_summary.json").read_text())
-    if summary is not None:
-        (report_out / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"installed {model_out} ({model_out.stat().st_size / 1e6:.1f} MB) and {report_out}/")
+    summary = rel(dict(summary or {}))
+    ph = phases(run)
+    runs = [ROOT / p["run"] for p in ph]
+    for r in runs[:-1]:  # the earlier phases' per-epoch results beside the last one's results.csv
+        if (r / "results.csv").is_file():
+            shutil.copyfile(r / "results.csv", report_out / f"results-{r.name}.csv")
+    plot_phases(runs, report_out / "phases.png")
+    summary["phases"] = ph
+    summary["took_s_all_phases"] = round(sum(p["took_s"] for p in ph), 1)
+    (report_out / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"installed {rel(str(model_out.resolve()))} ({model_out.stat().st_size / 1e6:.1f} MB) and "
+          f"{rel(str(report_out.resolve()))}/ ({len(ph)} phase{'s' if len(ph) != 1 else ''})")
 
 
 def main(argv=None) -> int:
@@ -149,7 +287,7 @@ def main(argv=None) -> int:
             last = {k.strip(): v for k, v in rows[-1].items()}
             metrics = {k: float(v) for k, v in last.items() if k.startswith("metrics/") or k in ("epoch", "time")}
     summary = {
-        "command": "python " + " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "command": "python " + " ".join([rel(str(Path(sys.argv[0]).resolve()))] + sys.argv[1:]),
         "seed": args.seed, "epochs": args.epochs, "imgsz": args.imgsz, "batch": args.batch,
         "this_session_s": round(took, 1), "final": metrics, "classes": worldgen.CLASSES,
     }

@@ -1,0 +1,337 @@
+#!/usr/bin/env python3
+"""Train a small Depth Anything V2 (transformers DepthAnythingForDepthEstimation,
+from scratch) on the simulator's depth (scripts/make_dataset.py), and install it.
+
+    nice -n 19 python scripts/train_depth.py --data runs/data/sim --steps 3000
+    nice -n 19 python scripts/train_depth.py --resume          # after an interruption
+    python scripts/train_depth.py --install runs/train/depth-sim   # copy a finished run
+
+The model: a DINOv2 backbone 192 wide with 6 layers (3 heads), the DPT neck
+[32, 64, 128, 256] with fusion 64 and head 32: 4.7 M parameters, relative
+depth (the head ends in a ReLU, as Depth-Anything-V2-Small's), preprocessing
+that of depth-anything/Depth-Anything-V2-Small-hf (the image processor is
+saved beside it, so the depth process loads it as any Depth Anything folder).
+
+The loss is Depth Anything's (MiDaS') scale- and shift-invariant loss on
+disparity: per image, prediction and 1 / true depth are each shifted by their
+median and scaled by their mean absolute deviation over the valid pixels
+(0.1..20 m), and the mean absolute difference of the two is the loss. So the
+network learns depth up to scale and shift, which the depth process fits to
+the front ToF at run time (perception/depth_metric.py).
+
+Training: AdamW, cosine decay after a linear warm-up, batches of ``--batch``
+frames at a short side drawn per step from ``--sizes`` (the processor's own
+resize, so the run-time input size is among them), horizontal flips and
+colour jitter, a fixed seed (``--seed``, 0). Every ``--eval-every`` steps
+the loss on the generated val split (never the paper's house) picks the best
+checkpoint; checkpoints are written to runs/train/<name>/ (``--resume``
+continues). At the end the best is saved with save_pretrained to
+models/depth-anything-v2-sim/ with its training log (log.csv), the loss curve
+(loss.png) and train_summary.json (command, seed, time taken).
+
+The dataset is read back first (dronesem.sim.dataset.check_split): a corrupt
+image or depth map is reported by its name and skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np  # noqa: E402
+
+from dronesem.sim import dataset  # noqa: E402
+
+MIN_M, MAX_M = 0.1, 20.0
+
+
+def build_model(seed: int = 0):
+    import torch
+    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config, DPTImageProcessor
+
+    torch.manual_seed(seed)
+    backbone = Dinov2Config(
+        hidden_size=192, num_hidden_layers=6, num_attention_heads=3, intermediate_size=768, patch_size=14,
+        image_size=518, out_features=["stage2", "stage3", "stage5", "stage6"], reshape_hidden_states=False,
+        apply_layernorm=True,
+    )
+    cfg = DepthAnythingConfig(
+        backbone_config=backbone, reassemble_hidden_size=192, neck_hidden_sizes=[32, 64, 128, 256],
+        fusion_hidden_size=64, head_hidden_size=32, patch_size=14, depth_estimation_type="relative",
+    )
+    model = DepthAnythingForDepthEstimation(cfg)
+    # The preprocessing of depth-anything/Depth-Anything-V2-Small-hf.
+    proc = DPTImageProcessor(
+        do_resize=True, size={"height": 518, "width": 518}, keep_aspect_ratio=True, ensure_multiple_of=14,
+        resample=3, do_rescale=True, rescale_factor=1 / 255, do_normalize=True,
+        image_mean=[0.485, 0.456, 0.406], image_std=[0.229, 0.224, 0.225], do_pad=False,
+    )
+    return model, proc
+
+
+def ssi_normalise(x, mask):
+    """Per image: (x - median) / mean |x - median| over the mask (MiDaS / Depth Anything)."""
+    import torch
+
+    out = torch.zeros_like(x)
+    for i in range(x.shape[0]):
+        v = x[i][mask[i]]
+        if v.numel() < 10:
+            continue
+        med = v.median()
+        s = (v - med).abs().mean().clamp_min(1e-6)
+        out[i] = (x[i] - med) / s
+    return out
+
+
+def ssi_loss(pred, disp, mask):
+    """The scale- and shift-invariant loss: mean |norm(pred) - norm(disp)| over valid pixels."""
+    p = ssi_normalise(pred, mask)
+    t = ssi_normalise(disp, mask)
+    diff = (p - t).abs() * mask
+    return diff.sum() / mask.sum().clamp_min(1)
+
+
+class Frames:
+    """The checked frames of a split: image (RGB uint8) and depth (m) pairs."""
+
+    def __init__(self, root: Path, split: str):
+        self.items, self.bad = dataset.check_split(root, split, need_depth=True)
+        if not self.items:
+            raise SystemExit(f"{root}: no readable frames with depth in split {split!r}")
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def load(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        import cv2
+
+        it = self.items[k]
+        bgr = cv2.imread(str(it.image), cv2.IMREAD_COLOR)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dataset.read_depth_mm(it.depth)
+
+
+def batch(frames: Frames, idx, proc, short: int, rng: np.random.Generator | None):
+    """Pixel values through the image processor at ``short`` px, and the disparity
+    target and valid mask at the prediction's size."""
+    import cv2
+    import torch
+
+    imgs, depths = [], []
+    for k in idx:
+        rgb, d = frames.load(int(k))
+        if rng is not None:
+            if rng.random() < 0.5:
+                rgb, d = rgb[:, ::-1], d[:, ::-1]
+            f = rgb.astype(np.float32)
+            f = (f - f.mean()) * rng.uniform(0.75, 1.25) + f.mean() * rng.uniform(0.75, 1.25)
+            gray = f.mean(axis=2, keepdims=True)
+            f = gray + (f - gray) * rng.uniform(0.7, 1.3)
+            rgb = np.clip(f, 0, 255).astype(np.uint8)
+        imgs.append(np.ascontiguousarray(rgb))
+        depths.append(np.ascontiguousarray(d))
+    px = proc(images=imgs, return_tensors="pt", size={"height": short, "width": short})["pixel_values"]
+    h, w = px.shape[-2:]
+    disp, mask = [], []
+    for d in depths:
+        d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST)
+        m = (d > MIN_M) & (d < MAX_M)
+        disp.append(np.where(m, 1.0 / np.maximum(d, MIN_M), 0.0).astype(np.float32))
+        mask.append(m)
+    return px, torch.from_numpy(np.stack(disp)), torch.from_numpy(np.stack(mask))
+
+
+def evaluate(model, frames: Frames, proc, short: int, n: int, bs: int) -> float:
+    import torch
+
+    model.eval()
+    losses = []
+    idx = np.arange(min(n, len(frames)))
+    with torch.inference_mode():
+        for i in range(0, len(idx), bs):
+            px, disp, mask = batch(frames, idx[i:i + bs], proc, short, None)
+            pred = model(pixel_values=px).predicted_depth
+            losses.append(float(ssi_loss(pred, disp, mask)) * len(px))
+    model.train()
+    return sum(losses) / len(idx)
+
+
+def plot_log(log: Path, out: Path) -> None:
+    """The training loss (mean over each 25 steps) and the val loss over the steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(log.open()))
+    if not rows:
+        return
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot([int(r["step"]) for r in rows], [float(r["loss"]) for r in rows], label="train (mean of 25 steps)")
+    val = [r for r in rows if r["val_loss"]]
+    ax.plot([int(r["step"]) for r in val], [float(r["val_loss"]) for r in val], "o-", label="val (generated houses)")
+    ax.set(xlabel="step", ylabel="scale- and shift-invariant loss", title="Depth Anything V2 (4.7 M) on the simulator")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def install(run: Path, out: Path, summary: dict | None = None) -> None:
+    """Copy the run's best checkpoint (save_pretrained folder) with log.csv,
+    train_summary.json and the loss curve (loss.png) into ``out``."""
+    best = run / "best"
+    if not (best / "config.json").is_file():
+        raise SystemExit(f"{best}: no saved model; is {run} a finished run of this script?")
+    if out.exists():
+        shutil.rmtree(out)
+    shutil.copytree(best, out)
+    for f in ("log.csv", "train_summary.json"):
+        if (run / f).is_file():
+            shutil.copyfile(run / f, out / f)
+    if (run / "log.csv").is_file():
+        plot_log(run / "log.csv", out / "loss.png")
+    if summary is None and not (run / "train_summary.json").is_file() and (run / "checkpoint.pt").is_file():
+        # A run stopped before its end: what its checkpoint and log say.
+        import torch
+
+        state = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=False)
+        summary = {"command": f"python scripts/train_depth.py --name {run.name} (stopped at step {state['step']})",
+                   "steps_done": state["step"], "took_s": round(float(state["took_s"]), 1),
+                   "best_val_ssi_loss": round(float(state["best"]), 5)}
+    if summary is not None or (out / "train_summary.json").is_file():
+        summary = dict(summary) if summary is not None else json.loads((out / "train_summary.json").read_text())
+        if (run / "log.csv").is_file():
+            val = [r for r in csv.DictReader((run / "log.csv").open()) if r["val_loss"]]
+            if val:
+                summary["best_step"] = int(min(val, key=lambda r: float(r["val_loss"]))["step"])
+        (out / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    size = sum(p.stat().st_size for p in out.iterdir()) / 1e6
+    print(f"installed {os.path.relpath(out.resolve(), ROOT)}/ ({size:.1f} MB)")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=ROOT / "runs" / "data" / "sim")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--sizes", default="182,266", help="short sides (px) drawn per step")
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--warmup", type=int, default=150)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--eval-every", type=int, default=250)
+    ap.add_argument("--eval-frames", type=int, default=96)
+    ap.add_argument("--project", type=Path, default=ROOT / "runs" / "train")
+    ap.add_argument("--name", default="depth-sim")
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--install", type=Path, metavar="RUN", help="only copy RUN's best model into models/")
+    ap.add_argument("--out", type=Path, default=ROOT / "models" / "depth-anything-v2-sim")
+    args = ap.parse_args(argv)
+    if args.install:
+        install(args.install, args.out)
+        return 0
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    run = (args.project / args.name).resolve()
+    run.mkdir(parents=True, exist_ok=True)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    train, val = Frames(args.data, "train"), Frames(args.data, "val")
+    print(f"{args.data}: {len(train)} train, {len(val)} val frames "
+          f"({len(train.bad) + len(val.bad)} corrupt files skipped)", flush=True)
+    model, proc = build_model(args.seed)
+    nparams = sum(p.numel() for p in model.parameters())
+    print(f"Depth Anything V2, {nparams / 1e6:.2f} M parameters", flush=True)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=0.01)
+
+    def lr_at(step: int) -> float:
+        if step < args.warmup:
+            return args.lr * (step + 1) / args.warmup
+        p = (step - args.warmup) / max(1, args.steps - args.warmup)
+        return args.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(p, 1.0))))
+
+    step, best, took_before = 0, math.inf, 0.0
+    ckpt = run / "checkpoint.pt"
+    if args.resume:
+        if not ckpt.is_file():
+            raise SystemExit(f"{ckpt}: nothing to resume")
+        state = torch.load(ckpt, weights_only=False)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        step, best, took_before = state["step"], state["best"], state["took_s"]
+        rng = np.random.default_rng(args.seed)
+        rng.bit_generator.state = state["rng"]
+        print(f"resumed at step {step}", flush=True)
+    else:
+        rng = np.random.default_rng(args.seed)
+        (run / "log.csv").write_text("step,lr,loss,val_loss,short_side,s_per_step,elapsed_s\n")
+    model.train()
+    t0 = time.time()
+    order = rng.permutation(len(train))
+    pos = (step * args.batch) % len(train)
+    running, n_run = 0.0, 0
+    while step < args.steps:
+        if pos + args.batch > len(order):
+            order, pos = rng.permutation(len(train)), 0
+        idx = order[pos:pos + args.batch]
+        pos += args.batch
+        short = int(rng.choice(sizes))
+        ts = time.time()
+        px, disp, mask = batch(train, idx, proc, short, rng)
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step)
+        pred = model(pixel_values=px).predicted_depth
+        loss = ssi_loss(pred, disp, mask)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        step += 1
+        running += float(loss)
+        n_run += 1
+        dt = time.time() - ts
+        val_loss = ""
+        if step % args.eval_every == 0 or step == args.steps:
+            v = evaluate(model, val, proc, sizes[-1], args.eval_frames, args.batch)
+            val_loss = f"{v:.5f}"
+            if v < best:
+                best = v
+                model.save_pretrained(str(run / "best"))
+                proc.save_pretrained(str(run / "best"))
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "best": best,
+                        "took_s": took_before + time.time() - t0, "rng": rng.bit_generator.state}, ckpt)
+        if step % 25 == 0 or val_loss:
+            elapsed = took_before + time.time() - t0
+            with open(run / "log.csv", "a") as f:
+                f.write(f"{step},{lr_at(step - 1):.6g},{running / max(n_run, 1):.5f},{val_loss},{short},"
+                        f"{dt:.2f},{elapsed:.0f}\n")
+            print(f"step {step}/{args.steps} loss {running / max(n_run, 1):.4f} val {val_loss or '-'} "
+                  f"{dt:.2f} s/step {elapsed / 3600:.2f} h", flush=True)
+            running, n_run = 0.0, 0
+    took = took_before + time.time() - t0
+    summary = {
+        "command": "python " + " ".join([os.path.relpath(Path(sys.argv[0]).resolve(), ROOT)] + sys.argv[1:]),
+        "seed": args.seed, "steps": args.steps, "batch": args.batch, "sizes": sizes, "lr": args.lr,
+        "params_m": round(nparams / 1e6, 3), "took_s": round(took, 1), "best_val_ssi_loss": round(best, 5),
+        "train_frames": len(train), "val_frames": len(val),
+    }
+    (run / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    install(run, args.out, summary)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
