@@ -11,11 +11,12 @@
    Prints prompt and output token counts. Target: steady state under 438 ms
    (the paper's fine-tuned SmolLM2-360M on a laptop GPU).
 
-    python bench/decision.py [--n 200] [--decisions 10] [--constrain forced|grammar] [--json]
+    python bench/decision.py [--n 200] [--decisions 10] [--variant compact:levels] [--json]
 """
 
 from __future__ import annotations
 
+import copy
 import os
 import socket
 import statistics
@@ -125,28 +126,31 @@ def bench_reflex(config: dict, n: int) -> dict:
 
 
 def paper_inputs(i: int, config: dict):
-    """The paper's scene, with sensors that drift as in flight: each decision sees new values."""
+    """The paper's scene as the drone flies through it: 0.25 m forward per
+    decision (0.5 m/s at 2 Hz, starting over every 6), a slight sway, so every
+    decision sees new clearances and object distances, in either J_k form."""
     from dronesem.decide.structured_input import build
 
-    s = sensors(left=1243 - 7 * i, right=1911 + 5 * i, front=3592 - 23 * i, back=1531 + 11 * i,
+    k = i % 6
+    s = sensors(left=1243 - 40 * (i % 3), right=1911 + 40 * (i % 3), front=3592 - 250 * k, back=1531 + 250 * k,
                 up=1833 + (i % 3), down=1627 - (i % 3))
     s.accel_mps2 = [-0.11 + 0.01 * (i % 5), 0.08, 9.77]
     det = Detections(frame_id=i, src_stamp=time.time(), objects=[
         DetectedObject(bbox=[0, 0, 1, 1], score=0.9, class_id=1, class_name="table",
-                       center_m=[0.1, 0.3, 1.98 - 0.01 * i], dims_m=[1.343, 0.692, 1.761], yaw_rad=1.78),
+                       center_m=[0.1, 0.3, 2.98 - 0.25 * k], dims_m=[1.343, 0.692, 1.761], yaw_rad=1.78),
         DetectedObject(bbox=[0, 0, 1, 1], score=0.9, class_id=2, class_name="sofa",
-                       center_m=[-1.2, 0.0, 3.4 - 0.01 * i], dims_m=[0.503, 0.462, 0.501], yaw_rad=1.83),
+                       center_m=[-1.2, 0.0, 4.4 - 0.25 * k], dims_m=[0.503, 0.462, 0.501], yaw_rad=1.83),
     ])
     scene = Scene(description="In this room, there are two picture frames on the wall and a clock. "
                               "There is a sofa with cushions, a chair, a table.")
     return build(s, det, scene, None, config)
 
 
-def bench_llm(config: dict, decisions: int, constrain: str) -> dict:
+def bench_llm(config: dict, decisions: int, input_form: str, constrain: str) -> dict:
     from dronesem.decide import output
     from dronesem.decide.llm.llama_backend import LlamaCppBackend
 
-    config["llm"]["constrain"] = constrain
+    config["llm"]["constrain"], config["llm"]["input"] = constrain, input_form
     b = LlamaCppBackend.from_config(config)
     t0 = time.perf_counter()
     b.load()
@@ -162,7 +166,8 @@ def bench_llm(config: dict, decisions: int, constrain: str) -> dict:
     jk_tokens = b.count_tokens(j0.text)
     b.close()
     return {
-        "model": b.model_path.name, "constrain": b.constrain, "n_threads": b.n_threads,
+        "model": b.model_path.name, "lora": b.describe()["lora"], "prompt": b.prompt, "input": input_form,
+        "constrain": b.constrain, "n_threads": b.n_threads,
         "n_threads_batch": b.n_threads_batch, "flash_attn": b.flash_attn, "max_decimals": b.max_decimals,
         "load_ms": round(b.load_ms, 1), "static_cache_ms": round(b.warm_ms, 1),
         "load_total_ms": round(load_total, 1),
@@ -177,6 +182,7 @@ def bench_llm(config: dict, decisions: int, constrain: str) -> dict:
         "steady_decode_calls": statistics.median(r.extra.get("decode_calls", r.output_tokens) for r in steady),
         "steady_prompt_tokens": steady[-1].prompt_tokens,
         "last_text": steady[-1].text,
+        "answers": sorted({r.text for r in steady}),
         "jk_example": j0.text,
     }
 
@@ -185,7 +191,9 @@ def main() -> int:
     p = parser(__doc__.split("\n")[0])
     p.add_argument("--n", type=int, default=200, help="reflex trials")
     p.add_argument("--decisions", type=int, default=10, help="steady-state LLM decisions")
-    p.add_argument("--constrain", default="forced", choices=["forced", "grammar"])
+    p.add_argument("--variant", action="append", metavar="INPUT:CONSTRAIN",
+                   help="J_k form and answer constraint, e.g. compact:levels or paper:forced (repeatable; "
+                        "default: the config's, then the paper's verbose J_k with forced numbers)")
     p.add_argument("--skip-llm", action="store_true")
     p.add_argument("--skip-reflex", action="store_true")
     p.add_argument("--threads", type=int, default=0, help="llm.n_threads (0: the config's)")
@@ -219,29 +227,36 @@ def main() -> int:
             cfg["llm"]["max_decimals"] = [int(d) for d in args.max_decimals.split(",")]
         if args.flash_attn != "config":
             cfg["llm"]["flash_attn"] = args.flash_attn == "on"
-        llm = bench_llm(cfg, args.decisions, args.constrain)
-        figures["llm"] = llm
-        f = llm["first"]
-        rows += [
-            [f"LLM threads (decode/prompt batch), flash_attn {llm['flash_attn']}, max decimals "
-             f"{llm['max_decimals']}", f"{llm['n_threads']}/{llm['n_threads_batch']}", "", ""],
-            [f"LLM load + cache {llm['static_tokens']} static tokens (J_k: {llm['jk_tokens']})", f"{llm['load_total_ms']:.0f} ms", "", ""],
-            [f"LLM first decision ({f['evaluated_tokens']} of {f['prompt_tokens']} prompt tokens "
-             f"computed, {f['output_tokens']} decoded)", f"{f['ms']:.0f} ms", "", ""],
-            [f"LLM steady state ({llm['steady_evaluated_tokens']:.0f} of {llm['steady_prompt_tokens']} "
-             f"prompt tokens computed, {llm['steady_output_tokens']:.0f} decoded in "
-             f"{llm['steady_decode_calls']:.0f} calls)",
-             f"{llm['steady_ms']['median']:.0f} ms", f"{llm['steady_ms']['p95']:.0f} ms", "< 438 ms"],
-            ["  of which the prompt tail", f"{llm['steady_prompt_ms']:.0f} ms", "", ""],
-        ]
+        variants = args.variant or [f"{cfg['llm']['input']}:{cfg['llm']['constrain']}", "paper:forced"]
+        figures["llm"] = {}
+        for v in dict.fromkeys(variants):
+            form, _, constrain = v.partition(":")
+            if form not in ("compact", "paper") or constrain not in ("levels", "forced", "grammar"):
+                p.error(f"--variant {v!r}: give INPUT:CONSTRAIN, INPUT compact|paper, CONSTRAIN levels|forced|grammar")
+            llm = bench_llm(copy.deepcopy(cfg), args.decisions, form, constrain)
+            figures["llm"][v] = llm
+            f = llm["first"]
+            tag = f"[{v}]"
+            rows += [
+                [f"{tag} LLM {llm['model']}{' + ' + Path(llm['lora']).name if llm['lora'] else ''}, prompt "
+                 f"{llm['prompt']}, threads {llm['n_threads']}/{llm['n_threads_batch']}",
+                 "", "", ""],
+                [f"{tag} load + cache {llm['static_tokens']} static tokens (J_k: {llm['jk_tokens']})",
+                 f"{llm['load_total_ms']:.0f} ms", "", ""],
+                [f"{tag} first decision ({f['evaluated_tokens']} of {f['prompt_tokens']} prompt tokens "
+                 f"computed, {f['output_tokens']} decoded)", f"{f['ms']:.0f} ms", "", ""],
+                [f"{tag} steady state ({llm['steady_evaluated_tokens']:.0f} of {llm['steady_prompt_tokens']} "
+                 f"prompt tokens computed, {llm['steady_output_tokens']:.0f} decoded in "
+                 f"{llm['steady_decode_calls']:.0f} calls, {len(llm['answers'])} distinct answers)",
+                 f"{llm['steady_ms']['median']:.0f} ms", f"{llm['steady_ms']['p95']:.0f} ms", "< 438 ms"],
+                [f"{tag}   of which the prompt tail", f"{llm['steady_prompt_ms']:.0f} ms", "", ""],
+            ]
     load = os.getloadavg()
     print_table("decision latency (orchestrator)", ["stage", "median", "p95", "target"], rows,
-                inputs={"reflex_trials": args.n, "decisions": args.decisions, "constrain": args.constrain,
-                        "load_avg_1m": round(load[0], 2)})
-    if "llm" in figures:
-        print("J_k (first decision):", figures["llm"]["jk_example"])
-        print("model output (first):", figures["llm"]["first"]["text"])
-        print("model output (last): ", figures["llm"]["last_text"])
+                inputs={"reflex_trials": args.n, "decisions": args.decisions, "load_avg_1m": round(load[0], 2)})
+    for v, llm in figures.get("llm", {}).items():
+        print(f"[{v}] J_k (first decision):", llm["jk_example"])
+        print(f"[{v}] answers:", " ".join(llm["answers"]))
     figures["load_avg_1m"] = round(load[0], 2)
     if args.json:
         emit_json(figures)

@@ -132,7 +132,8 @@ llm:
   max_decimals: [1, 1, 1, 2] # forced: most decimals per number (vx, vy, vz, yaw; 1 or 2); each 1 saves a model call
   max_tokens: 48
   temperature: 0.0
-  constrain: forced         # forced (keys written for the model, numbers decoded) | grammar (GBNF)
+  constrain: levels         # levels (one digit token per value, decide/output.py LEVELS) | forced (keys written for the model, numbers decoded) | grammar (GBNF)
+  input: compact            # J_k as the model reads it: compact (few tokens, decimetres) | paper (the paper's JSON keys)
   example: true             # put the paper's worked example in the cached static prompt
   prompt: full              # full (instructions and llm.example) | short (one line: what a fine-tuned adapter was trained with)
   lora: ""                  # a llama.cpp LoRA adapter GGUF applied on llm.model (scripts/finetune_llm.py); missing or corrupt: the base model, with an error line

@@ -167,7 +167,7 @@ def train(args) -> int:
     data = Path(args.data)
     t_load = time.monotonic()
     gguf, tok, base = load_base(torch.float32)
-    fmt = Formatter(tok, prompt="short")
+    fmt = Formatter(tok, prompt="short", input_form=args.input, answer=args.answer)
     train_recs = load_records(data / "train.jsonl")
     val_recs = load_records(data / "val.jsonl")
     if args.limit:
@@ -292,6 +292,7 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
                    "warmup_steps": args.warmup, "max_steps": args.max_steps, "batch": args.batch,
                    "accumulation": args.accum, "label_smoothing": args.smoothing, "patience": args.patience,
                    "eval_every": args.eval_every, "prompt": "short",
+                   "input": args.input, "answer": args.answer,
                    "compute": "bfloat16 autocast" if args.bf16 else "float32"},
         "data": {"train": n_tr, "val": n_va, "tokens_median": sorted(lens)[len(lens) // 2]},
         "trainable_params": n_params, "steps": step, "train_s": round(spent, 1),
@@ -370,6 +371,10 @@ def main(argv=None) -> int:
     ap.add_argument("--fp32", dest="bf16", action="store_false",
                     help="compute in float32 (default: bfloat16 autocast, the CPU analogue of the paper's FP16)")
     ap.add_argument("--print-every", type=int, default=5)
+    ap.add_argument("--input", choices=["compact", "paper"], default="compact",
+                    help="J_k's form in the sequences (llm.input the adapter is then used with)")
+    ap.add_argument("--answer", choices=["levels", "json"], default="levels",
+                    help="the answer as llm.constrain levels (four digits) or forced (the paper's JSON) writes it")
     ap.add_argument("--resume", action="store_true", help="go on from --out/checkpoint")
     ap.add_argument("--export", metavar="RUN", help="convert RUN/best to a llama.cpp LoRA GGUF instead of training")
     ap.add_argument("--gguf", default="models/smollm2-135m-nav-lora.gguf")

@@ -77,7 +77,7 @@ def test_request_and_answer(bus_config):
         assert body["response_format"]["type"] == "json_schema"
         assert body["response_format"]["json_schema"]["schema"] == output.SCHEMA
         msgs = body["messages"]
-        assert msgs[0] == {"role": "system", "content": prompt.SYSTEM}  # static part first: cacheable
+        assert msgs[0] == {"role": "system", "content": prompt.system(bus_config["llm"]["input"])}  # static first: cacheable
         assert msgs[-1] == {"role": "user", "content": '{"detections":[]}'}
 
 

@@ -129,3 +129,51 @@ def test_forced_numbers_follow_limits_and_decimals(tiny):
         LlamaCppBackend(tiny, max_decimals=[1, 2])
     with pytest.raises(ValueError, match="max_decimals"):
         LlamaCppBackend(tiny, max_decimals=3)
+
+
+def test_levels_answer_is_four_digit_tokens_in_three_calls(tiny):
+    """llm.constrain: levels: four digits, each one of its key's levels, the first
+    from the prompt's logits and one single-token call for each other one; the
+    text handed on is the paper's JSON of those levels."""
+    b = LlamaCppBackend(tiny, n_ctx=4096, example=True, constrain="levels", input_form="compact")
+    b.load()
+    try:
+        assert b.describe()["constrain"] == "levels" and b.describe()["input"] == "compact"
+        for left in (12, 13, 9):
+            r = b.decide(f"scene: none\nseen: none\nclear: 17 14 {left} 17 33 13")
+            digits = r.extra["levels"]
+            assert len(digits) == 4 and all(d in output.LEVELS[k] for d, k in zip(digits, output.KEYS)), digits
+            assert r.extra["decode_calls"] == 3 and r.output_tokens == 4
+            assert output.parse(r.text, LIMITS).as_tuple() == tuple(output.from_levels(digits).values())
+        again = b.decide("scene: none\nseen: none\nclear: 17 14 9 17 33 13")
+        assert again.evaluated_tokens <= 1 and again.extra["levels"] == digits  # cached, greedy
+    finally:
+        b.close()
+
+
+def test_levels_prompt_teaches_the_digits(tiny):
+    """The full prompt's worked example answers in the form the model must write."""
+    msgs = prompt.messages("J", input_form="compact", answer="levels")
+    assert msgs[2] == {"role": "assistant", "content": "5954"}  # the paper's label as levels
+    assert msgs[1]["content"].startswith("scene: A living room") and "four digits" in msgs[0]["content"]
+    with pytest.raises(ValueError, match="llm.constrain must be one of levels, forced, grammar"):
+        LlamaCppBackend(tiny, constrain="digits")
+    with pytest.raises(ValueError, match="llm.input must be one of"):
+        LlamaCppBackend(tiny, input_form="xml")
+
+
+@pytest.mark.model
+def test_real_smollm2_compact_levels_computes_only_the_tail(bus_config):
+    """The default (compact J_k, level answers) on the real model: a decision on
+    new clearances computes only the clearance line and the chat suffix."""
+    bus_config["llm"].update(input="compact", constrain="levels")
+    b = make_backend(bus_config)
+    b.load()
+    try:
+        base = "scene: A living room with a sofa.\nseen: table 20 ahead\nclear: 17 14 10 17 33 13"
+        first = b.decide(base)
+        later = b.decide(base.replace("33 13", "30 16"))
+        assert later.evaluated_tokens < 12 < first.evaluated_tokens
+        output.parse(later.text, LIMITS)
+    finally:
+        b.close()

@@ -305,6 +305,7 @@ class ScriptedBackend(LlmBackend):
 
 def test_llm_decision_is_clamped_and_published(bus_config, io):
     bus_config["orchestrator"]["decision_hz"] = 10.0
+    bus_config["llm"]["input"] = "paper"  # J_k in the paper's JSON: the clearances by name
     pub, sub = io
     veh = FakeVehicle()
     backend = ScriptedBackend('{"output":{"vx":3.0,"vy":-0.2,"vz":0.0,"yaw":0.1}}')

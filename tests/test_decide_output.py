@@ -65,3 +65,29 @@ def test_grammar_and_schema_describe_the_same_keys():
 def test_integer_past_the_digit_limit_is_rejected_not_raised():
     with pytest.raises(OutputError):
         parse('{"output": {"vx": %s, "vy": 0, "vz": 0, "yaw": 0}}' % ("9" * 5000), LIMITS)
+
+
+def test_levels_round_trip_the_paper_label():
+    """llm.constrain: levels: the paper's label (vy +0.5, yaw -0.14 rad) is 5954,
+    and the digits come back as the nearest levels, through the parser."""
+    label = {"vx": 0.0, "vy": 0.5, "vz": 0.0, "yaw": -0.14}
+    assert output.levels_text(label) == "5954"
+    values = output.from_levels("5954")
+    assert values == {"vx": 0.0, "vy": 0.5, "vz": 0.0, "yaw": -0.1}
+    assert parse(output.json_text(values), LIMITS).as_tuple() == (0.0, 0.5, 0.0, -0.1)
+
+
+def test_levels_are_symmetric_ordered_and_tie_toward_zero():
+    for key, table in output.LEVELS.items():
+        values = [table[d] for d in sorted(table)]
+        assert values == sorted(values) and table["5"] == 0.0, key
+        assert sorted(values) == sorted(-v for v in values), key  # as far left as right
+    assert output.level_of("yaw", 0.05) == "5"  # halfway between 0 and 0.1: zero (the dead band)
+    assert output.level_of("vx", 9.0) == "9" and output.level_of("vz", -1.0) == "2"  # beyond: the end level
+
+
+@pytest.mark.parametrize("digits, why", [("595", "expected 4 level digits"), ("5915", "not a level of vz"),
+                                         ("x954", "not a level of vx")])
+def test_bad_level_digits_are_rejected(digits, why):
+    with pytest.raises(OutputError, match=why):
+        output.from_levels(digits)

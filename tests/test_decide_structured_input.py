@@ -36,6 +36,7 @@ def paper_messages():
 
 
 def test_paper_structure_and_field_names(bus_config):
+    bus_config["llm"]["input"] = "paper"  # the paper's JSON form (llm.input)
     sensors, det, scene = paper_messages()
     j = si.build(sensors, det, scene, None, bus_config)
     d = json.loads(j.text)
@@ -67,6 +68,7 @@ def test_paper_structure_and_field_names(bus_config):
 
 
 def test_text_is_compact(bus_config):
+    bus_config["llm"]["input"] = "paper"  # the paper's JSON form (llm.input)
     j = si.build(*paper_messages(), None, bus_config)
     assert "\n" not in j.text and ": " not in j.text and ", " not in j.text.replace("room, there", "")
     # no number with more than two decimals
@@ -76,6 +78,7 @@ def test_text_is_compact(bus_config):
 
 
 def test_missing_inputs_keep_the_structure(bus_config):
+    bus_config["llm"]["input"] = "paper"  # the paper's JSON form (llm.input)
     j = si.build(None, None, None, None, bus_config)
     d = json.loads(j.text)
     assert d["detections"] == []
@@ -110,3 +113,33 @@ def test_metric_depth_summary(bus_config):
     assert j.oldest_src_stamp == 98.0
     rel = Depth(frame_id=1, width=60, height=30, dtype="float32", scale=1.0, kind="relative", data=a.tobytes())
     assert "depth_ahead_m" not in si.build(None, None, None, rel, bus_config).data["response"]
+
+
+def test_compact_form_is_the_same_scene_in_few_tokens(bus_config):
+    """llm.input: compact, the default: the scene first, the clearances last, in
+    decimetres after the shield offsets, the IMU left out."""
+    bus_config["llm"]["input"] = "compact"
+    j = si.build(*paper_messages(), None, bus_config)
+    assert j.text.splitlines() == [
+        "scene: In this room, there are two picture frames on the wall and a clock.",
+        "seen: table 20 ahead, sofa 36 ahead left",  # nearest first, metres -> decimetres
+        "clear: 17 14 10 17 33 13",  # up, down, left, right, front, back: 1733 mm -> 17 dm ...
+    ]
+    paper = si.dumps(j.data)
+    assert si.render_text(paper, "compact") == j.text  # the scene files' JSON renders the same
+    assert si.render_text(paper, "paper") == paper
+    assert len(j.text) < len(paper) / 3
+
+
+def test_compact_form_of_missing_inputs(bus_config):
+    bus_config["llm"]["input"] = "compact"
+    j = si.build(None, None, None, None, bus_config)
+    assert j.text.splitlines() == ["scene: none", "seen: none", "clear: - - - - - -"]
+
+
+def test_unknown_input_form_is_refused(bus_config):
+    import pytest
+
+    bus_config["llm"]["input"] = "yaml"
+    with pytest.raises(ValueError, match="llm.input must be one of compact, paper"):
+        si.build(None, None, None, None, bus_config)

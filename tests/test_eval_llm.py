@@ -77,7 +77,7 @@ def test_scenes_are_built_by_the_pipeline_and_labelled_by_the_teacher(config, ho
     maker = SceneMaker(config, house, seed=3, world_name="configs/world.yaml")
     try:
         obs = maker.observe(2.0, 2.0, 1.0, 0.0, 0.0)
-        data = json.loads(obs.j.text)
+        data = obs.j.data  # the paper's form is what the scene files hold
         adjusted = shield.adjust(obs.sensors.tof_mm, config["shield"]["offsets_mm"])
         assert data["response"]["sensor_data"]["Left Clearance"] == adjusted["left"]
         assert 1400 < adjusted["left"] + 250 < 2300  # the porch is 4 m wide: ~2 m to each side

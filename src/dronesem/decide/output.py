@@ -41,6 +41,47 @@ num ::= "-"? [0-9] ("." [0-9] [0-9]?)?
 PREFIX = '{"output":{"vx":'
 
 
+# ``llm.constrain: levels``: each value is one digit token, a level of its key
+# (RT-2's action tokens, per axis). 5 is zero; the digits above it go positive
+# (forward, right, up, turn right), the ones below negative. The steps are the
+# ones the teacher's labels use (docs/architecture.md §12): 0.1 m/s near walls
+# and doorways, 0.5 m/s in the open, turns up to its 0.8 rad.
+LEVELS: dict[str, dict[str, float]] = {
+    "vx": {"1": -0.5, "2": -0.3, "3": -0.2, "4": -0.1, "5": 0.0, "6": 0.1, "7": 0.2, "8": 0.3, "9": 0.5},
+    "vy": {"1": -0.5, "2": -0.3, "3": -0.2, "4": -0.1, "5": 0.0, "6": 0.1, "7": 0.2, "8": 0.3, "9": 0.5},
+    "vz": {"2": -0.3, "3": -0.2, "4": -0.1, "5": 0.0, "6": 0.1, "7": 0.2, "8": 0.3},
+    "yaw": {"1": -0.8, "2": -0.4, "3": -0.2, "4": -0.1, "5": 0.0, "6": 0.1, "7": 0.2, "8": 0.4, "9": 0.8},
+}
+
+
+def level_of(key: str, value: float) -> str:
+    """The digit of ``key``'s level nearest ``value`` (a tie goes toward zero)."""
+    table = LEVELS[key]
+    return min(table, key=lambda d: (abs(table[d] - float(value)), abs(table[d])))
+
+
+def levels_text(label: dict) -> str:
+    """A command as its four level digits, vx vy vz yaw (``{"vx":0,"vy":0.5,...}`` -> ``"5954"``)."""
+    return "".join(level_of(k, label[k]) for k in KEYS)
+
+
+def from_levels(digits: str) -> dict[str, float]:
+    """Four level digits -> the command's values; OutputError when one is not a level."""
+    if len(digits) != len(KEYS):
+        raise OutputError(f"expected {len(KEYS)} level digits (vx vy vz yaw), got {digits!r}")
+    out = {}
+    for k, d in zip(KEYS, digits):
+        if d not in LEVELS[k]:
+            raise OutputError(f"{d!r} is not a level of {k} (one of {''.join(LEVELS[k])})")
+        out[k] = LEVELS[k][d]
+    return out
+
+
+def json_text(values: dict) -> str:
+    """The paper's answer text for these values, as the parser reads it."""
+    return json.dumps({"output": {k: float(values[k]) + 0.0 for k in KEYS}}, separators=(",", ":"))
+
+
 class OutputError(ValueError):
     """The model's text is not a valid command; the message says what is wrong."""
 

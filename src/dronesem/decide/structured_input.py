@@ -176,9 +176,65 @@ def build(
     response["IMU"] = {"accel_mps2": accel, "gyro_rps": gyro}
     response["sensor_data"] = {key: adjusted[side] for side, key in CLEARANCE_KEYS}
     data = {"detections": [detection_entry(o) for o in objs], "response": response}
-    text = dumps(data)
+    text = render(data, config["llm"].get("input", "paper"))
     return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps)
 
 
 def dumps(data: dict) -> str:
     return json.dumps(data, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+
+
+# ``llm.input``: how J_k is written for the model. ``paper`` is the paper's
+# JSON with its long keys; ``compact`` is the same scene in few tokens, because
+# every token after the first changed value costs ~8 ms of one core per
+# decision (README, "LLM backends").
+INPUT_FORMS = ("compact", "paper")
+
+
+def _dm(metres: float | None) -> str:
+    """Decimetres as a whole number, '-' when unknown (two tokens at most)."""
+    if metres is None or not isinstance(metres, (int, float)) or not math.isfinite(metres):
+        return "-"
+    return str(max(0, int(round(float(metres) * 10))))
+
+
+def compact(data: dict) -> str:
+    """J_k's data (``build``'s ``data``, or the paper's JSON read back) in the
+    compact form; distances in decimetres, the slowest-changing line first::
+
+        scene: A living room with a sofa, a chair and a table.
+        seen: table 20 ahead, sofa 36 ahead left
+        depth: 35 35 33
+        clear: 18 16 12 19 36 15
+
+    (``clear`` lists the sides in CLEARANCE_KEYS' order: up, down, left, right, front, back.)
+    The IMU is left out: near hover it is gravity and sensor noise, it changes
+    every frame (which would re-evaluate the lines after it), and nothing in
+    the teacher's labels depends on it (docs/architecture.md §12)."""
+    response = data.get("response") or {}
+    lines = [f"scene: {response.get(CONTEXT) or 'none'}"]
+    seen = [f"{d.get(NAME, '?')} {_dm(d.get(DISTANCE))} {d.get('direction', 'unknown')}"
+            for d in data.get("detections") or []]
+    lines.append("seen: " + (", ".join(seen) if seen else "none"))
+    ahead = response.get("depth_ahead_m")
+    if ahead:
+        lines.append("depth: " + " ".join(_dm(v) for v in ahead))
+    clear = response.get("sensor_data") or {}
+    # The sides' names are in the instructions, not here: the line is re-evaluated on every decision.
+    lines.append("clear: " + " ".join(_dm(None if clear.get(key) is None else clear[key] / 1000.0)
+                                      for _, key in CLEARANCE_KEYS))
+    return "\n".join(lines)
+
+
+def render(data: dict, form: str) -> str:
+    """J_k's text in ``llm.input``'s form."""
+    if form == "paper":
+        return dumps(data)
+    if form == "compact":
+        return compact(data)
+    raise ValueError(f"llm.input must be one of {', '.join(INPUT_FORMS)}, got {form!r}")
+
+
+def render_text(paper_text: str, form: str) -> str:
+    """A J_k written in the paper's form (the scene files) in ``form``."""
+    return paper_text if form == "paper" else render(json.loads(paper_text), form)

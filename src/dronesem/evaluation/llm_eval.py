@@ -230,13 +230,16 @@ def run_llm(name: str, scenes: list[dict], config: dict, progress=None) -> Answe
     from ..decide import output
     from ..decide.llm import make_backend
 
+    from ..decide.structured_input import render_text
+
+    form = config["llm"].get("input", "paper")  # the scene files hold the paper's J_k
     backend = make_backend(config)
     t0 = time.perf_counter()
     backend.load()
     out = Answers(name, info={**backend.describe(), "load_s": round(time.perf_counter() - t0, 1)})
     try:
         for i, s in enumerate(scenes):
-            reply = backend.decide(s["input"])
+            reply = backend.decide(render_text(s["input"], form))
             out.ms.append(reply.ms)
             out.texts.append(reply.text)
             out.evaluated_tokens.append(reply.evaluated_tokens)

@@ -39,7 +39,7 @@ from typing import Iterator
 import msgspec
 import numpy as np
 
-from ..decide.structured_input import StructuredInput, build
+from ..decide.structured_input import StructuredInput, build, dumps
 from ..link import codec
 from ..messages import Depth, DetectedObject, Detections, Scene, Sensors, Tof
 from ..sim.world import FloorPlan
@@ -155,7 +155,7 @@ class SceneMaker:
     def record(self, obs: Observation, x: float, y: float, alt: float, yaw: float) -> tuple[dict, object]:
         lab = self.teacher.label(x, y, yaw, obs.j.adjusted)
         rec = {
-            "input": obs.j.text, "label": lab.as_dict(), "why": lab.why,
+            "input": dumps(obs.j.data), "label": lab.as_dict(), "why": lab.why,
             "objects": [object_record(o) for o in obs.detections.objects],
             "world": self.world_name, "pose": [round(x, 3), round(y, 3), round(alt, 3), round(math.degrees(yaw), 1)],
             "room": self.plan.room_at(x, y),
@@ -294,5 +294,5 @@ def paper_example(config: dict) -> dict:
     det = Detections(frame_id=1, objects=objects)
     scene = Scene(description="A living room with a sofa, a chair and a table.", objects=objects)
     j = build(sensors, det, scene, None, config)
-    return {"input": j.text, "label": dict(PAPER_LABEL), "why": "paper",
+    return {"input": dumps(j.data), "label": dict(PAPER_LABEL), "why": "paper",
             "objects": [object_record(o) for o in objects], "world": "paper example", "pose": None, "room": None}

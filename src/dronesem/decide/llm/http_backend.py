@@ -52,7 +52,7 @@ class HttpBackend(LlmBackend):
 
     def __init__(self, url: str, model: str, key: str = "", *, max_tokens: int = 48,
                  temperature: float = 0.0, timeout_s: float = 1.5, extra: dict | None = None,
-                 example: bool = True):
+                 example: bool = True, input_form: str = "paper"):
         self.url = chat_url(url)
         self.model = model
         self.key = key
@@ -61,13 +61,14 @@ class HttpBackend(LlmBackend):
         self.timeout_s = timeout_s
         self.extra = dict(extra or {})
         self.example = example
+        self.input_form = input_form  # the answer is always the paper's JSON here (response_format)
 
     @classmethod
     def from_config(cls, config: dict) -> "HttpBackend":
         c = config["llm"]
         return cls(c["http_url"], c["http_model"], c["http_key"], max_tokens=c["max_tokens"],
                    temperature=c["temperature"], timeout_s=config["orchestrator"]["llm_timeout_s"],
-                   extra=c["http_extra"], example=c["example"])
+                   extra=c["http_extra"], example=c["example"], input_form=c.get("input", "paper"))
 
     def load(self) -> None:
         """Nothing to load; the first decision shows whether the server is there."""
@@ -75,7 +76,7 @@ class HttpBackend(LlmBackend):
     def request_body(self, dynamic: str) -> dict:
         body = {
             "model": self.model,
-            "messages": prompt_mod.messages(dynamic, example=self.example),
+            "messages": prompt_mod.messages(dynamic, example=self.example, input_form=self.input_form),
             "max_tokens": self.max_tokens,
             "temperature": self.temperature,
             "response_format": {

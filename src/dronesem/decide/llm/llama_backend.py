@@ -5,9 +5,13 @@ the worked example) is evaluated once at load; each decision keeps the model's
 KV cache up to the longest prefix it shares with the previous prompt and
 evaluates only the rest, so a decision pays for J_k and the answer.
 
-Two ways to constrain the answer to ``{"output":{"vx":..,"vy":..,"vz":..,"yaw":..}}``:
+Three ways to constrain the answer to ``{"output":{"vx":..,"vy":..,"vz":..,"yaw":..}}``:
 
-- ``forced`` (default): the keys and punctuation are written by this code; the
+- ``levels`` (default): the model writes four digit tokens, one level per
+  value (``decide.output.LEVELS``, RT-2's action tokens per axis); the first
+  comes from the prompt's own logits and each other one costs a single-token
+  model call, 3 in all. The backend turns the digits into the paper's JSON.
+- ``forced``: the keys and punctuation are written by this code; the
   model only chooses the characters of the numbers, one token at a time, with
   every token that cannot continue a number (``-?d.d{1,max_decimals}``) masked
   out, and the integer digit kept within ``limits`` (|vx| <= 0.5 leaves only
@@ -37,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..output import GBNF, KEYS, PREFIX
+from ..output import GBNF, KEYS, LEVELS, PREFIX, from_levels, json_text
 from . import prompt as prompt_mod
 from .base import BackendError, LlmBackend, LlmReply
 
@@ -50,6 +54,7 @@ CHATML = (
 )
 # The text between the numbers, after each key's number.
 LITERALS = tuple(f',"{k}":' for k in KEYS[1:]) + ("}}",)
+CONSTRAINS = ("levels", "forced", "grammar")
 
 
 class LlamaCppBackend(LlmBackend):
@@ -72,9 +77,13 @@ class LlamaCppBackend(LlmBackend):
         limits: dict | None = None,
         lora: str | Path | None = None,
         prompt: str = "full",
+        input_form: str = "paper",
     ):
-        if constrain not in ("forced", "grammar"):
-            raise ValueError(f"llm.constrain must be forced or grammar, got {constrain!r}")
+        if constrain not in CONSTRAINS:
+            raise ValueError(f"llm.constrain must be one of {', '.join(CONSTRAINS)}, got {constrain!r}")
+        if input_form not in prompt_mod.INPUT_FORMS:
+            raise ValueError(f"llm.input must be one of {', '.join(prompt_mod.INPUT_FORMS)}, got {input_form!r}")
+        self.input_form = input_form
         self.model_path = Path(model_path)
         self.lora_path = Path(lora) if lora else None
         self.lora_error = ""
@@ -120,6 +129,7 @@ class LlamaCppBackend(LlmBackend):
             max_tokens=c["max_tokens"], temperature=c["temperature"], constrain=c["constrain"],
             example=c["example"], flash_attn=c["flash_attn"], n_threads_batch=c["n_threads_batch"],
             max_decimals=c["max_decimals"], limits=config["limits"], lora=lora, prompt=c.get("prompt", "full"),
+            input_form=c.get("input", "paper"),
         )
 
     # --- loading ---------------------------------------------------------------------------------
@@ -149,6 +159,9 @@ class LlamaCppBackend(LlmBackend):
         self.load_ms = (time.perf_counter() - t0) * 1000
         self.grammar = LlamaGrammar.from_string(GBNF, verbose=False)
         self._split_prompt()
+        if self.constrain == "levels" and not self._prepare_forced():
+            raise BackendError(f"the vocabulary of {self.model_path.name} has no single-digit tokens for "
+                               "llm.constrain: levels; set llm.constrain: grammar")
         if self.constrain == "forced" and not self._prepare_forced():
             log.warning("the vocabulary of %s has no single-character digits; using the GBNF grammar",
                         self.model_path.name)
@@ -214,7 +227,9 @@ class LlamaCppBackend(LlmBackend):
         eos = llm.detokenize([llm.token_eos()]).decode("utf-8", "ignore") if llm.token_eos() >= 0 else ""
         bos = llm.detokenize([llm.token_bos()]).decode("utf-8", "ignore") if llm.token_bos() >= 0 else ""
         fmt = Jinja2ChatFormatter(self._template(), eos_token=eos, bos_token=bos)
-        text = fmt(messages=prompt_mod.messages(SENTINEL, example=self.example, prompt=self.prompt)).prompt
+        answer = "levels" if self.constrain == "levels" else "json"
+        text = fmt(messages=prompt_mod.messages(SENTINEL, example=self.example, prompt=self.prompt,
+                                                input_form=self.input_form, answer=answer)).prompt
         if SENTINEL not in text:
             raise BackendError("the model's chat template drops the user message; set llm.model to another GGUF")
         static, suffix = text.split(SENTINEL, 1)
@@ -298,7 +313,9 @@ class LlamaCppBackend(LlmBackend):
             raise BackendError("LLM not loaded")
         with self.lock:
             t0 = time.perf_counter()
-            if self.constrain == "forced":
+            if self.constrain == "levels":
+                reply = self._decide_levels(dynamic)
+            elif self.constrain == "forced":
                 reply = self._decide_forced(dynamic)
             else:
                 reply = self._decide_grammar(dynamic)
@@ -374,6 +391,38 @@ class LlamaCppBackend(LlmBackend):
                                               "prompt_ms": prompt_ms},
         )
 
+    def _pick(self, ids: list[int]) -> int:
+        """The allowed token the model prefers (or samples, above temperature 0)."""
+        logits = self._logits()
+        ids = np.asarray(ids)
+        if self.temperature > 0:
+            z = logits[ids] / self.temperature
+            p = np.exp(z - z.max())
+            return int(np.random.choice(ids, p=p / p.sum()))
+        return int(ids[int(np.argmax(logits[ids]))])
+
+    def _decide_levels(self, dynamic: str) -> LlmReply:
+        """One digit token per value, each chosen among its key's levels
+        (output.LEVELS): the first from the prompt's own logits, then one
+        single-token model call per value, and no literal between them."""
+        tokens = self.prompt_tokens(dynamic)
+        t0 = time.perf_counter()
+        evaluated = self._sync(tokens)
+        prompt_ms = (time.perf_counter() - t0) * 1000
+        digits, calls, last = "", 0, None
+        for k in KEYS:
+            if last is not None:
+                self.llm.eval([last])
+                calls += 1
+            allowed = [int(self.digit_ids[int(d)]) for d in LEVELS[k]]
+            last = self._pick(allowed)
+            digits += self.char_of[last]
+        return LlmReply(
+            text=json_text(from_levels(digits)), ms=0.0, prompt_tokens=len(tokens), evaluated_tokens=evaluated,
+            output_tokens=len(digits), extra={"constrain": "levels", "levels": digits, "decode_calls": calls,
+                                              "prompt_ms": prompt_ms},
+        )
+
     def _decide_grammar(self, dynamic: str) -> LlmReply:
         tokens = self.prompt_tokens(dynamic)
         evaluated = self._sync(tokens)
@@ -393,7 +442,7 @@ class LlamaCppBackend(LlmBackend):
             "backend": self.name, "path": str(self.model_path), "model": self.model_path.name,
             "constrain": self.constrain, "static_tokens": len(self.static_tokens),
             "load_ms": round(self.load_ms), "warm_ms": round(self.warm_ms), "standin": False,
-            "prompt": self.prompt,
+            "prompt": self.prompt, "input": self.input_form,
             "lora": str(self.lora_path) if self.lora_path and not self.lora_error else None,
             "lora_error": self.lora_error or None,
         }

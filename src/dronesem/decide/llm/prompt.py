@@ -4,18 +4,44 @@ the model's cache and each decision pays only for J_k and the answer."""
 
 from __future__ import annotations
 
-SYSTEM = """You pilot a small indoor drone. Each message is JSON:
+import json
+
+_INTRO = "You pilot a small indoor drone. Each message"
+_INPUT = {
+    "paper": """ is JSON:
 - detections: objects seen by the camera with name, distance ahead in m, dimensions [h,w,l] in m, orientation in deg and direction.
 - response.Context: a description of the scene.
 - response.IMU: acceleration m/s2 and rotation rad/s.
-- response.sensor_data: free space around the drone in mm per side, after the safety margin.
+- response.sensor_data: free space around the drone in mm per side, after the safety margin.""",
+    "compact": """ describes what it senses, one item per line, distances in decimetres:
+- scene: a description of the scene.
+- seen: objects the camera sees: name, distance, direction.
+- depth: free distance ahead on the left, centre and right of the image.
+- clear: free space around the drone, after the safety margin: up, down, left, right, front, back.""",
+}
+_RULES = """
 Priorities: sensors 50%, detections 30%, scene 20%.
 Rules, most important first:
 1. If any clearance is 30 mm or less, move away from that side toward the greatest clearance.
 2. Move toward the side with the greatest clearance; do not fly toward a close object. Yaw toward the free side before advancing.
 3. Keep Up Clearance about equal to Bottom Clearance.
-4. Slow down near objects.
-Answer with JSON only: {"output":{"vx":m/s forward,"vy":m/s right,"vz":m/s up,"yaw":rad, positive right}}. Limits: |vx|,|vy| 0.5, |vz| 0.3."""
+4. Slow down near objects."""
+_ANSWER = {
+    "json": """
+Answer with JSON only: {"output":{"vx":m/s forward,"vy":m/s right,"vz":m/s up,"yaw":rad, positive right}}. Limits: |vx|,|vy| 0.5, |vz| 0.3.""",
+    "levels": """
+Answer with four digits only, one level each for vx (forward), vy (right), vz (up) and yaw (turn right): 5 is zero, 6 to 9 more and more positive, 4 to 1 more and more negative.""",
+}
+INPUT_FORMS = tuple(_INPUT)
+ANSWERS = tuple(_ANSWER)
+
+
+def system(input_form: str = "paper", answer: str = "json") -> str:
+    """The full instructions for J_k in ``input_form`` and answers in ``answer``."""
+    return _INTRO + _INPUT[input_form] + _RULES + _ANSWER[answer]
+
+
+SYSTEM = system()
 
 # One worked example: the paper's scene and its label (section "Central Large
 # Language Model Performance"): right is roomier than left and a table is ahead,
@@ -42,18 +68,32 @@ SYSTEM_SHORT = "You pilot a small indoor drone. Answer each JSON input with the 
 PROMPTS = ("full", "short")
 
 
-def messages(dynamic: str, example: bool = True, prompt: str = "full") -> list[dict]:
+def example_io(input_form: str = "paper", answer: str = "json") -> tuple[str, str]:
+    """The worked example's J_k and its label, in these forms."""
+    from ..output import levels_text
+    from ..structured_input import render_text
+
+    label = json.loads(EXAMPLE_OUTPUT)["output"]
+    out = EXAMPLE_OUTPUT if answer == "json" else levels_text(label)
+    return render_text(EXAMPLE_INPUT, input_form), out
+
+
+def messages(dynamic: str, example: bool = True, prompt: str = "full", input_form: str = "paper",
+             answer: str = "json") -> list[dict]:
     """The chat: system instructions, the worked example, then J_k. With
     ``prompt="short"``: the short system line and J_k only (no example)."""
     if prompt not in PROMPTS:
         raise ValueError(f"llm.prompt must be one of {', '.join(PROMPTS)}, got {prompt!r}")
+    if input_form not in _INPUT:
+        raise ValueError(f"llm.input must be one of {', '.join(_INPUT)}, got {input_form!r}")
     if prompt == "short":
         return [{"role": "system", "content": SYSTEM_SHORT}, {"role": "user", "content": dynamic}]
-    out = [{"role": "system", "content": SYSTEM}]
+    out = [{"role": "system", "content": system(input_form, answer)}]
     if example:
+        ex_in, ex_out = example_io(input_form, answer)
         out += [
-            {"role": "user", "content": EXAMPLE_INPUT},
-            {"role": "assistant", "content": EXAMPLE_OUTPUT},
+            {"role": "user", "content": ex_in},
+            {"role": "assistant", "content": ex_out},
         ]
     out.append({"role": "user", "content": dynamic})
     return out
