@@ -295,3 +295,29 @@ def test_the_committed_adapter_loads_on_the_real_model(bus_config):
         parse(b.decide(prompt.EXAMPLE_INPUT).text, bus_config["limits"])
     finally:
         b.close()
+
+
+@pytest.mark.model
+def test_training_sequences_are_the_tokens_the_backend_evaluates():
+    """An adapter learns on what it is then asked: the fine-tuning sequence of a
+    scene (transformers' tokenizer, sft.Formatter) is the llama backend's prompt
+    (llama.cpp's tokenizer) followed by the answer's digit tokens."""
+    from transformers import AutoTokenizer
+
+    from dronesem.decide.llm.llama_backend import LlamaCppBackend
+    from dronesem.decide.llm.locate import default_llm_path
+    from dronesem.decide.structured_input import render_text
+    from dronesem.evaluation.sft import IGNORE, Formatter
+
+    gguf = default_llm_path()
+    tok = AutoTokenizer.from_pretrained(str(gguf.parent), gguf_file=gguf.name)
+    fmt = Formatter(tok, prompt="short", input_form="compact", answer="levels")
+    ids, labels = fmt.tokens(prompt.EXAMPLE_INPUT, PAPER_LABEL)
+    answer = [t for t in labels if t != IGNORE]
+    b = LlamaCppBackend(gguf, n_ctx=1024, constrain="levels", input_form="compact", prompt="short", example=False)
+    b.load()
+    try:
+        assert b.prompt_tokens(render_text(prompt.EXAMPLE_INPUT, "compact")) == ids[: len(ids) - len(answer)]
+        assert answer == [int(b.digit_ids[int(d)]) for d in "5954"]  # the paper's label as levels
+    finally:
+        b.close()
