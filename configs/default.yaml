@@ -99,6 +99,7 @@ orchestrator:
   policy: llm               # llm (rule policy when late or invalid) | rule
   decision_hz: 2.0
   llm_timeout_s: 1.5
+  llm_wait_s: 0.6           # a decision tick waits this long for a busy LLM (its answer is the decision, and the next starts at once); longer: the fallback answers
   fallback: rule            # rule: while the LLM is busy or late the rule policy answers at once | none: no answer (the no-decision hover acts)
   stale_sensors_s: 0.2      # older sensors -> hover
   no_decision_hover_s: 1.5  # no valid decision this long -> hover
@@ -135,8 +136,8 @@ llm:
   constrain: levels         # levels (one digit token per value, decide/output.py LEVELS) | forced (keys written for the model, numbers decoded) | grammar (GBNF)
   input: compact            # J_k as the model reads it: compact (few tokens, decimetres) | paper (the paper's JSON keys)
   example: true             # put the paper's worked example in the cached static prompt
-  prompt: full              # full (instructions and llm.example) | short (one line: what a fine-tuned adapter was trained with)
-  lora: ""                  # a llama.cpp LoRA adapter GGUF applied on llm.model (scripts/finetune_llm.py); missing or corrupt: the base model, with an error line
+  prompt: short             # full (instructions and llm.example) | short (one line: what a fine-tuned adapter was trained with)
+  lora: models/smollm2-135m-nav-lora.gguf  # a llama.cpp LoRA adapter GGUF applied on llm.model (scripts/finetune_llm.py); missing or corrupt: the base model, with an error line
   http_url: http://127.0.0.1:8080/v1
   http_model: smollm2
   http_key: ""

@@ -502,3 +502,82 @@ def test_the_loop_never_starves_while_the_llm_is_busy(bus_config, io):
 def test_select_mode_priorities(snap, mode):
     base = dict(sensors_age_s=0.01, landing=False, operator_hold=False, reflex=False, approaching=False)
     assert select_mode(Snapshot(**{**base, **snap}), 0.2) is mode
+
+
+class ThinkingBackend(LlmBackend):
+    """A model whose every answer takes exactly ``think_s`` of (virtual) time:
+    the test lets each one out when the clock has moved that far."""
+
+    name = "gated"
+
+    def __init__(self):
+        self.gate = threading.Semaphore(0)
+        self.started: list[float] = []
+        self.answered = 0
+
+    def load(self):
+        pass
+
+    def decide(self, dynamic):
+        from dronesem import clock
+
+        self.started.append(clock.monotonic())
+        self.gate.acquire(timeout=30)
+        self.answered += 1
+        return LlmReply(text='{"output":{"vx":0.3,"vy":0,"vz":0,"yaw":0}}', ms=700.0, prompt_tokens=1,
+                        evaluated_tokens=1, output_tokens=1)
+
+    def describe(self):
+        return {"backend": self.name, "standin": False}
+
+
+def test_a_tick_waits_for_a_busy_llm_that_is_not_late():
+    """A model slower than the decision period (0.7 s against 0.5 s) but within
+    orchestrator.llm_wait_s (0.6 s at the tick) stays in charge: the tick it
+    is busy on waits for its answer, the next job starts as soon as that answer
+    is in, and the rule policy never answers (on a virtual clock: exact times)."""
+    from dronesem import clock
+    from dronesem.config import load_config
+    from dronesem.sim.sync import LocalBus
+
+    cfg = load_config(None, [])
+    assert cfg["orchestrator"]["llm_wait_s"] == 0.6 and cfg["orchestrator"]["decision_hz"] == 2.0
+    vc = clock.VirtualClock()
+    previous = clock.get()
+    clock.use(vc)
+    backend = ThinkingBackend()
+    bus = LocalBus()
+    sensors_pub, commands = bus.pub("sensors"), bus.sub("commands")
+    node = Orchestrator(cfg, sm=bus.submaster(["detections", "scene", "sensors", "depth", "telemetry",
+                                                "control", "frames"]),
+                        commands=bus.pub("commands"), health=bus.pub("health"), vehicle=FakeVehicle(),
+                        mission=FakeMission(), backend=backend, connect_vehicle=False)
+    try:
+        node.setup()
+        assert node.worker.loaded.wait(10)
+        seen, t = [], 0.0
+        while t < 3.0:
+            t = round(t + 0.01, 2)
+            vc.advance_to(t)
+            if len(backend.started) > backend.answered and t >= round(backend.started[-1] + 0.7, 2):
+                backend.gate.release()  # 0.7 s after it began: the answer is in
+                deadline = time.monotonic() + 10
+                while node.worker.results.empty() and time.monotonic() < deadline:
+                    time.sleep(0.001)
+            sensors_pub.send(sensors())
+            node.step()
+            seen += [(t, c) for c in commands.drain()]
+            deadline = time.monotonic() + 10  # a job submitted this step is taken up before time moves on
+            while node.worker.busy_since is not None and len(backend.started) == backend.answered \
+                    and time.monotonic() < deadline:
+                time.sleep(0.001)
+        sources = [c.source for _, c in seen]
+        assert sources and set(sources) == {"llm"}, [(tt, c.source, c.reason) for tt, c in seen]
+        times = [tt for tt, _ in seen]
+        assert times == pytest.approx([0.71, 1.41, 2.11, 2.81], abs=1e-6)  # one answer every 0.7 s
+        assert backend.started == pytest.approx([0.01, 0.71, 1.41, 2.11, 2.81], abs=1e-6)
+    finally:
+        for _ in range(3):
+            backend.gate.release()
+        node.teardown()
+        clock.use(previous)

@@ -225,6 +225,7 @@ class OrchestratorSettings(Section):
     policy: Policy
     decision_hz: float = above(0)
     llm_timeout_s: float = above(0)
+    llm_wait_s: float = at_least(0)
     fallback: Fallback
     stale_sensors_s: float = above(0)
     no_decision_hover_s: float = above(0)

@@ -224,6 +224,7 @@ class Orchestrator(Node):
         self.latency_budget_s: float | None = (
             float(config["sim"]["sync"]["latency_s"]) if clock.virtual() else None)
         self._held: _Result | None = None
+        self._owed = False  # a tick found the LLM busy but not late: its answer is that tick's decision
 
     # --- set-up ------------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -401,6 +402,12 @@ class Orchestrator(Node):
             return
         if w.busy_since is not None or self._held is not None:
             late = now - (w.busy_since if w.busy_since is not None else self._held.job.started)
+            if late < self.oc.llm_wait_s:
+                # Nearly there: its answer will be this tick's decision, and the
+                # next one starts as soon as it is in (``_handle_result``).
+                self._owed = True
+                return
+            self._owed = False
             if self.oc.fallback == "rule":
                 # The loop never starves: while the model works on the last input,
                 # the rule policy answers this one at once.
@@ -428,6 +435,11 @@ class Orchestrator(Node):
                     return  # still "thinking" in simulated time
             self._held = None
             self._handle_result(res, now)
+            if self._owed:
+                self._owed = False
+                if self.mode is Mode.DECIDING and not (self.landing or self.reflex_active or self.operator_hover):
+                    self.next_decision = now + 1.0 / self.oc.decision_hz
+                    self._decide(now)
 
     @property
     def deciding(self) -> bool:
