@@ -181,7 +181,18 @@ def install(run: Path, model_out: Path, report_out: Path, summary: dict | None =
         raise SystemExit(f"{best}: no best.pt; is {run} a finished ultralytics run?")
     ckpt = torch.load(best, map_location="cpu", weights_only=False)
     if ckpt.get("optimizer") is not None:
-        raise SystemExit(f"{best}: still holds the optimizer (an unfinished run); finish it or --resume it")
+        # A run stopped before its end: its best epoch as ultralytics ships a finished one
+        # (the EMA weights in half precision, no optimizer state).
+        import tempfile
+
+        from ultralytics.utils.torch_utils import strip_optimizer
+
+        with tempfile.TemporaryDirectory() as tmp:
+            stripped = Path(tmp) / "best.pt"
+            strip_optimizer(str(best), str(stripped))
+            ckpt = torch.load(stripped, map_location="cpu", weights_only=False)
+        print(f"{rel(str(best))}: a run stopped before its end (epoch {len(results_rows(run))} of its "
+              f"results); its best epoch without the optimizer state")
     for k in ("train_args", "git"):
         if k in ckpt:
             ckpt[k] = rel(ckpt[k])
