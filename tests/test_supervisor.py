@@ -186,3 +186,22 @@ def test_children_die_with_a_killed_supervisor(bus_config, tmp_path):
 def test_only_rejects_unknown_names(bus_config):
     with pytest.raises(ValueError, match="unknown process nope"):
         Supervisor(bus_config, Path(bus_config["run"]["dir"]), table=fakeproc.TABLE, only=["nope"])
+
+
+def test_perception_runs_below_the_decision_llm_in_priority():
+    """The process table's ``nice``: on a 2-core laptop the orchestrator's LLM
+    goes first; detector, depth and VLM processes lower their own priority."""
+    import subprocess
+    import sys
+
+    from dronesem.processes import by_name
+
+    assert by_name("orchestrator").nice == 0 and by_name("sim").nice == 0
+    assert {by_name(n).nice for n in ("detector", "depth", "vlm")} == {5}
+    probe = ("import os; from dronesem.processes import by_name; from dronesem.runner import apply_priority; "
+             "before = os.nice(0); apply_priority(by_name('detector')); print(os.nice(0) - before)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    import os
+
+    assert int(out.stdout.strip()) == min(5, 19 - os.nice(0))  # niceness stops at 19

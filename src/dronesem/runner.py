@@ -9,6 +9,7 @@ from __future__ import annotations
 import ctypes
 import importlib
 import logging
+import os
 import signal
 import sys
 
@@ -33,7 +34,17 @@ def die_with_parent() -> None:
         pass
 
 
+def apply_priority(spec: ProcessSpec) -> None:
+    """Lower this process's priority by ``spec.nice`` (any user may; a failure is not fatal)."""
+    if spec.nice > 0:
+        try:
+            os.nice(spec.nice)
+        except OSError:
+            pass
+
+
 def run_process(spec: ProcessSpec, config: dict) -> int:
+    apply_priority(spec)
     mod = importlib.import_module(spec.module)
     return int(mod.main(config) or 0)
 
