@@ -143,3 +143,21 @@ def test_unknown_input_form_is_refused(bus_config):
     bus_config["llm"]["input"] = "yaml"
     with pytest.raises(ValueError, match="llm.input must be one of compact, paper"):
         si.build(None, None, None, None, bus_config)
+
+
+def test_every_held_out_scene_renders_in_the_compact_form():
+    """The scene files keep the paper's JSON; the compact form is rendered from
+    it for the model (dronesem eval llm, fine-tuning), for every scene."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "eval" / "llm_heldout.jsonl"
+    n = 0
+    for line in path.read_text().splitlines():
+        paper = json.loads(line)["input"]
+        lines = si.render_text(paper, "compact").splitlines()
+        assert [ln.split(":", 1)[0] for ln in lines] in (["scene", "seen", "clear"],
+                                                          ["scene", "seen", "depth", "clear"]), lines
+        clear = lines[-1].split(": ", 1)[1].split()
+        assert len(clear) == 6 and all(v == "-" or v.isdigit() for v in clear), lines[-1]
+        n += 1
+    assert n == 301
