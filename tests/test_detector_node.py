@@ -227,7 +227,8 @@ def test_production_runs_the_one_estimator(bus_config):
     from dronesem.perception import kalman
 
     assert not hasattr(kalman, "Estimator3D") and not hasattr(kalman, "Frame3D")
-    node = DetectorNode(bus_config)
+    # The stand-in: this is about the estimator, not the trained network (loading it takes seconds).
+    node = DetectorNode(_with(bus_config, "detector.ground_truth=true"))
     try:
         node.setup()
         assert type(node.lifter) is Lifter

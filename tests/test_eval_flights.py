@@ -96,8 +96,9 @@ def test_a_world_that_does_not_build_is_refused(tmp_path):
 
 @pytest.mark.slow
 def test_two_rule_trials_end_to_end(tmp_path):
+    # Perception from the simulator's ground truth: this is about the evaluation, not the networks.
     out = run_cli("--trials", "2", "--max-s", "40", "--jobs", "2", "--out", str(tmp_path), "--json",
-                  "--set", "mission.sync_s=5")
+                  "--set", "mission.sync_s=5", "--set", "detector.ground_truth=true", "--set", "depth.ground_truth=true")
     assert out.returncode == 0, out.stderr[-2000:]
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["policies"]["rule"]["trials"] == 2

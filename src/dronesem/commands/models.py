@@ -14,7 +14,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "models",
         help="list model roles, where their weights are looked for and what is in use",
-        description="List each model role (llm, detector, depth, vlm, vlm_mmproj), the config key "
+        description="List each model role (llm, llm_adapter, detector, depth, vlm, vlm_mmproj), the config key "
         "and path it looks at, whether the weights are there, the stand-in used when they are not, "
         "and how to get them.",
     )
@@ -45,8 +45,8 @@ def handle(args) -> int:
         )
         if r.in_use == "standin":
             out.write(f"{'':<{w_role}}  stand-in: {r.standin}\n")
+        if r.note and r.in_use != "remote":  # why this path (auto) or why the stand-in (ground_truth)
+            out.write(f"{'':<{w_role}}  note: {r.note}\n")
         if not r.present and r.in_use != "remote":
-            if r.note:
-                out.write(f"{'':<{w_role}}  note: {r.note}\n")
             out.write(f"{'':<{w_role}}  get it: {r.how_to_get}\n")
     return 0
