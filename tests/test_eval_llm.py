@@ -321,3 +321,31 @@ def test_training_sequences_are_the_tokens_the_backend_evaluates():
         assert answer == [int(b.digit_ids[int(d)]) for d in "5954"]  # the paper's label as levels
     finally:
         b.close()
+
+
+def test_an_adapter_used_with_other_formats_than_it_was_trained_on_is_flagged(tmp_path, caplog):
+    """The adapter's report says how it was trained (prompt, J_k form, answer);
+    a config that differs gets one warning line naming the keys to set."""
+    tiny = write_tiny_llama(tmp_path / "tiny.gguf")
+    adapter = write_tiny_lora(tmp_path / "tiny-lora.gguf")
+    adapter.with_suffix(".json").write_text(json.dumps(
+        {"recipe": {"prompt": "short", "input": "compact", "answer": "levels"}}))
+    same = LlamaCppBackend(tiny, n_ctx=4096, lora=adapter, prompt="short", input_form="compact",
+                           constrain="levels")
+    same.load()
+    try:
+        assert same.describe()["lora_warning"] is None and same.describe()["lora"] == str(adapter)
+    finally:
+        same.close()
+    other = LlamaCppBackend(tiny, n_ctx=4096, lora=adapter, prompt="short", input_form="paper",
+                            constrain="forced")
+    with caplog.at_level("WARNING", logger="dronesem.llm"):
+        other.load()
+    try:
+        warning = other.describe()["lora_warning"]
+        assert warning == ("LLM adapter tiny-lora.gguf was trained with llm.input compact (set: paper), "
+                           "llm.constrain levels (set: forced); its answers will be poor: set those keys "
+                           "or another llm.lora")
+        assert warning in caplog.text and other.describe()["lora"] == str(adapter)  # still applied
+    finally:
+        other.close()

@@ -87,6 +87,7 @@ class LlamaCppBackend(LlmBackend):
         self.model_path = Path(model_path)
         self.lora_path = Path(lora) if lora else None
         self.lora_error = ""
+        self.lora_warning = ""
         if prompt not in prompt_mod.PROMPTS:
             raise ValueError(f"llm.prompt must be one of {', '.join(prompt_mod.PROMPTS)}, got {prompt!r}")
         self.prompt = prompt
@@ -192,7 +193,29 @@ class LlamaCppBackend(LlmBackend):
         why = self._lora_mismatch(p)
         if why:  # llama.cpp crashes on an adapter of another model: refuse it here
             return self._lora_failed(f"made for another model ({why})")
+        self.lora_warning = self._format_mismatch(p)
+        if self.lora_warning:
+            log.warning("%s", self.lora_warning)
         return p
+
+    def _format_mismatch(self, adapter: Path) -> str:
+        """'' when the adapter's report (``<adapter>.json``, scripts/finetune_llm.py)
+        says it was trained on this prompt, J_k form and answer; else one line saying how not."""
+        import json
+
+        try:
+            recipe = json.loads(adapter.with_suffix(".json").read_text()).get("recipe", {})
+        except (OSError, ValueError, AttributeError):
+            return ""  # no report: nothing to check against
+        trained = {"llm.prompt": recipe.get("prompt", "short"), "llm.input": recipe.get("input", "paper"),
+                   "llm.constrain": {"levels": "levels", "json": "forced"}.get(recipe.get("answer", "json"))}
+        here = {"llm.prompt": self.prompt, "llm.input": self.input_form,
+                "llm.constrain": "forced" if self.constrain == "grammar" else self.constrain}
+        off = [f"{k} {trained[k]} (set: {here[k]})" for k in trained if trained[k] != here[k]]
+        if not off:
+            return ""
+        return (f"LLM adapter {adapter.name} was trained with " + ", ".join(off)
+                + "; its answers will be poor: set those keys or another llm.lora")
 
     def _lora_mismatch(self, adapter: Path) -> str:
         """'' when every A/B pair of the adapter fits a tensor of the model, else what does not."""
@@ -444,7 +467,7 @@ class LlamaCppBackend(LlmBackend):
             "load_ms": round(self.load_ms), "warm_ms": round(self.warm_ms), "standin": False,
             "prompt": self.prompt, "input": self.input_form,
             "lora": str(self.lora_path) if self.lora_path and not self.lora_error else None,
-            "lora_error": self.lora_error or None,
+            "lora_error": self.lora_error or None, "lora_warning": self.lora_warning or None,
         }
 
     def close(self) -> None:
