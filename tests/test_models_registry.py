@@ -26,7 +26,8 @@ def cfg(tmp_path: Path, *sets: str) -> dict:
 def test_every_role_is_listed_with_its_key():
     c = load_config()
     rows = {s.role: s for s in models.statuses(c)}
-    assert list(rows) == ["llm", "detector", "depth", "vlm", "vlm_mmproj"]
+    assert list(rows) == ["llm", "llm_adapter", "detector", "depth", "vlm", "vlm_mmproj"]
+    assert rows["llm_adapter"].config_key == "llm.lora"
     assert rows["detector"].config_key == "detector.model"
     assert rows["depth"].config_key == "depth.model"
     assert rows["vlm_mmproj"].config_key == "vlm.mmproj"
@@ -243,3 +244,12 @@ def test_ground_truth_only_when_the_config_asks(tmp_path):
     assert st.in_use == "model"
     st = models.status(load_config(overrides=["mode=sim", "depth.ground_truth=true"]), "depth")
     assert st.in_use == "standin"
+
+
+def test_the_shipped_adapter_is_in_use_by_default_and_a_missing_one_falls_back(tmp_path):
+    st = models.status(load_config(), "llm_adapter")
+    assert st.in_use == "model" and st.path.endswith("models/smollm2-135m-nav-lora.gguf"), st
+    gone = models.status(load_config(overrides=[f"llm.lora={tmp_path / 'none.gguf'}"]), "llm_adapter")
+    assert gone.in_use == "standin" and "base model" in gone.standin
+    off = models.status(load_config(overrides=["llm.lora="]), "llm_adapter")
+    assert off.in_use == "standin" and "not set" in off.note

@@ -68,6 +68,16 @@ ROLES: dict[str, Role] = {
             description="decision LLM (GGUF, llama.cpp)",
         ),
         Role(
+            "llm_adapter",
+            "llm.lora",
+            "file",
+            standin="the base model alone (llm.model)",
+            standin_sim_only=False,
+            how_to_get="it ships in models/ (git); to retrain: python scripts/make_llm_dataset.py and "
+            "python scripts/finetune_llm.py (models/README.md)",
+            description="fine-tuned LoRA adapter on the decision LLM (llama.cpp GGUF)",
+        ),
+        Role(
             "detector",
             "detector.model",
             "file",
@@ -248,6 +258,8 @@ def status(config: dict, role: str) -> ModelStatus:
             r.description,
             note=f"served by {url} ({section}.backend: http)",
         )
+    if r.name == "llm_adapter" and not configured:
+        note = "llm.lora not set: the base model decides alone"
     if r.name == "llm" and not configured:
         pkg = llm_package_gguf()
         path = pkg
