@@ -49,6 +49,7 @@ depth:
   affine_offset: 0.3
   region: median            # point | median | mean | min
   device: auto              # auto (cuda when available) | cpu | cuda | cuda:1 ...
+  threads: 1                # torch threads on the CPU (0: torch's default, every core); 2 spin-wait and stall when other processes load a 2-core machine (1.6 s a frame against 0.18 s)
   dtype: float16            # float16 | float32: the published map of metres
   tof_fov_deg: 27.0         # full angle of the front ToF beam across the image (VL53L1X: 27)
   tof_vfov_deg: 4.0         # its up-down extent in the image (the simulator's front ToF is a horizontal fan; a VL53L1X cone: 27)
@@ -71,6 +72,7 @@ detector:
   depth_max_age_s: 1.0      # else the depth captured nearest in time, if at most this far from the frame
   track_max_age_s: 1.0      # a track's Kalman filter is dropped when unseen this long
   device: auto              # auto (cuda when available) | cpu | cuda | mps ...
+  threads: 1                # torch threads on the CPU (0: torch's default, every core); 2 stall on a loaded 2-core machine (1.5 s a frame against 27 ms)
   rate_hz: 10.0
 
 vlm:

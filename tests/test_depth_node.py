@@ -113,6 +113,7 @@ def test_depth_process_fits_metres_to_the_front_tof(bus_config, depth_model):
         "path": str(depth_model),
         "standin": False,
         "device": "cpu",
+        "threads": 1,
     }
     assert node.info["depth"]["conversion"] == "tof-fit"
     assert node.info["depth"]["fit"]["pairs"] >= 2
@@ -273,3 +274,5 @@ def test_bad_settings_fail_at_start(bus_config, depth_model):
         DepthNode(_with(bus_config, "depth.dtype=int8"))
     with pytest.raises(ValueError, match="depth.conversion"):
         DepthNode(_with(bus_config, "depth.conversion=magic"))
+    with pytest.raises(ValueError, match="depth.threads"):
+        DepthNode(_with(bus_config, "depth.threads=-1"))

@@ -107,7 +107,7 @@ def match(pred_cls: np.ndarray, gt_cls: np.ndarray, iou: np.ndarray) -> np.ndarr
 class Detector:
     """A YOLO .pt whose class ids are mapped to the labels' by canonical name."""
 
-    def __init__(self, path: str | Path, names: list[str], priors, imgsz: int = 320):
+    def __init__(self, path: str | Path, names: list[str], priors, imgsz: int = 320, threads: int = 0):
         import os
 
         os.environ.setdefault("YOLO_OFFLINE", "1")
@@ -115,6 +115,9 @@ class Detector:
         from ultralytics import YOLO
 
         from .. import models
+        from ..perception.depth_node import set_threads
+
+        set_threads(threads)
 
         try:
             self.model = YOLO(str(path))
@@ -433,7 +436,7 @@ def evaluate(config: dict, data: str | Path, detector: str | None = None, depth:
     det = None
     if do_detector:
         path = detector or str(resolve_path(models.configured_path(config, "detector", mode="sim")))
-        det = Detector(path, names, priors, int(config["detector"]["imgsz"]))
+        det = Detector(path, names, priors, int(config["detector"]["imgsz"]), int(config["detector"]["threads"]))
         log(f"detector {path} on {len(items)} frames")
         out["detector"] = {"model": str(path), **eval_detector(det, items, names)}
     maps = None
@@ -442,7 +445,7 @@ def evaluate(config: dict, data: str | Path, detector: str | None = None, depth:
         from ..perception.depth_node import DepthAnything
 
         log(f"depth {path} on {len(items)} frames")
-        model = DepthAnything(path, int(config["depth"]["input_size"]), "cpu")
+        model = DepthAnything(path, int(config["depth"]["input_size"]), "cpu", int(config["depth"]["threads"]))
         res, maps = eval_depth(model, items, meta, config, keep_maps=True)
         out["depth"] = {"model": str(path), "input_size": int(config["depth"]["input_size"]), **res}
     out["sizes"] = {"depth": "network + ToF fit" if maps else "simulator truth",

@@ -43,13 +43,28 @@ def pick_device(name: str) -> str:
     return name
 
 
+def set_threads(n: int, device: str = "cpu") -> None:
+    """torch's CPU threads for this process (``depth.threads``, ``detector.threads``;
+    0 leaves torch's default). On a loaded 2-core machine two threads wait for
+    each other in spin loops and a frame takes 10-50 times as long as with one."""
+    n = int(n)
+    if n < 0:
+        raise ValueError(f"threads must be 0 (torch's default) or more, not {n}")
+    if n > 0 and not str(device).startswith("cuda"):
+        import torch
+
+        torch.set_num_threads(n)
+
+
 class DepthAnything:
     """Depth Anything V2 from a transformers save_pretrained folder."""
 
-    def __init__(self, path: str | Path, input_size: int, device: str = "cpu"):
+    def __init__(self, path: str | Path, input_size: int, device: str = "cpu", threads: int = 0):
         # A local folder only: never let a missing file turn into a hub download.
         os.environ.setdefault("HF_HUB_OFFLINE", "1")
         import torch
+
+        set_threads(threads, device)
         from transformers import AutoImageProcessor, DepthAnythingForDepthEstimation
 
         self.torch = torch
@@ -109,6 +124,8 @@ class DepthNode(Node):
             raise ValueError(f"depth.dtype {d['dtype']!r} is not one of {', '.join(DTYPES)}")
         if d["conversion"] not in ("tof-fit", "affine"):
             raise ValueError(f"depth.conversion {d['conversion']!r}: use tof-fit or affine")
+        if int(d["threads"]) < 0:
+            raise ValueError(f"depth.threads {d['threads']}: use 0 (torch's default) or a number of threads")
         self._depth_pub, self._sm, self._sim_sub = depth, sm, sim_sub
         self.model: DepthAnything | None = None
         self.standin = False
@@ -134,12 +151,13 @@ class DepthNode(Node):
         if st.in_use == "model":
             device = pick_device(self.cfg["device"])
             self.log.info("loading depth model %s on %s", st.path, device)
-            self.model = DepthAnything(st.path, self.cfg["input_size"], device)
+            self.model = DepthAnything(st.path, self.cfg["input_size"], device, int(self.cfg["threads"]))
             self.info["model"] = {
                 "role": "depth",
                 "path": st.path,
                 "standin": False,
                 "device": device,
+                "threads": int(self.cfg["threads"]),
             }
         elif st.in_use == "standin":
             self.standin = True

@@ -37,7 +37,7 @@ from ..messages import Depth, DetectedObject, Detections, Frame, SimFrame
 from ..node import Node
 from . import depth_metric
 from .calibration import Calibration, load_camera
-from .depth_node import pick_device
+from .depth_node import pick_device, set_threads
 from .geometry import estimate_boxes, project_boxes
 from .kalman import Tracks3D, measurements
 from .priors import Priors
@@ -142,7 +142,8 @@ class YoloTracker:
     """ultralytics YOLO (any YOLO .pt) with its persistent tracker."""
 
     def __init__(
-        self, path: str | Path, conf: float, iou: float, imgsz: int, tracker: str, device: str
+        self, path: str | Path, conf: float, iou: float, imgsz: int, tracker: str, device: str,
+        threads: int = 0,
     ):
         # Never reach for the network at run time (asset downloads, pip installs).
         os.environ.setdefault("YOLO_OFFLINE", "1")
@@ -154,6 +155,7 @@ class YoloTracker:
             )
         from ultralytics import YOLO
 
+        set_threads(threads, device)
         self.path = Path(path)
         try:
             self.model = YOLO(str(self.path))
@@ -265,6 +267,8 @@ class DetectorNode(Node):
         self.rate_hz = float(config["detector"]["rate_hz"])
         super().__init__(config, **kw)
         self.cfg = config["detector"]
+        if int(self.cfg["threads"]) < 0:
+            raise ValueError(f"detector.threads {self.cfg['threads']}: use 0 (torch's default) or a number of threads")
         self._pub, self._sm, self._sim_sub, self._depth_sub = detections, sm, sim_sub, depth_sub
         self.detector: YoloTracker | None = None
         self.sim_boxes: SimBoxes | None = None
@@ -291,12 +295,14 @@ class DetectorNode(Node):
                 int(self.cfg["imgsz"]),
                 self.cfg["tracker"],
                 device,
+                int(self.cfg["threads"]),
             )
             self.info["model"] = {
                 "role": "detector",
                 "path": st.path,
                 "standin": False,
                 "device": device,
+                "threads": int(self.cfg["threads"]),
                 "classes": len(self.detector.names),
             }
         elif st.in_use == "standin":
