@@ -136,6 +136,7 @@ llm:
   max_tokens: 48
   temperature: 0.0
   constrain: levels         # levels (one digit token per value, decide/output.py LEVELS) | forced (keys written for the model, numbers decoded) | grammar (GBNF)
+  levels_value: argmax      # constrain levels: argmax (the most likely level) | mean (the expected value over the levels)
   input: compact            # J_k as the model reads it: compact (few tokens, decimetres) | paper (the paper's JSON keys)
   example: true             # put the paper's worked example in the cached static prompt
   prompt: short             # full (instructions and llm.example) | short (one line: what a fine-tuned adapter was trained with)

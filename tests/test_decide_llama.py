@@ -177,3 +177,24 @@ def test_real_smollm2_compact_levels_computes_only_the_tail(bus_config):
         output.parse(later.text, LIMITS)
     finally:
         b.close()
+
+
+def test_levels_mean_answers_the_expected_value_over_the_levels(tiny):
+    """llm.levels_value: mean: each value is the model's expected level (its
+    probabilities over the key's levels), so it varies with the input even where
+    the most likely level does not; the most likely digits are still reported."""
+    b = LlamaCppBackend(tiny, n_ctx=4096, example=False, constrain="levels", input_form="compact",
+                        levels_value="mean")
+    b.load()
+    try:
+        r = b.decide("scene: none\nseen: none\nclear: 17 14 12 17 33 13")
+        v = output.parse(r.text, LIMITS)
+        for key, value in zip(output.KEYS, v.as_tuple()):
+            table = output.LEVELS[key].values()
+            assert min(table) <= value <= max(table), (key, value)
+        assert len(r.extra["levels"]) == 4 and r.extra["decode_calls"] == 3
+        assert v.as_tuple() != tuple(output.from_levels(r.extra["levels"]).values())  # random weights: spread out
+    finally:
+        b.close()
+    with pytest.raises(ValueError, match="llm.levels_value must be argmax or mean"):
+        LlamaCppBackend(tiny, levels_value="median")

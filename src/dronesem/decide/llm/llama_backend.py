@@ -78,7 +78,11 @@ class LlamaCppBackend(LlmBackend):
         lora: str | Path | None = None,
         prompt: str = "full",
         input_form: str = "paper",
+        levels_value: str = "argmax",
     ):
+        if levels_value not in ("argmax", "mean"):
+            raise ValueError(f"llm.levels_value must be argmax or mean, got {levels_value!r}")
+        self.levels_value = levels_value
         if constrain not in CONSTRAINS:
             raise ValueError(f"llm.constrain must be one of {', '.join(CONSTRAINS)}, got {constrain!r}")
         if input_form not in prompt_mod.INPUT_FORMS:
@@ -130,7 +134,7 @@ class LlamaCppBackend(LlmBackend):
             max_tokens=c["max_tokens"], temperature=c["temperature"], constrain=c["constrain"],
             example=c["example"], flash_attn=c["flash_attn"], n_threads_batch=c["n_threads_batch"],
             max_decimals=c["max_decimals"], limits=config["limits"], lora=lora, prompt=c.get("prompt", "full"),
-            input_form=c.get("input", "paper"),
+            input_form=c.get("input", "paper"), levels_value=c.get("levels_value", "argmax"),
         )
 
     # --- loading ---------------------------------------------------------------------------------
@@ -432,16 +436,24 @@ class LlamaCppBackend(LlmBackend):
         t0 = time.perf_counter()
         evaluated = self._sync(tokens)
         prompt_ms = (time.perf_counter() - t0) * 1000
-        digits, calls, last = "", 0, None
+        digits, calls, last, means = "", 0, None, {}
         for k in KEYS:
             if last is not None:
                 self.llm.eval([last])
                 calls += 1
             allowed = [int(self.digit_ids[int(d)]) for d in LEVELS[k]]
+            if self.levels_value == "mean":
+                # The model's expected value over its levels (its belief, not only its
+                # most likely level); the most likely digit is what it reads next.
+                z = self._logits()[np.asarray(allowed)]
+                p = np.exp(z - z.max())
+                p /= p.sum()
+                means[k] = round(float(np.dot(p, [LEVELS[k][d] for d in LEVELS[k]])), 2)
             last = self._pick(allowed)
             digits += self.char_of[last]
+        values = means if self.levels_value == "mean" else from_levels(digits)
         return LlmReply(
-            text=json_text(from_levels(digits)), ms=0.0, prompt_tokens=len(tokens), evaluated_tokens=evaluated,
+            text=json_text(values), ms=0.0, prompt_tokens=len(tokens), evaluated_tokens=evaluated,
             output_tokens=len(digits), extra={"constrain": "levels", "levels": digits, "decode_calls": calls,
                                               "prompt_ms": prompt_ms},
         )
