@@ -8,7 +8,8 @@ from scratch) on the simulator's depth (scripts/make_dataset.py), and install it
 
 The model: a DINOv2 backbone 192 wide with 6 layers (3 heads), the DPT neck
 [32, 64, 128, 256] with fusion 64 and head 32: 4.7 M parameters, relative
-depth (the head ends in a ReLU, as Depth-Anything-V2-Small's), preprocessing
+depth (the head ends in a ReLU, as Depth-Anything-V2-Small's; its last bias
+starts at 1 so that the ReLU starts open), preprocessing
 that of depth-anything/Depth-Anything-V2-Small-hf (the image processor is
 saved beside it, so the depth process loads it as any Depth Anything folder).
 
@@ -71,6 +72,12 @@ def build_model(seed: int = 0):
         fusion_hidden_size=64, head_hidden_size=32, patch_size=14, depth_estimation_type="relative",
     )
     model = DepthAnythingForDepthEstimation(cfg)
+    # The head ends in a ReLU (relative depth). From random weights about a third of
+    # the map came out exactly 0 there, where no gradient flows: the first run
+    # (runs/train/depth-sim) still had it after 350 steps and its beam disparity was 0,
+    # so no ToF fit. The last conv's bias starts at 1 instead, which keeps the ReLU
+    # open; the loss is shift-invariant, so the offset costs nothing.
+    torch.nn.init.constant_(model.head.conv3.bias, 1.0)
     # The preprocessing of depth-anything/Depth-Anything-V2-Small-hf.
     proc = DPTImageProcessor(
         do_resize=True, size={"height": 518, "width": 518}, keep_aspect_ratio=True, ensure_multiple_of=14,
@@ -230,7 +237,8 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--warmup", type=int, default=150)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (1: two spin-wait on a loaded 2-core machine, 9-30 s a step against 2-4)")
     ap.add_argument("--eval-every", type=int, default=250)
     ap.add_argument("--eval-frames", type=int, default=96)
     ap.add_argument("--project", type=Path, default=ROOT / "runs" / "train")

@@ -1,0 +1,130 @@
+"""The networks trained in the simulator (models/yolo11n-sim.pt,
+models/depth-anything-v2-sim/) ship with the project and are what mode sim
+runs (docs/architecture.md §9). Fast: they are the defaults, the files are what
+models/README.md says, and the reports name no path of the machine they were
+trained on. Marked ``model`` (they load the real networks): the detector finds
+the landing pad in renders of the paper's house, which training never saw, the
+depth network's metres through the ToF fit are near the truth, and a
+synchronous flight runs both networks instead of the stand-ins."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dronesem import models
+from dronesem.config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+YOLO = ROOT / "models" / "yolo11n-sim.pt"
+YOLO_REPORT = ROOT / "models" / "yolo11n-sim-report"
+DEPTH = ROOT / "models" / "depth-anything-v2-sim"
+
+
+def test_the_trained_networks_are_the_sim_defaults():
+    sim = load_config(overrides=["mode=sim"])
+    for role, path in (("detector", YOLO), ("depth", DEPTH)):
+        st = models.status(sim, role)
+        assert st.in_use == "model" and st.present, st.line
+        assert Path(st.path).resolve() == path
+    # The simulator's ground truth only when asked for; the paper's models elsewhere.
+    gt = load_config(overrides=["mode=sim", "detector.ground_truth=true", "depth.ground_truth=true"])
+    assert {models.status(gt, r).in_use for r in ("detector", "depth")} == {"standin"}
+    hw = load_config(overrides=["mode=hardware"])
+    assert models.configured_path(hw, "detector") == "models/yolo11n.pt"
+    assert models.configured_path(hw, "depth") == "models/depth-anything-v2-small"
+
+
+def test_the_committed_files_and_their_training_reports():
+    assert 3e6 < YOLO.stat().st_size < 7e6  # YOLO11n without its optimizer state
+    depth_bytes = sum(p.stat().st_size for p in DEPTH.iterdir())
+    assert depth_bytes <= 20e6
+    for f in ("config.json", "model.safetensors", "preprocessor_config.json", "log.csv", "loss.png",
+              "train_summary.json"):
+        assert (DEPTH / f).is_file(), f
+    for f in ("results.csv", "args.yaml", "phases.png", "train_summary.json"):
+        assert (YOLO_REPORT / f).is_file(), f
+    det = json.loads((YOLO_REPORT / "train_summary.json").read_text())
+    assert det["phases"] and det["phases"][0]["start"].startswith("yolo11n.yaml")  # from scratch
+    for p in det["phases"]:
+        assert p["command"].startswith("python scripts/train_detector.py") and p["seed"] == 0 and p["took_s"] > 0
+    dep = json.loads((DEPTH / "train_summary.json").read_text())
+    assert dep["command"].startswith("python scripts/train_depth.py") and dep["took_s"] > 0
+    # Nothing names the machine the networks were trained on.
+    here = str(ROOT).encode()
+    for f in [YOLO, *YOLO_REPORT.iterdir(), *DEPTH.iterdir()]:
+        assert here not in f.read_bytes(), f
+
+
+# --- the real networks -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def pad_views(tmp_path_factory):
+    """Renders of the paper's house from the hall's doorway and inside the guest
+    room, looking at the "H" pad (10.0, 5.6), and a short flight through the hall."""
+    pytest.importorskip("pybullet")
+    from dronesem.sim import dataset
+    from dronesem.sim.world import load_floor_plan
+
+    root = tmp_path_factory.mktemp("paper")
+    plan = load_floor_plan("configs/world.yaml")
+    poses = []
+    for x, y, z in ((7.9, 6.0, 1.0), (8.3, 5.0, 1.1), (8.4, 6.4, 0.9), (11.3, 4.6, 1.0), (8.6, 5.6, 1.2)):
+        yaw = math.atan2(5.6 - y, 10.0 - x)
+        poses.append(dataset.Pose(x, y, z, yaw, 10.0, "pad"))
+    dataset.render_plan(plan, root, "val", "pad", poses, seed=0, sequence=0)
+    walk = dataset.walk_poses(plan, np.random.default_rng([5, 1]), 12,
+                              start=dataset.Pose(5.0, 5.0, 1.0, 0.3, 10.0, "walk"))
+    dataset.render_plan(plan, root, "val", "walk", walk, seed=1, sequence=1)
+    dataset.write_data_yaml(root, ["val"])
+    return root
+
+
+@pytest.mark.model
+def test_the_trained_detector_finds_the_pad_in_the_held_out_house(pad_views):
+    from dronesem.evaluation import perception
+
+    r = perception.evaluate(load_config(overrides=["mode=sim"]), pad_views, do_depth=False, log=lambda m: None)
+    d = r["detector"]
+    assert Path(d["model"]).resolve() == YOLO
+    assert d["per_class"]["landing_pad"]["ap50"] >= 0.8, d["per_class"]
+    assert d["map50"] >= 0.4, d
+
+
+@pytest.mark.model
+def test_the_trained_depth_network_in_metres_through_the_tof_fit(pad_views):
+    from dronesem.evaluation import perception
+
+    r = perception.evaluate(load_config(overrides=["mode=sim"]), pad_views, do_detector=False, log=lambda m: None)
+    dp = r["depth"]
+    assert Path(dp["model"]).resolve() == DEPTH
+    # The metres come from the ToF fit, not the affine fallback (the first training's
+    # network gave 0 in the beam and no fit); its shape of the scene is the network's.
+    assert dp["tof_fit_fallback_frames"] <= 0.2 * dp["frames"], dp
+    assert dp["vs_truth_aligned_per_frame"]["pearson_r"] >= 0.6, dp["vs_truth_aligned_per_frame"]
+    assert dp["vs_truth"]["pearson_r_30_bins"] >= 0.6, dp["vs_truth"]
+    assert dp["ms_per_frame"] < 2000
+
+
+@pytest.mark.model
+@pytest.mark.timeout(600)
+def test_a_synchronous_flight_runs_the_trained_networks():
+    from dronesem.sim.sync import SyncTrial
+
+    trial = SyncTrial(load_config(None, ["orchestrator.policy=rule", "mission.sync_s=5", "sim.seed=0"]))
+    try:
+        assert trial.detector.detector is not None and not trial.detector.standin
+        assert trial.depth.model is not None and not trial.depth.standin
+        trial.run(30.0)
+        report = trial.report()
+        det, dep = trial.detector.info, trial.depth.info
+        fallbacks = trial.depth.errors.get("tof_fallback", 0)
+    finally:
+        trial.close()
+    assert det["model"]["standin"] is False and det["detector"]["frames"] > 50
+    assert dep["model"]["standin"] is False and dep["depth"]["kind"] == "metric"
+    assert fallbacks < 0.5 * dep["depth"]["frames"]  # the metres come from the ToF fit
+    assert report["collisions"] == 0
