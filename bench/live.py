@@ -18,6 +18,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
 from collections import Counter
@@ -52,13 +53,16 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=180.0, help="seconds of `dronesem up`")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args()
-    # Above the port offsets the tests use, as bench/decision.py.
-    overrides = [f"bus.port_offset={53000 + (os.getpid() % 70) * 100}", "gui.enabled=\"off\"", *args.overrides]
+    # The default ports, as a user's `dronesem up` (the simulator's MAVLink UDP port
+    # plus a large offset would pass 65535); --set bus.port_offset=N to move them.
+    overrides = ["gui.enabled=\"off\"", *args.overrides]
     config = load_config(None, overrides)
     cmd = [sys.executable, "-c", "from dronesem.cli import main; raise SystemExit(main())", "up", "--headless",
            "--duration", str(args.duration)] + [a for o in overrides for a in ("--set", o)]
     sub = Subscriber("commands", config)
-    up = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # Its log goes to a file: a pipe read only at the end fills up and blocks the processes.
+    log_file = tempfile.NamedTemporaryFile("w+", prefix="dronesem-live-", suffix=".log", delete=False)
+    up = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log_file, text=True)
     counts: Counter = Counter()
     answers: Counter = Counter()
     reasons: Counter = Counter()
@@ -84,8 +88,11 @@ def main() -> int:
     finally:
         if up.poll() is None:
             up.terminate()
-        _, err = up.communicate(timeout=60)
+        up.wait(timeout=60)
         sub.close()
+        log_file.seek(0)
+        err = log_file.read()
+        log_file.close()
     decisions = sum(counts[k] for k in (*DECISIONS, "no-decision hover"))
     stages = (latency or {}).get("stages", {})
 
