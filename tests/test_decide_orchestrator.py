@@ -410,58 +410,70 @@ class SilentBackend(LlmBackend):
         return {"backend": self.name, "standin": False}
 
 
+@contextlib.contextmanager
+def on_virtual_clock(cfg, backend, vehicle):
+    """An orchestrator on an in-memory bus and a virtual clock (the synchronous
+    simulator's), set up with its model loaded: yields (clock, node, the sensors
+    publisher, the commands subscriber); tears down and restores the clock after."""
+    from dronesem import clock
+    from dronesem.sim.sync import LocalBus
+
+    vc = clock.VirtualClock()
+    previous = clock.get()
+    clock.use(vc)
+    bus = LocalBus()
+    sensors_pub, commands = bus.pub("sensors"), bus.sub("commands")
+    node = Orchestrator(cfg, sm=bus.submaster(["detections", "scene", "sensors", "depth", "telemetry",
+                                                "control", "frames"]),
+                        commands=bus.pub("commands"), health=bus.pub("health"), vehicle=vehicle,
+                        mission=FakeMission(), backend=backend, connect_vehicle=False)
+    try:
+        node.setup()
+        assert node.worker.loaded.wait(10)
+        yield vc, node, sensors_pub, commands
+    finally:
+        node.teardown()
+        clock.use(previous)
+
+
 def test_no_decision_failsafe_hovers_after_the_default_1_5_s():
     """The default no_decision_hover_s (1.5 s), on a virtual clock so that the
     host's load cannot move it: a model that never answers, and no rule
     fallback, leave the drone without a valid decision; the first step past
     1.5 s after the orchestrator began publishes a hover and sends it to the vehicle."""
-    from dronesem import clock
     from dronesem.config import load_config
-    from dronesem.sim.sync import LocalBus
 
     cfg = load_config(None, ["orchestrator.fallback=none"])
     assert cfg["orchestrator"]["no_decision_hover_s"] == 1.5
-    vc = clock.VirtualClock()
-    previous = clock.get()
-    clock.use(vc)
     backend = SilentBackend()
-    bus = LocalBus()
-    sensors_pub, commands = bus.pub("sensors"), bus.sub("commands")
     veh = FakeVehicle()
-    node = Orchestrator(cfg, sm=bus.submaster(["detections", "scene", "sensors", "depth", "telemetry",
-                                                "control", "frames"]),
-                        commands=bus.pub("commands"), health=bus.pub("health"), vehicle=veh,
-                        mission=FakeMission(), backend=backend, connect_vehicle=False)
-    try:
-        node.setup()
-        assert node.worker.loaded.wait(10)
-        seen = []
-        t = 0.0
-        while t < 3.0:
-            t = round(t + 0.01, 2)
-            vc.advance_to(t)
-            sensors_pub.send(sensors())
-            node.step()
-            seen += [(t, c) for c in commands.drain()]
-        hovers = [(t, c) for t, c in seen if c.source == "hover" and "no valid decision" in c.reason]
-        assert hovers, [(t, c.source, c.reason) for t, c in seen][:10]
-        t_hover, cmd = hovers[0]
-        assert t_hover == pytest.approx(1.51, abs=1e-6)  # the first step past 1.5 s since it began (t = 0)
-        assert (cmd.vx, cmd.vy, cmd.vz, cmd.yaw) == (0.0, 0.0, 0.0, 0.0)
-        assert cmd.reason.startswith("no valid decision for 1.5 s"), cmd.reason
-        before = [c.source for tt, c in seen if tt < t_hover]
-        assert "llm" not in before and "fallback" not in before  # nothing valid came from the model
-        # The worker is a real thread: on a loaded machine it may take up the request
-        # only after the steps above (wall time), so wait for it, but not for long.
-        deadline = time.monotonic() + 10
-        while backend.calls == 0 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert backend.calls == 1 and node.worker.busy_since is not None  # it is still "thinking"
-        assert veh.of("hover")  # the vehicle was told to hover too
-    finally:
-        backend.release.set()
-        node.teardown()
-        clock.use(previous)
+    with on_virtual_clock(cfg, backend, veh) as (vc, node, sensors_pub, commands):
+        try:
+            seen = []
+            t = 0.0
+            while t < 3.0:
+                t = round(t + 0.01, 2)
+                vc.advance_to(t)
+                sensors_pub.send(sensors())
+                node.step()
+                seen += [(t, c) for c in commands.drain()]
+            hovers = [(t, c) for t, c in seen if c.source == "hover" and "no valid decision" in c.reason]
+            assert hovers, [(t, c.source, c.reason) for t, c in seen][:10]
+            t_hover, cmd = hovers[0]
+            assert t_hover == pytest.approx(1.51, abs=1e-6)  # the first step past 1.5 s since it began (t = 0)
+            assert (cmd.vx, cmd.vy, cmd.vz, cmd.yaw) == (0.0, 0.0, 0.0, 0.0)
+            assert cmd.reason.startswith("no valid decision for 1.5 s"), cmd.reason
+            before = [c.source for tt, c in seen if tt < t_hover]
+            assert "llm" not in before and "fallback" not in before  # nothing valid came from the model
+            # The worker is a real thread: on a loaded machine it may take up the request
+            # only after the steps above (wall time), so wait for it, but not for long.
+            deadline = time.monotonic() + 10
+            while backend.calls == 0 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert backend.calls == 1 and node.worker.busy_since is not None  # it is still "thinking"
+            assert veh.of("hover")  # the vehicle was told to hover too
+        finally:
+            backend.release.set()  # before the teardown: the worker waits on it
 
 
 def test_the_loop_never_starves_while_the_llm_is_busy(bus_config, io):
@@ -536,48 +548,34 @@ def test_a_tick_waits_for_a_busy_llm_that_is_not_late():
     orchestrator.llm_wait_s (0.6 s at the tick) stays in charge: the tick it
     is busy on waits for its answer, the next job starts as soon as that answer
     is in, and the rule policy never answers (on a virtual clock: exact times)."""
-    from dronesem import clock
     from dronesem.config import load_config
-    from dronesem.sim.sync import LocalBus
 
     cfg = load_config(None, [])
     assert cfg["orchestrator"]["llm_wait_s"] == 0.6 and cfg["orchestrator"]["decision_hz"] == 2.0
-    vc = clock.VirtualClock()
-    previous = clock.get()
-    clock.use(vc)
     backend = ThinkingBackend()
-    bus = LocalBus()
-    sensors_pub, commands = bus.pub("sensors"), bus.sub("commands")
-    node = Orchestrator(cfg, sm=bus.submaster(["detections", "scene", "sensors", "depth", "telemetry",
-                                                "control", "frames"]),
-                        commands=bus.pub("commands"), health=bus.pub("health"), vehicle=FakeVehicle(),
-                        mission=FakeMission(), backend=backend, connect_vehicle=False)
-    try:
-        node.setup()
-        assert node.worker.loaded.wait(10)
-        seen, t = [], 0.0
-        while t < 3.0:
-            t = round(t + 0.01, 2)
-            vc.advance_to(t)
-            if len(backend.started) > backend.answered and t >= round(backend.started[-1] + 0.7, 2):
-                backend.gate.release()  # 0.7 s after it began: the answer is in
-                deadline = time.monotonic() + 10
-                while node.worker.results.empty() and time.monotonic() < deadline:
+    with on_virtual_clock(cfg, backend, FakeVehicle()) as (vc, node, sensors_pub, commands):
+        try:
+            seen, t = [], 0.0
+            while t < 3.0:
+                t = round(t + 0.01, 2)
+                vc.advance_to(t)
+                if len(backend.started) > backend.answered and t >= round(backend.started[-1] + 0.7, 2):
+                    backend.gate.release()  # 0.7 s after it began: the answer is in
+                    deadline = time.monotonic() + 10
+                    while node.worker.results.empty() and time.monotonic() < deadline:
+                        time.sleep(0.001)
+                sensors_pub.send(sensors())
+                node.step()
+                seen += [(t, c) for c in commands.drain()]
+                deadline = time.monotonic() + 10  # a job submitted this step is taken up before time moves on
+                while node.worker.busy_since is not None and len(backend.started) == backend.answered \
+                        and time.monotonic() < deadline:
                     time.sleep(0.001)
-            sensors_pub.send(sensors())
-            node.step()
-            seen += [(t, c) for c in commands.drain()]
-            deadline = time.monotonic() + 10  # a job submitted this step is taken up before time moves on
-            while node.worker.busy_since is not None and len(backend.started) == backend.answered \
-                    and time.monotonic() < deadline:
-                time.sleep(0.001)
-        sources = [c.source for _, c in seen]
-        assert sources and set(sources) == {"llm"}, [(tt, c.source, c.reason) for tt, c in seen]
-        times = [tt for tt, _ in seen]
-        assert times == pytest.approx([0.71, 1.41, 2.11, 2.81], abs=1e-6)  # one answer every 0.7 s
-        assert backend.started == pytest.approx([0.01, 0.71, 1.41, 2.11, 2.81], abs=1e-6)
-    finally:
-        for _ in range(3):
-            backend.gate.release()
-        node.teardown()
-        clock.use(previous)
+            sources = [c.source for _, c in seen]
+            assert sources and set(sources) == {"llm"}, [(tt, c.source, c.reason) for tt, c in seen]
+            times = [tt for tt, _ in seen]
+            assert times == pytest.approx([0.71, 1.41, 2.11, 2.81], abs=1e-6)  # one answer every 0.7 s
+            assert backend.started == pytest.approx([0.01, 0.71, 1.41, 2.11, 2.81], abs=1e-6)
+        finally:
+            for _ in range(3):
+                backend.gate.release()  # before the teardown: the worker waits on it
