@@ -387,14 +387,7 @@ class LlamaCppBackend(LlmBackend):
                         self.llm.eval(pending)
                         calls += 1
                         pending = []
-                    logits = self._logits()
-                    ids = np.asarray(allowed)
-                    if self.temperature > 0:
-                        z = logits[ids] / self.temperature
-                        p = np.exp(z - z.max())
-                        tok = int(np.random.choice(ids, p=p / p.sum()))
-                    else:
-                        tok = int(ids[int(np.argmax(logits[ids]))])
+                    tok = self._pick(self._logits(), allowed)
                 if tok == term:
                     break
                 written += 1
@@ -418,9 +411,8 @@ class LlamaCppBackend(LlmBackend):
                                               "prompt_ms": prompt_ms},
         )
 
-    def _pick(self, ids: list[int]) -> int:
+    def _pick(self, logits: np.ndarray, ids: list[int]) -> int:
         """The allowed token the model prefers (or samples, above temperature 0)."""
-        logits = self._logits()
         ids = np.asarray(ids)
         if self.temperature > 0:
             z = logits[ids] / self.temperature
@@ -442,14 +434,15 @@ class LlamaCppBackend(LlmBackend):
                 self.llm.eval([last])
                 calls += 1
             allowed = [int(self.digit_ids[int(d)]) for d in LEVELS[k]]
+            logits = self._logits()
             if self.levels_value == "mean":
                 # The model's expected value over its levels (its belief, not only its
                 # most likely level); the most likely digit is what it reads next.
-                z = self._logits()[np.asarray(allowed)]
+                z = logits[np.asarray(allowed)]
                 p = np.exp(z - z.max())
                 p /= p.sum()
-                means[k] = round(float(np.dot(p, [LEVELS[k][d] for d in LEVELS[k]])), 2)
-            last = self._pick(allowed)
+                means[k] = round(float(np.dot(p, list(LEVELS[k].values()))), 2)
+            last = self._pick(logits, allowed)
             digits += self.char_of[last]
         values = means if self.levels_value == "mean" else from_levels(digits)
         return LlmReply(
