@@ -437,7 +437,7 @@ class Orchestrator(Node):
             self._handle_result(res, now)
             if self._owed:
                 self._owed = False
-                if self.mode is Mode.DECIDING and not (self.landing or self.reflex_active or self.operator_hover):
+                if select_mode(self.snapshot(now), self.oc.stale_sensors_s) is Mode.DECIDING:
                     self.next_decision = now + 1.0 / self.oc.decision_hz
                     self._decide(now)
 
