@@ -30,6 +30,8 @@ from common import emit_json, parser, print_table  # noqa: E402
 
 from dronesem.bus import Publisher, Subscriber  # noqa: E402
 from dronesem.config import load_config  # noqa: E402
+from dronesem.decide.llm.llama_backend import CONSTRAINS  # noqa: E402
+from dronesem.decide.structured_input import INPUT_FORMS  # noqa: E402
 from dronesem.messages import DetectedObject, Detections, Scene, Sensors, Tof  # noqa: E402
 
 PAPER_TOF = dict(left=1243, right=1911, front=3592, back=1531, up=1833, down=1627)
@@ -231,8 +233,9 @@ def main() -> int:
         figures["llm"] = {}
         for v in dict.fromkeys(variants):
             form, _, constrain = v.partition(":")
-            if form not in ("compact", "paper") or constrain not in ("levels", "forced", "grammar"):
-                p.error(f"--variant {v!r}: give INPUT:CONSTRAIN, INPUT compact|paper, CONSTRAIN levels|forced|grammar")
+            if form not in INPUT_FORMS or constrain not in CONSTRAINS:
+                p.error(f"--variant {v!r}: give INPUT:CONSTRAIN, INPUT {'|'.join(INPUT_FORMS)}, "
+                        f"CONSTRAIN {'|'.join(CONSTRAINS)}")
             llm = bench_llm(copy.deepcopy(cfg), args.decisions, form, constrain)
             figures["llm"][v] = llm
             f = llm["first"]

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+from ..structured_input import INPUT_FORMS
+
 _INTRO = "You pilot a small indoor drone. Each message"
 _INPUT = {
     "paper": """ is JSON:
@@ -32,8 +34,8 @@ Answer with JSON only: {"output":{"vx":m/s forward,"vy":m/s right,"vz":m/s up,"y
     "levels": """
 Answer with four digits only, one level each for vx (forward), vy (right), vz (up) and yaw (turn right): 5 is zero, 6 to 9 more and more positive, 4 to 1 more and more negative.""",
 }
-INPUT_FORMS = tuple(_INPUT)
 ANSWERS = tuple(_ANSWER)
+assert set(_INPUT) == set(INPUT_FORMS), "a J_k form without its description (or the reverse)"
 
 
 def system(input_form: str = "paper", answer: str = "json") -> str:
@@ -84,8 +86,8 @@ def messages(dynamic: str, example: bool = True, prompt: str = "full", input_for
     ``prompt="short"``: the short system line and J_k only (no example)."""
     if prompt not in PROMPTS:
         raise ValueError(f"llm.prompt must be one of {', '.join(PROMPTS)}, got {prompt!r}")
-    if input_form not in _INPUT:
-        raise ValueError(f"llm.input must be one of {', '.join(_INPUT)}, got {input_form!r}")
+    if input_form not in INPUT_FORMS:
+        raise ValueError(f"llm.input must be one of {', '.join(INPUT_FORMS)}, got {input_form!r}")
     if prompt == "short":
         return [{"role": "system", "content": SYSTEM_SHORT}, {"role": "user", "content": dynamic}]
     out = [{"role": "system", "content": system(input_form, answer)}]
