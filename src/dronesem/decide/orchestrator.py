@@ -404,7 +404,7 @@ class Orchestrator(Node):
             late = now - (w.busy_since if w.busy_since is not None else self._held.job.started)
             if late < self.oc.llm_wait_s:
                 # Nearly there: its answer will be this tick's decision, and the
-                # next one starts as soon as it is in (``_handle_result``).
+                # next one starts as soon as it is in (``_collect_result``).
                 self._owed = True
                 return
             self._owed = False
