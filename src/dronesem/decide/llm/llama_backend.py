@@ -54,7 +54,7 @@ CHATML = (
 )
 # The text between the numbers, after each key's number.
 LITERALS = tuple(f',"{k}":' for k in KEYS[1:]) + ("}}",)
-CONSTRAINS = ("levels", "forced", "grammar")
+CONSTRAINS = tuple(prompt_mod.ANSWER_OF_CONSTRAIN)
 
 
 class LlamaCppBackend(LlmBackend):
@@ -211,10 +211,11 @@ class LlamaCppBackend(LlmBackend):
             recipe = json.loads(adapter.with_suffix(".json").read_text()).get("recipe", {})
         except (OSError, ValueError, AttributeError):
             return ""  # no report: nothing to check against
+        answer = recipe.get("answer", "json")
         trained = {"llm.prompt": recipe.get("prompt", "short"), "llm.input": recipe.get("input", "paper"),
-                   "llm.constrain": {"levels": "levels", "json": "forced"}.get(recipe.get("answer", "json"))}
+                   "llm.constrain": prompt_mod.constrain_for(answer) if answer in prompt_mod.ANSWERS else answer}
         here = {"llm.prompt": self.prompt, "llm.input": self.input_form,
-                "llm.constrain": "forced" if self.constrain == "grammar" else self.constrain}
+                "llm.constrain": prompt_mod.constrain_for(prompt_mod.ANSWER_OF_CONSTRAIN[self.constrain])}
         off = [f"{k} {trained[k]} (set: {here[k]})" for k in trained if trained[k] != here[k]]
         if not off:
             return ""
@@ -254,9 +255,9 @@ class LlamaCppBackend(LlmBackend):
         eos = llm.detokenize([llm.token_eos()]).decode("utf-8", "ignore") if llm.token_eos() >= 0 else ""
         bos = llm.detokenize([llm.token_bos()]).decode("utf-8", "ignore") if llm.token_bos() >= 0 else ""
         fmt = Jinja2ChatFormatter(self._template(), eos_token=eos, bos_token=bos)
-        answer = "levels" if self.constrain == "levels" else "json"
         text = fmt(messages=prompt_mod.messages(SENTINEL, example=self.example, prompt=self.prompt,
-                                                input_form=self.input_form, answer=answer)).prompt
+                                                input_form=self.input_form,
+                                                answer=prompt_mod.ANSWER_OF_CONSTRAIN[self.constrain])).prompt
         if SENTINEL not in text:
             raise BackendError("the model's chat template drops the user message; set llm.model to another GGUF")
         static, suffix = text.split(SENTINEL, 1)

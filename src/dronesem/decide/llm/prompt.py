@@ -35,6 +35,15 @@ Answer with JSON only: {"output":{"vx":m/s forward,"vy":m/s right,"vz":m/s up,"y
 Answer with four digits only, one level each for vx (forward), vy (right), vz (up) and yaw (turn right): 5 is zero, 6 to 9 more and more positive, 4 to 1 more and more negative.""",
 }
 ANSWERS = tuple(_ANSWER)
+# The answer form each llm.constrain decodes: level digits, or the paper's JSON
+# (forced and the GBNF grammar write the same text).
+ANSWER_OF_CONSTRAIN = {"levels": "levels", "forced": "json", "grammar": "json"}
+assert set(ANSWER_OF_CONSTRAIN.values()) == set(ANSWERS), "a constraint writing an answer without instructions"
+
+
+def constrain_for(answer: str) -> str:
+    """The ``llm.constrain`` to set for answers in ``answer`` (json: forced)."""
+    return next(c for c, a in ANSWER_OF_CONSTRAIN.items() if a == answer)
 assert set(_INPUT) == set(INPUT_FORMS), "a J_k form without its description (or the reverse)"
 
 
