@@ -47,6 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from dronesem.decide.llm.locate import default_llm_path  # noqa: E402
+from dronesem.decide.output import KEYS, LEVELS  # noqa: E402
 from dronesem.evaluation.scenes import read_jsonl  # noqa: E402
 from dronesem.evaluation.sft import IGNORE, Formatter  # noqa: E402
 
@@ -115,17 +116,85 @@ def loss_of(model, batch, smoothing: float, bf16: bool = False):
                            label_smoothing=smoothing)
 
 
-def evaluate(model, val, pad_id, batch_size, smoothing, bf16=False) -> float:
+def level_choices(tok) -> list[list[int]]:
+    """Per key (vx vy vz yaw) the token ids of its level digits, in LEVELS order:
+    the tokens the level decoder chooses among (llama_backend._decide_levels)."""
+    out = []
+    for k in KEYS:
+        ids = []
+        for d in LEVELS[k]:
+            t = tok(d, add_special_tokens=False)["input_ids"]
+            if len(t) != 1:
+                raise SystemExit(f"finetune_llm: level digit {d!r} is not one token for this tokenizer")
+            ids.append(int(t[0]))
+        out.append(ids)
+    return out
+
+
+def level_loss_of(model, batch, smoothing: float, choices: list[list[int]], bf16: bool = False, weights=None):
+    """The level decoder's own objective: at each of the four answer digits, the
+    cross-entropy (label smoothing) of a softmax over that key's levels only,
+    the mean over the keys. Returns (loss, right): ``right`` counts, per key,
+    the rows whose most likely level is the label's. ``weights``: per key a
+    tensor of class weights over its levels (``class_weights``)."""
+    import torch
+    import torch.nn.functional as F
+
+    device = next(model.parameters()).device
+    ids, lab, att = (t.to(device) for t in batch)
+    n = len(KEYS)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+        logits = model(input_ids=ids, attention_mask=att, logits_to_keep=n + 1).logits[:, :-1]
+    target = lab[:, -n:]
+    loss, right = 0.0, []
+    for k, allowed in enumerate(choices):
+        allowed_t = torch.tensor(allowed, device=device)
+        sub = logits[:, k, allowed_t].float()
+        tgt = (target[:, k:k + 1] == allowed_t).float().argmax(dim=1)
+        w = None if weights is None else weights[k].to(device)
+        loss = loss + F.cross_entropy(sub, tgt, weight=w, label_smoothing=smoothing)
+        right.append(int((sub.argmax(dim=1) == tgt).sum()))
+    return loss / n, right
+
+
+def class_weights(seqs, choices: list[list[int]], power: float):
+    """Per key, each level's weight ``(share / mean share) ** -power`` from the
+    training answers (levels never seen get the largest seen weight): 0 is
+    plain cross-entropy, 0.5 lifts the rare turns and side steps that a plain
+    fit drowns in "straight ahead"."""
+    import torch
+
+    n = len(KEYS)
+    out = []
+    for k, allowed in enumerate(choices):
+        counts = torch.tensor([sum(1 for _, lab in seqs if lab[-n + k] == t) for t in allowed], dtype=torch.float)
+        seen = counts > 0
+        share = counts / counts.sum()
+        w = torch.ones(len(allowed))
+        w[seen] = (share[seen] / share[seen].mean()) ** -power
+        w[~seen] = w[seen].max()
+        out.append(w / w[seen].mean())
+    return out
+
+
+def evaluate(model, val, pad_id, batch_size, smoothing, bf16=False, choices=None) -> tuple[float, list | None]:
+    """Validation loss, and with ``choices`` (the level loss) each key's level accuracy."""
     import torch
 
     model.eval()
     total, n = 0.0, 0
+    right = [0] * len(KEYS)
     with torch.no_grad():
         for b in batches(val, batch_size, None):
-            total += float(loss_of(model, collate(b, pad_id), smoothing, bf16)) * len(b)
+            if choices is None:
+                loss = loss_of(model, collate(b, pad_id), smoothing, bf16)
+            else:
+                loss, r = level_loss_of(model, collate(b, pad_id), smoothing, choices, bf16)
+                right = [a + c for a, c in zip(right, r)]
+            total += float(loss) * len(b)
             n += len(b)
     model.train()
-    return total / max(n, 1)
+    return total / max(n, 1), (None if choices is None else [round(r / max(n, 1), 4) for r in right])
 
 
 def plot(log_path: Path, png: Path) -> None:
@@ -142,6 +211,15 @@ def plot(log_path: Path, png: Path) -> None:
         ax.plot(*zip(*tr), label="training loss", color="tab:blue", lw=1)
     if va:
         ax.plot(*zip(*va), "o-", label="validation loss", color="tab:orange", lw=1.5, ms=4)
+    acc = [(r["step"], sum(r["val_level_acc"].values()) / len(r["val_level_acc"])) for r in rows
+           if "val_level_acc" in r]
+    if acc:
+        ax2 = ax.twinx()
+        ax2.plot(*zip(*acc), "s--", label="validation level accuracy (mean of 4 keys)", color="tab:green",
+                 lw=1, ms=3)
+        ax2.set_ylabel("level accuracy")
+        ax2.set_ylim(0, 1)
+        ax2.legend(loc="upper center")
     ax.set_xlabel("optimizer step (16 sequences)")
     ax.set_ylabel("cross-entropy, label smoothing 0.1")
     ax.set_title("SmolLM2-135M-Instruct LoRA (r 16, q_proj + v_proj)")
@@ -158,6 +236,8 @@ def train(args) -> int:
     from peft import LoraConfig, PeftModel, get_peft_model
     from transformers import get_cosine_schedule_with_warmup
 
+    if args.loss == "levels" and args.answer != "levels":
+        raise SystemExit("finetune_llm: --loss levels needs --answer levels (the level digits it scores)")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -178,6 +258,28 @@ def train(args) -> int:
     lens = [len(a) for a, _ in tr]
     print(f"base {gguf.name}; {len(tr)} training, {len(va)} validation sequences, tokens median "
           f"{int(np.median(lens))} max {max(lens)}; loaded in {time.monotonic() - t_load:.0f} s", flush=True)
+
+    choices = level_choices(tok) if args.loss == "levels" else None
+    weights = class_weights(tr, choices, args.class_weight) if choices and args.class_weight else None
+    if weights is not None:
+        print("class weights: " + "; ".join(f"{k} " + " ".join(f"{x:.2f}" for x in w.tolist())
+                                            for k, w in zip(KEYS, weights)), flush=True)
+
+    def step_loss(b):
+        if choices is None:
+            return loss_of(model, collate(b, tok.pad_token_id), args.smoothing, args.bf16)
+        return level_loss_of(model, collate(b, tok.pad_token_id), args.smoothing, choices, args.bf16, weights)[0]
+
+    def validate(step: int) -> float:
+        v, acc = evaluate(model, va, tok.pad_token_id, args.batch, args.smoothing, args.bf16, choices)
+        row = {"step": step, "val_loss": v}
+        if acc is not None:
+            row["val_level_acc"] = dict(zip(KEYS, acc))
+        logf.write(json.dumps(row) + "\n")
+        logf.flush()
+        more = "" if acc is None else ", level accuracy " + " ".join(f"{k} {a:.2f}" for k, a in zip(KEYS, acc))
+        print(f"step {step}: validation loss {v:.4f}{more}", flush=True)
+        return v
 
     ckpt = out / "checkpoint"
     if args.resume and (ckpt / "state.pt").is_file():
@@ -216,10 +318,7 @@ def train(args) -> int:
     for _ in range(consumed):  # a resumed run goes on where the epoch was
         next(micro, None)
     if step == 0:
-        v = evaluate(model, va, tok.pad_token_id, args.batch, args.smoothing, args.bf16)
-        logf.write(json.dumps({"step": 0, "val_loss": v}) + "\n")
-        logf.flush()
-        print(f"step 0: validation loss {v:.4f}", flush=True)
+        validate(0)
     while step < args.max_steps:
         opt.zero_grad()
         acc = 0.0
@@ -232,7 +331,7 @@ def train(args) -> int:
                 micro = batches(tr, args.batch, rng)
                 b = next(micro)
             consumed += 1
-            loss = loss_of(model, collate(b, tok.pad_token_id), args.smoothing, args.bf16) / args.accum
+            loss = step_loss(b) / args.accum
             loss.backward()
             acc += float(loss.detach())
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -248,11 +347,8 @@ def train(args) -> int:
                   f"{spent / 60:.1f} min", flush=True)
         out_of_time = args.max_minutes and spent >= args.max_minutes * 60
         if step % args.eval_every == 0 or step == args.max_steps or out_of_time:
-            v = evaluate(model, va, tok.pad_token_id, args.batch, args.smoothing, args.bf16)
-            logf.write(json.dumps({"step": step, "val_loss": v}) + "\n")
-            logf.flush()
+            v = validate(step)
             improved = v < best - 1e-4
-            print(f"step {step}: validation loss {v:.4f}{' (best)' if improved else ''}", flush=True)
             if improved:
                 best, bad_evals = v, 0
                 model.save_pretrained(str(out / "best"))
@@ -292,7 +388,8 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
                    "warmup_steps": args.warmup, "max_steps": args.max_steps, "batch": args.batch,
                    "accumulation": args.accum, "label_smoothing": args.smoothing, "patience": args.patience,
                    "eval_every": args.eval_every, "prompt": "short",
-                   "input": args.input, "answer": args.answer,
+                   "input": args.input, "answer": args.answer, "loss": args.loss,
+                   "class_weight": args.class_weight,
                    "compute": "bfloat16 autocast" if args.bf16 else "float32"},
         "data": {"train": n_tr, "val": n_va, "tokens_median": sorted(lens)[len(lens) // 2]},
         "trainable_params": n_params, "steps": step, "train_s": round(spent, 1),
@@ -300,6 +397,7 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
         "first_train_loss": tr[0] if tr else None, "final_train_loss": tr[-1] if tr else None,
         "first_val_loss": va[0][1] if va else None, "final_val_loss": va[-1][1] if va else None,
         "best_val_loss": best if math.isfinite(best) else None,
+        "final_val_level_acc": next((r["val_level_acc"] for r in reversed(rows) if "val_level_acc" in r), None),
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                     "threads": args.threads, "device": args.device, "python": platform.python_version()},
     }
@@ -375,6 +473,11 @@ def main(argv=None) -> int:
                     help="J_k's form in the sequences (llm.input the adapter is then used with)")
     ap.add_argument("--answer", choices=["levels", "json"], default="levels",
                     help="the answer as llm.constrain levels (four digits) or forced (the paper's JSON) writes it")
+    ap.add_argument("--loss", choices=["vocab", "levels"], default="vocab",
+                    help="vocab: the paper's cross-entropy over the whole vocabulary; levels (with --answer "
+                         "levels): over each key's level digits only, the choice the level decoder makes")
+    ap.add_argument("--class-weight", type=float, default=0.0,
+                    help="with --loss levels: weight each level by its training share to the power -W (0: none)")
     ap.add_argument("--resume", action="store_true", help="go on from --out/checkpoint")
     ap.add_argument("--export", metavar="RUN", help="convert RUN/best to a llama.cpp LoRA GGUF instead of training")
     ap.add_argument("--gguf", default="models/smollm2-135m-nav-lora.gguf")

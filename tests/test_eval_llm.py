@@ -349,3 +349,71 @@ def test_an_adapter_used_with_other_formats_than_it_was_trained_on_is_flagged(tm
         assert warning in caplog.text and other.describe()["lora"] == str(adapter)  # still applied
     finally:
         other.close()
+
+
+# --- the level loss of scripts/finetune_llm.py ------------------------------------------------------
+def _finetune_script():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("finetune_llm", "scripts/finetune_llm.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+class _DigitTokenizer:
+    """Characters as tokens: digit d is id 10 + d."""
+
+    def __call__(self, text, add_special_tokens=False):
+        return {"input_ids": [10 + int(c) if c.isdigit() else 1 for c in text]}
+
+
+def test_level_loss_is_the_cross_entropy_over_each_keys_levels():
+    """--loss levels scores what the level decoder chooses: at each answer digit
+    a softmax over that key's level tokens only, the mean over the four keys;
+    its accuracy counts the rows whose best level is the label's."""
+    import torch
+    import torch.nn.functional as F
+    from transformers import LlamaConfig, LlamaForCausalLM
+
+    from dronesem.decide.output import KEYS, LEVELS, levels_text
+
+    ft = _finetune_script()
+    choices = ft.level_choices(_DigitTokenizer())
+    assert choices[2] == [10 + int(d) for d in LEVELS["vz"]]  # vz has no 1 or 9
+    torch.manual_seed(0)
+    model = LlamaForCausalLM(LlamaConfig(vocab_size=24, hidden_size=16, intermediate_size=32, num_hidden_layers=1,
+                                         num_attention_heads=2, num_key_value_heads=2)).eval()
+    labels = [{"vx": 0.5, "vy": 0.0, "vz": 0.0, "yaw": -0.8}, {"vx": 0.1, "vy": -0.3, "vz": 0.2, "yaw": 0.0}]
+    seqs = []
+    for n, lab in zip((5, 7), labels):
+        answer = [10 + int(d) for d in levels_text(lab)]
+        seqs.append(([2] * n + answer, [ft.IGNORE] * n + answer))
+    batch = ft.collate(seqs, 0)
+    with torch.no_grad():
+        loss, right = ft.level_loss_of(model, batch, 0.1, choices)
+        logits = model(input_ids=batch[0], attention_mask=batch[2]).logits
+    want, best = 0.0, [0] * 4
+    for k, key in enumerate(KEYS):
+        sub = logits[:, -5 + k, choices[k]]
+        tgt = torch.tensor([list(LEVELS[key]).index(levels_text(lab)[k]) for lab in labels])
+        want += float(F.cross_entropy(sub, tgt, label_smoothing=0.1)) / 4
+        best[k] = int((sub.argmax(1) == tgt).sum())
+    assert float(loss) == pytest.approx(want, rel=1e-5) and right == best
+
+
+def test_class_weights_lift_the_rare_levels():
+    """--class-weight W: a level's weight is its training share to the power -W,
+    normalised to mean 1 over the levels seen; W = 0 is plain cross-entropy."""
+    from dronesem.decide.output import levels_text
+
+    ft = _finetune_script()
+    choices = ft.level_choices(_DigitTokenizer())
+    labels = [{"vx": 0.5, "vy": 0.0, "vz": 0.0, "yaw": 0.0}] * 9 + [{"vx": 0.5, "vy": 0.0, "vz": 0.0, "yaw": -0.8}]
+    seqs = [([2], [10 + int(d) for d in levels_text(lab)]) for lab in labels]
+    w = ft.class_weights(seqs, choices, 0.5)
+    yaw = dict(zip("123456789", w[3].tolist()))
+    assert yaw["1"] == pytest.approx(3 * yaw["5"])  # 9x rarer, weight x sqrt(9)
+    assert yaw["9"] == pytest.approx(yaw["1"])  # never seen: the largest seen weight
+    assert (yaw["1"] + yaw["5"]) / 2 == pytest.approx(1.0)
+    assert all(float(x) == pytest.approx(1.0) for x in ft.class_weights(seqs, choices, 0.0)[3])
