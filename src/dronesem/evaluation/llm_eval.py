@@ -260,7 +260,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("llm", help="the LLM table on the held-out scenes (base, fine-tuned, rule policy)",
                        description="Score LLMs and the rule policy on held-out J_k scenes with teacher labels: "
-                                   "direction accuracy, F1, exact and partial match, the paper's 10 %% match, "
+                                   "direction accuracy, F1, exact and partial match, the paper's 10 % match, "
                                    "BLEU, ROUGE-L, response time.")
     p.add_argument("--model", action="append", default=[], metavar="M",
                    help="base, base:short (short prompt), a GGUF model or a LoRA adapter GGUF (repeatable); "
