@@ -12,6 +12,14 @@ only; sequences are the backend's own (``dronesem.evaluation.sft``), with the
 ``llm.prompt: short`` system line. Fixed seed: the same data and arguments
 give the same run.
 
+``--loss levels`` (with ``--answer levels``) scores each answer digit by a
+softmax over its key's level tokens only: the choice the level decoder makes
+(``llama_backend._decide_levels``), so no gradient goes to telling digits from
+the rest of the vocabulary; validation then also reports each key's level
+accuracy. ``--class-weight W`` weighs each level by its share of the training
+answers to the power -W, so that the rare turns and side steps are not drowned
+by "straight ahead".
+
     python scripts/make_llm_dataset.py train --out runs/llm_data
     nice -n 19 python scripts/finetune_llm.py --data runs/llm_data --out runs/finetune \\
         --max-steps 200 --max-minutes 40
