@@ -292,6 +292,12 @@ def train(args) -> int:
     ckpt = out / "checkpoint"
     if args.resume and (ckpt / "state.pt").is_file():
         model = PeftModel.from_pretrained(base, str(ckpt), is_trainable=True)
+    elif args.init:
+        # Warm start: an earlier run's adapter, with a new optimizer and schedule.
+        if not (Path(args.init) / "adapter_config.json").is_file():
+            raise SystemExit(f"finetune_llm: --init {args.init}: no peft adapter there (a run's best/ folder)")
+        model = PeftModel.from_pretrained(base, args.init, is_trainable=True)
+        print(f"initialised from {args.init}", flush=True)
     else:
         cfg = LoraConfig(r=args.r, lora_alpha=args.alpha, lora_dropout=args.dropout,
                          target_modules=["q_proj", "v_proj"], task_type="CAUSAL_LM", bias="none")
@@ -390,6 +396,7 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
     va = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
     rep = {
         "command": "python scripts/finetune_llm.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        "init": args.init,
         "status": status, "seed": args.seed, "base": gguf.name,
         "recipe": {"lora_r": args.r, "lora_alpha": args.alpha, "lora_dropout": args.dropout,
                    "target_modules": ["q_proj", "v_proj"], "lr": args.lr, "schedule": "cosine",
@@ -486,6 +493,8 @@ def main(argv=None) -> int:
                          "levels): over each key's level digits only, the choice the level decoder makes")
     ap.add_argument("--class-weight", type=float, default=0.0,
                     help="with --loss levels: weight each level by its training share to the power -W (0: none)")
+    ap.add_argument("--init", metavar="ADAPTER", help="start from this peft adapter (a run's best/ folder) "
+                    "with a new optimizer and schedule, e.g. after a change of J_k's form")
     ap.add_argument("--resume", action="store_true", help="go on from --out/checkpoint")
     ap.add_argument("--export", metavar="RUN", help="convert RUN/best to a llama.cpp LoRA GGUF instead of training")
     ap.add_argument("--gguf", default="models/smollm2-135m-nav-lora.gguf")

@@ -124,6 +124,7 @@ def test_compact_form_is_the_same_scene_in_few_tokens(bus_config):
         "scene: In this room, there are two picture frames on the wall and a clock.",
         "seen: table 20 ahead, sofa 36 ahead left",  # nearest first, metres -> decimetres
         "clear: 17 14 10 17 33 13",  # up, down, left, right, front, back: 1733 mm -> 17 dm ...
+        "mid: 2",  # (1733 - 1427) / 2 = 153 mm: the middle of the free height is 2 dm above
     ]
     paper = si.dumps(j.data)
     assert si.render_text(paper, "compact") == j.text  # the scene files' JSON renders the same
@@ -134,7 +135,18 @@ def test_compact_form_is_the_same_scene_in_few_tokens(bus_config):
 def test_compact_form_of_missing_inputs(bus_config):
     bus_config["llm"]["input"] = "compact"
     j = si.build(None, None, None, None, bus_config)
-    assert j.text.splitlines() == ["scene: none", "seen: none", "clear: - - - - - -"]
+    assert j.text.splitlines() == ["scene: none", "seen: none", "clear: - - - - - -", "mid: -"]
+
+
+def test_compact_mid_is_half_the_room_above_minus_below():
+    """The one number the height rule needs: positive when there is more room
+    above (climb), negative below, 0 when centred, '-' without both readings."""
+    def mid(up, down):
+        paper = {"response": {"sensor_data": {"Up Clearance": up, "Bottom Clearance": down}}}
+        return si.compact(paper).splitlines()[-1]
+
+    assert mid(1500, 500) == "mid: 5" and mid(400, 1200) == "mid: -4" and mid(900, 880) == "mid: 0"
+    assert mid(None, 800) == "mid: -"
 
 
 def test_unknown_input_form_is_refused(bus_config):
@@ -155,9 +167,9 @@ def test_every_held_out_scene_renders_in_the_compact_form():
     for line in path.read_text().splitlines():
         paper = json.loads(line)["input"]
         lines = si.render_text(paper, "compact").splitlines()
-        assert [ln.split(":", 1)[0] for ln in lines] in (["scene", "seen", "clear"],
-                                                          ["scene", "seen", "depth", "clear"]), lines
-        clear = lines[-1].split(": ", 1)[1].split()
-        assert len(clear) == 6 and all(v == "-" or v.isdigit() for v in clear), lines[-1]
+        assert [ln.split(":", 1)[0] for ln in lines] in (["scene", "seen", "clear", "mid"],
+                                                          ["scene", "seen", "depth", "clear", "mid"]), lines
+        clear = lines[-2].split(": ", 1)[1].split()
+        assert len(clear) == 6 and all(v == "-" or v.isdigit() for v in clear), lines[-2]
         n += 1
     assert n == 301

@@ -206,8 +206,12 @@ def compact(data: dict) -> str:
         seen: table 20 ahead, sofa 36 ahead left
         depth: 35 35 33
         clear: 18 16 12 19 36 15
+        mid: 1
 
-    (``clear`` lists the sides in CLEARANCE_KEYS' order: up, down, left, right, front, back.)
+    (``clear`` lists the sides in CLEARANCE_KEYS' order: up, down, left, right, front, back;
+    ``mid`` is how far the middle between floor and ceiling is above the drone,
+    ``(up - down) / 2``, signed, ``-`` without both readings: a small model
+    reads the one number the height rule needs instead of subtracting two.)
     The IMU is left out: near hover it is gravity and sensor noise, it changes
     every frame (which would re-evaluate the lines after it), and nothing in
     the teacher's labels depends on it (docs/architecture.md §12)."""
@@ -223,7 +227,16 @@ def compact(data: dict) -> str:
     # The sides' names are in the instructions, not here: the line is re-evaluated on every decision.
     lines.append("clear: " + " ".join(_dm(None if clear.get(key) is None else clear[key] / 1000.0)
                                       for _, key in CLEARANCE_KEYS))
+    side = dict(CLEARANCE_KEYS)
+    lines.append("mid: " + _mid_dm(clear.get(side["up"]), clear.get(side["down"])))
     return "\n".join(lines)
+
+
+def _mid_dm(up_mm, down_mm) -> str:
+    """(up - down) / 2 in whole decimetres, signed; '-' when a reading is missing."""
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (up_mm, down_mm)):
+        return "-"
+    return str(int(round((float(up_mm) - float(down_mm)) / 200.0)))
 
 
 def render(data: dict, form: str) -> str:

@@ -19,7 +19,8 @@ _INPUT = {
 - scene: a description of the scene.
 - seen: objects the camera sees: name, distance, direction.
 - depth: free distance ahead on the left, centre and right of the image.
-- clear: free space around the drone, after the safety margin: up, down, left, right, front, back.""",
+- clear: free space around the drone, after the safety margin: up, down, left, right, front, back.
+- mid: how far the middle between floor and ceiling is above the drone (negative: below).""",
 }
 _RULES = """
 Priorities: sensors 50%, detections 30%, scene 20%.
