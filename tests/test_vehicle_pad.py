@@ -158,12 +158,16 @@ def test_default_config_lands_on_a_marker_only_sighting(bus_config):
     h = place(poster(), 80)
     got = [m.pad_seen(coco, frame=h) for _ in range(confirm)]
     assert got == [False] * (confirm - 1) + [True]
-    assert m.last_marker is not None
+    assert m.last_marker is not None and m.last_hit_by == "marker"
+    # the land reason says where the marker was, so a false one can be found again
+    assert m.sighting_text() == (f" (H marker, {m.last_marker.size_px:.0f} px at "
+                                 f"{m.last_marker.center_px[0]:.0f},{m.last_marker.center_px[1]:.0f})")
     # a pad class from a trained detector, no frame
     m = Mission(Vehicle(cfg, url="udpout:127.0.0.1:9"), cfg)
     pad = Detections(frame_id=1, objects=[DetectedObject(bbox=[0, 0, 9, 9], score=0.9, class_id=0,
                                                          class_name="landing_pad", distance_m=1.0)])
     assert [m.pad_seen(pad) for _ in range(confirm)][-1] is True
+    assert m.last_hit_by == "class" and m.sighting_text() == ""
     # neither: no landing
     m = Mission(Vehicle(cfg, url="udpout:127.0.0.1:9"), cfg)
     assert not any(m.pad_seen(coco, frame=place(glyph("T"), 80)) for _ in range(confirm + 2))

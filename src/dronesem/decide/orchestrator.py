@@ -563,7 +563,9 @@ class Orchestrator(Node):
                 log.info("landing pad seen %.1f m ahead, %.1f m right: flying onto it", t.forward_m, t.right_m)
                 self.next_decision = clock.monotonic()
         elif not was:
-            self._land("landing pad seen")  # a marker sighting alone places no pad: land here
+            # A marker sighting alone places no pad: land here (saying how it was seen).
+            how = getattr(self.mission, "sighting_text", None)
+            self._land("landing pad seen" + (how() if callable(how) else ""))
 
     def _approach(self, now: float) -> None:
         v = self.approach.command(now)

@@ -54,6 +54,7 @@ class Mission:
         self.pad_detect = s.pad_detect
         self.takeoff_how = s.takeoff
         self.last_marker = None
+        self.last_hit_by: str | None = None  # "class" or "marker": what confirmed the last sighting
         self._lock = threading.Lock()
         self._phase = "idle"
         self.reason = ""  # why the last phase change happened (failure text, land reason)
@@ -107,10 +108,22 @@ class Mission:
         if not use_class and not use_marker:
             with self._lock:
                 return self._pad_hits >= self.pad_confirm
-        hit = (use_class and self._class_hit(detections)) or (use_marker and self._marker_hit(frame))
+        by_class = use_class and self._class_hit(detections)
+        by_marker = not by_class and use_marker and self._marker_hit(frame)
+        hit = by_class or by_marker
         with self._lock:
+            if hit:
+                self.last_hit_by = "class" if by_class else "marker"
             self._pad_hits = self._pad_hits + 1 if hit else 0
             return self._pad_hits >= self.pad_confirm
+
+    def sighting_text(self) -> str:
+        """How the last sighting was made, for the land reason: '' or
+        ' (H marker, 40 px at 160,201)' so that a false marker is traceable."""
+        m = self.last_marker
+        if self.last_hit_by != "marker" or m is None:
+            return ""
+        return f" (H marker, {m.size_px:.0f} px at {m.center_px[0]:.0f},{m.center_px[1]:.0f})"
 
     def _marker_hit(self, frame: Any) -> bool:
         from .pad_marker import find_h_marker
