@@ -269,6 +269,10 @@ def train(args) -> int:
 
     choices = level_choices(tok) if args.loss == "levels" else None
     weights = class_weights(tr, choices, args.class_weight) if choices and args.class_weight else None
+    # Recorded in the report: a decoder can divide them out again (the weighted fit's
+    # argmax leans toward the rare levels by these factors).
+    args.level_weights = None if weights is None else {k: [round(x, 4) for x in w.tolist()]
+                                                         for k, w in zip(KEYS, weights)}
     if weights is not None:
         print("class weights: " + "; ".join(f"{k} " + " ".join(f"{x:.2f}" for x in w.tolist())
                                             for k, w in zip(KEYS, weights)), flush=True)
@@ -404,7 +408,7 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
                    "accumulation": args.accum, "label_smoothing": args.smoothing, "patience": args.patience,
                    "eval_every": args.eval_every, "prompt": "short",
                    "input": args.input, "answer": args.answer, "loss": args.loss,
-                   "class_weight": args.class_weight,
+                   "class_weight": args.class_weight, "level_weights": getattr(args, "level_weights", None),
                    "compute": "bfloat16 autocast" if args.bf16 else "float32"},
         "data": {"train": n_tr, "val": n_va, "tokens_median": sorted(lens)[len(lens) // 2]},
         "trainable_params": n_params, "steps": step, "train_s": round(spent, 1),
