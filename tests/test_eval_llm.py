@@ -417,3 +417,38 @@ def test_class_weights_lift_the_rare_levels():
     assert yaw["9"] == pytest.approx(yaw["1"])  # never seen: the largest seen weight
     assert (yaw["1"] + yaw["5"]) / 2 == pytest.approx(1.0)
     assert all(float(x) == pytest.approx(1.0) for x in ft.class_weights(seqs, choices, 0.0)[3])
+
+
+def test_undoing_the_class_weights_divides_them_out_of_the_level_scores(tmp_path, caplog):
+    """llm.level_weights: undo subtracts log(weight) from each level's score, with
+    the weights from the adapter's report: a level weighted 1e-9 in training then
+    wins every key; without weights in the report it says so and scores as is."""
+    from dronesem.decide.output import KEYS, LEVELS
+
+    tiny = write_tiny_llama(tmp_path / "tiny.gguf")
+    adapter = write_tiny_lora(tmp_path / "tiny-lora.gguf")
+    boosted = {"vx": "3", "vy": "7", "vz": "2", "yaw": "9"}
+    weights = {k: [1e-9 if d == boosted[k] else 1.0 for d in LEVELS[k]] for k in KEYS}
+    recipe = {"prompt": "short", "input": "compact", "answer": "levels", "level_weights": weights}
+    adapter.with_suffix(".json").write_text(json.dumps({"recipe": recipe}))
+    scene = "scene: none\nseen: none\nclear: 17 14 9 17 33 13\nmid: 2"
+
+    def levels(mode):
+        b = LlamaCppBackend(tiny, n_ctx=4096, lora=adapter, prompt="short", input_form="compact",
+                            constrain="levels", level_weights=mode)
+        b.load()
+        try:
+            return b.decide(scene).extra["levels"], b.describe()["level_weights_undone"]
+        finally:
+            b.close()
+
+    assert levels("undo") == ("3729", True)
+    kept, undone = levels("keep")
+    assert kept != "3729" and undone is False
+    recipe.pop("level_weights")
+    adapter.with_suffix(".json").write_text(json.dumps({"recipe": recipe}))
+    with caplog.at_level("WARNING", logger="dronesem.llm"):
+        assert levels("undo") == (kept, False)
+    assert "holds no level weights" in caplog.text
+    with pytest.raises(ValueError, match="llm.level_weights must be keep or undo"):
+        LlamaCppBackend(tiny, level_weights="halve")

@@ -79,10 +79,15 @@ class LlamaCppBackend(LlmBackend):
         prompt: str = "full",
         input_form: str = "paper",
         levels_value: str = "argmax",
+        level_weights: str = "keep",
     ):
         if levels_value not in ("argmax", "mean"):
             raise ValueError(f"llm.levels_value must be argmax or mean, got {levels_value!r}")
         self.levels_value = levels_value
+        if level_weights not in ("keep", "undo"):
+            raise ValueError(f"llm.level_weights must be keep or undo, got {level_weights!r}")
+        self.level_weights = level_weights
+        self.level_log_weights: dict[str, np.ndarray] | None = None
         if constrain not in CONSTRAINS:
             raise ValueError(f"llm.constrain must be one of {', '.join(CONSTRAINS)}, got {constrain!r}")
         if input_form not in prompt_mod.INPUT_FORMS:
@@ -135,6 +140,7 @@ class LlamaCppBackend(LlmBackend):
             example=c["example"], flash_attn=c["flash_attn"], n_threads_batch=c["n_threads_batch"],
             max_decimals=c["max_decimals"], limits=config["limits"], lora=lora, prompt=c.get("prompt", "full"),
             input_form=c.get("input", "paper"), levels_value=c.get("levels_value", "argmax"),
+            level_weights=c.get("level_weights", "keep"),
         )
 
     # --- loading ---------------------------------------------------------------------------------
@@ -197,20 +203,44 @@ class LlamaCppBackend(LlmBackend):
         why = self._lora_mismatch(p)
         if why:  # llama.cpp crashes on an adapter of another model: refuse it here
             return self._lora_failed(f"made for another model ({why})")
-        self.lora_warning = self._format_mismatch(p)
+        recipe = self._recipe(p)
+        self.lora_warning = self._format_mismatch(p, recipe) if recipe is not None else ""
         if self.lora_warning:
             log.warning("%s", self.lora_warning)
+        if self.level_weights == "undo":
+            self.level_log_weights = self._level_log_weights(p, recipe or {})
         return p
 
-    def _format_mismatch(self, adapter: Path) -> str:
-        """'' when the adapter's report (``<adapter>.json``, scripts/finetune_llm.py)
-        says it was trained on this prompt, J_k form and answer; else one line saying how not."""
+    @staticmethod
+    def _recipe(adapter: Path) -> dict | None:
+        """The ``recipe`` of the adapter's report (``<adapter>.json``,
+        scripts/finetune_llm.py), or None without a readable one."""
         import json
 
         try:
             recipe = json.loads(adapter.with_suffix(".json").read_text()).get("recipe", {})
         except (OSError, ValueError, AttributeError):
-            return ""  # no report: nothing to check against
+            return None
+        return recipe if isinstance(recipe, dict) else None
+
+    def _level_log_weights(self, adapter: Path, recipe: dict) -> dict[str, np.ndarray] | None:
+        """``llm.level_weights: undo``: the log of the class weights the adapter
+        was trained with, per key, to subtract from its level logits (a weighted
+        fit's scores lean toward the rare levels by exactly these factors)."""
+        w = recipe.get("level_weights")
+        try:
+            out = {k: np.log(np.asarray(w[k], dtype=np.float64)) for k in KEYS}
+            if all(len(out[k]) == len(LEVELS[k]) and np.isfinite(out[k]).all() for k in KEYS):
+                return out
+        except (TypeError, KeyError, ValueError):
+            pass
+        log.warning("llm.level_weights: undo, but the report of %s holds no level weights; the levels are "
+                    "scored as the model gives them", adapter.name)
+        return None
+
+    def _format_mismatch(self, adapter: Path, recipe: dict) -> str:
+        """'' when the adapter's report says it was trained on this prompt,
+        J_k form and answer; else one line saying how not."""
         answer = recipe.get("answer", "json")
         trained = {"llm.prompt": recipe.get("prompt", "short"), "llm.input": recipe.get("input", "paper"),
                    "llm.constrain": prompt_mod.constrain_for(answer) if answer in prompt_mod.ANSWERS else answer}
@@ -436,6 +466,9 @@ class LlamaCppBackend(LlmBackend):
                 calls += 1
             allowed = [int(self.digit_ids[int(d)]) for d in LEVELS[k]]
             logits = self._logits()
+            if self.level_log_weights is not None:
+                logits = logits.copy()
+                logits[np.asarray(allowed)] -= self.level_log_weights[k]
             if self.levels_value == "mean":
                 # The model's expected value over its levels (its belief, not only its
                 # most likely level); the most likely digit is what it reads next.
@@ -474,6 +507,7 @@ class LlamaCppBackend(LlmBackend):
             "prompt": self.prompt, "input": self.input_form,
             "lora": str(self.lora_path) if self.lora_path and not self.lora_error else None,
             "lora_error": self.lora_error or None, "lora_warning": self.lora_warning or None,
+            "level_weights_undone": self.level_log_weights is not None,
         }
 
     def close(self) -> None:
