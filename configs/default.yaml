@@ -54,7 +54,7 @@ depth:
   tof_fov_deg: 27.0         # full angle of the front ToF beam across the image (VL53L1X: 27)
   tof_vfov_deg: 4.0         # its up-down extent in the image (the simulator's front ToF is a horizontal fan; a VL53L1X cone: 27)
   tof_max_age_s: 0.5        # a front ToF reading further than this from the frame's capture time is not used
-  tof_window: 12            # tof-fit: scale and shift fitted over the (beam disparity, 1/ToF) pairs of this many frames
+  tof_window: 1             # tof-fit: scale and shift fitted over the (beam disparity, 1/ToF) pairs of this many frames (1: each frame its own scale, shift 0; measured best with the shipped network, README "Evaluation: perception")
   tof_window_s: 5.0         # tof-fit: older pairs are dropped; an older fit is not used (affine map instead)
   tof_percentile: 90.0      # tof-fit: the beam's disparity is this percentile of the map in the beam (the nearest surface)
   camera_pitch_deg: 10.0    # camera tilted down against the ToF beam (mode sim: sim.camera_pitch_deg)

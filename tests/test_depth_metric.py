@@ -226,3 +226,18 @@ def test_tof_beam_box():
 def test_ground_truth():
     md = from_ground_truth(np.array([[1.5, 2.0]], dtype=np.float64))
     assert md.conversion == "ground-truth" and md.metres.dtype == np.float32 and md.scale == 1.0
+
+
+def test_a_one_frame_window_gives_each_frame_its_own_scale():
+    """depth.tof_window: 1 (the default): a network whose disparity is right up
+    to a scale that changes from frame to frame converts right everywhere, the
+    beam fixing each frame's scale; a window over frames mixes the scales."""
+    z = np.tile(np.linspace(0.5, 4.0, 64, dtype=np.float32), (48, 1))
+    box = [30, 20, 31, 28]  # one column of the map: its depth is the beam's
+    one, many = TofFit(window=1), TofFit(window=12)
+    for k, gain in enumerate((0.3, 2.0, 7.0, 1.1)):
+        raw = gain / z
+        for fit in (one, many):
+            fit.add(raw, box, float(z[0, 30]), t=float(k))
+        assert one.convert(raw, float(k)).metres == pytest.approx(z, rel=1e-3)
+    assert not np.allclose(many.convert(raw, 3.0).metres, z, rtol=0.05)

@@ -84,7 +84,9 @@ def test_model_wrapper_runs_real_inference(depth_model):
 
 
 def test_depth_process_fits_metres_to_the_front_tof(bus_config, depth_model):
-    cfg = _with(bus_config, "mode=hardware", f"depth.model={depth_model}", "depth.rate_hz=20.0")
+    # The fit over a window (its pairs are counted below), not the one-frame default.
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={depth_model}", "depth.rate_hz=20.0",
+                "depth.tof_window=12")
     frames, sensors = Publisher("frames", cfg), Publisher("sensors", cfg)
     sub = Subscriber("depth", cfg)
 
@@ -125,7 +127,7 @@ def test_node_conversion_is_right_away_from_the_beam(bus_config):
     raw disparity) on a 0.5-4 m scene with the beam on 2 m, then nearer and farther:
     1 m and 3 m come out right."""
     cfg = _with(bus_config, "mode=hardware", "depth.tof_percentile=50.0", "depth.camera_pitch_deg=0.0",
-                "depth.tof_offset_fwd_m=0.0", "depth.tof_offset_up_m=0.0")
+                "depth.tof_offset_fwd_m=0.0", "depth.tof_offset_up_m=0.0", "depth.tof_window=12")
     node = DepthNode(cfg)
     K = [300.0, 300.0, 160.0, 120.0]
     cols = np.linspace(0.5, 4.0, 320, dtype=np.float32)
