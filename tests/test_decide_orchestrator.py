@@ -142,6 +142,12 @@ def test_commands_reach_the_vehicle_only_while_exploring(bus_config, io):
     # On the ground (before arming): no decisions are made, and the reflex does not move it.
     with running(bus_config, vehicle=veh, mission=FakeMission(exploring=False, phase="arming")) as node:
         wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(front=260)))
+        # This node's own reflex held back (a reflex on the bus can still be the
+        # previous test's node shutting down on a loaded machine).
+        deadline = time.monotonic() + 5.0
+        while node.counts["not_exploring"] < 1 and time.monotonic() < deadline:
+            pub.send(sensors(front=260))
+            time.sleep(0.02)
         assert veh.calls == []
         assert node.counts["not_exploring"] >= 1 and node.counts["rule"] == 0
         assert node.mode in (Mode.WAITING, Mode.REFLEX)
