@@ -282,7 +282,8 @@ def train(args) -> int:
             return loss_of(model, collate(b, tok.pad_token_id), args.smoothing, args.bf16)
         return level_loss_of(model, collate(b, tok.pad_token_id), args.smoothing, choices, args.bf16, weights)[0]
 
-    def validate(step: int) -> float:
+    def validate(step: int, best: float = -math.inf) -> float:
+        # "(best)" marks a new lowest loss; the step-0 measurement is not a candidate.
         v, acc = evaluate(model, va, tok.pad_token_id, args.batch, args.smoothing, args.bf16, choices)
         row = {"step": step, "val_loss": v}
         if acc is not None:
@@ -290,7 +291,7 @@ def train(args) -> int:
         logf.write(json.dumps(row) + "\n")
         logf.flush()
         more = "" if acc is None else ", level accuracy " + " ".join(f"{k} {a:.2f}" for k, a in zip(KEYS, acc))
-        print(f"step {step}: validation loss {v:.4f}{more}", flush=True)
+        print(f"step {step}: validation loss {v:.4f}{' (best)' if v < best - 1e-4 else ''}{more}", flush=True)
         return v
 
     ckpt = out / "checkpoint"
@@ -365,7 +366,7 @@ def train(args) -> int:
                   f"{spent / 60:.1f} min", flush=True)
         out_of_time = args.max_minutes and spent >= args.max_minutes * 60
         if step % args.eval_every == 0 or step == args.max_steps or out_of_time:
-            v = validate(step)
+            v = validate(step, best)
             improved = v < best - 1e-4
             if improved:
                 best, bad_evals = v, 0

@@ -53,6 +53,9 @@ class FakeMission:
     def pad_seen(self, det, frame=None):
         return det is not None and any(o.class_name == "landing_pad" for o in det.objects)
 
+    def sighting_text(self):
+        return ""
+
     def request_land(self, reason):
         self.land_reasons.append(reason)
 

@@ -37,6 +37,9 @@ class Exploring:
     def pad_seen(self, det, frame=None):
         return False
 
+    def sighting_text(self):
+        return ""
+
     def request_land(self, reason):
         pass
 

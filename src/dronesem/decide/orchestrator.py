@@ -564,8 +564,7 @@ class Orchestrator(Node):
                 self.next_decision = clock.monotonic()
         elif not was:
             # A marker sighting alone places no pad: land here (saying how it was seen).
-            how = getattr(self.mission, "sighting_text", None)
-            self._land("landing pad seen" + (how() if callable(how) else ""))
+            self._land("landing pad seen" + self.mission.sighting_text())
 
     def _approach(self, now: float) -> None:
         v = self.approach.command(now)
