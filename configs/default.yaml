@@ -151,6 +151,7 @@ shield:
   offsets_mm: {front: 250, back: 250, right: 250, left: 250, up: 100, down: 200}
   reflex_mm: 30             # an adjusted reading at or below this triggers the reflex
   reflex_speed: 0.3         # m/s away from the side
+  slow_mm: 300              # a decision's speed toward a side nearer than this shrinks to 0 at reflex_mm (0: off)
 
 limits:
   vxy: 0.5                  # |vx|, |vy| m/s

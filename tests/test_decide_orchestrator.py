@@ -328,6 +328,25 @@ def test_llm_decision_is_clamped_and_published(bus_config, io):
         assert ("velocity", 0.5, -0.2, 0.0, 0.1) in veh.calls
 
 
+def test_a_decision_toward_a_near_wall_is_slowed_before_it_flies(bus_config, io):
+    bus_config["orchestrator"]["decision_hz"] = 10.0
+    pub, sub = io
+    veh = FakeVehicle()
+    backend = ScriptedBackend('{"output":{"vx":0.5,"vy":0.0,"vz":0.3,"yaw":0.0}}')
+    # front 400 mm raw = 150 mm adjusted: inside the 300 mm slow zone; the ceiling is far
+    with running(bus_config, vehicle=veh, backend=backend) as node:
+        c = wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors(front=400)))
+        assert c.vx == pytest.approx(0.5 * (150 - 30) / 270) and c.vz == 0.3
+        assert "slowed: front 150 mm" in c.reason
+        time.sleep(0.05)
+        assert any(v[1] == pytest.approx(c.vx) for v in veh.of("velocity"))
+        assert node.counts["slowed"] >= 1
+    bus_config["shield"]["slow_mm"] = 0  # off: the model's speed flies as it is
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend):
+        c = wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors(front=400)))
+        assert c.vx == 0.5 and "slowed" not in c.reason
+
+
 def test_invalid_llm_output_falls_back_to_the_rule_policy(bus_config, io):
     bus_config["orchestrator"]["decision_hz"] = 10.0
     pub, sub = io

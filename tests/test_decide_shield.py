@@ -92,3 +92,29 @@ def test_touching_a_wall_triggers_the_reflex(raw_left):
 def test_below_minimum_range_is_zero_whatever_the_offset():
     adj = shield.adjust(Tof(front=15, back=29, right=30, left=None, up=2000, down=2000), {s: 0 for s in TOF_SIDES})
     assert adj == {"front": 0, "back": 0, "right": 30, "left": None, "up": 2000, "down": 2000}
+
+
+def test_slow_zone_scales_the_speed_toward_a_near_side_only():
+    adjusted = {"front": 150, "back": 2000, "right": 1800, "left": 1500, "up": 1200, "down": 1100}
+    vx, vy, vz, sides = shield.slow_near(0.5, 0.4, 0.0, adjusted, reflex_mm=30, slow_mm=300)
+    assert sides == ["front"]
+    assert vx == pytest.approx(0.5 * (150 - 30) / 270)  # the linear ramp
+    assert (vy, vz) == (0.4, 0.0)  # sideways, toward a far wall: untouched
+
+
+@pytest.mark.parametrize("side,v,axis", [("front", (0.5, 0, 0), 0), ("back", (-0.5, 0, 0), 0),
+                                         ("right", (0, 0.5, 0), 1), ("left", (0, -0.5, 0), 1),
+                                         ("up", (0, 0, 0.3), 2), ("down", (0, 0, -0.3), 2)])
+def test_slow_zone_stops_the_drone_at_the_reflex_distance_on_every_side(side, v, axis):
+    adjusted = {s: 2000 for s in TOF_SIDES}
+    adjusted[side] = 30
+    out = shield.slow_near(*v, adjusted, reflex_mm=30, slow_mm=300)
+    assert out[axis] == 0.0 and out[3] == [side]
+    away = tuple(-x for x in v)  # leaving the wall is never slowed
+    assert shield.slow_near(*away, adjusted, reflex_mm=30, slow_mm=300)[:3] == away
+
+
+def test_slow_zone_off_and_missing_readings():
+    adjusted = {s: 100 for s in TOF_SIDES}
+    assert shield.slow_near(0.5, 0.5, 0.3, adjusted, reflex_mm=30, slow_mm=0) == (0.5, 0.5, 0.3, [])
+    assert shield.slow_near(0.5, 0.5, 0.3, {s: None for s in TOF_SIDES}, 30, 300) == (0.5, 0.5, 0.3, [])

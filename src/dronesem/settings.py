@@ -259,6 +259,7 @@ class ShieldSettings(Section):
     offsets_mm: Mapping[str, int] = at_least(0)  # per side; read-only
     reflex_mm: float = at_least(0)
     reflex_speed: float = at_least(0)
+    slow_mm: float = at_least(0)
 
 
 @dataclass(frozen=True)

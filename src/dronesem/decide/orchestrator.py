@@ -17,8 +17,10 @@ sensors message is handled as soon as it arrives:
 - control messages: hover (hold until resume), resume, land;
 - the landing pad seen -> the mission lands.
 
-Every command is clamped to ``limits:`` before it is published or sent, and
-commands reach the vehicle only while the mission is exploring.
+Every command is clamped to ``limits:`` before it is published or sent, a
+decision's speed toward a side nearer than ``shield.slow_mm`` is scaled down
+(the shield's slow zone), and commands reach the vehicle only while the
+mission is exploring.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ import threading
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
+
+import msgspec
 
 from .. import clock
 from ..messages import Command
@@ -494,6 +498,7 @@ class Orchestrator(Node):
         self._accept(cmd)
 
     def _accept(self, cmd: Command) -> None:
+        cmd = self._slowed(cmd)
         self.counts[cmd.source] = self.counts.get(cmd.source, 0) + 1
         self.last_valid_decision = clock.monotonic()
         self.hold = ""
@@ -577,6 +582,16 @@ class Orchestrator(Node):
         self._accept(cmd)
 
     # --- commands ----------------------------------------------------------------------------------------
+    def _slowed(self, cmd: Command) -> Command:
+        """Shield layer 3 on a decision: slower toward a near side (decide/shield.py)."""
+        vx, vy, vz, sides = shield.slow_near(cmd.vx, cmd.vy, cmd.vz, self.adjusted,
+                                             self.scfg.reflex_mm, self.scfg.slow_mm)
+        if not sides:
+            return cmd
+        self.counts["slowed"] = self.counts.get("slowed", 0) + 1
+        near = ", ".join(f"{s} {self.adjusted[s]} mm" for s in sides)
+        return msgspec.structs.replace(cmd, vx=vx, vy=vy, vz=vz, reason=f"{cmd.reason}; slowed: {near}")
+
     def _command(self, vx, vy, vz, yaw, source: str, reason: str, src: list, llm_ms=None, raw=None) -> Command:
         v = output.clamp(vx, vy, vz, yaw, self.config["limits"])  # never a command outside the limits
         stamps = [t for t in src if t]

@@ -6,6 +6,13 @@ policy sees it, so a clearance of 0 means "at the edge of the envelope", not
 ``shield.reflex_mm`` the drone moves away from that side. The paper left layer
 2 to the LLM's instructions; here it is also deterministic code that runs on
 every sensors message and overrides any decision, so it never waits for a model.
+Layer 3 is the slow zone: a decision's velocity toward a side whose adjusted
+reading is under ``shield.slow_mm`` shrinks to nothing at ``reflex_mm``, so no
+policy flies into a wall and leaves it to the reflex (ArduPilot's simple
+avoidance does the same inside the flight controller). It is applied when a
+decision is sent: between two decisions the drone travels at most
+``limits.vxy / decision_hz`` (250 mm by default), less than the zone is deep,
+so the ramp stops it short of the reflex distance.
 
 Sides are the ToF names of the sensors message (front, back, right, left, up,
 down); the body frame is vx forward, vy right, vz up.
@@ -118,3 +125,27 @@ def reflex(adjusted: dict[str, int | None], reflex_mm: float, speed: float, vz_m
         vz = centring_vz(adjusted, deadband_mm, vz_max)
     reason = "reflex: " + ", ".join(f"{s} {adjusted[s]} mm" for s in tight) + f" <= {reflex_mm:g} mm"
     return Reflex(vx=vx, vy=vy, vz=vz, sides=tight, reason=reason)
+
+
+def slow_near(vx: float, vy: float, vz: float, adjusted: dict[str, int | None], reflex_mm: float,
+              slow_mm: float) -> tuple[float, float, float, list[str]]:
+    """Layer 3. Scale the velocity component toward each side whose adjusted
+    reading ``c`` is under ``slow_mm`` by ``(c - reflex_mm) / (slow_mm - reflex_mm)``
+    (0 at or inside the reflex distance); the component away from a side, and
+    every component when ``slow_mm <= reflex_mm``, is left alone. Returns the
+    velocity and the sides that slowed it."""
+    v = [vx, vy, vz]
+    slowed: list[str] = []
+    if slow_mm <= reflex_mm:
+        return vx, vy, vz, slowed
+    for side in TOF_SIDES:
+        c = adjusted.get(side)
+        if c is None or c >= slow_mm:
+            continue
+        d = SIDE_DIRECTION[side]
+        axis = next(i for i in range(3) if d[i])
+        if v[axis] * d[axis] <= 0:
+            continue  # moving away from it, or not at all
+        v[axis] *= max(0.0, (c - reflex_mm) / (slow_mm - reflex_mm))
+        slowed.append(side)
+    return v[0], v[1], v[2], slowed
