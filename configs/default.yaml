@@ -196,6 +196,7 @@ mission:
   pad_detect: either        # either (default: a COCO detector has no pad class) | class (detector class pad_class) | marker ("H" shape check on the frame)
   pad_class: landing_pad    # detector class of the "H" pad
   pad_marker_min_px: 60.0   # marker check: smallest H blob area in pixels
+  pad_size_m: 1.0           # marker check: the pad's side; an H blob covering far more floor than this is not the pad (0: no check)
   pad_min_score: 0.5
   pad_max_distance_m: 0.0   # > 0: only a pad nearer than this lands
   pad_confirm: 3            # detections in a row before landing

@@ -14,7 +14,7 @@ import pytest
 
 from dronesem.messages import Frame
 from dronesem.vehicle import Mission, Vehicle
-from dronesem.vehicle.pad_marker import find_h_marker
+from dronesem.vehicle.pad_marker import find_h_marker, floor_depth_m
 
 W, H = 320, 240
 
@@ -194,5 +194,78 @@ def test_real_renders_of_the_simulated_pad(bus_config):
         for name, ((x, y, z, yaw), expected) in views.items():
             f = sim.camera.frame(np.array([x, y, z]), yaw, time.time())
             assert (find_h_marker(f) is not None) == expected, name
+    finally:
+        sim.close()
+
+
+def test_floor_depth_of_image_rows():
+    fy, cy, down, h = 208.0, 120.0, math.radians(10.0), 1.0
+
+    def row(d):  # the image row of the floor d metres ahead
+        return cy + fy * math.tan(math.atan2(h, d) - down)
+
+    assert floor_depth_m((row(3.0), row(2.0)), fy, cy, down, h) == pytest.approx(1.0, abs=1e-6)
+    assert floor_depth_m((row(3.0), row(2.0)), fy, cy, down, 2.0) > 2.0  # the same rows seen from higher
+    horizon = cy - fy * math.tan(down)
+    assert floor_depth_m((horizon - 5, row(2.0)), fy, cy, down, h) == math.inf
+
+
+class _State:
+    def __init__(self, alt_m, pitch=0.0, source="local"):
+        self.alt_m, self.pitch, self.alt_source = alt_m, pitch, source
+
+
+class _Flying:
+    """A vehicle at a known height (what Mission reads of it here)."""
+
+    def __init__(self, alt_m, pitch=0.0):
+        self.state = _State(alt_m, pitch)
+
+
+def _h_mission(cfg, alt_m, pitch=0.0):
+    cfg = copy.deepcopy(cfg)
+    cfg["mission"].update({"pad_detect": "marker", "pad_confirm": 1})
+    return Mission(_Flying(alt_m, pitch), cfg)
+
+
+def test_a_furniture_h_too_tall_for_the_pad_on_the_floor_does_not_land(bus_config):
+    """A render from a flight that landed in the porch (seed 9 of the flights
+    evaluation): a chair and a sofa make one H-shaped blob reaching up past the
+    horizon. Seen from 0.94 m it would cover ~30 m of floor: not a 1 m pad."""
+    from pathlib import Path
+
+    img = cv2.imread(str(Path(__file__).parent / "data" / "false_h_furniture.png"))
+    assert find_h_marker(img) is not None  # the shape check alone is fooled
+    sim_k = [207.846, 207.846, 160.0, 120.0]  # the simulator's camera (60 deg vertical fov)
+    frame = Frame(frame_id=1, width=W, height=H, intrinsics=sim_k,
+                  jpeg=cv2.imencode(".png", img)[1].tobytes())
+    bus_config = {**bus_config, "mode": "sim"}
+    m = _h_mission(bus_config, 0.94)
+    assert not m.pad_seen(None, frame=frame) and m.rejected_markers == 1
+    unchecked = copy.deepcopy(bus_config)
+    unchecked["mission"]["pad_size_m"] = 0  # the check off: the old behaviour
+    assert _h_mission(unchecked, 0.94).pad_seen(None, frame=frame)
+    assert Mission(Vehicle(unchecked, url="udpout:127.0.0.1:9"), unchecked) is not None
+
+
+def test_the_simulated_pad_still_lands_with_the_floor_check(bus_config):
+    pytest.importorskip("pybullet")
+    from dronesem.sim.node import Simulation
+
+    cfg = copy.deepcopy(bus_config)
+    cfg["sim"]["report"] = False
+    cfg["mode"] = "sim"
+    sim = Simulation(cfg, gui=False, camera=True, receiver=False, udp=False)
+    try:
+        pad = sim.plan.pad
+        for x, y, z, yaw in ((pad.x - 1.7, pad.y, 1.0, 0.0), (pad.x - 2.5, pad.y, 1.0, 0.0),
+                             (pad.x - 1.4, pad.y - 1.2, 1.0, math.radians(40)), (pad.x - 3.0, pad.y, 1.6, 0.0),
+                             (pad.x - 3.5, pad.y, 2.0, 0.0)):
+            f = sim.camera.frame(np.array([x, y, z]), yaw, time.time())
+            m = _h_mission(cfg, z)
+            assert m.pad_seen(None, frame=f) and m.rejected_markers == 0, (x, y, z, yaw)
+            # the H's strokes span about half the 1 m pad, from any height
+            assert floor_depth_m(m.last_marker.rows_px, f.intrinsics[1], f.intrinsics[3],
+                                 math.radians(cfg["sim"]["camera_pitch_deg"]), z) < 0.7
     finally:
         sim.close()

@@ -198,6 +198,7 @@ class MissionSettings(Section):
     pad_detect: PadDetect
     pad_class: str
     pad_marker_min_px: float = at_least(0)
+    pad_size_m: float = at_least(0)
     pad_min_score: float = within(0, 1)
     pad_max_distance_m: float = at_least(0)
     pad_confirm: int = at_least(1)

@@ -24,14 +24,22 @@ MAV_CMD_NAV_TAKEOFF in any mode, ``takeoff: climb`` climbs in any mode.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from typing import Any
+
+import numpy as np
 
 from .. import clock
 from ..settings import MavlinkSettings, MissionSettings
 from .vehicle import CONTROL_MODE, Vehicle, VehicleCommandError, VehicleLinkError
 
 log = logging.getLogger("dronesem.vehicle")
+
+# A marker blob may cover this many times the pad's diagonal of floor (the
+# vehicle's roll, blur, a pad seen far off at a slant) and still be the pad.
+PAD_FLOOR_SLACK = 2.0
+MIN_CHECK_HEIGHT_M = 0.2  # below this (on the ground, taking off) the height says too little
 
 PHASES = ("idle", "connecting", "arming", "takeoff", "sync", "explore", "landing", "landed", "failed")
 
@@ -54,6 +62,12 @@ class Mission:
         self.pad_detect = s.pad_detect
         self.takeoff_how = s.takeoff
         self.last_marker = None
+        self.rejected_markers = 0  # H-shaped blobs too big for the pad on the floor (``_on_floor``)
+        # The camera's downward tilt: the simulator knows its own; a real drone's is a mission setting.
+        pitch = config["sim"]["camera_pitch_deg"] if config["mode"] == "sim" else s.camera_pitch_deg
+        self._camera_down_rad = math.radians(float(pitch))
+        self._calibration = {"calibration": config["calibration"]}
+        self._cameras: dict[tuple[int, int], Any] = {}
         self.last_hit_by: str | None = None  # "class" or "marker": what confirmed the last sighting
         self._lock = threading.Lock()
         self._phase = "idle"
@@ -133,9 +147,51 @@ class Mission:
         except ValueError as e:
             log.warning("pad marker check skipped: %s", e)
             return False
+        if m is not None and not self._on_floor(m, frame):
+            self.rejected_markers += 1
+            log.debug("H-shaped blob of %.0f px at rows %.0f-%.0f is not on the floor: not the pad",
+                      m.size_px, *m.rows_px)
+            return False
         if m is not None:
             self.last_marker = m
         return m is not None
+
+    def _on_floor(self, m, frame: Any) -> bool:
+        """Could this blob be the pad lying on the floor? Its rows must cover at most
+        PAD_FLOOR_SLACK times the pad's diagonal of floor, seen from the vehicle's
+        height with the camera's tilt plus the vehicle's pitch. True when the
+        height is not known (no check) or ``mission.pad_size_m`` is 0."""
+        from .pad_marker import floor_depth_m
+
+        size = self.settings.pad_size_m
+        if size <= 0:
+            return True
+        try:
+            st = self.vehicle.state
+        except Exception:
+            return True
+        if not st.alt_source or st.alt_m < MIN_CHECK_HEIGHT_M:
+            return True
+        fy, cy = self._camera(frame)
+        depth = floor_depth_m(m.rows_px, fy, cy, self._camera_down_rad - float(st.pitch), float(st.alt_m))
+        return depth <= PAD_FLOOR_SLACK * size * math.sqrt(2.0)
+
+    def _camera(self, frame: Any) -> tuple[float, float]:
+        """(fy, cy) of the frame: its own intrinsics (the simulator's), or the
+        calibration file scaled to its size."""
+        k = getattr(frame, "intrinsics", None)
+        if k:
+            return float(k[1]), float(k[3])
+        if isinstance(frame, np.ndarray):
+            h, w = frame.shape[:2]
+        else:
+            w, h = int(frame.width), int(frame.height)
+        if (w, h) not in self._cameras:
+            from ..perception.calibration import load_camera
+
+            self._cameras[(w, h)] = load_camera(self._calibration, w, h)
+        cal = self._cameras[(w, h)]
+        return float(cal.fy), float(cal.cy)
 
     def _class_hit(self, detections: Any) -> bool:
         for obj in getattr(detections, "objects", []) or []:
@@ -175,7 +231,8 @@ class Mission:
     def info(self) -> dict:
         with self._lock:
             return {"phase": self._phase, "reason": self.reason, "land_reason": self._land_reason,
-                    "error": self.error, "link_lost": self.link_lost}
+                    "error": self.error, "link_lost": self.link_lost,
+                    "rejected_markers": self.rejected_markers}
 
     # --- sequence ------------------------------------------------------------------------
     def _set(self, phase: str, reason: str = "") -> None:

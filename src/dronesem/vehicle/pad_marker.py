@@ -7,10 +7,17 @@ equally deep, filling roughly half to four fifths of its convex hull. Letters
 and furniture edges fail at least one of these: a "T" or an "L" has its
 notches side by side or one, an "E" or a "U" on one side, a box none. Both
 polarities are tried (a dark H on a light poster, a light H on a dark pad).
+
+Furniture seen against a wall can still make an H (a chair and a sofa joined
+by their shadow). The pad lies on the floor, so :func:`floor_depth_m` tells
+how deep a stretch of floor the blob's rows would cover; a blob that reaches
+the horizon, or covers far more floor than the pad is big, is not the pad
+(``Mission`` applies it when it knows its height).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +29,20 @@ class MarkerHit:
     size_px: float  # the longer side of the blob's bounding box
     solidity: float
     notch_ratio: float  # shallower notch / deeper notch
+    rows_px: tuple[float, float] = (0.0, 0.0)  # the blob's top and bottom image rows
+
+
+def floor_depth_m(rows_px: tuple[float, float], fy: float, cy: float, down_rad: float,
+                  height_m: float) -> float:
+    """How deep (m, along the floor) the stretch of floor between two image rows
+    is for a camera ``height_m`` above it looking ``down_rad`` below the
+    horizontal; inf when the upper row is at or above the horizon."""
+    def ground(v: float) -> float:
+        a = down_rad + math.atan((v - cy) / fy)  # the ray's angle below the horizontal
+        return math.inf if a <= 0 else height_m / math.tan(a)
+
+    top, bottom = rows_px
+    return ground(top) - ground(bottom)
 
 
 def _decode(frame) -> np.ndarray:
@@ -135,5 +156,7 @@ def _h_shape(c, min_area_px: float, min_solidity: float, max_solidity: float,
     ratio = min(d1, d2) / max(d1, d2)
     if ratio < 0.6:  # an H is symmetric; a "T" with a short stem is not
         return None
-    return MarkerHit((float(cx), float(cy)), float(max(w, h)), float(solidity), float(ratio))
+    _, y, _, bh = cv2.boundingRect(c)
+    return MarkerHit((float(cx), float(cy)), float(max(w, h)), float(solidity), float(ratio),
+                     (float(y), float(y + bh)))
 
