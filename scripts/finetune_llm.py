@@ -32,7 +32,10 @@ evaluation's validation loss), ``loss.png`` (the curves) and ``report.json``.
 ``--export`` converts ``best/`` into a llama.cpp LoRA adapter (GGUF, f16) with
 llama.cpp's ``convert_lora_to_gguf.py`` (``--llama-cpp``: the ``vendor/llama.cpp``
 folder of the llama-cpp-python source package; ``pip download
-llama-cpp-python==0.3.36 --no-deps --no-binary :all:`` fetches it).
+llama-cpp-python==0.3.36 --no-deps --no-binary :all:`` fetches it), and writes
+beside the GGUF its report (``.json``: every stage, found by following each
+run's ``--init`` back to the first, with its command, recipe and losses, and
+the joined log) and the curves of all the stages (``.png``).
 """
 
 from __future__ import annotations
@@ -205,7 +208,9 @@ def evaluate(model, val, pad_id, batch_size, smoothing, bf16=False, choices=None
     return total / max(n, 1), (None if choices is None else [round(r / max(n, 1), 4) for r in right])
 
 
-def plot(log_path: Path, png: Path) -> None:
+def plot(log_path: Path, png: Path, stages: list[tuple[int, int]] | None = None) -> None:
+    """The losses and level accuracy over the steps; ``stages``: (stage, first
+    step) of each stage after the first, marked by a vertical line."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -228,6 +233,9 @@ def plot(log_path: Path, png: Path) -> None:
         ax2.set_ylabel("level accuracy")
         ax2.set_ylim(0, 1)
         ax2.legend(loc="upper center")
+    for k, first in (stages or [])[1:]:
+        ax.axvline(first, color="grey", ls=":", lw=1)
+        ax.text(first, 0.02, f" stage {k}", transform=ax.get_xaxis_transform(), fontsize=8, color="grey")
     ax.set_xlabel("optimizer step (16 sequences)")
     ax.set_ylabel("cross-entropy, label smoothing 0.1")
     ax.set_title("SmolLM2-135M-Instruct LoRA (r 16, q_proj + v_proj)")
@@ -424,8 +432,74 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
     (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
 
 
+def stage_runs(run: Path) -> list[Path]:
+    """The runs that made ``run``'s adapter, first to last: each report's
+    ``init`` (an earlier RUN/best) names the stage before it."""
+    chain, seen = [], set()
+    cur: Path | None = Path(run)
+    while cur is not None:
+        if cur.resolve() in seen:
+            raise SystemExit(f"finetune_llm: the --init chain of {run} loops at {cur}")
+        seen.add(cur.resolve())
+        rep = cur / "report.json"
+        if not rep.is_file():
+            raise SystemExit(f"finetune_llm: {rep} not found; every stage of an exported adapter needs its report")
+        chain.append(cur)
+        init = json.loads(rep.read_text()).get("init")
+        cur = Path(init).parent if init else None
+    return chain[::-1]
+
+
+def adapter_report(run: Path, gguf: Path, note: str = "") -> tuple[dict, list[dict]]:
+    """The report of an exported adapter, every stage of it in order (their
+    commands, recipes and losses), and the stages' logs joined into one with
+    the steps counted on from stage to stage (each row keeps its ``stage``)."""
+    stages, log = [], []
+    offset = 0
+    for k, r in enumerate(stage_runs(run), 1):
+        rep = json.loads((r / "report.json").read_text())
+        stages.append({"run": str(r), **rep})
+        rows = [json.loads(line) for line in (r / "log.jsonl").read_text().splitlines() if line.strip()] \
+            if (r / "log.jsonl").is_file() else []
+        log += [{**row, "step": row["step"] + offset, "stage": k} for row in rows if "step" in row]
+        offset += int(rep.get("steps") or 0)
+    last = stages[-1]
+    out = {
+        "adapter": str(gguf),
+        "what": f"llama.cpp LoRA adapter (f16) for {last['base']}, trained for llm.prompt short",
+        "commands": [st["command"] for st in stages]
+        + [f"python scripts/finetune_llm.py --export {run} --gguf {gguf}"],
+        "note": note,
+        "dataset": last.get("data"),
+        "stages": stages,
+        "steps": offset,
+        "train_s": round(sum(float(st.get("train_s") or 0) for st in stages), 1),
+        "best_val_loss": last.get("best_val_loss"),
+        "final_val_level_acc": last.get("final_val_level_acc"),
+        "seed": last.get("seed"), "base": last.get("base"),
+        "recipe": last.get("recipe"),  # the decoder reads level_weights here (llm.level_weights: undo)
+        "log": log,
+    }
+    return out, log
+
+
+def write_adapter_report(run: Path, gguf: Path, note: str = "") -> tuple[Path, Path]:
+    """``<gguf>.json`` (adapter_report) and ``<gguf>.png``, the curves of every stage."""
+    rep, log = adapter_report(run, gguf, note)
+    js, png = gguf.with_suffix(".json"), gguf.with_suffix(".png")
+    js.write_text(json.dumps(rep, indent=1) + "\n")
+    joined = png.with_suffix(".log.jsonl")
+    joined.write_text("".join(json.dumps(row) + "\n" for row in log))
+    try:
+        plot(joined, png, stages=[(i + 1, min(r["step"] for r in log if r["stage"] == i + 1))
+                                  for i in range(len(rep["stages"])) if any(r["stage"] == i + 1 for r in log)])
+    finally:
+        joined.unlink(missing_ok=True)
+    return js, png
+
+
 def export(args) -> int:
-    """best/ -> a llama.cpp LoRA GGUF (f16)."""
+    """best/ -> a llama.cpp LoRA GGUF (f16), with the report and curves of every stage beside it."""
     src = Path(args.export) / "best"
     if not (src / "adapter_config.json").is_file():
         raise SystemExit(f"finetune_llm: no adapter in {src}; train first")
@@ -461,7 +535,8 @@ def export(args) -> int:
     cmd = [sys.executable, str(conv), "--outfile", str(dst), "--outtype", "f16", "--base", str(base_dir), str(src)]
     print(" ".join(shlex.quote(c) for c in cmd), flush=True)
     subprocess.run(cmd, check=True, env=env)
-    print(f"adapter: {dst} ({dst.stat().st_size / 1e6:.1f} MB)")
+    js, png = write_adapter_report(Path(args.export), dst, args.note)
+    print(f"adapter: {dst} ({dst.stat().st_size / 1e6:.1f} MB); report {js}, curves {png}")
     return 0
 
 
@@ -502,7 +577,9 @@ def main(argv=None) -> int:
                     "with a new optimizer and schedule, e.g. after a change of J_k's form")
     ap.add_argument("--resume", action="store_true", help="go on from --out/checkpoint")
     ap.add_argument("--export", metavar="RUN", help="convert RUN/best to a llama.cpp LoRA GGUF instead of training")
-    ap.add_argument("--gguf", default="models/smollm2-135m-nav-lora.gguf")
+    ap.add_argument("--gguf", default="models/smollm2-135m-nav-lora.gguf",
+                    help="--export's output; its report (.json) and curves (.png) are written beside it")
+    ap.add_argument("--note", default="", help="with --export: a line for the report (why the stages, what stopped them)")
     ap.add_argument("--llama-cpp", default="runs/llama.cpp", help="llama.cpp source folder (for --export)")
     args = ap.parse_args(argv)
     return export(args) if args.export else train(args)

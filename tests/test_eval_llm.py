@@ -452,3 +452,43 @@ def test_undoing_the_class_weights_divides_them_out_of_the_level_scores(tmp_path
     assert "holds no level weights" in caplog.text
     with pytest.raises(ValueError, match="llm.level_weights must be keep or undo"):
         LlamaCppBackend(tiny, level_weights="halve")
+
+
+def test_export_reports_every_stage_of_a_warm_started_adapter(tmp_path):
+    """--export's report follows each run's --init back to the first stage and
+    joins their logs, steps counted on, into one report and one curve."""
+    import json
+
+    ft = _finetune_script()
+
+    def stage(name, steps, init=None, level_weights=None):
+        run = tmp_path / name
+        (run / "best").mkdir(parents=True)
+        rows = [{"step": 0, "val_loss": 2.5}] + [{"step": i, "train_loss": 3.0 - i / steps} for i in range(1, steps + 1)]
+        rows.append({"step": steps, "val_loss": 1.5, "val_level_acc": {"vx": 0.5, "vy": 0.5, "vz": 0.8, "yaw": 0.4}})
+        (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        rep = {"command": f"python scripts/finetune_llm.py --out {run}", "init": init and str(init), "steps": steps,
+               "train_s": 10.0 * steps, "best_val_loss": 1.5, "seed": 0, "base": "Base.gguf",
+               "recipe": {"lr": 1e-4, "level_weights": level_weights}, "data": {"train": 9, "val": 3},
+               "final_val_level_acc": rows[-1]["val_level_acc"]}
+        (run / "report.json").write_text(json.dumps(rep))
+        return run
+
+    first = stage("first", 4)
+    second = stage("second", 3, init=first / "best", level_weights={"vz": [1.0] * 7})
+    assert ft.stage_runs(second) == [first, second]
+    gguf = tmp_path / "models" / "nav.gguf"
+    gguf.parent.mkdir()
+    js, png = ft.write_adapter_report(second, gguf, note="two stages")
+    rep = json.loads(js.read_text())
+    assert [st["run"] for st in rep["stages"]] == [str(first), str(second)]
+    assert rep["steps"] == 7 and rep["train_s"] == 70.0 and rep["note"] == "two stages"
+    assert rep["recipe"]["level_weights"] == {"vz": [1.0] * 7}  # what llm.level_weights: undo reads
+    assert rep["commands"][-1] == f"python scripts/finetune_llm.py --export {second} --gguf {gguf}"
+    steps2 = [r["step"] for r in rep["log"] if r["stage"] == 2]
+    assert min(steps2) == 4 and max(steps2) == 7  # stage 2 counted on from stage 1's 4 steps
+    assert png.is_file() and png.stat().st_size > 1000
+    assert not list(gguf.parent.glob("*.jsonl"))  # the joined log lives in the report only
+    (first / "report.json").unlink()
+    with pytest.raises(SystemExit, match="first/report.json not found"):
+        ft.stage_runs(second)
