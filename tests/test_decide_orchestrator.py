@@ -223,7 +223,10 @@ def test_control_hover_resume_land(bus_config, io):
         broker.close()
 
 
-def test_landing_pad_requests_land(bus_config, io):
+@pytest.mark.parametrize("front", [3000, 400])  # 400 mm: a wall 150 mm beyond the shield, in the slow zone
+def test_landing_pad_requests_land(bus_config, io, front):
+    """The pad approach flies at approach_speed even beside a wall (the slow zone
+    would make it land short of the distance it times), then lands."""
     bus_config["orchestrator"]["policy"] = "rule"
     pub, sub = io
     det = Publisher("detections", bus_config)
@@ -234,16 +237,16 @@ def test_landing_pad_requests_land(bus_config, io):
                                                          class_name="landing_pad", center_m=[0.2, 0.5, 1.5])])
     try:
         with running(bus_config, vehicle=FakeVehicle(), mission=mission):
-            wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))  # connected
+            wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors(front=front)))  # connected
             c = wait_for(sub, lambda c: c.source == "land",
-                         feed=lambda: (pub.send(sensors()), det.send(pad)))
+                         feed=lambda: (pub.send(sensors(front=front)), det.send(pad)))
             # It flies onto the pad first, straight at it, at mission.approach_speed...
             assert c.reason.startswith("approaching the landing pad (1.4 m")
             assert c.vx == pytest.approx(0.3 * 1.39 / 1.404, abs=0.01) and c.vy == pytest.approx(0.3 * 0.2 / 1.404, abs=0.01)
             assert mission.land_reasons == []
             # ...and lands once that distance is flown (1.4 m at 0.3 m/s: ~4.7 s).
             c = wait_for(sub, lambda c: c.source == "land" and c.reason == "over the landing pad",
-                         feed=lambda: pub.send(sensors()), timeout=10.0)
+                         feed=lambda: pub.send(sensors(front=front)), timeout=10.0)
             assert mission.land_reasons == ["over the landing pad"]
     finally:
         det.close()

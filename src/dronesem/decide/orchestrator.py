@@ -583,7 +583,12 @@ class Orchestrator(Node):
 
     # --- commands ----------------------------------------------------------------------------------------
     def _slowed(self, cmd: Command) -> Command:
-        """Shield layer 3 on a decision: slower toward a near side (decide/shield.py)."""
+        """Shield layer 3 on a decision: slower toward a near side (decide/shield.py).
+        Not on the pad approach: it flies a measured distance to a confirmed pad
+        by time at approach_speed, so a slowed approach would land short of it
+        (the wall or bed beyond the pad is often near); the reflex still guards it."""
+        if cmd.source == "land":
+            return cmd
         vx, vy, vz, sides = shield.slow_near(cmd.vx, cmd.vy, cmd.vz, self.adjusted,
                                              self.scfg.reflex_mm, self.scfg.slow_mm)
         if not sides:
