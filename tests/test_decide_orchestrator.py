@@ -610,3 +610,91 @@ def test_a_tick_waits_for_a_busy_llm_that_is_not_late():
         finally:
             for _ in range(3):
                 backend.gate.release()  # before the teardown: the worker waits on it
+
+
+def _pad_at(forward_m, right_m, pitch_deg=10.0):
+    """A pad detection whose camera-frame centre lies forward_m ahead and right_m
+    right of the drone on its level, for a camera pitched down pitch_deg."""
+    import math
+
+    p = math.radians(pitch_deg)
+    # body (forward f, level) -> camera: z = f cos p, y (down) = -f sin p
+    return Detections(frame_id=1, objects=[DetectedObject(
+        bbox=[0, 0, 9, 9], score=0.9, class_id=80, class_name="landing_pad",
+        center_m=[right_m, -forward_m * math.sin(p), forward_m * math.cos(p)])])
+
+
+def test_the_pad_approach_faces_the_pad_and_keeps_its_line_while_turning(bus_config):
+    """A pad seen 38 deg right, at the edge of the view: the approach turns to
+    face it, and as the heading turns the velocity turns back by as much, so
+    the drone keeps flying the straight line to where the pad was seen."""
+    import math
+
+    from dronesem.decide.pad_approach import PadApproach
+
+    bus_config = {**bus_config, "mode": "sim"}
+    a = PadApproach(bus_config)
+    assert a.sighting(_pad_at(4.0, 3.125), now=0.0, heading=1.0)
+    bearing = math.atan2(3.125, 4.0)
+    vx, vy, yaw = a.command(0.5, heading=1.0)
+    assert yaw == pytest.approx(bearing, abs=1e-3)  # turn to face it
+    assert math.atan2(vy, vx) == pytest.approx(bearing, abs=1e-3)
+    assert math.hypot(vx, vy) == pytest.approx(a.speed)
+    vx, vy, yaw = a.command(1.0, heading=1.0 + 0.5)  # turned 0.5 rad right since
+    assert yaw == pytest.approx(bearing - 0.5, abs=1e-3)
+    assert math.atan2(vy, vx) == pytest.approx(bearing - 0.5, abs=1e-3)  # the same line in the world
+    # no heading known: the sighting's body-frame line, the heading held
+    a.sighting(_pad_at(4.0, 3.125), now=0.0)
+    vx, vy, yaw = a.command(0.5)
+    assert yaw == 0.0 and math.atan2(vy, vx) == pytest.approx(bearing, abs=1e-3)
+    # the heading wraps at +-pi
+    a.sighting(_pad_at(4.0, 0.0), now=0.0, heading=math.pi - 0.1)
+    vx, vy, yaw = a.command(0.5, heading=-math.pi + 0.1)  # 0.2 rad right, across the wrap
+    assert yaw == pytest.approx(-0.2, abs=1e-6)
+    assert a.command(100.0, heading=0.0) is None  # the distance flown: land
+
+
+def test_a_pad_approach_that_gets_no_nearer_hands_back_to_the_policy(bus_config):
+    """Held by a door frame with the pad in view: after approach_stall_s without
+    getting 0.2 m nearer it gives up, and sightings are ignored for
+    approach_retry_s; the blind last metre (no sightings) is not a stall."""
+    from dronesem.decide.pad_approach import PadApproach
+
+    bus_config = {**bus_config, "mode": "sim"}
+    bus_config["mission"].update(approach_stall_s=5.0, approach_retry_s=10.0)
+    a = PadApproach(bus_config)
+    t = 0.0
+    while t < 5.0:  # seen every 0.2 s, always 6.2 m away
+        assert a.sighting(_pad_at(6.2, 0.0), now=t) and not a.stalled(t)
+        t += 0.2
+    a.sighting(_pad_at(6.15, 0.0), now=5.2)  # 5 cm nearer is no progress
+    assert a.stalled(5.2)
+    a.give_up(5.2)
+    assert not a.active and a.paused(5.2) and a.paused(15.1) and not a.paused(15.3)
+    # progress keeps it going
+    a = PadApproach(bus_config)
+    for k in range(40):
+        a.sighting(_pad_at(6.0 - 0.1 * k, 0.0), now=0.2 * k)
+        assert not a.stalled(0.2 * k)
+    # the last metre, flown blind: no stall however long it takes
+    a = PadApproach(bus_config)
+    a.sighting(_pad_at(1.0, 0.0), now=0.0)
+    assert not a.stalled(6.0)
+
+
+def test_a_stalled_approach_gives_the_drone_back_to_the_policy(bus_config, io):
+    bus_config["orchestrator"].update(policy="rule", decision_hz=10.0)
+    bus_config["mission"].update(approach_stall_s=0.5, approach_retry_s=30.0)
+    pub, sub = io
+    det = Publisher("detections", bus_config)
+    mission = FakeMission()
+    try:
+        with running(bus_config, vehicle=FakeVehicle(), mission=mission) as node:
+            wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
+            wait_for(sub, lambda c: c.source == "land", feed=lambda: (pub.send(sensors()), det.send(_pad_at(6.0, 0.0))))
+            # the pad stays 6 m away: the rule policy flies again, and no landing
+            wait_for(sub, lambda c: c.source == "rule", feed=lambda: (pub.send(sensors()), det.send(_pad_at(6.0, 0.0))))
+            assert node.counts["approach_stalled"] == 1 and mission.land_reasons == []
+            assert not node.approach.active
+    finally:
+        det.close()
