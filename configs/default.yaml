@@ -202,8 +202,6 @@ mission:
   pad_confirm: 3            # detections in a row before landing
   approach_speed: 0.3       # m/s: a confirmed pad with a 3D position is flown onto before landing
   land_within_m: 0.3        # land once the pad is this near (or its last sighting's distance is flown)
-  approach_stall_s: 5.0     # an approach that sees the pad but gets no nearer for this long hands back to the policy
-  approach_retry_s: 10.0    # ... which then flies this long before a sighting may start an approach again
   camera_pitch_deg: 0.0     # the camera's downward tilt on a real drone (the simulator uses sim.camera_pitch_deg)
   connect_timeout_s: 30.0   # no heartbeat this long: the mission fails (0: wait for ever)
   takeoff: auto             # auto: MAV_CMD_NAV_TAKEOFF in GUIDED, else climb | command | climb

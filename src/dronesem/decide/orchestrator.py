@@ -553,7 +553,7 @@ class Orchestrator(Node):
         self.pub.send(self._command(0.0, 0.0, 0.0, 0.0, "land", reason, src=[]))
 
     def _check_pad(self, det, frame=None) -> None:
-        if self.mission is None or self.landing or self.approach.paused(clock.monotonic()):
+        if self.mission is None or self.landing:
             return
         try:
             if not self.mission.pad_seen(det, frame=frame):
@@ -562,7 +562,7 @@ class Orchestrator(Node):
             self.count_error("mission", f"pad check failed: {e}")
             return
         was = self.approach.active
-        if self.approach.sighting(det, clock.monotonic(), self._heading()):
+        if self.approach.sighting(det, clock.monotonic()):
             if not was:
                 t = self.approach.target
                 log.info("landing pad seen %.1f m ahead, %.1f m right: flying onto it", t.forward_m, t.right_m)
@@ -571,25 +571,8 @@ class Orchestrator(Node):
             # A marker sighting alone places no pad: land here (saying how it was seen).
             self._land("landing pad seen" + self.mission.sighting_text())
 
-    def _heading(self) -> float | None:
-        """The vehicle's heading (rad, clockwise) from its ATTITUDE, for the pad
-        approach; None without a vehicle that reports one (or before any report)."""
-        try:
-            st = self.vehicle.state
-        except Exception:
-            return None
-        return float(st.yaw) if st.connected else None
-
     def _approach(self, now: float) -> None:
-        if self.approach.stalled(now):
-            d = self.approach.target.distance_m
-            log.info("pad approach stalled %.1f m from the pad: the policy flies for %.0f s", d,
-                     self.approach.retry_s)
-            self.counts["approach_stalled"] = self.counts.get("approach_stalled", 0) + 1
-            self.approach.give_up(now)
-            self._decide(now)
-            return
-        v = self.approach.command(now, self._heading())
+        v = self.approach.command(now)
         if v is None:
             self._land("over the landing pad")
             return
