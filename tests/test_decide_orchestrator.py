@@ -147,8 +147,11 @@ def test_commands_reach_the_vehicle_only_while_exploring(bus_config, io):
         wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(front=260)))
         # This node's own reflex held back (a reflex on the bus can still be the
         # previous test's node shutting down on a loaded machine).
+        # The node counts the held-back reflex before the same loop step sets its
+        # mode, so both are waited for.
         deadline = time.monotonic() + 5.0
-        while node.counts["not_exploring"] < 1 and time.monotonic() < deadline:
+        while (node.counts["not_exploring"] < 1 or node.mode not in (Mode.WAITING, Mode.REFLEX)) \
+                and time.monotonic() < deadline:
             pub.send(sensors(front=260))
             time.sleep(0.02)
         assert veh.calls == []
