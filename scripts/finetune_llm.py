@@ -208,15 +208,19 @@ def evaluate(model, val, pad_id, batch_size, smoothing, bf16=False, choices=None
     return total / max(n, 1), (None if choices is None else [round(r / max(n, 1), 4) for r in right])
 
 
-def plot(log_path: Path, png: Path, stages: list[tuple[int, int]] | None = None) -> None:
-    """The losses and level accuracy over the steps; ``stages``: (stage, first
-    step) of each stage after the first, marked by a vertical line."""
+def read_log(path: Path) -> list[dict]:
+    """The rows of a run's log.jsonl."""
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def plot(rows: list[dict], png: Path, stages: list[tuple[int, int]] | None = None) -> None:
+    """The losses and level accuracy over the steps of these log rows; ``stages``:
+    (stage, first step) of each stage, the later ones marked by a vertical line."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
     tr = [(r["step"], r["train_loss"]) for r in rows if "train_loss" in r]
     va = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
@@ -386,7 +390,7 @@ def train(args) -> int:
                         "bad_evals": bad_evals, "epoch": epoch, "consumed": consumed, "py_rng": random.getstate(),
                         "torch_rng": torch.get_rng_state()}, ckpt / "state.pt")
             _report(out, args, gguf, len(tr), len(va), n_train, step, best, spent, "running", lens)
-            plot(log_path, out / "loss.png")
+            plot(read_log(log_path), out / "loss.png")
             if bad_evals >= args.patience:
                 stop = f"early stopping: no better validation loss in {args.patience} evaluations"
                 break
@@ -396,7 +400,7 @@ def train(args) -> int:
     stop = stop or f"max steps ({args.max_steps}) reached"
     spent = spent0 + time.monotonic() - t0
     logf.close()
-    plot(log_path, out / "loss.png")
+    plot(read_log(log_path), out / "loss.png")
     _report(out, args, gguf, len(tr), len(va), n_train, step, best, spent, stop, lens)
     print(f"done: {stop}; step {step}, best validation loss {best:.4f}, {spent / 60:.1f} min", flush=True)
     return 0
@@ -404,7 +408,7 @@ def train(args) -> int:
 
 def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, step: int, best: float,
             spent: float, status: str, lens: list[int]) -> None:
-    rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines() if line.strip()]
+    rows = read_log(out / "log.jsonl")
     tr = [r["train_loss"] for r in rows if "train_loss" in r]
     va = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
     rep = {
@@ -450,7 +454,7 @@ def stage_runs(run: Path) -> list[Path]:
     return chain[::-1]
 
 
-def adapter_report(run: Path, gguf: Path, note: str = "") -> tuple[dict, list[dict]]:
+def adapter_report(run: Path, gguf: Path, note: str = "") -> dict:
     """The report of an exported adapter, every stage of it in order (their
     commands, recipes and losses), and the stages' logs joined into one with
     the steps counted on from stage to stage (each row keeps its ``stage``)."""
@@ -459,8 +463,7 @@ def adapter_report(run: Path, gguf: Path, note: str = "") -> tuple[dict, list[di
     for k, r in enumerate(stage_runs(run), 1):
         rep = json.loads((r / "report.json").read_text())
         stages.append({"run": str(r), **rep})
-        rows = [json.loads(line) for line in (r / "log.jsonl").read_text().splitlines() if line.strip()] \
-            if (r / "log.jsonl").is_file() else []
+        rows = read_log(r / "log.jsonl") if (r / "log.jsonl").is_file() else []
         log += [{**row, "step": row["step"] + offset, "stage": k} for row in rows if "step" in row]
         offset += int(rep.get("steps") or 0)
     last = stages[-1]
@@ -480,21 +483,18 @@ def adapter_report(run: Path, gguf: Path, note: str = "") -> tuple[dict, list[di
         "recipe": last.get("recipe"),  # the decoder reads level_weights here (llm.level_weights: undo)
         "log": log,
     }
-    return out, log
+    return out
 
 
 def write_adapter_report(run: Path, gguf: Path, note: str = "") -> tuple[Path, Path]:
     """``<gguf>.json`` (adapter_report) and ``<gguf>.png``, the curves of every stage."""
-    rep, log = adapter_report(run, gguf, note)
+    rep = adapter_report(run, gguf, note)
     js, png = gguf.with_suffix(".json"), gguf.with_suffix(".png")
     js.write_text(json.dumps(rep, indent=1) + "\n")
-    joined = png.with_suffix(".log.jsonl")
-    joined.write_text("".join(json.dumps(row) + "\n" for row in log))
-    try:
-        plot(joined, png, stages=[(i + 1, min(r["step"] for r in log if r["stage"] == i + 1))
-                                  for i in range(len(rep["stages"])) if any(r["stage"] == i + 1 for r in log)])
-    finally:
-        joined.unlink(missing_ok=True)
+    firsts: dict[int, int] = {}
+    for row in rep["log"]:
+        firsts.setdefault(row["stage"], row["step"])
+    plot(rep["log"], png, stages=sorted(firsts.items()))
     return js, png
 
 
