@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..perception.calibration import camera_pitch_deg
+
 
 @dataclass
 class Target:
@@ -39,9 +41,7 @@ class PadApproach:
         m = config["mission"]
         self.speed = float(m["approach_speed"])
         self.land_within_m = float(m["land_within_m"])
-        # The simulator knows its camera's tilt; a real drone's is a mission setting.
-        pitch = config["sim"]["camera_pitch_deg"] if config["mode"] == "sim" else m["camera_pitch_deg"]
-        self.pitch = math.radians(float(pitch))
+        self.pitch = math.radians(camera_pitch_deg(config))
         self.pad_class = str(m["pad_class"])
         self.target: Target | None = None
 

@@ -239,3 +239,33 @@ def load_camera(
     if width is not None and height is not None:
         return cal.scaled(width, height)
     return cal
+
+
+def camera_pitch_deg(config: dict) -> float:
+    """The camera's downward tilt: the simulator knows its own camera
+    (``sim.camera_pitch_deg``); a real drone's is ``mission.camera_pitch_deg``."""
+    section = "sim" if config["mode"] == "sim" else "mission"
+    return float(config[section]["camera_pitch_deg"])
+
+
+class FrameCameras:
+    """The calibration of each frame size (and the source's own intrinsics, when
+    it sends them), loaded once: a frame's camera is asked for many times a second."""
+
+    def __init__(self, config: dict, keep: int = 8):
+        self.config, self.keep = config, keep
+        self._cams: dict[tuple, Calibration] = {}
+
+    def for_size(self, width: int, height: int, intrinsics: list[float] | None = None) -> Calibration:
+        key = (width, height, tuple(intrinsics) if intrinsics else None)
+        cal = self._cams.get(key)
+        if cal is None:
+            cal = load_camera(self.config, width, height, intrinsics)
+            if len(self._cams) >= self.keep:
+                self._cams.clear()
+            self._cams[key] = cal
+        return cal
+
+    def __call__(self, frame) -> Calibration:
+        """The camera of a messages.Frame or SimFrame."""
+        return self.for_size(frame.width, frame.height, frame.intrinsics)

@@ -30,7 +30,7 @@ from ..bus import Publisher, SubMaster, Subscriber
 from ..messages import Depth, Frame, SimFrame
 from ..node import Node
 from . import depth_metric
-from .calibration import load_camera
+from .calibration import FrameCameras
 
 DTYPES = ("float16", "float32")
 
@@ -134,8 +134,7 @@ class DepthNode(Node):
         self.processed = 0
         self.last_ms = 0.0
         self.last_conversion = ""
-        self._cam_key: tuple | None = None
-        self._cam = None
+        self._cams = FrameCameras(config, keep=1)
         self.fit = depth_metric.TofFit(int(d["tof_window"]), float(d["tof_window_s"]),
                                        float(d["tof_percentile"]))
         # The camera's tilt against the ToF beam: the simulator knows its own.
@@ -225,11 +224,7 @@ class DepthNode(Node):
         return md
 
     def camera_for(self, frame: Frame):
-        key = (frame.width, frame.height, tuple(frame.intrinsics) if frame.intrinsics else None)
-        if key != self._cam_key:
-            self._cam = load_camera(self.config, frame.width, frame.height, frame.intrinsics)
-            self._cam_key = key
-        return self._cam
+        return self._cams(frame)
 
     # --- loop -------------------------------------------------------------------------------
     def _take_sim(self) -> None:

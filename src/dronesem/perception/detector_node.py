@@ -36,7 +36,7 @@ from ..config import resolve_path
 from ..messages import Depth, DetectedObject, Detections, Frame, SimFrame
 from ..node import Node
 from . import depth_metric
-from .calibration import Calibration, load_camera
+from .calibration import Calibration, FrameCameras
 from .depth_node import pick_device, set_threads
 from .geometry import estimate_boxes, project_boxes
 from .kalman import Tracks3D, measurements
@@ -275,7 +275,7 @@ class DetectorNode(Node):
         self.standin = False
         self.depths: collections.deque[Depth] = collections.deque(maxlen=8)
         self.sim_frames: collections.OrderedDict[int, SimFrame] = collections.OrderedDict()
-        self._cams: dict[tuple, Calibration] = {}
+        self._cams = FrameCameras(config, keep=9)
         self.last_key: tuple | None = None
         self.processed = 0
 
@@ -390,14 +390,7 @@ class DetectorNode(Node):
         return None
 
     def camera_for(self, frame: Frame) -> Calibration:
-        key = (frame.width, frame.height, tuple(frame.intrinsics) if frame.intrinsics else None)
-        cal = self._cams.get(key)
-        if cal is None:
-            cal = load_camera(self.config, frame.width, frame.height, frame.intrinsics)
-            if len(self._cams) > 8:
-                self._cams.clear()
-            self._cams[key] = cal
-        return cal
+        return self._cams(frame)
 
     # --- loop ------------------------------------------------------------------------------------
     def step(self) -> None:

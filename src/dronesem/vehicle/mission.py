@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from .. import clock
+from ..perception.calibration import FrameCameras, camera_pitch_deg
 from ..settings import MavlinkSettings, MissionSettings
 from .vehicle import CONTROL_MODE, Vehicle, VehicleCommandError, VehicleLinkError
 
@@ -63,11 +64,8 @@ class Mission:
         self.takeoff_how = s.takeoff
         self.last_marker = None
         self.rejected_markers = 0  # H-shaped blobs too big for the pad on the floor (``_on_floor``)
-        # The camera's downward tilt: the simulator knows its own; a real drone's is a mission setting.
-        pitch = config["sim"]["camera_pitch_deg"] if config["mode"] == "sim" else s.camera_pitch_deg
-        self._camera_down_rad = math.radians(float(pitch))
-        self._calibration = {"calibration": config["calibration"]}
-        self._cameras: dict[tuple[int, int], Any] = {}
+        self._camera_down_rad = math.radians(camera_pitch_deg(config))
+        self._cameras = FrameCameras(config)
         self.last_hit_by: str | None = None  # "class" or "marker": what confirmed the last sighting
         self._lock = threading.Lock()
         self._phase = "idle"
@@ -179,18 +177,10 @@ class Mission:
     def _camera(self, frame: Any) -> tuple[float, float]:
         """(fy, cy) of the frame: its own intrinsics (the simulator's), or the
         calibration file scaled to its size."""
-        k = getattr(frame, "intrinsics", None)
-        if k:
-            return float(k[1]), float(k[3])
         if isinstance(frame, np.ndarray):
-            h, w = frame.shape[:2]
+            cal = self._cameras.for_size(frame.shape[1], frame.shape[0])
         else:
-            w, h = int(frame.width), int(frame.height)
-        if (w, h) not in self._cameras:
-            from ..perception.calibration import load_camera
-
-            self._cameras[(w, h)] = load_camera(self._calibration, w, h)
-        cal = self._cameras[(w, h)]
+            cal = self._cameras(frame)
         return float(cal.fy), float(cal.cy)
 
     def _class_hit(self, detections: Any) -> bool:
