@@ -6,7 +6,7 @@ any client would, and at the end reads GET /api/latency and /api/system.
 Reports the commands by source, the LLM's share of the decisions made while
 exploring (llm / (llm + fallback + rule + no-decision hovers); the reflex
 and the mission's hovers are not decisions), how many distinct answers the
-LLM gave, and the live LLM latency (`commands.llm`) and end-to-end
+LLM gave, the prompt tokens it computed per answer, and the live LLM latency (`commands.llm`) and end-to-end
 (`commands.e2e`) medians and p95.
 
     python bench/live.py [--duration 180] [--set KEY=VALUE ...] [--json]
@@ -40,6 +40,14 @@ def kind(cmd) -> str:
     return cmd.source
 
 
+def _median(xs: list[int]) -> float | None:
+    return None if not xs else float(sorted(xs)[len(xs) // 2])
+
+
+def _p95(xs: list[int]) -> float | None:
+    return None if not xs else float(sorted(xs)[min(len(xs) - 1, int(0.95 * len(xs)))])
+
+
 def get_json(url: str) -> dict | None:
     try:
         with urllib.request.urlopen(url, timeout=5) as r:
@@ -66,6 +74,7 @@ def main() -> int:
     counts: Counter = Counter()
     answers: Counter = Counter()
     reasons: Counter = Counter()
+    tokens: list[int] = []
     first_decision = None
     latency = system = None
     url = f"http://127.0.0.1:{api_port(config)}"
@@ -82,6 +91,8 @@ def main() -> int:
                     first_decision = now
                 if k == "llm":
                     answers[(c.vx, c.vy, c.vz, c.yaw)] += 1
+                    if c.llm_tokens is not None:
+                        tokens.append(c.llm_tokens)
             if latency is None and now > t_end - 8:  # the API's window, before the processes stop
                 latency = get_json(url + "/api/latency")
                 system = get_json(url + "/api/system")
@@ -107,7 +118,8 @@ def main() -> int:
         "llm_share": counts["llm"] / decisions if decisions else None,
         "no_decision_hover_share": counts["no-decision hover"] / decisions if decisions else None,
         "exploring_s": round(t_end - first_decision, 1) if first_decision else None,
-        "distinct_llm_answers": len(answers), "top_reasons": reasons.most_common(8),
+        "distinct_llm_answers": len(answers),
+        "llm_tokens_computed": {"median": _median(tokens), "p95": _p95(tokens)}, "top_reasons": reasons.most_common(8),
         "top_llm_answers": [[list(a), n] for a, n in answers.most_common(5)],
         "llm_ms": {"median": llm_ms[0], "p95": llm_ms[1]}, "e2e_ms": {"median": e2e_ms[0], "p95": e2e_ms[1]},
         "cpu_percent": {r["name"]: r.get("cpu_percent") for r in (system or {}).get("processes") or []
@@ -121,6 +133,8 @@ def main() -> int:
         ["no-decision hovers among them", pct(figures["no_decision_hover_share"]), "<= 5 %"],
         ["distinct LLM answers", len(answers), ""],
         ["LLM latency live (commands.llm) median / p95", f"{llm_ms[0]} / {llm_ms[1]} ms", "438 / 600 ms"],
+        ["prompt tokens computed per LLM answer, median / p95",
+         f"{figures['llm_tokens_computed']['median']} / {figures['llm_tokens_computed']['p95']}", ""],
         ["end to end (commands.e2e) median / p95", f"{e2e_ms[0]} / {e2e_ms[1]} ms", ""],
     ]
     print_table("the live default system (dronesem up)", ["figure", "value", "target"], rows,

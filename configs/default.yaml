@@ -110,6 +110,7 @@ orchestrator:
   context_max_chars: 160    # VLM description cut to this many characters in the LLM input
   detections_max_age_s: 1.0 # older detections / scene / depth are left out of a decision
   scene_max_age_s: 10.0
+  scene_refresh_s: 4.0      # J_k takes a newer scene description at most this often (its line comes first: a new text re-evaluates the whole J_k); 0: every new one
   depth_max_age_s: 1.0
   rule_stop_mm: 400         # rule policy: no motion toward a side closer than this
   rule_slow_mm: 1500        # rule policy: full speed only beyond this clearance
@@ -242,7 +243,7 @@ sim:
   duration_s: 0.0           # stop (and write the flight report) after this many simulated s; 0 = never
   gui: auto                 # pybullet window: auto (when a display exists) | on | off
   sensor_hz: 100.0          # receiver's sensor frames (ToF + IMU)
-  render_fps: 0.0           # camera renders per simulated s; 0 = camera.fps
+  render_fps: 10.0          # camera renders per simulated s (the detector's rate; 30 would take a core's third from the models on a 2-core laptop); 0 = camera.fps
   camera_fov_deg: 60.0      # vertical field of view; fx = fy = (height / 2) / tan(fov / 2)
   camera_pitch_deg: 10.0    # camera tilted down, so the floor pad comes into view
   tof_noise_mm: 10.0        # ToF noise sigma = tof_noise_mm + tof_noise_per_m * distance (MAE ~1.4 cm)

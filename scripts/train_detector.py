@@ -137,9 +137,33 @@ def phases(run: Path) -> list[dict]:
     return out[::-1]
 
 
-def plot_phases(runs: list[Path], out: Path) -> None:
+def installed_phases(ph: list[dict], model_out: Path, report_out: Path) -> tuple[list[dict], dict[str, str]]:
+    """A run started from the installed weights continues the phases of the installed
+    report: those phases (its train_summary.json) and their results.csv texts by run
+    name, read before the report is replaced; nothing for a run started elsewhere."""
+    summary_file = report_out / "train_summary.json"
+    if not ph or ph[0]["start"] != rel(str(model_out.resolve())) or not summary_file.is_file():
+        return [], {}
+    earlier = json.loads(summary_file.read_text()).get("phases") or []
+    texts = {}
+    for i, p in enumerate(earlier):
+        name = Path(p["run"]).name
+        f = report_out / ("results.csv" if i == len(earlier) - 1 else f"results-{name}.csv")
+        if f.is_file():
+            texts[name] = f.read_text()
+    return earlier, texts
+
+
+def csv_rows(text: str) -> list[dict]:
+    import csv
+    import io
+
+    return [{k.strip(): v.strip() for k, v in r.items()} for r in csv.DictReader(io.StringIO(text))]
+
+
+def plot_phases(series: list[tuple[str, list[dict]]], out: Path) -> None:
     """mAP50 / mAP50-95 on the generated val split and the training losses over the
-    epochs of every phase, one after the other."""
+    epochs of every phase (name, results.csv rows), one after the other."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -147,15 +171,14 @@ def plot_phases(runs: list[Path], out: Path) -> None:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     e0 = 0
-    for run in runs:
-        rows = results_rows(run)
+    for name, rows in series:
         if not rows:
             continue
         ep = [e0 + i + 1 for i in range(len(rows))]
-        a.plot(ep, [float(r["metrics/mAP50(B)"]) for r in rows], "o-", label=f"mAP50 ({run.name})")
-        a.plot(ep, [float(r["metrics/mAP50-95(B)"]) for r in rows], "s--", label=f"mAP50-95 ({run.name})")
+        a.plot(ep, [float(r["metrics/mAP50(B)"]) for r in rows], "o-", label=f"mAP50 ({name})")
+        a.plot(ep, [float(r["metrics/mAP50-95(B)"]) for r in rows], "s--", label=f"mAP50-95 ({name})")
         for k in ("train/box_loss", "train/cls_loss", "train/dfl_loss"):
-            b.plot(ep, [float(r[k]) for r in rows], label=f"{k.split('/')[1]} ({run.name})")
+            b.plot(ep, [float(r[k]) for r in rows], label=f"{k.split('/')[1]} ({name})")
         if e0:
             for ax in (a, b):
                 ax.axvline(e0 + 0.5, color="grey", lw=0.8)
@@ -202,6 +225,8 @@ def install(run: Path, model_out: Path, report_out: Path, summary: dict | None =
             m.args = rel(dict(m.args))
         if isinstance(getattr(m, "pt_path", None), str):
             m.pt_path = rel(m.pt_path)
+    ph = phases(run)
+    earlier, earlier_rows = installed_phases(ph, model_out, report_out)
     model_out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(ckpt, model_out)
     if report_out.exists():
@@ -216,12 +241,16 @@ def install(run: Path, model_out: Path, report_out: Path, summary: dict | None =
     if summary is None and (run / "train_summary.json").is_file():
         summary = json.loads((run / "train_summary.json").read_text())
     summary = rel(dict(summary or {}))
-    ph = phases(run)
     runs = [ROOT / p["run"] for p in ph]
     for r in runs[:-1]:  # the earlier phases' per-epoch results beside the last one's results.csv
         if (r / "results.csv").is_file():
             shutil.copyfile(r / "results.csv", report_out / f"results-{r.name}.csv")
-    plot_phases(runs, report_out / "phases.png")
+    for name, text in earlier_rows.items():
+        (report_out / f"results-{name}.csv").write_text(text)
+    series = [(Path(p["run"]).name, csv_rows(earlier_rows.get(Path(p["run"]).name, ""))) for p in earlier]
+    series += [(r.name, results_rows(r)) for r in runs]
+    plot_phases(series, report_out / "phases.png")
+    ph = earlier + ph
     summary["phases"] = ph
     summary["took_s_all_phases"] = round(sum(p["took_s"] for p in ph), 1)
     (report_out / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")

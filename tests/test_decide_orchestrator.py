@@ -613,3 +613,42 @@ def test_a_tick_waits_for_a_busy_llm_that_is_not_late():
         finally:
             for _ in range(3):
                 backend.gate.release()  # before the teardown: the worker waits on it
+
+
+@pytest.mark.parametrize("refresh_s", [4.0, 0.0])
+def test_a_new_scene_text_enters_j_k_at_most_every_scene_refresh_s(refresh_s):
+    """The scene line comes first in J_k: each new text makes the model compute
+    all of J_k again, so a newer description is taken at most every
+    ``scene_refresh_s`` (0: every new one). The clearances after it are always
+    the newest."""
+    from dronesem.config import load_config
+    from dronesem.messages import Scene
+
+    cfg = load_config(None, [f"orchestrator.scene_refresh_s={refresh_s}", "orchestrator.decision_hz=2"])
+    backend = ScriptedBackend('{"output":{"vx":0.1,"vy":0.0,"vz":0.0,"yaw":0.0}}')
+    with on_virtual_clock(cfg, backend, FakeVehicle()) as (vc, node, sensors_pub, commands):
+        texts = {0.0: "In view: a sofa 2.1 m ahead.", 1.0: "In view: a sofa 1.9 m ahead.",
+                 2.0: "In view: a sofa 1.7 m ahead."}
+        seen = []
+        t = 0.0
+        while t < 5.0:
+            t = round(t + 0.05, 2)
+            vc.advance_to(t)
+            for at, text in texts.items():
+                if abs(t - at - 0.05) < 1e-9:
+                    node.latest["scene"] = Scene(description=text, src_stamp=time.time())
+                    node.arrived["scene"] = t
+            sensors_pub.send(sensors(front=3000 - int(t * 100)))
+            node.step()
+            j, _ = node._inputs(t)
+            seen.append((t, j.text.splitlines()[0], j.text))
+        by_t = {t: line for t, line, _ in seen}
+        assert by_t[0.5] == "scene: In view: a sofa 2.1 m ahead."
+        if refresh_s:
+            assert by_t[1.5] == by_t[3.95] == "scene: In view: a sofa 2.1 m ahead."  # held for 4 s
+            assert by_t[4.1] == "scene: In view: a sofa 1.7 m ahead."  # then the newest
+        else:
+            assert by_t[1.5] == "scene: In view: a sofa 1.9 m ahead."
+            assert by_t[2.5] == "scene: In view: a sofa 1.7 m ahead."
+        clears = {text.split("clear: ")[1].split()[4] for _, _, text in seen}
+        assert len(clears) > 3  # the front clearance follows the sensors meanwhile

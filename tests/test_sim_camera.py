@@ -33,12 +33,14 @@ def project(cam, pos, yaw, point):
     return fx * xc / zc + cx, fy * yc / zc + cy, zc
 
 
-def test_frames_at_the_camera_rate_with_ground_truth(sim):
+def test_frames_at_the_render_rate_with_ground_truth(sim):
+    """sim.render_fps (10 by default: the detector's rate), or camera.fps when it is 0."""
     v = sim.vehicle
     v.start_motors()
     v.takeoff(1.0)
     frames = sim.run_for(2.0, render=True)
-    assert len(frames) == pytest.approx(2.0 * sim.config["camera"]["fps"], abs=1)
+    assert sim.config["sim"]["render_fps"] == 10.0
+    assert len(frames) == pytest.approx(2.0 * 10.0, abs=1)
     f = frames[-1]
     assert (f.width, f.height) == (160, 120)
     rgb = np.frombuffer(f.rgb, np.uint8).reshape(120, 160, 3)

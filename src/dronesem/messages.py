@@ -128,6 +128,7 @@ class Command(Message):
     llm_ms: float | None = None
     e2e_ms: float | None = None
     raw: str | None = None  # the model's text, for the GUI
+    llm_tokens: int | None = None  # prompt tokens the model computed for this answer (the rest was cached)
 
     def __post_init__(self) -> None:
         _check("Command.source", self.source, COMMAND_SOURCES)

@@ -235,6 +235,7 @@ class OrchestratorSettings(Section):
     context_max_chars: int = at_least(0)
     detections_max_age_s: float = at_least(0)
     scene_max_age_s: float = at_least(0)
+    scene_refresh_s: float = at_least(0)
     depth_max_age_s: float = at_least(0)
     rule_stop_mm: int = at_least(0)
     rule_slow_mm: int = at_least(0)

@@ -228,6 +228,7 @@ class Orchestrator(Node):
         self.latency_budget_s: float | None = (
             float(config["sim"]["sync"]["latency_s"]) if clock.virtual() else None)
         self._held: _Result | None = None
+        self._scene_held: tuple[Any, float, float] | None = None  # (scene in J_k, taken at, arrived at)
         self._owed = False  # a tick found the LLM busy but not late: its answer is that tick's decision
 
     # --- set-up ------------------------------------------------------------------------------------
@@ -354,10 +355,29 @@ class Orchestrator(Node):
 
     def _inputs(self, now: float) -> tuple[StructuredInput, list]:
         det = self._fresh("detections", self.oc.detections_max_age_s, now)
-        scene = self._fresh("scene", self.oc.scene_max_age_s, now)
+        scene = self._scene(now)
         depth = self._fresh("depth", self.oc.depth_max_age_s, now)
         j = build(self.latest.get("sensors"), det, scene, depth, self.config)
         return j, (list(det.objects) if det is not None else [])
+
+    def _scene(self, now: float):
+        """The scene description J_k carries: a newer one is taken at most every
+        ``scene_refresh_s``. The scene line comes first in J_k, so each new text
+        makes the model compute the whole J_k again; the VLM's context changes
+        slowly, the clearances and detections after it carry the fast news."""
+        scene = self._fresh("scene", self.oc.scene_max_age_s, now)
+        if scene is None:
+            self._scene_held = None
+            return None
+        held = self._scene_held
+        if held is not None and held[0] is not scene:
+            kept, taken, arrived = held
+            if (now - taken < self.oc.scene_refresh_s and now - arrived <= self.oc.scene_max_age_s
+                    and scene.description != kept.description):
+                return kept
+        if held is None or held[0] is not scene:
+            self._scene_held = (scene, now, self.arrived["scene"])
+        return scene
 
     def sensors_age(self, now: float) -> float | None:
         t = self.arrived.get("sensors")
@@ -483,7 +503,7 @@ class Orchestrator(Node):
             return
         reason = "llm" + (" (clamped)" if v.clamped else "")
         cmd = self._command(v.vx, v.vy, v.vz, v.yaw, "llm", reason, src=job.j.src_stamps,
-                            llm_ms=reply.ms, raw=reply.text)
+                            llm_ms=reply.ms, raw=reply.text, llm_tokens=reply.evaluated_tokens)
         self._accept(cmd)
 
     def _publish_rule(self, j: StructuredInput, objects: list, source: str, why: str,
@@ -597,13 +617,14 @@ class Orchestrator(Node):
         near = ", ".join(f"{s} {self.adjusted[s]} mm" for s in sides)
         return msgspec.structs.replace(cmd, vx=vx, vy=vy, vz=vz, reason=f"{cmd.reason}; slowed: {near}")
 
-    def _command(self, vx, vy, vz, yaw, source: str, reason: str, src: list, llm_ms=None, raw=None) -> Command:
+    def _command(self, vx, vy, vz, yaw, source: str, reason: str, src: list, llm_ms=None, raw=None,
+                 llm_tokens=None) -> Command:
         v = output.clamp(vx, vy, vz, yaw, self.config["limits"])  # never a command outside the limits
         stamps = [t for t in src if t]
         e2e = (clock.time() - min(stamps)) * 1000 if stamps else None
         return Command(vx=v.vx, vy=v.vy, vz=v.vz, yaw=v.yaw, source=source, reason=reason,
                        llm_ms=None if llm_ms is None else round(llm_ms, 2),
-                       e2e_ms=None if e2e is None else round(e2e, 2), raw=raw,
+                       e2e_ms=None if e2e is None else round(e2e, 2), raw=raw, llm_tokens=llm_tokens,
                        src_stamp=min(stamps) if stamps else None)
 
     def _exploring(self) -> bool:

@@ -59,7 +59,7 @@ def mavlink_line(cmd, when: float | None = None) -> str:
                 f"vz{cmd.vz:+.2f} yaw{cmd.yaw:+.2f}")
     extra = []
     if cmd.llm_ms is not None:
-        extra.append(f"llm {cmd.llm_ms:.0f} ms")
+        extra.append(f"llm {cmd.llm_ms:.0f} ms" + (f", {cmd.llm_tokens} tok" if cmd.llm_tokens else ""))
     if cmd.e2e_ms is not None:
         extra.append(f"e2e {cmd.e2e_ms:.0f} ms")
     tail = f"  ({', '.join(extra)})" if extra else ""
