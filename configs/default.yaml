@@ -32,6 +32,7 @@ camera:
   width: 320                # frames are resized to width x height (0 x 0: the source's own size)
   height: 240
   jpeg_quality: 80
+  pitch_deg: 10.0           # the camera's downward tilt on the drone: the ToF beam's place in the image (depth), the pad's floor check and approach (mode sim: sim.camera_pitch_deg, the simulated mount)
   retry_s: 1.0              # a failed source is reopened this often
 
 calibration:
@@ -57,7 +58,6 @@ depth:
   tof_window: 1             # tof-fit: scale and shift fitted over the (beam disparity, 1/ToF) pairs of this many frames (1: each frame its own scale, shift 0; measured best with the shipped network, README "Evaluation: perception")
   tof_window_s: 5.0         # tof-fit: older pairs are dropped; an older fit is not used (affine map instead)
   tof_percentile: 90.0      # tof-fit: the beam's disparity is this percentile of the map in the beam (the nearest surface)
-  camera_pitch_deg: 10.0    # camera tilted down against the ToF beam (mode sim: sim.camera_pitch_deg)
   tof_offset_fwd_m: 0.12    # camera ahead of the front ToF (the simulator's camera offset)
   tof_offset_up_m: 0.04     # camera above the front ToF
 
@@ -203,7 +203,6 @@ mission:
   pad_confirm: 3            # detections in a row before landing
   approach_speed: 0.3       # m/s: a confirmed pad with a 3D position is flown onto before landing
   land_within_m: 0.3        # land once the pad is this near (or its last sighting's distance is flown)
-  camera_pitch_deg: 0.0     # the camera's downward tilt on a real drone (the simulator uses sim.camera_pitch_deg)
   connect_timeout_s: 30.0   # no heartbeat this long: the mission fails (0: wait for ever)
   takeoff: auto             # auto: MAV_CMD_NAV_TAKEOFF in GUIDED, else climb | command | climb
   takeoff_tolerance: 0.9    # take-off is done at this fraction of takeoff_m

@@ -40,6 +40,23 @@ def test_unknown_key_names_the_key(override, key):
         load_config(overrides=[override])
 
 
+@pytest.mark.parametrize("key", ["depth.camera_pitch_deg", "mission.camera_pitch_deg"])
+def test_a_moved_key_says_where_it_went(key, tmp_path):
+    f = tmp_path / "old.yaml"
+    section, name = key.split(".")
+    f.write_text(f"{section}:\n  {name}: 12.0\n")
+    with pytest.raises(ConfigError, match=f"config key '{key}' is now 'camera.pitch_deg'"):
+        load_config(f)
+
+
+def test_one_camera_tilt_for_depth_the_pad_check_and_the_approach():
+    from dronesem.perception.calibration import camera_pitch_deg
+
+    assert camera_pitch_deg(load_config(overrides=["mode=hardware", "camera.pitch_deg=12.5"])) == 12.5
+    assert camera_pitch_deg(load_config(overrides=["mode=sim", "camera.pitch_deg=12.5",
+                                                   "sim.camera_pitch_deg=7.0"])) == 7.0
+
+
 @pytest.mark.parametrize("override, key, what", [
     ("camera.fps=fast", "camera.fps", "a number"),
     ("api.port=5000.5", "api.port", "an integer"),

@@ -126,7 +126,7 @@ def test_node_conversion_is_right_away_from_the_beam(bus_config):
     """The node's own conversion path (to_metres: min-max for display, the fit on the
     raw disparity) on a 0.5-4 m scene with the beam on 2 m, then nearer and farther:
     1 m and 3 m come out right."""
-    cfg = _with(bus_config, "mode=hardware", "depth.tof_percentile=50.0", "depth.camera_pitch_deg=0.0",
+    cfg = _with(bus_config, "mode=hardware", "depth.tof_percentile=50.0", "camera.pitch_deg=0.0",
                 "depth.tof_offset_fwd_m=0.0", "depth.tof_offset_up_m=0.0", "depth.tof_window=12")
     node = DepthNode(cfg)
     K = [300.0, 300.0, 160.0, 120.0]

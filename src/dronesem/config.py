@@ -29,6 +29,13 @@ def _type_name(v: Any) -> str:
             list: "a list", dict: "a mapping"}.get(type(v), type(v).__name__)
 
 
+# Keys that were moved: a config that still has one is told where it went.
+MOVED = {
+    "depth.camera_pitch_deg": "camera.pitch_deg",
+    "mission.camera_pitch_deg": "camera.pitch_deg",
+}
+
+
 def _check(default: Any, value: Any, key: str) -> Any:
     if isinstance(default, dict):
         if not isinstance(value, dict):
@@ -38,6 +45,9 @@ def _check(default: Any, value: Any, key: str) -> Any:
         out = copy.deepcopy(default)
         for k, v in value.items():
             sub = f"{key}.{k}" if key else str(k)
+            if k not in default and sub in MOVED:
+                raise ConfigError(f"config key {sub!r} is now {MOVED[sub]!r} (one camera tilt for depth, "
+                                  "the pad check and the approach); rename it")
             if k not in default:
                 close = [d for d in default if d.startswith(str(k)[:3])]
                 hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(default)}"

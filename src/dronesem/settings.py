@@ -204,7 +204,6 @@ class MissionSettings(Section):
     pad_confirm: int = at_least(1)
     approach_speed: float = above(0)
     land_within_m: float = at_least(0)
-    camera_pitch_deg: float = within(-90, 90)
     connect_timeout_s: float = at_least(0)
     takeoff: TakeoffHow
     takeoff_tolerance: float = within(0.1, 1.0)

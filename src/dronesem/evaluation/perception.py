@@ -240,6 +240,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     import cv2
 
     from ..perception import depth_metric
+    from ..perception.calibration import camera_pitch_deg
     from ..sim import dataset
 
     dcfg = cfg["depth"]
@@ -258,7 +259,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             h, w = raw.shape
             fx, fy, cx, cy = m.get("K", [w / 2, w / 2, w / 2, h / 2])
             K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-            pitch = float(m.get("pitch_deg", dcfg["camera_pitch_deg"]))
+            pitch = float(m.get("pitch_deg", camera_pitch_deg(cfg)))
             box = depth_metric.tof_beam_box(K, w, h, float(dcfg["tof_fov_deg"]), pitch, float(dcfg["tof_vfov_deg"]))
             off_f, off_u = float(m.get("offset_fwd_m", dcfg["tof_offset_fwd_m"])), float(
                 m.get("offset_up_m", dcfg["tof_offset_up_m"]))

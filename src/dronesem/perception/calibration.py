@@ -243,9 +243,10 @@ def load_camera(
 
 def camera_pitch_deg(config: dict) -> float:
     """The camera's downward tilt: the simulator knows its own camera
-    (``sim.camera_pitch_deg``); a real drone's is ``mission.camera_pitch_deg``."""
-    section = "sim" if config["mode"] == "sim" else "mission"
-    return float(config[section]["camera_pitch_deg"])
+    (``sim.camera_pitch_deg``); a real drone's is ``camera.pitch_deg``."""
+    if config.get("mode") == "sim":
+        return float(config["sim"]["camera_pitch_deg"])
+    return float(config["camera"]["pitch_deg"])
 
 
 class FrameCameras:

@@ -30,7 +30,7 @@ from ..bus import Publisher, SubMaster, Subscriber
 from ..messages import Depth, Frame, SimFrame
 from ..node import Node
 from . import depth_metric
-from .calibration import FrameCameras
+from .calibration import FrameCameras, camera_pitch_deg
 
 DTYPES = ("float16", "float32")
 
@@ -137,10 +137,7 @@ class DepthNode(Node):
         self._cams = FrameCameras(config, keep=1)
         self.fit = depth_metric.TofFit(int(d["tof_window"]), float(d["tof_window_s"]),
                                        float(d["tof_percentile"]))
-        # The camera's tilt against the ToF beam: the simulator knows its own.
-        sim = config.get("sim", {})
-        self.pitch_deg = float(sim["camera_pitch_deg"]) if config.get("mode") == "sim" and \
-            "camera_pitch_deg" in sim else float(d["camera_pitch_deg"])
+        self.pitch_deg = camera_pitch_deg(config)  # the camera's tilt against the ToF beam
         self.tof_history: collections.deque[tuple[float, int | None]] = collections.deque(maxlen=256)
         self.last_range: tuple[float, float] | None = None
 
