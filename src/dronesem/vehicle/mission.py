@@ -164,11 +164,8 @@ class Mission:
         size = self.settings.pad_size_m
         if size <= 0:
             return True
-        try:
-            st = self.vehicle.state
-        except Exception:
-            return True
-        if not st.alt_source or st.alt_m < MIN_CHECK_HEIGHT_M:
+        st = getattr(self.vehicle, "state", None)  # a vehicle that reports no state: no check
+        if st is None or not st.alt_source or st.alt_m < MIN_CHECK_HEIGHT_M:
             return True
         fy, cy = self._camera(frame)
         depth = floor_depth_m(m.rows_px, fy, cy, self._camera_down_rad - float(st.pitch), float(st.alt_m))
