@@ -439,6 +439,7 @@ class Orchestrator(Node):
                 self._publish_rule(j, objects, "fallback", f"LLM {what} ({late * 1000:.0f} ms)")
             return
         self._job_seq += 1
+        log.debug("J_k %d:\n%s", self._job_seq, j.text)
         w.submit(_Job(self._job_seq, j, objects, now))
 
     def _collect_result(self, now: float) -> None:
