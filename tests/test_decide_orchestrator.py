@@ -652,3 +652,26 @@ def test_a_new_scene_text_enters_j_k_at_most_every_scene_refresh_s(refresh_s):
             assert by_t[2.5] == "scene: In view: a sofa 1.7 m ahead."
         clears = {text.split("clear: ")[1].split()[4] for _, _, text in seen}
         assert len(clears) > 3  # the front clearance follows the sensors meanwhile
+
+
+def test_the_same_scene_text_again_does_not_hold_back_the_next_one():
+    """The hold counts from when a text was first shown: a repeat of it (newer,
+    the same words) is taken at once and does not start the hold again."""
+    from dronesem.config import load_config
+    from dronesem.messages import Scene
+
+    cfg = load_config(None, ["orchestrator.scene_refresh_s=4.0"])
+    backend = ScriptedBackend('{"output":{"vx":0.1,"vy":0.0,"vz":0.0,"yaw":0.0}}')
+    with on_virtual_clock(cfg, backend, FakeVehicle()) as (vc, node, sensors_pub, commands):
+        def arrive(t, text):
+            vc.advance_to(t)
+            node.latest["scene"] = Scene(description=text, src_stamp=time.time())
+            node.arrived["scene"] = t
+            sensors_pub.send(sensors())
+            node.step()
+            return node._inputs(t)[0].text.splitlines()[0]
+
+        assert arrive(0.1, "A sofa ahead.") == "scene: A sofa ahead."
+        assert arrive(3.0, "A sofa ahead.") == "scene: A sofa ahead."  # the same words, newer
+        assert arrive(3.5, "A table ahead.") == "scene: A sofa ahead."  # held: shown 3.4 s
+        assert arrive(4.2, "A table ahead.") == "scene: A table ahead."  # 4.1 s since first shown

@@ -228,7 +228,7 @@ class Orchestrator(Node):
         self.latency_budget_s: float | None = (
             float(config["sim"]["sync"]["latency_s"]) if clock.virtual() else None)
         self._held: _Result | None = None
-        self._scene_held: tuple[Any, float, float] | None = None  # (scene in J_k, taken at, arrived at)
+        self._scene_held: tuple[Any, float, float] | None = None  # (scene in J_k, its text shown since, arrived)
         self._owed = False  # a tick found the LLM busy but not late: its answer is that tick's decision
 
     # --- set-up ------------------------------------------------------------------------------------
@@ -366,17 +366,20 @@ class Orchestrator(Node):
         makes the model compute the whole J_k again; the VLM's context changes
         slowly, the clearances and detections after it carry the fast news."""
         scene = self._fresh("scene", self.oc.scene_max_age_s, now)
+        held = self._scene_held
         if scene is None:
             self._scene_held = None
             return None
-        held = self._scene_held
-        if held is not None and held[0] is not scene:
-            kept, taken, arrived = held
-            if (now - taken < self.oc.scene_refresh_s and now - arrived <= self.oc.scene_max_age_s
-                    and scene.description != kept.description):
-                return kept
-        if held is None or held[0] is not scene:
-            self._scene_held = (scene, now, self.arrived["scene"])
+        if held is None or held[0] is scene:
+            self._scene_held = held or (scene, now, self.arrived["scene"])
+            return scene
+        kept, shown_since, arrived = held
+        if scene.description == kept.description:  # the same text, newer: nothing to compute again
+            self._scene_held = (scene, shown_since, self.arrived["scene"])
+            return scene
+        if now - shown_since < self.oc.scene_refresh_s and now - arrived <= self.oc.scene_max_age_s:
+            return kept
+        self._scene_held = (scene, now, self.arrived["scene"])
         return scene
 
     def sensors_age(self, now: float) -> float | None:
