@@ -144,13 +144,19 @@ def installed_phases(ph: list[dict], model_out: Path, report_out: Path) -> tuple
     summary_file = report_out / "train_summary.json"
     if not ph or ph[0]["start"] != rel(str(model_out.resolve())) or not summary_file.is_file():
         return [], {}
-    earlier = json.loads(summary_file.read_text()).get("phases") or []
+    recorded = json.loads(summary_file.read_text()).get("phases") or []
     texts = {}
-    for i, p in enumerate(earlier):
+    for i, p in enumerate(recorded):
         name = Path(p["run"]).name
-        f = report_out / ("results.csv" if i == len(earlier) - 1 else f"results-{name}.csv")
+        f = report_out / f"results-{name}.csv"
+        if not f.is_file() and i == len(recorded) - 1:  # the last phase's is results.csv
+            f = report_out / "results.csv"
         if f.is_file():
             texts[name] = f.read_text()
+    # A run installed before (while it went on) is one of the new phases, not an earlier one.
+    now = {Path(p["run"]).name for p in ph}
+    earlier = [p for p in recorded if Path(p["run"]).name not in now]
+    texts = {k: v for k, v in texts.items() if k not in now}
     return earlier, texts
 
 

@@ -1,8 +1,8 @@
 task: detect
 mode: train
-model: runs/train/yolo11n-sim-ft/weights/last.pt
-data: runs/train/yolo11n-sim-p3/data.yaml
-epochs: 8
+model: models/yolo11n-sim.pt
+data: runs/train/yolo11n-sim-p4/data.yaml
+epochs: 5
 time: null
 patience: 100
 batch: 16
@@ -13,7 +13,7 @@ cache: false
 device: cpu
 workers: 0
 project: runs/train
-name: yolo11n-sim-p3
+name: yolo11n-sim-p4
 exist_ok: true
 pretrained: true
 cls_remap: true
@@ -24,7 +24,7 @@ deterministic: true
 single_cls: false
 rect: false
 cos_lr: false
-close_mosaic: 3
+close_mosaic: 0
 resume: false
 amp: false
 fraction: 1.0
@@ -70,7 +70,7 @@ dynamic: false
 simplify: true
 opset: null
 workspace: null
-lr0: 0.0005
+lr0: 0.0003
 lrf: 0.1
 momentum: 0.937
 weight_decay: 0.0005
@@ -102,7 +102,7 @@ perspective: 0.0
 flipud: 0.0
 fliplr: 0.5
 bgr: 0.0
-mosaic: 1.0
+mosaic: 0.0
 mixup: 0.0
 cutmix: 0.0
 copy_paste: 0.0
@@ -111,4 +111,4 @@ auto_augment: randaugment
 erasing: 0.4
 cfg: null
 tracker: tracktrack.yaml
-save_dir: runs/train/yolo11n-sim-p3
+save_dir: runs/train/yolo11n-sim-p4
