@@ -57,6 +57,8 @@ def test_mavlink_line_names_source_and_message():
                                 stamp=1.0))
     assert "reflex" in line and "SET_POSITION_TARGET_LOCAL_NED" in line and "vy-0.10" in line
     assert "MAV_CMD_NAV_LAND" in mavlink_line(Command(vx=0, vy=0, vz=0, yaw=0, source="land"))
+    llm = mavlink_line(Command(vx=0.5, vy=0, vz=0, yaw=0, source="llm", llm_ms=312.4, llm_tokens=36))
+    assert "(llm 312 ms, 36 tok)" in llm  # the prompt tokens the model computed for it
 
 
 def test_depth_colours_near_yellow_far_blue():
