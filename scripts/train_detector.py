@@ -333,7 +333,8 @@ def main(argv=None) -> int:
             last = {k.strip(): v for k, v in rows[-1].items()}
             metrics = {k: float(v) for k, v in last.items() if k.startswith("metrics/") or k in ("epoch", "time")}
     summary = {
-        "command": "python " + " ".join([rel(str(Path(sys.argv[0]).resolve()))] + sys.argv[1:]),
+        "command": "python " + " ".join(rel(str(Path(a).resolve())) if Path(a).is_absolute() else a
+                                         for a in sys.argv),
         "seed": args.seed, "epochs": args.epochs, "imgsz": args.imgsz, "batch": args.batch,
         "this_session_s": round(took, 1), "final": metrics, "classes": worldgen.CLASSES,
     }
