@@ -23,3 +23,8 @@ def fake_trial(config: dict, max_s: float, path: str) -> None:
                             "mean_clearance_mm": 1500.0, "clearance_hist": [0] * 20, "time_to_land_s": 80.0,
                             "commands_by_source": {"rule": 10}, "llm_latency_ms": {"median": None},
                             "duration_s": 80.0, "wall_s": 0.1})
+
+
+def pid_then_hang(config: dict, max_s: float, path: str) -> None:
+    Path(path + ".pid").write_text(str(os.getpid()))
+    time.sleep(600)

@@ -104,3 +104,30 @@ def test_two_rule_trials_end_to_end(tmp_path):
     assert summary["policies"]["rule"]["trials"] == 2
     assert (tmp_path / "outcomes.png").exists() and (tmp_path / "summary.md").exists()
     assert len(list((tmp_path / "trials").glob("rule-seed*.json"))) == 2
+
+
+def test_a_sigterm_to_the_runner_stops_its_trials_too(tmp_path):
+    """`kill` (or a CI timeout) ends `dronesem eval flights` like Ctrl-C: the
+    trials still running are stopped with it, not left flying."""
+    import os
+    import signal
+    import threading
+    import time
+
+    base = load_config(None, [])
+    before = signal.getsignal(signal.SIGTERM)
+    pid_file = flights.trial_path(tmp_path, "rule", 0).with_name("rule-seed0.json.pid")
+
+    def kill_runner():
+        deadline = time.monotonic() + 30
+        while not pid_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=kill_runner, daemon=True).start()
+    with pytest.raises(SystemExit):
+        flights.run_trials(base, ["rule"], [0], 60.0, 1, tmp_path, trial_timeout_s=60.0,
+                           target=eval_targets.pid_then_hang)
+    with pytest.raises(ProcessLookupError):
+        os.kill(int(pid_file.read_text()), 0)  # stopped and reaped
+    assert signal.getsignal(signal.SIGTERM) == before

@@ -31,8 +31,10 @@ import json
 import math
 import multiprocessing as mp
 import os
+import signal
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -261,34 +263,54 @@ def run_trials(base: dict, policies: list[str], seeds: list[int], max_s: float, 
                 say(f"  {p} seed {s}: already measured ({path.name})")
     ctx = mp.get_context("spawn")
     running: list[tuple[Any, str, int, Path, float]] = []
-    while todo or running:
-        while todo and len(running) < jobs:
-            p, s, i, path = todo.pop(0)
-            proc = ctx.Process(target=target, args=(trial_config(base, p, s, i), max_s, str(path)),
-                               name=f"trial-{p}-{s}", daemon=True)
-            proc.start()
-            running.append((proc, p, s, path, time.monotonic()))
-        time.sleep(0.2)
-        for item in list(running):
-            proc, p, s, path, started = item
+    # SIGTERM (a `kill`, a CI timeout) must not leave the trials flying on: it
+    # ends the runner like Ctrl-C, and the finally below stops what still runs.
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        while todo or running:
+            while todo and len(running) < jobs:
+                p, s, i, path = todo.pop(0)
+                proc = ctx.Process(target=target, args=(trial_config(base, p, s, i), max_s, str(path)),
+                                   name=f"trial-{p}-{s}", daemon=True)
+                proc.start()
+                running.append((proc, p, s, path, time.monotonic()))
+            time.sleep(0.2)
+            for item in list(running):
+                proc, p, s, path, started = item
+                if proc.is_alive():
+                    if time.monotonic() - started > trial_timeout_s:
+                        proc.kill()
+                        proc.join(5)
+                        _mark_failed(path, p, s, max_s, f"hung: no result within {trial_timeout_s:.0f} s of wall time")
+                        running.remove(item)
+                        say(f"  {p} seed {s}: killed, it hung")
+                    continue
+                proc.join()
+                running.remove(item)
+                r = load_trial(path)
+                if r is None:
+                    code = proc.exitcode
+                    why = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+                    r = _mark_failed(path, p, s, max_s, f"the trial process died ({why})")
+                say(f"  {p} seed {s}: {r['outcome']}{' (' + r['reason'] + ')' if r.get('reason') else ''}, "
+                    f"rooms {r.get('rooms')}, {r.get('path_length_m')} m, {r.get('wall_s', '?')} s wall")
+    finally:
+        for proc, *_ in running:
             if proc.is_alive():
-                if time.monotonic() - started > trial_timeout_s:
-                    proc.kill()
-                    proc.join(5)
-                    _mark_failed(path, p, s, max_s, f"hung: no result within {trial_timeout_s:.0f} s of wall time")
-                    running.remove(item)
-                    say(f"  {p} seed {s}: killed, it hung")
-                continue
-            proc.join()
-            running.remove(item)
-            r = load_trial(path)
-            if r is None:
-                code = proc.exitcode
-                why = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-                r = _mark_failed(path, p, s, max_s, f"the trial process died ({why})")
-            say(f"  {p} seed {s}: {r['outcome']}{' (' + r['reason'] + ')' if r.get('reason') else ''}, "
-                f"rooms {r.get('rooms')}, {r.get('path_length_m')} m, {r.get('wall_s', '?')} s wall")
+                proc.terminate()
+        for proc, *_ in running:
+            proc.join(5)
+            if proc.is_alive():
+                proc.kill()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return [r for p in policies for s in seeds if (r := load_trial(trial_path(out, p, s))) is not None]
+
+
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)
 
 
 def _mark_failed(path: Path, policy: str, seed: int, max_s: float, reason: str) -> dict:
