@@ -6,8 +6,8 @@ any client would, and at the end reads GET /api/latency and /api/system.
 Reports the commands by source, the LLM's share of the decisions made while
 exploring (llm / (llm + fallback + rule + no-decision hovers); the reflex
 and the mission's hovers are not decisions), how many distinct answers the
-LLM gave, the prompt tokens it computed per answer, and the live LLM latency (`commands.llm`) and end-to-end
-(`commands.e2e`) medians and p95.
+LLM gave, the prompt tokens it computed per answer, and the live LLM latency
+(`commands.llm`) and end-to-end (`commands.e2e`) medians and p95.
 
     python bench/live.py [--duration 180] [--set KEY=VALUE ...] [--json]
 """
@@ -27,6 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from common import emit_json, parser, print_table  # noqa: E402
 
+from dronesem.api.state import percentile  # noqa: E402
 from dronesem.bus import Subscriber  # noqa: E402
 from dronesem.config import load_config  # noqa: E402
 from dronesem.endpoints import api_port  # noqa: E402
@@ -38,14 +39,6 @@ def kind(cmd) -> str:
     if cmd.source == "hover" and "no valid decision" in cmd.reason:
         return "no-decision hover"
     return cmd.source
-
-
-def _median(xs: list[int]) -> float | None:
-    return None if not xs else float(sorted(xs)[len(xs) // 2])
-
-
-def _p95(xs: list[int]) -> float | None:
-    return None if not xs else float(sorted(xs)[min(len(xs) - 1, int(0.95 * len(xs)))])
 
 
 def get_json(url: str) -> dict | None:
@@ -119,7 +112,10 @@ def main() -> int:
         "no_decision_hover_share": counts["no-decision hover"] / decisions if decisions else None,
         "exploring_s": round(t_end - first_decision, 1) if first_decision else None,
         "distinct_llm_answers": len(answers),
-        "llm_tokens_computed": {"median": _median(tokens), "p95": _p95(tokens)}, "top_reasons": reasons.most_common(8),
+        # The API's percentile, as for the latencies reported beside them.
+        "llm_tokens_computed": {q: percentile(sorted(tokens), v) if tokens else None
+                                for q, v in (("median", 50), ("p95", 95))},
+        "top_reasons": reasons.most_common(8),
         "top_llm_answers": [[list(a), n] for a, n in answers.most_common(5)],
         "llm_ms": {"median": llm_ms[0], "p95": llm_ms[1]}, "e2e_ms": {"median": e2e_ms[0], "p95": e2e_ms[1]},
         "cpu_percent": {r["name"]: r.get("cpu_percent") for r in (system or {}).get("processes") or []
@@ -134,7 +130,7 @@ def main() -> int:
         ["distinct LLM answers", len(answers), ""],
         ["LLM latency live (commands.llm) median / p95", f"{llm_ms[0]} / {llm_ms[1]} ms", "438 / 600 ms"],
         ["prompt tokens computed per LLM answer, median / p95",
-         f"{figures['llm_tokens_computed']['median']} / {figures['llm_tokens_computed']['p95']}", ""],
+         "{median} / {p95}".format(**figures["llm_tokens_computed"]), ""],
         ["end to end (commands.e2e) median / p95", f"{e2e_ms[0]} / {e2e_ms[1]} ms", ""],
     ]
     print_table("the live default system (dronesem up)", ["figure", "value", "target"], rows,
