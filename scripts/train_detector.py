@@ -91,12 +91,8 @@ def session_time_s(rows: list[dict]) -> float:
 
 
 def results_rows(run: Path) -> list[dict]:
-    import csv
-
     f = run / "results.csv"
-    if not f.is_file():
-        return []
-    return [{k.strip(): v.strip() for k, v in r.items()} for r in csv.DictReader(f.open())]
+    return csv_rows(f.read_text()) if f.is_file() else []
 
 
 def phases(run: Path) -> list[dict]:
@@ -137,7 +133,8 @@ def phases(run: Path) -> list[dict]:
     return out[::-1]
 
 
-def installed_phases(ph: list[dict], model_out: Path, report_out: Path) -> tuple[list[dict], dict[str, str]]:
+def installed_phases(ph: list[dict], model_out: Path,
+                     report_out: Path) -> tuple[list[dict], dict[str, str]]:
     """A run started from the installed weights continues the phases of the installed
     report: those phases (its train_summary.json) and their results.csv texts by run
     name, read before the report is replaced; nothing for a run started elsewhere."""
@@ -145,22 +142,24 @@ def installed_phases(ph: list[dict], model_out: Path, report_out: Path) -> tuple
     if not ph or ph[0]["start"] != rel(str(model_out.resolve())) or not summary_file.is_file():
         return [], {}
     recorded = json.loads(summary_file.read_text()).get("phases") or []
-    texts = {}
+    # A run installed before (while it went on) is one of the new phases, not an earlier one.
+    now = {Path(p["run"]).name for p in ph}
+    earlier, texts = [], {}
     for i, p in enumerate(recorded):
         name = Path(p["run"]).name
+        if name in now:
+            continue
+        earlier.append(p)
         f = report_out / f"results-{name}.csv"
         if not f.is_file() and i == len(recorded) - 1:  # the last phase's is results.csv
             f = report_out / "results.csv"
         if f.is_file():
             texts[name] = f.read_text()
-    # A run installed before (while it went on) is one of the new phases, not an earlier one.
-    now = {Path(p["run"]).name for p in ph}
-    earlier = [p for p in recorded if Path(p["run"]).name not in now]
-    texts = {k: v for k, v in texts.items() if k not in now}
     return earlier, texts
 
 
 def csv_rows(text: str) -> list[dict]:
+    """ultralytics' results.csv text as rows, its padded column names and values stripped."""
     import csv
     import io
 
@@ -253,7 +252,7 @@ def install(run: Path, model_out: Path, report_out: Path, summary: dict | None =
             shutil.copyfile(r / "results.csv", report_out / f"results-{r.name}.csv")
     for name, text in earlier_rows.items():
         (report_out / f"results-{name}.csv").write_text(text)
-    series = [(Path(p["run"]).name, csv_rows(earlier_rows.get(Path(p["run"]).name, ""))) for p in earlier]
+    series = [(name, csv_rows(text)) for name, text in earlier_rows.items()]
     series += [(r.name, results_rows(r)) for r in runs]
     plot_phases(series, report_out / "phases.png")
     ph = earlier + ph
