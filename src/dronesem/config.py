@@ -29,10 +29,11 @@ def _type_name(v: Any) -> str:
             list: "a list", dict: "a mapping"}.get(type(v), type(v).__name__)
 
 
-# Keys that were moved: a config that still has one is told where it went.
+# Keys that were moved: a config that still has one is told where it went, and why.
+_ONE_TILT = "one camera tilt for depth, the pad check and the approach"
 MOVED = {
-    "depth.camera_pitch_deg": "camera.pitch_deg",
-    "mission.camera_pitch_deg": "camera.pitch_deg",
+    "depth.camera_pitch_deg": ("camera.pitch_deg", _ONE_TILT),
+    "mission.camera_pitch_deg": ("camera.pitch_deg", _ONE_TILT),
 }
 
 
@@ -46,8 +47,8 @@ def _check(default: Any, value: Any, key: str) -> Any:
         for k, v in value.items():
             sub = f"{key}.{k}" if key else str(k)
             if k not in default and sub in MOVED:
-                raise ConfigError(f"config key {sub!r} is now {MOVED[sub]!r} (one camera tilt for depth, "
-                                  "the pad check and the approach); rename it")
+                new, why = MOVED[sub]
+                raise ConfigError(f"config key {sub!r} is now {new!r} ({why}); rename it")
             if k not in default:
                 close = [d for d in default if d.startswith(str(k)[:3])]
                 hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(default)}"

@@ -228,7 +228,8 @@ class Orchestrator(Node):
         self.latency_budget_s: float | None = (
             float(config["sim"]["sync"]["latency_s"]) if clock.virtual() else None)
         self._held: _Result | None = None
-        self._scene_held: tuple[Any, float, float] | None = None  # (scene in J_k, its text shown since, arrived)
+        # The scene in J_k, when its text was first shown, when it arrived (_scene).
+        self._scene_held: tuple[Any, float, float] | None = None
         self._owed = False  # a tick found the LLM busy but not late: its answer is that tick's decision
 
     # --- set-up ------------------------------------------------------------------------------------
