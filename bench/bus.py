@@ -34,6 +34,7 @@ from dronesem.bus import Publisher, Subscriber, encode  # noqa: E402
 from dronesem.config import load_config  # noqa: E402
 from dronesem.messages import Frame, Sensors, Tof  # noqa: E402
 from dronesem.topics import topic  # noqa: E402
+from dronesem.stats import percentile  # noqa: E402
 
 OFFSET = 23000  # bus ports 28550.. and bare ports 40100.. (nothing of a running system)
 
@@ -166,7 +167,7 @@ def measure(name: str, config: dict, jpeg: bytes, rounds: int, n: int, thr_round
             for key, pair in order:
                 xs = sorted(pair.latency(n))
                 med[key].append(statistics.median(xs) * 1e6)
-                p95[key].append(xs[int(0.95 * (len(xs) - 1))] * 1e6)
+                p95[key].append(percentile(xs, 95) * 1e6)
         thr = {"bare": [], "bus": []}
         for r in range(thr_rounds):
             order = (("bare", bare), ("bus", bus)) if r % 2 == 0 else (("bus", bus), ("bare", bare))

@@ -33,13 +33,14 @@ from dronesem.config import load_config  # noqa: E402
 from dronesem.decide.llm.llama_backend import CONSTRAINS  # noqa: E402
 from dronesem.decide.structured_input import INPUT_FORMS  # noqa: E402
 from dronesem.messages import DetectedObject, Detections, Scene, Sensors, Tof  # noqa: E402
+from dronesem.stats import percentile  # noqa: E402
 
 PAPER_TOF = dict(left=1243, right=1911, front=3592, back=1531, up=1833, down=1627)
 
 
 def ms(xs):
     xs = sorted(xs)
-    return {"median": round(statistics.median(xs), 3), "p95": round(xs[int(0.95 * (len(xs) - 1))], 3),
+    return {"median": round(statistics.median(xs), 3), "p95": round(percentile(xs, 95), 3),
             "min": round(xs[0], 3), "max": round(xs[-1], 3), "n": len(xs)}
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from common import emit_json, parser, print_table  # noqa: E402
 
-from dronesem.api.state import percentile  # noqa: E402
+from dronesem.stats import percentile  # noqa: E402
 from dronesem.bus import Subscriber  # noqa: E402
 from dronesem.config import load_config  # noqa: E402
 from dronesem.endpoints import api_port  # noqa: E402
@@ -112,8 +112,8 @@ def main() -> int:
         "no_decision_hover_share": counts["no-decision hover"] / decisions if decisions else None,
         "exploring_s": round(t_end - first_decision, 1) if first_decision else None,
         "distinct_llm_answers": len(answers),
-        # The API's percentile, as for the latencies reported beside them.
-        "llm_tokens_computed": {q: percentile(sorted(tokens), v) if tokens else None
+        # The percentile of the latencies reported beside them (dronesem.stats).
+        "llm_tokens_computed": {q: percentile(tokens, v)
                                 for q, v in (("median", 50), ("p95", 95))},
         "top_reasons": reasons.most_common(8),
         "top_llm_answers": [[list(a), n] for a, n in answers.most_common(5)],

@@ -38,6 +38,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from common import emit_json, parser, print_table
 
+from dronesem.stats import percentile
+
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = {320: (320, 240), 640: (640, 480)}
 THREADS = os.cpu_count() or 1  # torch threads for the model stages (--threads)
@@ -70,7 +72,7 @@ def stats(ms: list[float]) -> dict:
     s = sorted(ms)
     return {
         "median_ms": round(statistics.median(s), 4),
-        "p90_ms": round(s[int(0.9 * (len(s) - 1))], 4),
+        "p90_ms": round(percentile(s, 90), 4),
         "runs": len(s),
     }
 

@@ -33,12 +33,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from dronesem.config import load_config  # noqa: E402
 from dronesem.vehicle import Vehicle  # noqa: E402
+from dronesem.stats import percentile  # noqa: E402
 
 
 def stats(xs: list[float]) -> dict:
     xs = sorted(xs)
     return {"n": len(xs), "median_ms": round(statistics.median(xs) * 1000, 3),
-            "p95_ms": round(xs[int(0.95 * (len(xs) - 1))] * 1000, 3), "max_ms": round(xs[-1] * 1000, 3)}
+            "p95_ms": round(percentile(xs, 95) * 1000, 3), "max_ms": round(xs[-1] * 1000, 3)}
 
 
 class Responder:

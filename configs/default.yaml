@@ -45,7 +45,7 @@ depth:
   ground_truth: false       # mode sim: the simulator's depth buffer instead of the network
   input_size: 266
   rate_hz: 4.0
-  conversion: tof-fit       # tof-fit (disparity scale and shift fitted to the front ToF) | affine
+  conversion: tof-fit       # tof-fit (disparity scale and shift fitted to the front ToF) | affine | model (a metric model's own metres)
   affine_scale: 3.0         # metres = affine_scale * (1 - normalised) + affine_offset
   affine_offset: 0.3
   region: median            # point | median | mean | min

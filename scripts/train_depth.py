@@ -7,18 +7,25 @@ from scratch) on the simulator's depth (scripts/make_dataset.py), and install it
     python scripts/train_depth.py --install runs/train/depth-sim   # copy a finished run
 
 The model: a DINOv2 backbone 192 wide with 6 layers (3 heads), the DPT neck
-[32, 64, 128, 256] with fusion 64 and head 32: 4.7 M parameters, relative
-depth (the head ends in a ReLU, as Depth-Anything-V2-Small's; its last bias
-starts at 1 so that the ReLU starts open), preprocessing
+[32, 64, 128, 256] with fusion 64 and head 32: 4.7 M parameters, preprocessing
 that of depth-anything/Depth-Anything-V2-Small-hf (the image processor is
 saved beside it, so the depth process loads it as any Depth Anything folder).
+Two heads (``--head``):
 
-The loss is Depth Anything's (MiDaS') scale- and shift-invariant loss on
-disparity: per image, prediction and 1 / true depth are each shifted by their
-median and scaled by their mean absolute deviation over the valid pixels
-(0.1..20 m), and the mean absolute difference of the two is the loss. So the
-network learns depth up to scale and shift, which the depth process fits to
-the front ToF at run time (perception/depth_metric.py).
+- ``metric`` (default): Depth-Anything-V2-Metric's head, a sigmoid times
+  ``--max-depth`` (20 m, the indoor models'), giving metres; its last bias
+  starts at the logit of 2 m. The loss is the scale-invariant log loss (SiLog,
+  λ 0.5) that Depth Anything V2's metric fine-tuning uses, on the valid pixels
+  (0.1..20 m). The camera of the simulator and of the drone is one camera at a
+  known height range, so metres are learnable; the depth process uses them as
+  they are or rescales them to the front ToF (perception/depth_metric.py).
+- ``relative``: Depth-Anything-V2-Small's ReLU head (its last bias starts at 1
+  so that the ReLU starts open) with Depth Anything's (MiDaS') scale- and
+  shift-invariant loss on disparity: per image, prediction and 1 / true depth
+  are each shifted by their median and scaled by their mean absolute deviation
+  over the valid pixels, and the mean absolute difference of the two is the
+  loss. Measured here: from scratch it stayed at the loss of a constant map
+  (models/README.md), so it is not the default.
 
 Training: AdamW, cosine decay after a linear warm-up, batches of ``--batch``
 frames at a short side drawn per step from ``--sizes`` (the processor's own
@@ -57,9 +64,9 @@ from dronesem.sim import dataset  # noqa: E402
 MIN_M, MAX_M = 0.1, 20.0
 
 
-def build_model(seed: int = 0):
+def build_model(seed: int = 0, head: str = "relative", max_depth: int = 20):
     import torch
-    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config, DPTImageProcessor
+    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
 
     torch.manual_seed(seed)
     backbone = Dinov2Config(
@@ -69,22 +76,32 @@ def build_model(seed: int = 0):
     )
     cfg = DepthAnythingConfig(
         backbone_config=backbone, reassemble_hidden_size=192, neck_hidden_sizes=[32, 64, 128, 256],
-        fusion_hidden_size=64, head_hidden_size=32, patch_size=14, depth_estimation_type="relative",
+        fusion_hidden_size=64, head_hidden_size=32, patch_size=14, depth_estimation_type=head,
+        max_depth=int(max_depth),
     )
     model = DepthAnythingForDepthEstimation(cfg)
+    if head == "metric":
+        # sigmoid(b) * max_depth = 2 m, the middle of the rooms' depths, at the start.
+        torch.nn.init.constant_(model.head.conv3.bias, math.log(2.0 / (max_depth - 2.0)))
+        return model, _processor()
     # The head ends in a ReLU (relative depth). From random weights about a third of
     # the map came out exactly 0 there, where no gradient flows: the first run
     # (runs/train/depth-sim) still had it after 350 steps and its beam disparity was 0,
     # so no ToF fit. The last conv's bias starts at 1 instead, which keeps the ReLU
     # open; the loss is shift-invariant, so the offset costs nothing.
     torch.nn.init.constant_(model.head.conv3.bias, 1.0)
+    return model, _processor()
+
+
+def _processor():
+    from transformers import DPTImageProcessor
+
     # The preprocessing of depth-anything/Depth-Anything-V2-Small-hf.
-    proc = DPTImageProcessor(
+    return DPTImageProcessor(
         do_resize=True, size={"height": 518, "width": 518}, keep_aspect_ratio=True, ensure_multiple_of=14,
         resample=3, do_rescale=True, rescale_factor=1 / 255, do_normalize=True,
         image_mean=[0.485, 0.456, 0.406], image_std=[0.229, 0.224, 0.225], do_pad=False,
     )
-    return model, proc
 
 
 def ssi_normalise(x, mask):
@@ -108,6 +125,21 @@ def ssi_loss(pred, disp, mask):
     t = ssi_normalise(disp, mask)
     diff = (p - t).abs() * mask
     return diff.sum() / mask.sum().clamp_min(1)
+
+
+def silog_loss(pred_m, disp, mask, lam: float = 0.5):
+    """The scale-invariant log loss on metres: sqrt(mean g^2 - lam (mean g)^2), g the
+    log ratio of predicted to true depth over the valid pixels (disp = 1 / depth)."""
+    import torch
+
+    g = (torch.log(pred_m.clamp_min(1e-3)) + torch.log(disp.clamp_min(1e-6)))[mask]
+    if g.numel() == 0:
+        return pred_m.sum() * 0.0
+    return torch.sqrt((g * g).mean() - lam * g.mean() ** 2 + 1e-8)
+
+
+def loss_for(head: str):
+    return silog_loss if head == "metric" else ssi_loss
 
 
 class Frames:
@@ -159,19 +191,28 @@ def batch(frames: Frames, idx, proc, short: int, rng: np.random.Generator | None
     return px, torch.from_numpy(np.stack(disp)), torch.from_numpy(np.stack(mask))
 
 
-def evaluate(model, frames: Frames, proc, short: int, n: int, bs: int) -> float:
+def evaluate(model, frames: Frames, proc, short: int, n: int, bs: int) -> tuple[float, float | None]:
+    """The loss on the first ``n`` val frames, and for a metric head the mean
+    absolute error (cm) at the pixels 0.5-4 m away (the issue's range)."""
     import torch
 
+    head = model.config.depth_estimation_type
+    lossf = loss_for(head)
     model.eval()
-    losses = []
+    losses, err, npx = [], 0.0, 0
     idx = np.arange(min(n, len(frames)))
     with torch.inference_mode():
         for i in range(0, len(idx), bs):
             px, disp, mask = batch(frames, idx[i:i + bs], proc, short, None)
             pred = model(pixel_values=px).predicted_depth
-            losses.append(float(ssi_loss(pred, disp, mask)) * len(px))
+            losses.append(float(lossf(pred, disp, mask)) * len(px))
+            if head == "metric":
+                true_m = 1.0 / disp.clamp_min(1e-6)
+                sel = mask & (true_m >= 0.5) & (true_m <= 4.0)
+                err += float((pred - true_m).abs()[sel].sum())
+                npx += int(sel.sum())
     model.train()
-    return sum(losses) / len(idx)
+    return sum(losses) / len(idx), (100.0 * err / npx if npx else None)
 
 
 def plot_log(log: Path, out: Path) -> None:
@@ -188,7 +229,16 @@ def plot_log(log: Path, out: Path) -> None:
     ax.plot([int(r["step"]) for r in rows], [float(r["loss"]) for r in rows], label="train (mean of 25 steps)")
     val = [r for r in rows if r["val_loss"]]
     ax.plot([int(r["step"]) for r in val], [float(r["val_loss"]) for r in val], "o-", label="val (generated houses)")
-    ax.set(xlabel="step", ylabel="scale- and shift-invariant loss", title="Depth Anything V2 (4.7 M) on the simulator")
+    metric = "val_mae_cm" in rows[0]
+    ax.set(xlabel="step", ylabel="SiLog loss (metric head)" if metric else "scale- and shift-invariant loss",
+           title="Depth Anything V2 (4.7 M) on the simulator")
+    if metric:
+        mae = [r for r in rows if r.get("val_mae_cm")]
+        ax2 = ax.twinx()
+        ax2.plot([int(r["step"]) for r in mae], [float(r["val_mae_cm"]) for r in mae], "s--", color="C3",
+                 label="val MAE 0.5-4 m (cm)")
+        ax2.set_ylabel("val MAE (cm)")
+        ax2.legend(loc="upper center")
     ax.legend()
     fig.tight_layout()
     fig.savefig(out, dpi=110)
@@ -216,7 +266,7 @@ def install(run: Path, out: Path, summary: dict | None = None) -> None:
         state = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=False)
         summary = {"command": f"python scripts/train_depth.py --name {run.name} (stopped at step {state['step']})",
                    "steps_done": state["step"], "took_s": round(float(state["took_s"]), 1),
-                   "best_val_ssi_loss": round(float(state["best"]), 5)}
+                   "best_val_loss": round(float(state["best"]), 5)}
     if summary is not None or (out / "train_summary.json").is_file():
         summary = dict(summary) if summary is not None else json.loads((out / "train_summary.json").read_text())
         if (run / "log.csv").is_file():
@@ -234,6 +284,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--sizes", default="182,266", help="short sides (px) drawn per step")
+    ap.add_argument("--head", choices=("metric", "relative"), default="metric")
+    ap.add_argument("--max-depth", type=int, default=20, help="metric head: metres at the sigmoid's top")
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--warmup", type=int, default=150)
     ap.add_argument("--seed", type=int, default=0)
@@ -260,7 +312,8 @@ def main(argv=None) -> int:
     train, val = Frames(args.data, "train"), Frames(args.data, "val")
     print(f"{args.data}: {len(train)} train, {len(val)} val frames "
           f"({len(train.bad) + len(val.bad)} corrupt files skipped)", flush=True)
-    model, proc = build_model(args.seed)
+    model, proc = build_model(args.seed, args.head, args.max_depth)
+    lossf = loss_for(args.head)
     nparams = sum(p.numel() for p in model.parameters())
     print(f"Depth Anything V2, {nparams / 1e6:.2f} M parameters", flush=True)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=0.01)
@@ -285,7 +338,7 @@ def main(argv=None) -> int:
         print(f"resumed at step {step}", flush=True)
     else:
         rng = np.random.default_rng(args.seed)
-        (run / "log.csv").write_text("step,lr,loss,val_loss,short_side,s_per_step,elapsed_s\n")
+        (run / "log.csv").write_text("step,lr,loss,val_loss,val_mae_cm,short_side,s_per_step,elapsed_s\n")
     model.train()
     t0 = time.time()
     order = rng.permutation(len(train))
@@ -302,19 +355,19 @@ def main(argv=None) -> int:
         for g in opt.param_groups:
             g["lr"] = lr_at(step)
         pred = model(pixel_values=px).predicted_depth
-        loss = ssi_loss(pred, disp, mask)
+        loss = lossf(pred, disp, mask)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         step += 1
-        running += float(loss)
+        running += float(loss.detach())
         n_run += 1
         dt = time.time() - ts
-        val_loss = ""
+        val_loss, val_mae = "", ""
         if step % args.eval_every == 0 or step == args.steps:
-            v = evaluate(model, val, proc, sizes[-1], args.eval_frames, args.batch)
-            val_loss = f"{v:.5f}"
+            v, mae = evaluate(model, val, proc, sizes[-1], args.eval_frames, args.batch)
+            val_loss, val_mae = f"{v:.5f}", ("" if mae is None else f"{mae:.2f}")
             if v < best:
                 best = v
                 model.save_pretrained(str(run / "best"))
@@ -324,16 +377,17 @@ def main(argv=None) -> int:
         if step % 25 == 0 or val_loss:
             elapsed = took_before + time.time() - t0
             with open(run / "log.csv", "a") as f:
-                f.write(f"{step},{lr_at(step - 1):.6g},{running / max(n_run, 1):.5f},{val_loss},{short},"
+                f.write(f"{step},{lr_at(step - 1):.6g},{running / max(n_run, 1):.5f},{val_loss},{val_mae},{short},"
                         f"{dt:.2f},{elapsed:.0f}\n")
             print(f"step {step}/{args.steps} loss {running / max(n_run, 1):.4f} val {val_loss or '-'} "
+                  f"{'MAE ' + val_mae + ' cm ' if val_mae else ''}"
                   f"{dt:.2f} s/step {elapsed / 3600:.2f} h", flush=True)
             running, n_run = 0.0, 0
     took = took_before + time.time() - t0
     summary = {
         "command": "python " + " ".join([os.path.relpath(Path(sys.argv[0]).resolve(), ROOT)] + sys.argv[1:]),
-        "seed": args.seed, "steps": args.steps, "batch": args.batch, "sizes": sizes, "lr": args.lr,
-        "params_m": round(nparams / 1e6, 3), "took_s": round(took, 1), "best_val_ssi_loss": round(best, 5),
+        "seed": args.seed, "head": args.head, "steps": args.steps, "batch": args.batch, "sizes": sizes, "lr": args.lr,
+        "params_m": round(nparams / 1e6, 3), "took_s": round(took, 1), "best_val_loss": round(best, 5),
         "train_frames": len(train), "val_frames": len(val),
     }
     (run / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -10,7 +10,8 @@ import pytest
 from dronesem.api.app import (
     ApiConfigError, ControlSender, check_bind, create_app, parse_nvidia_smi,
 )
-from dronesem.api.state import BusState, LatencyTracker, percentile, to_jsonable
+from dronesem.api.state import BusState, LatencyTracker, to_jsonable
+from dronesem.stats import percentile
 from dronesem.bus import Broker, Subscriber
 from dronesem.messages import (
     Command, Depth, DetectedObject, Detections, Frame, Health, ProcessState, Sensors, Tof,
@@ -95,6 +96,8 @@ def feed_system(state, now=None):
 def test_percentile_and_tracker_window():
     assert percentile([1.0, 2.0, 3.0, 4.0], 50) == 2.5
     assert percentile([5.0], 95) == 5.0
+    assert percentile([4.0, 1.0, 3.0, 2.0], 95) == pytest.approx(3.85)  # unsorted in, numpy's p95
+    assert percentile([], 50) is None
     lt = LatencyTracker(max_samples=3, window_s=10.0)
     for i, v in enumerate([1000.0, 10.0, 20.0, 30.0]):  # the first falls out (maxlen 3)
         lt.add("x", v, now=100.0 + i)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from dronesem.perception.depth_metric import (
+    Converter,
     MetricDepth,
     TofFit,
     affine,
@@ -241,3 +242,40 @@ def test_a_one_frame_window_gives_each_frame_its_own_scale():
             fit.add(raw, box, float(z[0, 30]), t=float(k))
         assert one.convert(raw, float(k)).metres == pytest.approx(z, rel=1e-3)
     assert not np.allclose(many.convert(raw, 3.0).metres, z, rtol=0.05)
+
+
+def _dcfg(**kw) -> dict:
+    d = {"conversion": "tof-fit", "affine_scale": 3.0, "affine_offset": 0.3, "tof_window": 1,
+         "tof_window_s": 5.0, "tof_percentile": 90.0}
+    d.update(kw)
+    return d
+
+
+def test_converter_on_a_metric_model():
+    """A metric model's metres: as they are (model), rescaled so the beam reads the
+    ToF (tof-fit), and its own metres, not the affine map, while there is no fit."""
+    z = np.tile(np.linspace(0.5, 4.0, 64, dtype=np.float32), (48, 1))
+    box = [30, 20, 31, 28]
+    net = z * 1.25  # the network 25 % too far everywhere
+    as_is = Converter(_dcfg(conversion="model"), metric=True).convert(net, box, None, 0.0)
+    assert as_is.conversion == "model" and as_is.metres == pytest.approx(net) and not as_is.note
+    conv = Converter(_dcfg(), metric=True)
+    first = conv.convert(net, box, None, 0.0)
+    assert first.conversion == "model" and first.note == "no valid front ToF reading"
+    fitted = conv.convert(net, box, float(z[0, 30]), 1.0)
+    assert fitted.conversion == "tof-fit" and fitted.metres == pytest.approx(z, rel=1e-3)
+    assert conv.disparity(net) == pytest.approx(1.0 / net)
+
+
+def test_converter_on_a_relative_model_falls_back_to_the_affine_map():
+    raw = np.tile(np.linspace(0.2, 2.0, 64, dtype=np.float32), (48, 1))
+    md = Converter(_dcfg(), metric=False).convert(raw, [30, 20, 31, 28], None, 0.0)
+    assert md.conversion == "affine" and md.note == "no valid front ToF reading"
+    assert md.metres.min() == pytest.approx(0.3) and md.metres.max() == pytest.approx(3.3)
+
+
+def test_converter_refuses_what_cannot_work():
+    with pytest.raises(ValueError, match="depth.conversion 'magic'"):
+        Converter(_dcfg(conversion="magic"))
+    with pytest.raises(ValueError, match="needs a metric depth model"):
+        Converter(_dcfg(conversion="model"), metric=False)

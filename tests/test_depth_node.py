@@ -116,6 +116,7 @@ def test_depth_process_fits_metres_to_the_front_tof(bus_config, depth_model):
         "standin": False,
         "device": "cpu",
         "threads": 1,
+        "head": "relative",
     }
     assert node.info["depth"]["conversion"] == "tof-fit"
     assert node.info["depth"]["fit"]["pairs"] >= 2
@@ -278,3 +279,56 @@ def test_bad_settings_fail_at_start(bus_config, depth_model):
         DepthNode(_with(bus_config, "depth.conversion=magic"))
     with pytest.raises(ValueError, match="depth.threads"):
         DepthNode(_with(bus_config, "depth.threads=-1"))
+
+
+@pytest.fixture(scope="session")
+def metric_depth_model(tmp_path_factory) -> Path:
+    return tiny_models.depth_anything(tmp_path_factory.mktemp("models"), head="metric")
+
+
+def test_a_metric_model_gives_metres_itself(bus_config, metric_depth_model):
+    """depth.conversion=model: a metric head's output is published as it is, in metres,
+    and the wrapper says which head it loaded."""
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={metric_depth_model}", "depth.rate_hz=20.0",
+                "depth.conversion=model", "depth.dtype=float32")
+    frames, sub = Publisher("frames", cfg), Subscriber("depth", cfg)
+    with Running(DepthNode(cfg)) as node:
+        got = _feed_until(frames, sub, _frame)
+    frames.close()
+    sub.close()
+    assert got and got[-1].conversion == "model" and got[-1].kind == "metric"
+    metres = depth_map(got[-1])
+    raw = DepthAnything(metric_depth_model, input_size=266)(cv2.imread(str(FRAMES[got[-1].frame_id % len(FRAMES)])))
+    assert np.allclose(metres, np.clip(raw, 0.05, 20.0), rtol=1e-4, atol=1e-4)
+    assert 0.0 < metres.min() and metres.max() <= 20.0
+    assert node.info["model"]["head"] == "metric"
+    assert "tof_fallback" not in node.errors
+
+
+def test_a_metric_model_with_the_tof_fit_is_rescaled_to_the_tof(bus_config, metric_depth_model):
+    """tof-fit on a metric model: its metres enter the fit as 1 / metres, so the map's
+    near end in the beam comes out at the ToF's depth."""
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={metric_depth_model}", "depth.rate_hz=20.0")
+    node = DepthNode(cfg)
+    try:
+        node.model = DepthAnything(metric_depth_model, input_size=266)
+        node.conv.set_metric(node.model.metric)
+        K = [300.0, 300.0, 160.0, 120.0]
+        raw = node.model(cv2.imread(str(FRAMES[0])))
+        node.tof_history.append((1001.0, 1800))
+        md = node.to_metres(raw, _frame(1, stamp=1001.0, intrinsics=K))
+        assert md.conversion == "tof-fit"
+        box = node.beam_box(_frame(1, intrinsics=K), 320, 240)
+        near = -depth_metric.beam_disparity(-md.metres, box, 90.0)
+        assert near == pytest.approx(depth_metric.tof_camera_z(1.8, 0.12, 0.04, 10.0), rel=0.02)
+    finally:
+        node._health.close()
+
+
+def test_conversion_model_with_a_relative_model_is_refused_in_one_line(bus_config, depth_model, caplog):
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={depth_model}", "depth.conversion=model")
+    with caplog.at_level(logging.ERROR, logger="dronesem.depth"):
+        assert depth_node.main(cfg) == 2
+    errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1 and "\n" not in errors[0]
+    assert "metric" in errors[0] and "tof-fit" in errors[0] and str(depth_model) in errors[0]

@@ -114,7 +114,7 @@ def test_eval_perception_command_on_tiny_models(heldout, tiny, capsys, tmp_path)
     assert r["sizes"]["boxes"] == "detector" and r["latency"]["stages"]
     # The table reads the same report.
     text = perception.format_table(r)
-    assert "mAP50" in text and "simulator depth (ToF fit, as run)" in text and "latency per stage" in text
+    assert "mAP50" in text and "simulator depth (as run)" in text and "latency per stage" in text
 
 
 def test_a_bad_model_is_one_line(heldout, tmp_path, capsys):

@@ -49,9 +49,12 @@ def yolo(root: Path, confident: bool = False) -> Path:
     return path
 
 
-def depth_anything(root: Path) -> Path:
-    if "depth" in _cache:
-        return _cache["depth"]
+def depth_anything(root: Path, head: str = "relative") -> Path:
+    """A tiny Depth Anything V2 saved in the real format; ``head`` "metric" gives
+    one whose head outputs metres (sigmoid x max_depth), as the shipped one does."""
+    key = f"depth-{head}"
+    if key in _cache:
+        return _cache[key]
     _offline(root)
     import torch
     from transformers import (
@@ -80,7 +83,8 @@ def depth_anything(root: Path) -> Path:
         fusion_hidden_size=16,
         head_hidden_size=8,
         patch_size=14,
-        depth_estimation_type="relative",
+        depth_estimation_type=head,
+        max_depth=20,
         # The default 0.02 leaves a random map flat to 1e-7; 0.2 gives it a range, as a
         # trained model's has, so normalisation and the ToF fit see real structure.
         initializer_range=0.2,
@@ -100,10 +104,10 @@ def depth_anything(root: Path) -> Path:
         image_std=[0.229, 0.224, 0.225],
         do_pad=False,
     )
-    path = root / "tiny-depth-anything"
+    path = root / ("tiny-depth-anything" if head == "relative" else f"tiny-depth-anything-{head}")
     model.save_pretrained(str(path))
     proc.save_pretrained(str(path))
-    _cache["depth"] = path
+    _cache[key] = path
     return path
 
 

@@ -20,6 +20,7 @@ import msgspec
 import zmq
 
 from ..bus import RateMeter, SubMaster
+from ..stats import percentile
 from ..messages import Health, ProcessState
 from ..topics import TOPICS
 
@@ -28,17 +29,6 @@ log = logging.getLogger("dronesem.api")
 # A process whose newest heartbeat is older than this is shown as not alive
 # when no supervisor says otherwise (heartbeats come every second).
 HEARTBEAT_ALIVE_S = 3.0
-
-
-def percentile(sorted_vals: list[float], q: float) -> float:
-    """Linear-interpolated percentile of an already sorted list (q in 0..100)."""
-    if not sorted_vals:
-        return math.nan
-    k = (len(sorted_vals) - 1) * q / 100.0
-    lo, hi = math.floor(k), math.ceil(k)
-    if lo == hi:
-        return sorted_vals[lo]
-    return sorted_vals[lo] + (sorted_vals[hi] - sorted_vals[lo]) * (k - lo)
 
 
 class LatencyTracker:

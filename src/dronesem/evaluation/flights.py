@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from ..stats import percentile
+
 POLICIES = ("rule", "llm")
 OUTCOMES = ("direct", "other_route", "wandering", "repetitive", "failure")
 OUTCOME_LABELS = {"direct": "direct route 1→2→4→6", "other_route": "other route to the pad",
@@ -111,10 +113,6 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     mid = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
     return (max(0.0, mid - half), min(1.0, mid + half))
-
-
-def percentile(xs: list[float], q: float) -> float | None:
-    return float(np.percentile(xs, q)) if xs else None
 
 
 def trial_metrics(report: dict, log_arrays: dict, plan, offsets_mm: dict[str, int], failed: bool) -> dict:

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..decide.output import KEYS
+from ..stats import percentile
 
 DEFAULT_SCENES = "configs/eval/llm_heldout.jsonl"
 DEFAULT_ADAPTER = "models/smollm2-135m-nav-lora.gguf"
@@ -100,15 +101,6 @@ def within_10pct(p: float, label: float) -> bool:
     return abs(round(p, 6) - label) <= 0.1 * abs(label) + 1e-9
 
 
-def percentile(xs: list[float], q: float) -> float | None:
-    if not xs:
-        return None
-    s = sorted(xs)
-    k = (len(s) - 1) * q
-    lo, hi = math.floor(k), math.ceil(k)
-    return s[lo] + (s[hi] - s[lo]) * (k - lo)
-
-
 def score(labels: list[tuple], answers: Answers, dead_band=DEAD_BAND, tolerance=TOLERANCE,
           timeout_ms: float | None = None) -> dict:
     """The table's row for one policy (see the module docstring)."""
@@ -148,7 +140,7 @@ def score(labels: list[tuple], answers: Answers, dead_band=DEAD_BAND, tolerance=
         "em": em, "pm": sum(pm_k) / 4, "pm_per_key": dict(zip(KEYS, pm_k)),
         "paper_pm10": sum(pm10_k) / 4, "paper_em10": em10,
         "bleu": sum(bleu) / n, "rouge_l": sum(rl) / n,
-        "median_ms": statistics.median(ms) if ms else None, "p95_ms": percentile(ms, 0.95),
+        "median_ms": statistics.median(ms) if ms else None, "p95_ms": percentile(ms, 95),
         "mean_ms": statistics.fmean(ms) if ms else None,
         "invalid": (n - len(valid)) / n,
         "distinct_answers": len({tuple(round(v, 2) for v in p) for p in valid}),

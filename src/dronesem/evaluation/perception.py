@@ -9,8 +9,9 @@ simulator on renders of the paper's house, which no training ever sees
   so any YOLO ``.pt`` can be measured, COCO's too. Matching and AP are
   ultralytics' (IoU 0.5:0.95, ``ap_per_class``).
 - **depth**: the depth network through the depth process's own conversion
-  (``depth_metric.TofFit``: scale and shift fitted to the front ToF over a
-  window of frames, on each held-out flight in order) against the simulator's
+  (``depth_metric.Converter``, as ``depth.conversion`` says: by default scale
+  and shift fitted to the front ToF over a window of frames, on each held-out
+  flight in order) against the simulator's
   depth, at the pixels 0.5-4 m away: MAE, RMSE, δ<1.25, Pearson r (per pixel,
   and over 30 bins of 0.1-3 m as the paper computed it); and against the ToF
   (the map's nearest depth in the beam against the ToF reading), with the
@@ -248,7 +249,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     fallbacks, frames, ms = 0, 0, []
     maps: dict[str, np.ndarray] = {}
     for seq in dataset.iter_sequences(items, meta):
-        fit = depth_metric.TofFit(int(dcfg["tof_window"]), float(dcfg["tof_window_s"]), float(dcfg["tof_percentile"]))
+        conv = depth_metric.Converter(dcfg, metric=bool(getattr(model, "metric", False)))
         for k, it in enumerate(seq):
             m = meta.get(it.name, {})
             bgr = cv2.imread(str(it.image), cv2.IMREAD_COLOR)
@@ -265,13 +266,8 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
                 m.get("offset_up_m", dcfg["tof_offset_up_m"]))
             tof = m.get("tof_front_m")
             z_tof = depth_metric.tof_camera_z(tof, off_f, off_u, pitch) if tof else None
-            t = k * FRAME_DT_S
-            fit.add(raw, box, z_tof, t)
-            md = fit.convert(raw, t)
-            if md is None:
-                fallbacks += 1
-                md = depth_metric.affine(depth_metric.normalise(raw), float(dcfg["affine_scale"]),
-                                         float(dcfg["affine_offset"]))
+            md = conv.convert(raw, box, z_tof, k * FRAME_DT_S)
+            fallbacks += bool(md.note)
             metres = md.metres
             if keep_maps:
                 maps[it.name] = metres
@@ -280,7 +276,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             if valid.sum() < 10:
                 continue
             acc.add(metres[valid], gt[valid])
-            acc_aligned.add(_aligned(raw, gt, valid)[valid], gt[valid])
+            acc_aligned.add(_aligned(conv.disparity(raw), gt, valid)[valid], gt[valid])
             if z_tof is not None:
                 near = depth_metric.beam_disparity(-metres, box, float(dcfg["tof_percentile"]))
                 if near is not None:
@@ -289,7 +285,8 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             if tof and true_tof:
                 acc_tof_truth.add(np.array([tof]), np.array([true_tof]))
     return {
-        "frames": frames, "range_m": list(DEPTH_RANGE), "tof_fit_fallback_frames": fallbacks,
+        "frames": frames, "range_m": list(DEPTH_RANGE), "conversion": dcfg["conversion"],
+        "head": "metric" if getattr(model, "metric", False) else "relative", "tof_fit_fallback_frames": fallbacks,
         "ms_per_frame": round(float(np.median(ms)), 1) if ms else None,
         "vs_truth": acc.result(), "vs_truth_aligned_per_frame": acc_aligned.result(),
         "vs_tof": acc_tof.result(), "tof_vs_truth": acc_tof_truth.result(),
@@ -449,7 +446,7 @@ def evaluate(config: dict, data: str | Path, detector: str | None = None, depth:
         model = DepthAnything(path, int(config["depth"]["input_size"]), "cpu", int(config["depth"]["threads"]))
         res, maps = eval_depth(model, items, meta, config, keep_maps=True)
         out["depth"] = {"model": str(path), "input_size": int(config["depth"]["input_size"]), **res}
-    out["sizes"] = {"depth": "network + ToF fit" if maps else "simulator truth",
+    out["sizes"] = {"depth": f"network, {config['depth']['conversion']}" if maps else "simulator truth",
                     "boxes": "detector" if det is not None else "true boxes",
                     **eval_sizes(det, items, meta, names, priors, float(config["detector"]["conf"]), maps)}
     if record:
@@ -473,11 +470,12 @@ def format_table(r: dict) -> str:
             lines.append(f"  {c:<14} {v['n']:>5} {v['ap50']:>6.3f} {v['ap50_95']:>8.3f} {v['p']:>6.3f} {v['r']:>6.3f}")
     dp = r.get("depth")
     if dp:
-        lines += ["", f"depth {dp['model']} (input {dp['input_size']} px, {dp['ms_per_frame']} ms/frame, "
+        lines += ["", f"depth {dp['model']} ({dp.get('head', 'relative')} head, conversion "
+                      f"{dp.get('conversion', 'tof-fit')}, input {dp['input_size']} px, {dp['ms_per_frame']} ms/frame, "
                       f"{dp['frames']} frames, pixels {dp['range_m'][0]}-{dp['range_m'][1]} m, "
                       f"{dp['tof_fit_fallback_frames']} frames without a ToF fit)",
                   f"  {'against':<34} {'MAE cm':>7} {'RMSE cm':>8} {'d<1.25':>7} {'r':>7} {'r 30 bins':>9}"]
-        for key, label in (("vs_truth", "simulator depth (ToF fit, as run)"),
+        for key, label in (("vs_truth", "simulator depth (as run)"),
                            ("vs_truth_aligned_per_frame", "simulator depth (aligned per frame)"),
                            ("vs_tof", "front ToF (map at the beam)"), ("tof_vs_truth", "ToF itself vs truth")):
             v = dp[key]

@@ -27,9 +27,16 @@ a high percentile (the near end) of the map inside the beam box.
 
 Other conversions: ``affine`` (a configured map on the normalised map,
 ``metres = scale (1 - n) + offset``, for a camera calibrated against a ruler,
-and the fallback with no ToF fit) and ``from_ground_truth`` (the simulator's
-depth buffer, already metric). ``MetricDepth.conversion`` says which was used;
-it goes into the depth message.
+and the fallback with no ToF fit), ``model`` (a metric Depth Anything, whose
+head, ``depth_estimation_type: metric``, gives metres itself: used as it is)
+and ``from_ground_truth`` (the simulator's depth buffer, already metric).
+``MetricDepth.conversion`` says which was used; it goes into the depth message.
+
+``Converter`` is the one place that picks among them for a model's raw output;
+the depth process and ``dronesem eval perception`` both convert through it. A
+metric model's metres enter the ToF fit as their inverse (a disparity whose
+scale is 1 and shift 0 when the network is right), and without a fit its own
+metres are the fallback, not the affine map.
 """
 
 from __future__ import annotations
@@ -41,13 +48,14 @@ from dataclasses import dataclass
 import numpy as np
 
 METHODS = ("point", "median", "mean", "min")
+CONVERSIONS = ("tof-fit", "affine", "model")
 
 
 @dataclass
 class MetricDepth:
     metres: np.ndarray  # float32 (H, W)
     kind: str = "metric"
-    conversion: str = "tof-fit"  # "tof-fit" | "affine" | "ground-truth"
+    conversion: str = "tof-fit"  # "tof-fit" | "affine" | "model" | "ground-truth"
     scale: float = 1.0  # tof-fit: s of 1/z = s d + t; affine: metres per unit of (1 - n)
     offset: float = 0.0  # tof-fit: t (1/m); affine: metres at n = 1
     note: str = ""  # why a fallback was taken, when one was
@@ -322,6 +330,61 @@ def affine(normalised: np.ndarray, scale: float, offset: float) -> MetricDepth:
     return MetricDepth(
         metres.astype(np.float32, copy=False), "metric", "affine", float(scale), float(offset)
     )
+
+
+def from_model(metres: np.ndarray, min_m: float = 0.05, max_m: float = 20.0) -> MetricDepth:
+    """A metric model's own metres, clipped to [min_m, max_m] (non-finite: max_m)."""
+    m = np.nan_to_num(np.asarray(metres, dtype=np.float32), nan=max_m, posinf=max_m, neginf=max_m)
+    return MetricDepth(np.clip(m, min_m, max_m).astype(np.float32, copy=False), "metric", "model", 1.0, 0.0)
+
+
+class Converter:
+    """A depth network's raw output to metres, as the config's ``depth`` section says.
+
+    ``metric`` is True for a model with a metric head (its raw output is metres),
+    False for a relative one (disparity up to scale and shift), None until the
+    model is loaded (``set_metric``). ``convert`` takes
+    the raw map, the ToF beam box in it, the ToF depth along the camera axis
+    (None without a reading) and the frame's time."""
+
+    def __init__(self, dcfg: dict, metric: bool | None = None):
+        if dcfg["conversion"] not in CONVERSIONS:
+            raise ValueError(f"depth.conversion {dcfg['conversion']!r}: use one of {', '.join(CONVERSIONS)}")
+        self.conversion = str(dcfg["conversion"])
+        self.affine_scale, self.affine_offset = float(dcfg["affine_scale"]), float(dcfg["affine_offset"])
+        self.fit = TofFit(int(dcfg["tof_window"]), float(dcfg["tof_window_s"]), float(dcfg["tof_percentile"]))
+        self.metric = False
+        if metric is not None:
+            self.set_metric(metric)
+
+    def set_metric(self, metric: bool) -> None:
+        if self.conversion == "model" and not metric:
+            raise ValueError("depth.conversion model needs a metric depth model (depth_estimation_type: metric "
+                             "in its config.json); use tof-fit or affine for a relative one")
+        self.metric = bool(metric)
+        self.fit.reset()
+
+    def disparity(self, raw: np.ndarray) -> np.ndarray:
+        """What the fit and the display work on: larger = nearer."""
+        if not self.metric:
+            return raw
+        with np.errstate(divide="ignore"):
+            return np.float32(1.0) / np.maximum(np.asarray(raw, dtype=np.float32), np.float32(1e-3))
+
+    def convert(self, raw: np.ndarray, box: Sequence[float] | None, tof_z: float | None, t: float) -> MetricDepth:
+        if self.conversion == "model":
+            return from_model(raw, self.fit.min_m, self.fit.max_m)
+        disp = self.disparity(raw)
+        if self.conversion == "affine":
+            return affine(normalise(disp), self.affine_scale, self.affine_offset)
+        if box is not None:
+            self.fit.add(disp, box, tof_z, t)
+        md = self.fit.convert(disp, t)
+        if md is None:
+            md = (from_model(raw, self.fit.min_m, self.fit.max_m) if self.metric
+                  else affine(normalise(disp), self.affine_scale, self.affine_offset))
+            md.note = "no valid front ToF reading" if tof_z is None else "the ToF pairs fit no positive scale"
+        return md
 
 
 def from_ground_truth(metres: np.ndarray) -> MetricDepth:

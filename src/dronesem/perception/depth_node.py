@@ -2,10 +2,10 @@
 
 Paper §Depth Estimation: the model's relative inverse depth is min-max
 normalised to [0, 1] for display; docs/architecture.md §6: metres come from one
-place (``depth_metric``): scale and shift of the disparity fitted to the front
-ToF over a window of recent frames (``depth_metric.TofFit``, default), or an
-affine map from the config, and the message says which (``kind``,
-``conversion``). The map is published at the frame's size so a bounding box in
+place (``depth_metric.Converter``): scale and shift of the disparity fitted to the
+front ToF over a window of recent frames (``depth_metric.TofFit``, default), an
+affine map from the config, or a metric model's own metres, and the message says
+which (``kind``, ``conversion``). The map is published at the frame's size so a bounding box in
 frame pixels indexes it directly.
 
 Stand-in (docs/architecture.md §9): with no weights and ``mode: sim``, the simulator's
@@ -76,6 +76,8 @@ class DepthAnything:
             self.model = (
                 DepthAnythingForDepthEstimation.from_pretrained(str(self.path)).to(device).eval()
             )
+            # A metric head (sigmoid x max_depth) gives metres; a relative one disparity.
+            self.metric = self.model.config.depth_estimation_type == "metric"
         except (
             Exception
         ) as e:  # transformers raises OSError, ValueError, KeyError... for a bad folder
@@ -87,7 +89,8 @@ class DepthAnything:
             ) from e
 
     def __call__(self, bgr: np.ndarray) -> np.ndarray:
-        """Raw relative inverse depth (larger = nearer), float32, at the image's size."""
+        """The raw map, float32, at the image's size: relative inverse depth (larger =
+        nearer), or metres for a metric model (``self.metric``)."""
         torch = self.torch
         h, w = bgr.shape[:2]
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
@@ -122,8 +125,6 @@ class DepthNode(Node):
         self.cfg = d
         if d["dtype"] not in DTYPES:
             raise ValueError(f"depth.dtype {d['dtype']!r} is not one of {', '.join(DTYPES)}")
-        if d["conversion"] not in ("tof-fit", "affine"):
-            raise ValueError(f"depth.conversion {d['conversion']!r}: use tof-fit or affine")
         if int(d["threads"]) < 0:
             raise ValueError(f"depth.threads {d['threads']}: use 0 (torch's default) or a number of threads")
         self._depth_pub, self._sm, self._sim_sub = depth, sm, sim_sub
@@ -135,8 +136,8 @@ class DepthNode(Node):
         self.last_ms = 0.0
         self.last_conversion = ""
         self._cams = FrameCameras(config, keep=1)
-        self.fit = depth_metric.TofFit(int(d["tof_window"]), float(d["tof_window_s"]),
-                                       float(d["tof_percentile"]))
+        self.conv = depth_metric.Converter(d)  # set_metric once the model is loaded
+        self.fit = self.conv.fit
         self.pitch_deg = camera_pitch_deg(config)  # the camera's tilt against the ToF beam
         self.tof_history: collections.deque[tuple[float, int | None]] = collections.deque(maxlen=256)
         self.last_range: tuple[float, float] | None = None
@@ -148,12 +149,17 @@ class DepthNode(Node):
             device = pick_device(self.cfg["device"])
             self.log.info("loading depth model %s on %s", st.path, device)
             self.model = DepthAnything(st.path, self.cfg["input_size"], device, int(self.cfg["threads"]))
+            try:
+                self.conv.set_metric(self.model.metric)
+            except ValueError as e:
+                raise models.ModelLoadError("depth", f"{st.path}: {e}") from e
             self.info["model"] = {
                 "role": "depth",
                 "path": st.path,
                 "standin": False,
                 "device": device,
                 "threads": int(self.cfg["threads"]),
+                "head": "metric" if self.model.metric else "relative",
             }
         elif st.in_use == "standin":
             self.standin = True
@@ -194,30 +200,25 @@ class DepthNode(Node):
                                          self.pitch_deg, float(self.cfg["tof_vfov_deg"]))
 
     def to_metres(self, raw: np.ndarray, frame: Frame) -> depth_metric.MetricDepth:
-        """The model's raw disparity -> metres. tof-fit: this frame's (beam disparity,
-        1/ToF depth) pair joins the window and the window's scale and shift convert
-        the raw map (never the min-max normalised one, which is for display); with no
-        fit yet (no recent ToF reading) the affine map on the normalised map."""
-        norm = depth_metric.normalise(raw)
-        finite = raw[np.isfinite(raw)]
+        """The model's raw map -> metres through ``depth_metric.Converter``: with
+        tof-fit this frame's (beam disparity, 1/ToF depth) pair joins the window and
+        the window's scale and shift convert the raw disparity (never the min-max
+        normalised one, which is for display); with no fit yet (no recent ToF
+        reading) the affine map, or a metric model's own metres."""
+        disp = self.conv.disparity(raw)
+        finite = disp[np.isfinite(disp)]
         self.last_range = (float(finite.min()), float(finite.max())) if finite.size else None
-        scale, offset = float(self.cfg["affine_scale"]), float(self.cfg["affine_offset"])
-        if self.cfg["conversion"] == "affine":
-            return depth_metric.affine(norm, scale, offset)
         h, w = raw.shape
         t = frame.src_stamp if frame.src_stamp is not None else time.time()
-        tof = self.front_tof_m(frame.src_stamp)
         z = None
-        if tof is not None:
-            z = depth_metric.tof_camera_z(tof, float(self.cfg["tof_offset_fwd_m"]),
-                                          float(self.cfg["tof_offset_up_m"]), self.pitch_deg)
-        self.fit.add(raw, self.beam_box(frame, w, h), z, t)
-        md = self.fit.convert(raw, t)
-        if md is None:
-            why = "no valid front ToF reading" if z is None else "the ToF pairs fit no positive scale"
-            md = depth_metric.affine(norm, scale, offset)
-            md.note = why
-            self.count_error("tof_fallback", f"depth scale not fitted ({why}): affine map used")
+        if self.conv.conversion == "tof-fit":
+            tof = self.front_tof_m(frame.src_stamp)
+            if tof is not None:
+                z = depth_metric.tof_camera_z(tof, float(self.cfg["tof_offset_fwd_m"]),
+                                              float(self.cfg["tof_offset_up_m"]), self.pitch_deg)
+        md = self.conv.convert(raw, self.beam_box(frame, w, h), z, t)
+        if md.note:
+            self.count_error("tof_fallback", f"depth scale not fitted ({md.note}): {md.conversion} map used")
         return md
 
     def camera_for(self, frame: Frame):
