@@ -81,8 +81,6 @@ def build_model(seed: int = 0, head: str = "relative", max_depth: int = 20):
     )
     model = DepthAnythingForDepthEstimation(cfg)
     if head == "metric":
-        # sigmoid(b) * max_depth = 2 m, the middle of the rooms' depths, at the start.
-        torch.nn.init.constant_(model.head.conv3.bias, math.log(2.0 / (max_depth - 2.0)))
         return model, _processor()
     # The head ends in a ReLU (relative depth). From random weights about a third of
     # the map came out exactly 0 there, where no gradient flows: the first run
@@ -91,6 +89,40 @@ def build_model(seed: int = 0, head: str = "relative", max_depth: int = 20):
     # open; the loss is shift-invariant, so the offset costs nothing.
     torch.nn.init.constant_(model.head.conv3.bias, 1.0)
     return model, _processor()
+
+
+def calibrate_init(model, pixel_values, start_m: float = 2.0, logit_std: float = 0.5) -> dict:
+    """A data-dependent start for the metric head (LSUV's idea, Mishkin & Matas 2015).
+
+    transformers initialises the DPT neck and head with N(0, 0.02): through their
+    ten-odd convolutions the signal shrinks to a map flat to 2e-5 m, the loss of a
+    constant map, where the first runs stayed (models/README.md). So the neck's and
+    head's convolutions start as He-normal (the fan-in, ReLU), and the last one is
+    rescaled on one batch so that its logits spread by ``logit_std`` around the
+    logit of ``start_m``: the map starts at ~2 m with structure, the sigmoid open."""
+    import torch
+
+    for mod in list(model.neck.modules()) + list(model.head.modules()):
+        if isinstance(mod, (torch.nn.Conv2d, torch.nn.ConvTranspose2d)):
+            torch.nn.init.kaiming_normal_(mod.weight, nonlinearity="relu")
+            if mod.bias is not None:
+                torch.nn.init.zeros_(mod.bias)
+    def logits():
+        got = {}
+        hook = model.head.conv3.register_forward_hook(lambda m, i, o: got.__setitem__("x", o.detach()))
+        try:
+            model(pixel_values=pixel_values)
+        finally:
+            hook.remove()
+        return got["x"]
+
+    with torch.no_grad():
+        std = float(logits().std()) or 1.0
+        model.head.conv3.weight.mul_(logit_std / std)
+        model.head.conv3.bias.zero_()
+        p = start_m / model.config.max_depth
+        model.head.conv3.bias.fill_(math.log(p / (1 - p)) - float(logits().mean()))
+    return {"logit_std_before": std}
 
 
 def _processor():
@@ -314,6 +346,9 @@ def main(argv=None) -> int:
           f"({len(train.bad) + len(val.bad)} corrupt files skipped)", flush=True)
     model, proc = build_model(args.seed, args.head, args.max_depth)
     lossf = loss_for(args.head)
+    if args.head == "metric" and not args.resume:
+        px, _, _ = batch(train, np.arange(min(16, len(train))), proc, sizes[0], None)
+        print(f"metric head calibrated on 16 frames: {calibrate_init(model, px)}", flush=True)
     nparams = sum(p.numel() for p in model.parameters())
     print(f"Depth Anything V2, {nparams / 1e6:.2f} M parameters", flush=True)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=0.01)

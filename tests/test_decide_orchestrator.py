@@ -172,7 +172,7 @@ def test_the_reflex_flies_during_take_off_and_the_synchronisation_hover(bus_conf
             pub.send(sensors())
             time.sleep(0.01)
         assert veh.of("velocity") == [] and node.counts["rule"] == 0  # no decisions before exploring
-        c = wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(left=260)))
+        wait_for(sub, lambda c: c.source == "reflex", feed=lambda: pub.send(sensors(left=260)))
         time.sleep(0.05)
         sent = veh.of("velocity")
         assert sent and sent[-1][2] > 0  # away from the left wall, to the right
@@ -515,7 +515,7 @@ def test_the_loop_never_starves_while_the_llm_is_busy(bus_config, io):
     without decisions: each decision tick the rule policy answers at once."""
     pub, sub = io
     backend = SilentBackend()
-    with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend):
         try:
             wait_for(sub, lambda c: c.source == "fallback" and "LLM busy" in c.reason,
                      feed=lambda: pub.send(sensors()))

@@ -14,7 +14,6 @@ import tiny_models
 
 pytest.importorskip("pybullet")
 
-from dronesem.config import load_config  # noqa: E402
 from dronesem.evaluation import perception  # noqa: E402
 from dronesem.perception.priors import Priors  # noqa: E402
 from dronesem.sim import dataset, worldgen  # noqa: E402

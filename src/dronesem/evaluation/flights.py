@@ -25,7 +25,6 @@ the path flown, 0 when the pad was not reached.
 
 from __future__ import annotations
 
-import argparse
 import heapq
 import json
 import math

@@ -298,7 +298,6 @@ def eval_sizes(det: Detector | None, items, meta, names, priors, conf: float,
                depth_maps: dict[str, np.ndarray] | None) -> dict:
     """Per class: the relative error of h and of the footprint's sides of each matched detection,
     sized as the detector process sizes it (region median of the metric map, priors and rules)."""
-    import cv2
 
     from ..perception import depth_metric
     from ..perception.geometry import estimate_box
