@@ -8,6 +8,7 @@ import argparse
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import tiny_models
@@ -114,6 +115,37 @@ def test_eval_perception_command_on_tiny_models(heldout, tiny, capsys, tmp_path)
     # The table reads the same report.
     text = perception.format_table(r)
     assert "mAP50" in text and "simulator depth (as run)" in text and "latency per stage" in text
+
+
+def test_the_depth_line_of_j_k_is_scored_for_error_and_jitter(heldout):
+    """A metric 'network' that returns the truth scores 0 on J_k's depth line; one
+    whose scale swings from frame to frame (as a per-frame ToF scale did) has the
+    same mean error on every frame but a jitter the true change does not explain."""
+    from dronesem.config import load_config
+
+    items, _ = dataset.check_split(heldout, "val", need_depth=True, log=lambda m: None)
+    meta = dataset.read_meta(heldout, "val")
+    truth = {str(i.image): dataset.read_depth_mm(i.depth) for i in items}
+
+    class Oracle:
+        metric = True
+
+        def __init__(self, gains):
+            self.gains, self.k = gains, 0
+
+        def __call__(self, bgr):
+            # eval_depth reads each flight's frames in order: find this one by its pixels.
+            it = next(i for i in items if np.array_equal(cv2.imread(str(i.image)), bgr))
+            g = self.gains[self.k % len(self.gains)]
+            self.k += 1
+            return truth[str(it.image)] * g
+
+    cfg = load_config(overrides=["depth.conversion=model"])
+    exact, _ = perception.eval_depth(Oracle([1.0]), items, meta, cfg)
+    assert exact["ahead_line"]["mae_cm"] == pytest.approx(0.0, abs=0.5)
+    assert exact["ahead_line"]["jitter_cm"] == pytest.approx(0.0, abs=0.5)
+    swing, _ = perception.eval_depth(Oracle([0.8, 1.2]), items, meta, cfg)
+    assert swing["ahead_line"]["jitter_cm"] > 10.0 and swing["ahead_line"]["n"] == exact["ahead_line"]["n"] > 0
 
 
 def test_a_bad_model_is_one_line(heldout, tmp_path, capsys):

@@ -106,8 +106,13 @@ def depth_ahead_m(depth: Depth | None) -> list[float | None] | None:
         a = np.frombuffer(depth.data, dtype=np.dtype(depth.dtype)).reshape(depth.height, depth.width)
     except (TypeError, ValueError):
         return None
-    h, w = a.shape
-    band = a[h // 3: max(h // 3 + 1, 2 * h // 3)].astype(np.float32) * float(depth.scale)
+    return thirds_ahead_m(a.astype(np.float32) * float(depth.scale))
+
+
+def thirds_ahead_m(metres: np.ndarray) -> list[float | None]:
+    """The medians of J_k's depth line on a map of metres (``depth_ahead_m``)."""
+    h, w = metres.shape
+    band = metres[h // 3: max(h // 3 + 1, 2 * h // 3)]
     out: list[float | None] = []
     for i in range(3):
         part = band[:, i * w // 3:(i + 1) * w // 3]

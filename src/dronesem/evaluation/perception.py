@@ -16,7 +16,10 @@ simulator on renders of the paper's house, which no training ever sees
   and over 30 bins of 0.1-3 m as the paper computed it); and against the ToF
   (the map's nearest depth in the beam against the ToF reading), with the
   ToF's own error against the truth. "Aligned per frame" says what the
-  network could give with a perfect per-frame scale and shift.
+  network could give with a perfect per-frame scale and shift. J_k's depth
+  line (the medians of the middle band's thirds, ``thirds_ahead_m``): its
+  error, and how far its change from one frame to the next is off the true
+  change (what makes the LLM's input move when nothing did).
 - **sizes**: each detection (at the run-time ``detector.conf``) matched to a
   labelled object is sized as the detector process sizes it (the region depth
   of the metric map, then the paper's priors and rules), against the object's
@@ -39,6 +42,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ..decide.structured_input import thirds_ahead_m
 
 PAPER = {"map50": 0.6, "depth_mae_cm": 7.2, "depth_r": 0.994, "tof_mae_cm": 1.4, "size_error_pct": 15.0,
          "e2e_ms": 955.0}
@@ -247,8 +252,10 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     dcfg = cfg["depth"]
     acc, acc_aligned, acc_tof, acc_tof_truth = _Acc(), _Acc(), _Acc(), _Acc()
     fallbacks, frames, ms = 0, 0, []
+    ahead_err, ahead_jitter = [], []  # J_k's depth line: |error|, and |change - true change| per frame
     maps: dict[str, np.ndarray] = {}
     for seq in dataset.iter_sequences(items, meta):
+        prev = None
         conv = depth_metric.Converter(dcfg, metric=bool(getattr(model, "metric", False)))
         for k, it in enumerate(seq):
             m = meta.get(it.name, {})
@@ -273,6 +280,15 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
                 maps[it.name] = metres
             valid = (gt >= DEPTH_RANGE[0]) & (gt <= DEPTH_RANGE[1])
             frames += 1
+            now = (thirds_ahead_m(metres), thirds_ahead_m(gt.astype(np.float32)))
+            for p_, g_ in zip(*now):
+                if p_ is not None and g_ is not None:
+                    ahead_err.append(abs(p_ - g_))
+            if prev is not None:
+                for p1, g1, p0, g0 in zip(*now, *prev):
+                    if None not in (p1, g1, p0, g0):
+                        ahead_jitter.append(abs((p1 - p0) - (g1 - g0)))
+            prev = now
             if valid.sum() < 10:
                 continue
             acc.add(metres[valid], gt[valid])
@@ -290,6 +306,9 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
         "ms_per_frame": round(float(np.median(ms)), 1) if ms else None,
         "vs_truth": acc.result(), "vs_truth_aligned_per_frame": acc_aligned.result(),
         "vs_tof": acc_tof.result(), "tof_vs_truth": acc_tof_truth.result(),
+        "ahead_line": {"mae_cm": round(100 * float(np.mean(ahead_err)), 2) if ahead_err else None,
+                       "jitter_cm": round(100 * float(np.mean(ahead_jitter)), 2) if ahead_jitter else None,
+                       "n": len(ahead_err)},
     }, maps
 
 
@@ -481,6 +500,10 @@ def format_table(r: dict) -> str:
             if v.get("n"):
                 lines.append(f"  {label:<34} {v['mae_cm']:>7.2f} {v['rmse_cm']:>8.2f} {v['delta_1_25']:>7.3f} "
                              f"{v['pearson_r']:>7.4f} {v.get('pearson_r_30_bins', float('nan')):>9.4f}")
+        al = dp.get("ahead_line") or {}
+        if al.get("n"):
+            lines.append(f"  J_k's depth line (medians of the middle band's thirds): |error| {al['mae_cm']:.1f} cm, "
+                         f"frame-to-frame change off the true change by {al['jitter_cm']:.1f} cm")
         lines.append(f"  (paper: MAE {PAPER['depth_mae_cm']} cm, ToF {PAPER['tof_mae_cm']} cm, r {PAPER['depth_r']})")
     s = r.get("sizes")
     if s and s["per_class"]:
