@@ -43,9 +43,9 @@ depth:
   enabled: true
   model: auto               # a transformers save_pretrained folder; auto: models/depth-anything-v2-sim (trained in the simulator) in mode sim, models/depth-anything-v2-small otherwise
   ground_truth: false       # mode sim: the simulator's depth buffer instead of the network
-  input_size: 266
+  input_size: 154           # the short side the network sees (the shipped one was trained at 126-154 px)
   rate_hz: 4.0
-  conversion: tof-fit       # tof-fit (disparity scale and shift fitted to the front ToF) | affine | model (a metric model's own metres)
+  conversion: auto          # auto (model for a metric network, tof-fit for a relative one) | tof-fit (disparity scale and shift fitted to the front ToF) | affine | model (a metric network's own metres)
   affine_scale: 3.0         # metres = affine_scale * (1 - normalised) + affine_offset
   affine_offset: 0.3
   region: median            # point | median | mean | min

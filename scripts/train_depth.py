@@ -270,8 +270,8 @@ def plot_log(log: Path, out: Path) -> None:
         ax2.plot([int(r["step"]) for r in mae], [float(r["val_mae_cm"]) for r in mae], "s--", color="C3",
                  label="val MAE 0.5-4 m (cm)")
         ax2.set_ylabel("val MAE (cm)")
-        ax2.legend(loc="upper center")
-    ax.legend()
+        ax2.legend(loc="center right")
+    ax.legend(loc="upper right")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)

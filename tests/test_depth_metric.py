@@ -274,6 +274,12 @@ def test_converter_on_a_relative_model_falls_back_to_the_affine_map():
     assert md.metres.min() == pytest.approx(0.3) and md.metres.max() == pytest.approx(3.3)
 
 
+def test_auto_conversion_follows_the_head():
+    assert Converter(_dcfg(conversion="auto"), metric=True).conversion == "model"
+    assert Converter(_dcfg(conversion="auto"), metric=False).conversion == "tof-fit"
+    assert Converter(_dcfg(conversion="auto")).conversion == "tof-fit"  # before the model is known
+
+
 def test_converter_refuses_what_cannot_work():
     with pytest.raises(ValueError, match="depth.conversion 'magic'"):
         Converter(_dcfg(conversion="magic"))

@@ -287,10 +287,10 @@ def metric_depth_model(tmp_path_factory) -> Path:
 
 
 def test_a_metric_model_gives_metres_itself(bus_config, metric_depth_model):
-    """depth.conversion=model: a metric head's output is published as it is, in metres,
-    and the wrapper says which head it loaded."""
+    """depth.conversion: auto (the default) with a metric head is ``model``: its output
+    is published as it is, in metres, and the wrapper says which head it loaded."""
     cfg = _with(bus_config, "mode=hardware", f"depth.model={metric_depth_model}", "depth.rate_hz=20.0",
-                "depth.conversion=model", "depth.dtype=float32")
+                "depth.dtype=float32")
     frames, sub = Publisher("frames", cfg), Subscriber("depth", cfg)
     with Running(DepthNode(cfg)) as node:
         got = _feed_until(frames, sub, _frame)
@@ -298,7 +298,8 @@ def test_a_metric_model_gives_metres_itself(bus_config, metric_depth_model):
     sub.close()
     assert got and got[-1].conversion == "model" and got[-1].kind == "metric"
     metres = depth_map(got[-1])
-    raw = DepthAnything(metric_depth_model, input_size=266)(cv2.imread(str(FRAMES[got[-1].frame_id % len(FRAMES)])))
+    raw = DepthAnything(metric_depth_model, input_size=int(cfg["depth"]["input_size"]))(
+        cv2.imread(str(FRAMES[got[-1].frame_id % len(FRAMES)])))
     assert np.allclose(metres, np.clip(raw, 0.05, 20.0), rtol=1e-4, atol=1e-4)
     assert 0.0 < metres.min() and metres.max() <= 20.0
     assert node.info["model"]["head"] == "metric"
@@ -308,7 +309,8 @@ def test_a_metric_model_gives_metres_itself(bus_config, metric_depth_model):
 def test_a_metric_model_with_the_tof_fit_is_rescaled_to_the_tof(bus_config, metric_depth_model):
     """tof-fit on a metric model: its metres enter the fit as 1 / metres, so the map's
     near end in the beam comes out at the ToF's depth."""
-    cfg = _with(bus_config, "mode=hardware", f"depth.model={metric_depth_model}", "depth.rate_hz=20.0")
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={metric_depth_model}", "depth.rate_hz=20.0",
+                "depth.conversion=tof-fit")
     node = DepthNode(cfg)
     try:
         node.model = DepthAnything(metric_depth_model, input_size=266)

@@ -95,18 +95,24 @@ def test_the_trained_detector_finds_the_pad_in_the_held_out_house(pad_views):
 
 
 @pytest.mark.model
-def test_the_trained_depth_network_in_metres_through_the_tof_fit(pad_views):
+def test_the_trained_depth_network_gives_metres(pad_views):
+    """The shipped Depth Anything V2 has a metric head and its metres are near the truth."""
     from dronesem.evaluation import perception
 
     r = perception.evaluate(load_config(overrides=["mode=sim"]), pad_views, do_detector=False, log=lambda m: None)
     dp = r["depth"]
     assert Path(dp["model"]).resolve() == DEPTH
-    # The metres come from the ToF fit, not the affine fallback (the first training's
-    # network gave 0 in the beam and no fit); its shape of the scene is the network's.
-    assert dp["tof_fit_fallback_frames"] <= 0.2 * dp["frames"], dp
+    # A metric head: depth.conversion auto takes its own metres as they are.
+    assert dp["head"] == "metric" and dp["conversion"] == "model"
+    assert dp["vs_truth"]["mae_cm"] <= 60.0, dp["vs_truth"]
     assert dp["vs_truth_aligned_per_frame"]["pearson_r"] >= 0.6, dp["vs_truth_aligned_per_frame"]
     assert dp["vs_truth"]["pearson_r_30_bins"] >= 0.6, dp["vs_truth"]
     assert dp["ms_per_frame"] < 2000
+    # Through the ToF fit instead, the metres come from the fit, not the fallback.
+    fitted = perception.evaluate(load_config(overrides=["mode=sim", "depth.conversion=tof-fit"]), pad_views,
+                                 do_detector=False, log=lambda m: None)["depth"]
+    assert fitted["conversion"] == "tof-fit" and fitted["tof_fit_fallback_frames"] <= 0.2 * fitted["frames"], fitted
+    assert fitted["vs_truth"]["mae_cm"] <= 80.0, fitted["vs_truth"]
 
 
 @pytest.mark.model
@@ -126,5 +132,6 @@ def test_a_synchronous_flight_runs_the_trained_networks():
         trial.close()
     assert det["model"]["standin"] is False and det["detector"]["frames"] > 50
     assert dep["model"]["standin"] is False and dep["depth"]["kind"] == "metric"
-    assert fallbacks < 0.5 * dep["depth"]["frames"]  # the metres come from the ToF fit
+    assert fallbacks == 0  # a metric network needs no ToF reading to give metres
+    assert dep["depth"]["conversion"] == "model" and dep["model"]["head"] == "metric"
     assert report["collisions"] == 0

@@ -9,9 +9,9 @@ simulator on renders of the paper's house, which no training ever sees
   so any YOLO ``.pt`` can be measured, COCO's too. Matching and AP are
   ultralytics' (IoU 0.5:0.95, ``ap_per_class``).
 - **depth**: the depth network through the depth process's own conversion
-  (``depth_metric.Converter``, as ``depth.conversion`` says: by default scale
-  and shift fitted to the front ToF over a window of frames, on each held-out
-  flight in order) against the simulator's
+  (``depth_metric.Converter``, as ``depth.conversion`` says: by default a
+  metric network's own metres, a relative one's disparity with scale and shift
+  fitted to the front ToF, on each held-out flight in order) against the simulator's
   depth, at the pixels 0.5-4 m away: MAE, RMSE, δ<1.25, Pearson r (per pixel,
   and over 30 bins of 0.1-3 m as the paper computed it); and against the ToF
   (the map's nearest depth in the beam against the ToF reading), with the
@@ -301,7 +301,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             if tof and true_tof:
                 acc_tof_truth.add(np.array([tof]), np.array([true_tof]))
     return {
-        "frames": frames, "range_m": list(DEPTH_RANGE), "conversion": dcfg["conversion"],
+        "frames": frames, "range_m": list(DEPTH_RANGE), "conversion": conv.conversion if frames else dcfg["conversion"],
         "head": "metric" if getattr(model, "metric", False) else "relative", "tof_fit_fallback_frames": fallbacks,
         "ms_per_frame": round(float(np.median(ms)), 1) if ms else None,
         "vs_truth": acc.result(), "vs_truth_aligned_per_frame": acc_aligned.result(),
@@ -464,7 +464,7 @@ def evaluate(config: dict, data: str | Path, detector: str | None = None, depth:
         model = DepthAnything(path, int(config["depth"]["input_size"]), "cpu", int(config["depth"]["threads"]))
         res, maps = eval_depth(model, items, meta, config, keep_maps=True)
         out["depth"] = {"model": str(path), "input_size": int(config["depth"]["input_size"]), **res}
-    out["sizes"] = {"depth": f"network, {config['depth']['conversion']}" if maps else "simulator truth",
+    out["sizes"] = {"depth": f"network, {out['depth']['conversion']}" if maps else "simulator truth",
                     "boxes": "detector" if det is not None else "true boxes",
                     **eval_sizes(det, items, meta, names, priors, float(config["detector"]["conf"]), maps)}
     if record:

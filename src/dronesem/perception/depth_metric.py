@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 METHODS = ("point", "median", "mean", "min")
-CONVERSIONS = ("tof-fit", "affine", "model")
+CONVERSIONS = ("auto", "tof-fit", "affine", "model")  # auto: model for a metric head, else tof-fit
 
 
 @dataclass
@@ -350,7 +350,8 @@ class Converter:
     def __init__(self, dcfg: dict, metric: bool | None = None):
         if dcfg["conversion"] not in CONVERSIONS:
             raise ValueError(f"depth.conversion {dcfg['conversion']!r}: use one of {', '.join(CONVERSIONS)}")
-        self.conversion = str(dcfg["conversion"])
+        self.configured = str(dcfg["conversion"])
+        self.conversion = "tof-fit" if self.configured == "auto" else self.configured
         self.affine_scale, self.affine_offset = float(dcfg["affine_scale"]), float(dcfg["affine_offset"])
         self.fit = TofFit(int(dcfg["tof_window"]), float(dcfg["tof_window_s"]), float(dcfg["tof_percentile"]))
         self.metric = False
@@ -358,6 +359,8 @@ class Converter:
             self.set_metric(metric)
 
     def set_metric(self, metric: bool) -> None:
+        if self.configured == "auto":
+            self.conversion = "model" if metric else "tof-fit"
         if self.conversion == "model" and not metric:
             raise ValueError("depth.conversion model needs a metric depth model (depth_estimation_type: metric "
                              "in its config.json); use tof-fit or affine for a relative one")
