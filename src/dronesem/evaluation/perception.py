@@ -254,9 +254,11 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     fallbacks, frames, ms = 0, 0, []
     ahead_err, ahead_jitter = [], []  # J_k's depth line: |error|, and |change - true change| per frame
     maps: dict[str, np.ndarray] = {}
+    metric = bool(getattr(model, "metric", False))
+    conv = depth_metric.Converter(dcfg, metric=metric)
     for seq in dataset.iter_sequences(items, meta):
         prev = None
-        conv = depth_metric.Converter(dcfg, metric=bool(getattr(model, "metric", False)))
+        conv.fit.reset()  # each held-out flight starts without a fit, as the depth process does
         for k, it in enumerate(seq):
             m = meta.get(it.name, {})
             bgr = cv2.imread(str(it.image), cv2.IMREAD_COLOR)
@@ -273,7 +275,8 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
                 m.get("offset_up_m", dcfg["tof_offset_up_m"]))
             tof = m.get("tof_front_m")
             z_tof = depth_metric.tof_camera_z(tof, off_f, off_u, pitch) if tof else None
-            md = conv.convert(raw, box, z_tof, k * FRAME_DT_S)
+            disp = conv.disparity(raw)
+            md = conv.convert(raw, box, z_tof, k * FRAME_DT_S, disp=disp)
             fallbacks += bool(md.note)
             metres = md.metres
             if keep_maps:
@@ -292,7 +295,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             if valid.sum() < 10:
                 continue
             acc.add(metres[valid], gt[valid])
-            acc_aligned.add(_aligned(conv.disparity(raw), gt, valid)[valid], gt[valid])
+            acc_aligned.add(_aligned(disp, gt, valid)[valid], gt[valid])
             if z_tof is not None:
                 near = depth_metric.beam_disparity(-metres, box, float(dcfg["tof_percentile"]))
                 if near is not None:
@@ -301,8 +304,8 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             if tof and true_tof:
                 acc_tof_truth.add(np.array([tof]), np.array([true_tof]))
     return {
-        "frames": frames, "range_m": list(DEPTH_RANGE), "conversion": conv.conversion if frames else dcfg["conversion"],
-        "head": "metric" if getattr(model, "metric", False) else "relative", "tof_fit_fallback_frames": fallbacks,
+        "frames": frames, "range_m": list(DEPTH_RANGE), "conversion": conv.conversion,
+        "head": "metric" if metric else "relative", "tof_fit_fallback_frames": fallbacks,
         "ms_per_frame": round(float(np.median(ms)), 1) if ms else None,
         "vs_truth": acc.result(), "vs_truth_aligned_per_frame": acc_aligned.result(),
         "vs_tof": acc_tof.result(), "tof_vs_truth": acc_tof_truth.result(),

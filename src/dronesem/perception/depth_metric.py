@@ -345,7 +345,8 @@ class Converter:
     False for a relative one (disparity up to scale and shift), None until the
     model is loaded (``set_metric``). ``convert`` takes
     the raw map, the ToF beam box in it, the ToF depth along the camera axis
-    (None without a reading) and the frame's time."""
+    (None without a reading) and the frame's time; ``disp``, when the caller has
+    it already, is ``disparity(raw)``."""
 
     def __init__(self, dcfg: dict, metric: bool | None = None):
         if dcfg["conversion"] not in CONVERSIONS:
@@ -374,10 +375,11 @@ class Converter:
         with np.errstate(divide="ignore"):
             return np.float32(1.0) / np.maximum(np.asarray(raw, dtype=np.float32), np.float32(1e-3))
 
-    def convert(self, raw: np.ndarray, box: Sequence[float] | None, tof_z: float | None, t: float) -> MetricDepth:
+    def convert(self, raw: np.ndarray, box: Sequence[float] | None, tof_z: float | None, t: float,
+                disp: np.ndarray | None = None) -> MetricDepth:
         if self.conversion == "model":
             return from_model(raw, self.fit.min_m, self.fit.max_m)
-        disp = self.disparity(raw)
+        disp = self.disparity(raw) if disp is None else disp
         if self.conversion == "affine":
             return affine(normalise(disp), self.affine_scale, self.affine_offset)
         if box is not None:

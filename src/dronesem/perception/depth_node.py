@@ -137,7 +137,6 @@ class DepthNode(Node):
         self.last_conversion = ""
         self._cams = FrameCameras(config, keep=1)
         self.conv = depth_metric.Converter(d)  # set_metric once the model is loaded
-        self.fit = self.conv.fit
         self.pitch_deg = camera_pitch_deg(config)  # the camera's tilt against the ToF beam
         self.tof_history: collections.deque[tuple[float, int | None]] = collections.deque(maxlen=256)
         self.last_range: tuple[float, float] | None = None
@@ -216,7 +215,7 @@ class DepthNode(Node):
             if tof is not None:
                 z = depth_metric.tof_camera_z(tof, float(self.cfg["tof_offset_fwd_m"]),
                                               float(self.cfg["tof_offset_up_m"]), self.pitch_deg)
-        md = self.conv.convert(raw, self.beam_box(frame, w, h), z, t)
+        md = self.conv.convert(raw, self.beam_box(frame, w, h), z, t, disp=disp)
         if md.note:
             self.count_error("tof_fallback", f"depth scale not fitted ({md.note}): {md.conversion} map used")
         return md
@@ -258,8 +257,9 @@ class DepthNode(Node):
             "note": self.last_conversion if self.last_conversion != msg.conversion else "",
         }
         if msg.conversion == "tof-fit":
-            self.info["depth"]["fit"] = {"scale": round(self.fit.scale, 6), "shift": round(self.fit.shift, 6),
-                                         "pairs": len(self.fit.pairs), "inliers": self.fit.inliers}
+            fit = self.conv.fit
+            self.info["depth"]["fit"] = {"scale": round(fit.scale, 6), "shift": round(fit.shift, 6),
+                                         "pairs": len(fit.pairs), "inliers": fit.inliers}
 
     def _message(
         self, frame: Frame, metres: np.ndarray, kind: str, conversion: str, standin: bool
