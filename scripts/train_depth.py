@@ -80,14 +80,14 @@ def build_model(seed: int = 0, head: str = "relative", max_depth: int = 20):
         max_depth=int(max_depth),
     )
     model = DepthAnythingForDepthEstimation(cfg)
-    if head == "metric":
-        return model, _processor()
-    # The head ends in a ReLU (relative depth). From random weights about a third of
-    # the map came out exactly 0 there, where no gradient flows: the first run
-    # (runs/train/depth-sim) still had it after 350 steps and its beam disparity was 0,
-    # so no ToF fit. The last conv's bias starts at 1 instead, which keeps the ReLU
-    # open; the loss is shift-invariant, so the offset costs nothing.
-    torch.nn.init.constant_(model.head.conv3.bias, 1.0)
+    if head == "relative":
+        # The head ends in a ReLU. From random weights about a third of the map came
+        # out exactly 0 there, where no gradient flows: the first run
+        # (runs/train/depth-sim) still had it after 350 steps and its beam disparity
+        # was 0, so no ToF fit. The last conv's bias starts at 1 instead, which keeps
+        # the ReLU open; the loss is shift-invariant, so the offset costs nothing.
+        # (A metric head's start is set on data: calibrate_init.)
+        torch.nn.init.constant_(model.head.conv3.bias, 1.0)
     return model, _processor()
 
 
