@@ -32,6 +32,7 @@ camera:
   width: 320                # frames are resized to width x height (0 x 0: the source's own size)
   height: 240
   jpeg_quality: 80
+  height_over_down_tof_m: 0.04  # the camera's height above the downward ToF: with its reading, the camera's height over the floor
   pitch_deg: 10.0           # the camera's downward tilt on the drone: the ToF beam's place in the image (depth), the pad's floor check and approach (mode sim: sim.camera_pitch_deg, the simulated mount)
   retry_s: 1.0              # a failed source is reopened this often
 
@@ -71,6 +72,8 @@ detector:
   depth_wait_s: 0.25        # how long to wait for the depth of the same frame
   depth_max_age_s: 1.0      # else the depth captured nearest in time, if at most this far from the frame
   track_max_age_s: 1.0      # a track's Kalman filter is dropped when unseen this long
+  ground_contact: auto      # place a box standing on the floor where its bottom edge meets it (camera height from the down ToF): auto (with a depth network; not on the simulator's true map) | always | never
+  ground_min_ratio: 0.3     # ...unless the depth map puts it nearer than this share of that (it stands on something)
   device: auto              # auto (cuda when available) | cpu | cuda | mps ...
   threads: 1                # torch threads on the CPU (0: torch's default, every core); 2 stall on a loaded 2-core machine (1.5 s a frame against 27 ms)
   rate_hz: 10.0

@@ -35,14 +35,15 @@ VAL_OFFSET = 100000
 PAPER_WORLD = "configs/world.yaml"
 
 
-def render_generated(out: Path, split: str, seeds: range, frames: int, seed: int, pitch: float) -> int:
+def render_generated(out: Path, split: str, seeds: range, frames: int, seed: int, pitch: float,
+                     pad_share: float = 0.2, pad_max_m: float = 3.5) -> int:
     wdir = out / "worlds"
     n = 0
     for s in seeds:
         path = worldgen.write(s, wdir / f"world_{s:06d}.yaml")
         plan = load_floor_plan(path)
         rng = np.random.default_rng([seed, s])
-        poses = dataset.sample_poses(plan, rng, frames, pitch)
+        poses = dataset.sample_poses(plan, rng, frames, pitch, pad_share=pad_share, pad_max_m=pad_max_m)
         n += dataset.render_plan(plan, out, split, f"w{s:06d}", poses, seed=s)
     return n
 
@@ -76,6 +77,9 @@ def main(argv=None) -> int:
     ap.add_argument("--world-seed", type=int, default=1000, help="seed of the first generated house")
     ap.add_argument("--seed", type=int, default=0, help="seed of the poses")
     ap.add_argument("--pitch", type=float, default=10.0, help="camera mounting pitch, degrees down (sim default)")
+    ap.add_argument("--pad-share", type=float, default=0.2,
+                    help="share of the poses that face the landing pad (the rest keep their proportions)")
+    ap.add_argument("--pad-max-m", type=float, default=3.5, help="farthest distance of a pad-facing pose")
     ap.add_argument("--heldout", action="store_true", help="render the paper's house (evaluation only)")
     ap.add_argument("--sequences", type=int, default=20, help="--heldout: flights through the house")
     ap.add_argument("--length", type=int, default=15, help="--heldout: frames per flight")
@@ -85,6 +89,10 @@ def main(argv=None) -> int:
         return check(args.check)
     if args.out is None:
         ap.error("--out is required")
+    if not 0.0 <= args.pad_share < 1.0:
+        ap.error(f"--pad-share {args.pad_share}: must be at least 0 and below 1")
+    if args.pad_max_m <= 0.6:
+        ap.error(f"--pad-max-m {args.pad_max_m}: must be above 0.6 (the nearest pad-facing pose)")
     if args.out.exists():
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
@@ -94,10 +102,11 @@ def main(argv=None) -> int:
         dataset.write_data_yaml(args.out, ["val"])
         print(f"{args.out}: {n} held-out frames of the paper's house in {time.time() - t0:.0f} s")
         return 0
+    pad = {"pad_share": args.pad_share, "pad_max_m": args.pad_max_m}
     n = render_generated(args.out, "train", range(args.world_seed, args.world_seed + args.worlds), args.frames,
-                         args.seed, args.pitch)
+                         args.seed, args.pitch, **pad)
     v0 = args.world_seed + VAL_OFFSET
-    nv = render_generated(args.out, "val", range(v0, v0 + args.val_worlds), args.frames, args.seed, args.pitch)
+    nv = render_generated(args.out, "val", range(v0, v0 + args.val_worlds), args.frames, args.seed, args.pitch, **pad)
     dataset.write_data_yaml(args.out, ["train", "val"])
     print(f"{args.out}: {n} train and {nv} val frames from {args.worlds} + {args.val_worlds} generated houses "
           f"in {time.time() - t0:.0f} s")

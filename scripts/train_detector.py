@@ -48,19 +48,24 @@ REPORT_FILES = ("results.csv", "results.png", "args.yaml", "BoxPR_curve.png", "B
                 "labels.jpg", "PR_curve.png", "F1_curve.png", "P_curve.png", "R_curve.png")
 
 
-def lists(data: Path, run: Path) -> Path:
-    """Check the dataset and write the image lists and data yaml ultralytics reads."""
+def lists(data: Path | list[Path], run: Path) -> Path:
+    """Check the datasets and write the image lists (every dataset's frames of a
+    split in one list) and the data yaml ultralytics reads."""
     import yaml
 
+    roots = [data] if isinstance(data, Path) else list(data)
     run.mkdir(parents=True, exist_ok=True)
-    out = {"path": str(data.resolve()), "names": {i: n for i, n in enumerate(worldgen.CLASSES)}}
+    out = {"path": str(roots[0].resolve()), "names": {i: n for i, n in enumerate(worldgen.CLASSES)}}
     for split in ("train", "val"):
-        good, bad = dataset.check_split(data, split)
-        print(f"{data} {split}: {len(good)} frames, {len(bad)} corrupt files skipped", flush=True)
-        if not good:
-            raise SystemExit(f"{data}: no readable frames in split {split!r}")
+        images = []
+        for root in roots:
+            good, bad = dataset.check_split(root, split)
+            print(f"{root} {split}: {len(good)} frames, {len(bad)} corrupt files skipped", flush=True)
+            if not good:
+                raise SystemExit(f"{root}: no readable frames in split {split!r}")
+            images += [f"{it.image.resolve()}\n" for it in good]
         lst = run / f"{split}.txt"
-        lst.write_text("".join(f"{it.image.resolve()}\n" for it in good))
+        lst.write_text("".join(images))
         out[split] = str(lst.resolve())
     y = run / "data.yaml"
     y.write_text(yaml.safe_dump(out, sort_keys=False))
@@ -265,7 +270,8 @@ def install(run: Path, model_out: Path, report_out: Path, summary: dict | None =
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, default=ROOT / "runs" / "data" / "sim")
+    ap.add_argument("--data", type=Path, nargs="+", default=[ROOT / "runs" / "data" / "sim"],
+                    help="dataset folders (make_dataset.py); several are trained on together")
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--imgsz", type=int, default=320)

@@ -157,3 +157,30 @@ def test_a_bad_model_is_one_line(heldout, tmp_path, capsys):
     assert args.func(args) == 2
     err = capsys.readouterr().err.strip()
     assert str(bad) in err and len(err.splitlines()) == 1
+
+
+def test_object_distances_are_scored_and_the_floor_contact_places_boxes(heldout):
+    """With a network's map the boxes standing on the floor are placed by their floor
+    contact (detector.ground_contact: auto); on the simulator's map by its region depth.
+    Both are scored against the true depth of each object's visible pixels."""
+    from dronesem.config import load_config
+
+    items, _ = dataset.check_split(heldout, "val", need_depth=True)
+    meta = dataset.read_meta(heldout, "val")
+    assert all("z_m" in o for m in meta.values() for o in m["objects"])
+    truth = {it.name: dataset.read_depth_mm(it.depth) for it in items}
+    short = {k: 0.6 * v for k, v in truth.items()}  # a network that places everything 40 % short
+    args = (None, items, meta, worldgen.CLASSES, Priors.load("configs/priors.yaml"), 0.25)
+    sim = perception.eval_sizes(*args, None)["distance"]
+    assert not sim["floor_contact"] and sim["all"]["floor_share"] == 0.0
+    assert sim["all"]["placed_mae_m"] < 0.15  # the true map's region median: near the truth
+    net = perception.eval_sizes(*args, short)["distance"]
+    assert net["floor_contact"] and net["all"]["floor_share"] > 0.3
+    assert net["all"]["region_bias_m"] < -0.3  # what the short map alone would say
+    assert net["all"]["placed_mae_m"] < 0.8 * net["all"]["region_mae_m"]
+    never = perception.eval_sizes(*args, short, load_config(overrides=["detector.ground_contact=never"]))
+    assert never["distance"]["all"]["floor_share"] == 0.0
+    assert never["distance"]["all"]["placed_mae_m"] == pytest.approx(net["all"]["region_mae_m"], abs=1e-6)
+    text = perception.format_table({"data": "x", "frames": 1, "skipped": 0, "sizes": {
+        **perception.eval_sizes(*args, short), "boxes": "true boxes", "depth": "network"}, "latency": {}})
+    assert "object distances" in text and "by floor" in text

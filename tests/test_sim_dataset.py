@@ -29,6 +29,19 @@ def rendered(tmp_path_factory):
     return root, plan, poses
 
 
+def test_pad_share_sets_how_many_poses_face_the_pad_and_from_how_far(rendered):
+    _, plan, _ = rendered
+    poses = dataset.sample_poses(plan, np.random.default_rng(2), 60, pad_share=0.8, pad_max_m=6.0)
+    pad = [p for p in poses if p.mode == "pad"]
+    assert len(pad) >= 36  # ~48 expected
+    far = [math.hypot(p.x - plan.pad.x, p.y - plan.pad.y) for p in pad]
+    assert max(far) <= 6.0 + 1e-9 and min(far) >= 0.6 - 1e-9
+    none = dataset.sample_poses(plan, np.random.default_rng(2), 40, pad_share=0.0)
+    assert not [p for p in none if p.mode == "pad"]
+    with pytest.raises(ValueError, match="pad_share 1.0"):
+        dataset.sample_poses(plan, np.random.default_rng(2), 4, pad_share=1.0)
+
+
 def test_poses_are_where_a_drone_flies(rendered):
     _, plan, poses = rendered
     assert len(poses) == 12

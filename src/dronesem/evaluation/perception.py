@@ -317,15 +317,27 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
 
 # --- sizes -------------------------------------------------------------------------------------------
 def eval_sizes(det: Detector | None, items, meta, names, priors, conf: float,
-               depth_maps: dict[str, np.ndarray] | None) -> dict:
+               depth_maps: dict[str, np.ndarray] | None, config: dict | None = None) -> dict:
     """Per class: the relative error of h and of the footprint's sides of each matched detection,
-    sized as the detector process sizes it (region median of the metric map, priors and rules)."""
+    sized as the detector process sizes it (region median of the metric map, or its floor
+    contact as ``detector.ground_contact`` says, then the priors and rules); and the distance
+    each is placed at against the median true depth of the object's visible pixels."""
 
-    from ..perception import depth_metric
+    from ..config import defaults
+    from ..perception import depth_metric, ground
+    from ..perception.calibration import camera_pitch_deg
     from ..perception.geometry import estimate_box
     from ..sim import dataset, worldgen
 
+    cfg = config or defaults()
+    mode = cfg["detector"]["ground_contact"]
+    # As the detector process decides it: the simulator's true map is the depth stand-in.
+    use_floor = mode == "always" or (mode == "auto" and depth_maps is not None)
+    min_ratio = float(cfg["detector"]["ground_min_ratio"])
+    cam_over_tof = float(cfg["camera"]["height_over_down_tof_m"])
+    down_rad = math.radians(camera_pitch_deg({**cfg, "mode": "sim"}))
     errs: dict[str, list[list[float]]] = {}
+    dists: dict[str, list[tuple[float, float, float, bool]]] = {}  # (true, region, placed, by floor)
     for i in range(0, len(items), 16):
         chunk = items[i:i + 16]
         preds = det([str(it.image) for it in chunk], conf) if det is not None else [None] * len(chunk)
@@ -357,13 +369,18 @@ def eval_sizes(det: Detector | None, items, meta, names, priors, conf: float,
                         pairs.append((g, int(j)))
             fx, fy, cx, cy = m.get("K", [w / 2, w / 2, w / 2, h / 2])
             K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+            down = m.get("tof_down_m")
+            view = ground.FloorView(down + cam_over_tof, down_rad) if use_floor and down else None
             for g, j in pairs:
                 true = objs[g]
                 if worldgen.class_index(true["class"]) == worldgen.class_index(worldgen.PAD_CLASS):
                     continue  # a flat panel: no height to compare
-                z = depth_metric.region_value(depth, xyxy[j], "median")
+                zr = depth_metric.region_value(depth, xyxy[j], "median")
+                (z,), (src,) = ground.fuse_boxes([xyxy[j]], [cls_names[j]], [zr], fy, cy, h, view, min_ratio)
                 if not (math.isfinite(z) and z > 0):
                     continue
+                if true.get("z_m"):
+                    dists.setdefault(names[gc[g]], []).append((true["z_m"], zr, z, src == "ground"))
                 est = estimate_box(xyxy[j], cls_names[j], z, K, priors).dims
                 th, tw, tl = true["dims"]
                 e_h = (est[0] - th) / th
@@ -385,7 +402,24 @@ def eval_sizes(det: Detector | None, items, meta, names, priors, conf: float,
     a = np.concatenate(allv) if allv else np.zeros((0, 3))
     total = {"n": len(a), "mean_pct": round(100 * float(a.mean()), 1) if len(a) else None,
              "mean_abs_pct": round(100 * float(np.abs(a).mean()), 1) if len(a) else None}
-    return {"per_class": out, "all": total}
+    return {"per_class": out, "all": total, "distance": _distance_table(dists, use_floor)}
+
+
+def _distance_table(dists: dict[str, list[tuple[float, float, float, bool]]], use_floor: bool) -> dict:
+    """Per class and over all: the mean |error| and the mean error (m, + = too far) of the
+    region depth and of the distance each box was placed at, and the share placed by the floor."""
+    def row(v):
+        a = np.array([x[:3] for x in v], dtype=np.float64)
+        ok = np.isfinite(a[:, 1])
+        er, ep = a[ok, 1] - a[ok, 0], a[:, 2] - a[:, 0]
+        return {"n": len(a), "true_median_m": round(float(np.median(a[:, 0])), 2),
+                "region_mae_m": round(float(np.abs(er).mean()), 3) if ok.any() else None,
+                "region_bias_m": round(float(er.mean()), 3) if ok.any() else None,
+                "placed_mae_m": round(float(np.abs(ep).mean()), 3), "placed_bias_m": round(float(ep.mean()), 3),
+                "floor_share": round(float(np.mean([x[3] for x in v])), 2)}
+    allv = [x for v in dists.values() for x in v]
+    return {"floor_contact": use_floor, "per_class": {c: row(v) for c, v in sorted(dists.items())},
+            "all": row(allv) if allv else None}
 
 
 # --- latency -----------------------------------------------------------------------------------------
@@ -469,7 +503,8 @@ def evaluate(config: dict, data: str | Path, detector: str | None = None, depth:
         out["depth"] = {"model": str(path), "input_size": int(config["depth"]["input_size"]), **res}
     out["sizes"] = {"depth": f"network, {out['depth']['conversion']}" if maps else "simulator truth",
                     "boxes": "detector" if det is not None else "true boxes",
-                    **eval_sizes(det, items, meta, names, priors, float(config["detector"]["conf"]), maps)}
+                    **eval_sizes(det, items, meta, names, priors, float(config["detector"]["conf"]), maps,
+                                 config)}
     if record:
         out["latency"] = latency_record(record)
     elif live_s > 0:
@@ -519,6 +554,18 @@ def format_table(r: dict) -> str:
         a = s["all"]
         lines.append(f"  {'all':<14} {'':<7} {a['n']:>5} {'':>7} {'':>8} {'':>7} {a['mean_pct']:>7.1f} "
                      f"{a['mean_abs_pct']:>8.1f}   (paper +{PAPER['size_error_pct']:.0f} %)")
+    dist = (s or {}).get("distance") or {}
+    if dist.get("all"):
+        how = "region depth, or the floor contact" if dist["floor_contact"] else "region depth"
+        lines += ["", f"object distances (placed by: {how}; against the median true depth of the object's "
+                      "visible pixels; m, + = too far)",
+                  f"  {'class':<14} {'n':>5} {'true':>6} {'region |e|':>10} {'region e':>9} {'placed |e|':>10} "
+                  f"{'placed e':>9} {'by floor':>8}"]
+        for c, v in [*dist["per_class"].items(), ("all", dist["all"])]:
+            rm = "" if v["region_mae_m"] is None else f"{v['region_mae_m']:.2f}"
+            rb = "" if v["region_bias_m"] is None else f"{v['region_bias_m']:+.2f}"
+            lines.append(f"  {c:<14} {v['n']:>5} {v['true_median_m']:>6.2f} {rm:>10} {rb:>9} "
+                         f"{v['placed_mae_m']:>10.2f} {v['placed_bias_m']:>+9.2f} {v['floor_share']:>8.2f}")
     lat = r.get("latency", {})
     lines += ["", f"latency per stage ({lat.get('source') or lat.get('note')})"]
     st = lat.get("stages", {})

@@ -33,10 +33,11 @@ from .. import models
 from ..blobs import decode_jpeg, depth_map
 from ..bus import Publisher, SubMaster, Subscriber
 from ..config import resolve_path
+from ..link import codec
 from ..messages import Depth, DetectedObject, Detections, Frame, SimFrame
 from ..node import Node
-from . import depth_metric
-from .calibration import Calibration, FrameCameras
+from . import depth_metric, ground
+from .calibration import Calibration, FrameCameras, camera_pitch_deg
 from .depth_node import pick_device, set_threads
 from .geometry import estimate_boxes, project_boxes
 from .kalman import Tracks3D, measurements
@@ -72,14 +73,21 @@ class Lifter:
     not used). A box without a usable depth (none, or not > 0) stays 2D; a track id seen twice
     in one frame is filtered for its first box only."""
 
-    def __init__(self, priors: Priors | None, region: str = "median", max_age_s: float = 1.0):
+    def __init__(self, priors: Priors | None, region: str = "median", max_age_s: float = 1.0,
+                 ground_min_ratio: float = ground.DEFAULT_MIN_RATIO):
         self.priors = priors
         self.region = region
+        self.ground_min_ratio = ground_min_ratio
         self.tracks = Tracks3D(max_age_s)
+        self.last_sources: list[str] = []  # where each placed box's depth came from: "region" or "ground"
 
     def objects(
-        self, boxes: list[Box2D], depth: np.ndarray | None, cal: Calibration, t: float
+        self, boxes: list[Box2D], depth: np.ndarray | None, cal: Calibration, t: float,
+        view: ground.FloorView | None = None,
     ) -> list[DetectedObject]:
+        """``view``: the camera's height and tilt over the floor; with it, a box standing
+        on the floor is placed where its bottom edge meets the floor (perception/ground.py)
+        unless the depth map puts it much nearer."""
         out = [
             DetectedObject(
                 bbox=[float(v) for v in b.bbox],
@@ -92,12 +100,17 @@ class Lifter:
         ]
         rows: list[int] = []
         zs: list[float] = []
+        self.last_sources = []
         if depth is not None:
-            for i, b in enumerate(boxes):
-                z = depth_metric.region_value(depth, b.bbox, self.region)
+            region = [depth_metric.region_value(depth, b.bbox, self.region) for b in boxes]
+            fused, sources = ground.fuse_boxes(
+                [b.bbox for b in boxes], [b.class_name for b in boxes], region,
+                float(cal.K[1, 1]), float(cal.K[1, 2]), depth.shape[0], view, self.ground_min_ratio)
+            for i, (z, src) in enumerate(zip(fused, sources)):
                 if math.isfinite(z) and z > 0:
                     rows.append(i)
                     zs.append(z)
+                    self.last_sources.append(src)
         if not rows:
             self.tracks.step_arrays(t, [], _NO_MEASUREMENTS)  # ages the tracks out
             return out
@@ -136,6 +149,7 @@ class Lifter:
 
 
 _NO_MEASUREMENTS = np.empty((0, 7))
+GROUND_CONTACT = ("auto", "always", "never")
 
 
 class YoloTracker:
@@ -269,6 +283,11 @@ class DetectorNode(Node):
         self.cfg = config["detector"]
         if int(self.cfg["threads"]) < 0:
             raise ValueError(f"detector.threads {self.cfg['threads']}: use 0 (torch's default) or a number of threads")
+        if self.cfg["ground_contact"] not in GROUND_CONTACT:
+            raise ValueError(f"detector.ground_contact {self.cfg['ground_contact']!r}: use one of "
+                             f"{', '.join(GROUND_CONTACT)}")
+        if not 0.0 <= float(self.cfg["ground_min_ratio"]) <= 1.0:
+            raise ValueError(f"detector.ground_min_ratio {self.cfg['ground_min_ratio']}: use a share from 0 to 1")
         self._pub, self._sm, self._sim_sub, self._depth_sub = detections, sm, sim_sub, depth_sub
         self.detector: YoloTracker | None = None
         self.sim_boxes: SimBoxes | None = None
@@ -282,8 +301,10 @@ class DetectorNode(Node):
     def setup(self) -> None:
         priors = Priors.load(self.config["calibration"]["priors"])
         self.lifter = Lifter(
-            priors, self.config["depth"]["region"], float(self.cfg["track_max_age_s"])
+            priors, self.config["depth"]["region"], float(self.cfg["track_max_age_s"]),
+            float(self.cfg["ground_min_ratio"]),
         )
+        self._down_rad = math.radians(camera_pitch_deg(self.config))
         st = models.status(self.config, "detector")
         if st.in_use == "model":
             device = pick_device(self.cfg["device"])
@@ -318,7 +339,7 @@ class DetectorNode(Node):
         else:
             models.stop_on_missing(self, "detector")
         self.pub = self.publisher("detections", self._pub)
-        self.sm = self.submaster(["frames"], self._sm)
+        self.sm = self.submaster(["frames", "sensors"], self._sm)
         # Its own subscriber, drained every step: a SubMaster keeps only the newest
         # message of a large stream, and the depth of an older frame may be the match.
         self.depth_sub = self.subscriber("depth", self._depth_sub)
@@ -392,6 +413,28 @@ class DetectorNode(Node):
     def camera_for(self, frame: Frame) -> Calibration:
         return self._cams(frame)
 
+    def floor_view(self, frame: Frame, depth_msg: Depth) -> ground.FloorView | None:
+        """The camera's height over the floor (the down ToF's reading taken near the
+        frame's capture, plus ``camera.height_over_down_tof_m``) and its tilt, when the
+        boxes of this frame are to be placed by their floor contact; else None.
+        The vehicle's own pitch is not added: the simulator's camera does not pitch
+        with the vehicle, and a real one's pitch stays within a few degrees in slow flight."""
+        mode = self.cfg["ground_contact"]
+        if mode == "never" or (mode == "auto" and depth_msg.standin):
+            return None
+        subs = getattr(self.sm, "subs", {})
+        s = self.sm["sensors"] if "sensors" in subs else None
+        if s is None:
+            return None
+        if frame.src_stamp is not None and s.src_stamp is not None and abs(
+                frame.src_stamp - s.src_stamp) > float(self.config["depth"]["tof_max_age_s"]):
+            return None
+        down = s.tof_mm.down
+        if down is None or down < codec.TOF_MIN_MM:
+            return None  # no reading, or too close to the floor to mean anything
+        height = down / 1000.0 + float(self.config["camera"]["height_over_down_tof_m"])
+        return ground.FloorView(height, self._down_rad)
+
     # --- loop ------------------------------------------------------------------------------------
     def step(self) -> None:
         self.sm.update(0)
@@ -450,7 +493,8 @@ class DetectorNode(Node):
                 "no_depth", "no depth for this frame within depth_max_age_s: 2D boxes only"
             )
         t = frame.src_stamp if frame.src_stamp is not None else time.time()
-        objects = self.lifter.objects(boxes, depth, self.camera_for(frame), t)
+        view = self.floor_view(frame, depth_msg) if depth is not None else None
+        objects = self.lifter.objects(boxes, depth, self.camera_for(frame), t, view)
         t2 = time.perf_counter()
         self.processed += 1
         self.info["detector"] = {
@@ -460,6 +504,9 @@ class DetectorNode(Node):
             "detect_ms": round((t1 - t0) * 1000, 1),
             "depth_wait_ms": round((t_wait - t1) * 1000, 1),
             "lift_ms": round((t2 - t_wait) * 1000, 2),
+            # how many boxes were placed by their floor contact, and from what camera height
+            "floor_placed": self.lifter.last_sources.count("ground"),
+            "camera_height_m": round(view.height_m, 3) if view is not None else None,
         }
         return Detections(
             frame_id=frame.frame_id,

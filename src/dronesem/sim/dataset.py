@@ -109,24 +109,28 @@ def _pitch(rng: np.random.Generator, base: float) -> float:
 
 
 def sample_poses(plan, rng: np.random.Generator, n: int, pitch_deg: float = 10.0,
-                 tries: int = 200) -> list[Pose]:
+                 tries: int = 200, pad_share: float = 0.2, pad_max_m: float = 3.5) -> list[Pose]:
     """n poses a flying drone takes in this plan: free (any room, any yaw), near a
-    wall, in a doorway, facing an object, facing the pad."""
+    wall, in a doorway, facing an object, facing the pad (``pad_share`` of them,
+    from 0.6 m to ``pad_max_m``; the other modes keep their proportions)."""
+    if not 0.0 <= pad_share < 1.0:
+        raise ValueError(f"pad_share {pad_share}: must be in [0, 1)")
     circles = _footprints(plan)
     modes = ["free", "wall", "door", "object", "pad"]
-    weights = np.array([0.3, 0.15, 0.15, 0.2, 0.2 if plan.pad is not None else 0.0])
+    others = np.array([0.3, 0.15, 0.15, 0.2]) / 0.8 * (1.0 - pad_share)
+    weights = np.append(others, pad_share if plan.pad is not None else 0.0)
     out: list[Pose] = []
     guard = 0
     while len(out) < n and guard < n * tries:
         guard += 1
         mode = modes[int(rng.choice(len(modes), p=weights / weights.sum()))]
-        pose = _one_pose(plan, rng, mode, pitch_deg, circles)
+        pose = _one_pose(plan, rng, mode, pitch_deg, circles, pad_max_m)
         if pose is not None:
             out.append(pose)
     return out
 
 
-def _one_pose(plan, rng, mode: str, pitch_deg: float, circles) -> Pose | None:
+def _one_pose(plan, rng, mode: str, pitch_deg: float, circles, pad_max_m: float = 3.5) -> Pose | None:
     yaw = float(rng.uniform(-math.pi, math.pi))
     low = False
     if mode == "free" or mode == "wall":
@@ -150,7 +154,7 @@ def _one_pose(plan, rng, mode: str, pitch_deg: float, circles) -> Pose | None:
     else:
         if mode == "pad":
             tx, ty = plan.pad.x, plan.pad.y
-            dist = rng.uniform(0.6, 3.5)
+            dist = rng.uniform(0.6, pad_max_m)
             low = rng.random() < 0.3
         else:
             if not plan.objects:
@@ -320,6 +324,11 @@ def write_frame(root: Path, split: str, name: str, rgb: np.ndarray, depth_m: np.
         f.write(json.dumps({"name": name, **meta}) + "\n")
 
 
+def _visible_depth_m(depth_m: np.ndarray, seg: np.ndarray, uid: int) -> float | None:
+    z = depth_m[(seg == uid) & np.isfinite(depth_m)]
+    return round(float(np.median(z)), 4) if z.size else None
+
+
 def render_plan(plan, root: Path, split: str, prefix: str, poses: list[Pose], seed: int = 0,
                 sequence: int | None = None, width: int = 320, height: int = 240, fov_deg: float = 60.0) -> int:
     """Render the poses in the plan and write them; returns the number of frames."""
@@ -342,9 +351,11 @@ def render_plan(plan, root: Path, split: str, prefix: str, poses: list[Pose], se
                 "tof_front_true_m": None if not math.isfinite(truth[0]) else round(float(truth[0]), 4),
                 "tof_down_m": None if down is None else down / 1000.0,
             }
-            # The true size of each labelled object, line by line (for the 3D size error).
+            # Each labelled object, line by line: its true size (for the 3D size error) and the
+            # median depth of its visible pixels, the distance its box should be placed at.
             meta["objects"] = [{"class": r.world.bodies[u].class_name,
-                                "dims": [round(float(v), 4) for v in r.world.bodies[u].dims]} for u in uids]
+                                "dims": [round(float(v), 4) for v in r.world.bodies[u].dims],
+                                "z_m": _visible_depth_m(depth, seg, u)} for u in uids]
             if sequence is not None:
                 meta["sequence"] = sequence
             write_frame(root, split, f"{prefix}_{i:04d}", rgb, depth, boxes, meta)

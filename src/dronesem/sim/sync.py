@@ -311,7 +311,7 @@ class SyncTrial:
             self.depth = node = DepthNode(c, depth=bus.pub("depth"), sm=bus.submaster(["frames", "sensors"]),
                                           sim_sub=bus.sub("sim_camera"), health=health)
         elif name == "detector":
-            self.detector = node = DetectorNode(c, detections=bus.pub("detections"), sm=bus.submaster(["frames"]),
+            self.detector = node = DetectorNode(c, detections=bus.pub("detections"), sm=bus.submaster(["frames", "sensors"]),
                                                 sim_sub=bus.sub("sim_camera"), depth_sub=bus.sub("depth"),
                                                 health=health)
         elif name == "vlm":

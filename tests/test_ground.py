@@ -1,0 +1,120 @@
+"""Placing a detection by where it stands on the floor (perception/ground.py), in
+the detector's Lifter, in the detector process (camera height from the down ToF),
+and in `eval perception`'s distance table."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dronesem.config import load_config
+from dronesem.messages import Depth, Frame, Sensors, Tof
+from dronesem.perception import ground
+from dronesem.perception.calibration import Calibration
+from dronesem.perception.detector_node import Box2D, DetectorNode, Lifter
+from dronesem.perception.priors import Priors
+
+FY, CY, H_PX = 200.0, 120.0, 240
+CAM = Calibration.from_intrinsics(200.0, FY, 160.0, CY, 320, H_PX)
+PRIORS = Priors.load("configs/priors.yaml")
+
+
+def _row_of_floor_point(z_cam: float, height: float, down: float) -> float:
+    """The image row of the floor point whose camera-frame depth is z_cam."""
+    # Camera frame (x right, y down, z forward) pitched down by `down`: the floor is
+    # height below the camera, along the level "down" axis = (0, cos, sin) in camera coordinates.
+    # A point (0, y, z) on it: y cos(down) + z sin(down) = height.
+    y = (height - z_cam * math.sin(down)) / math.cos(down)
+    return CY + FY * y / z_cam
+
+
+@pytest.mark.parametrize("z,down_deg", [(1.5, 10.0), (3.0, 10.0), (6.0, 10.0), (3.0, 0.0), (6.0, 0.0)])
+def test_contact_depth_is_where_the_bottom_edge_meets_the_floor(z, down_deg):
+    view = ground.FloorView(1.0, math.radians(down_deg))
+    row = _row_of_floor_point(z, 1.0, view.down_rad)
+    assert row < H_PX - 2  # in view
+    got = ground.contact_depth_m([100, 50, 140, row], FY, CY, H_PX, view)
+    assert got == pytest.approx(z, rel=1e-9)
+
+
+def test_no_contact_when_the_bottom_is_cut_off_at_or_above_the_horizon_or_too_far():
+    view = ground.FloorView(1.0, math.radians(10.0))
+    assert math.isnan(ground.contact_depth_m([0, 100, 50, H_PX], FY, CY, H_PX, view))  # cut by the border
+    horizon = CY - FY * math.tan(view.down_rad)
+    assert math.isnan(ground.contact_depth_m([0, 10, 50, horizon - 1], FY, CY, H_PX, view))  # looks up
+    assert math.isnan(ground.contact_depth_m([0, 10, 50, horizon + 0.5], FY, CY, H_PX, view))  # > 8 m
+    assert math.isnan(ground.contact_depth_m([0, 10, 50, 200], FY, CY, H_PX, ground.FloorView(0.0, 0.17)))
+
+
+def test_fuse_keeps_the_depth_map_for_an_object_that_is_not_on_the_floor():
+    assert ground.fuse(1.4, 2.0, 0.3) == (2.0, "ground")  # the network runs short: the floor wins
+    assert ground.fuse(0.5, 4.0, 0.3) == (0.5, "region")  # far nearer than its contact: on a table
+    assert ground.fuse(math.nan, 2.0, 0.3) == (2.0, "ground")
+    assert ground.fuse(1.2, math.nan, 0.3) == (1.2, "region")
+    zs, src = ground.fuse_boxes([[0, 0, 10, 150], [0, 0, 10, 150]], ["chair", "landing_pad"], [1.0, 1.0],
+                                FY, CY, H_PX, ground.FloorView(1.0, 0.17), 0.3)
+    assert src == ["ground", "region"]  # the pad lies flat: its bottom edge is its near rim
+    assert ground.fuse_boxes([[0, 0, 10, 150]], ["chair"], [1.0], FY, CY, H_PX, None, 0.3) == ([1.0], ["region"])
+
+
+def test_lifter_places_a_standing_box_by_its_floor_contact():
+    view = ground.FloorView(1.0, math.radians(10.0))
+    row = _row_of_floor_point(2.5, 1.0, view.down_rad)
+    depth = np.full((H_PX, 320), 1.2, np.float32)  # the network's map: too near
+    lifter = Lifter(PRIORS, "median", 1.0, 0.3)
+    box = Box2D([140, row - 60, 180, row], 0.9, 1, "chair", 5)
+    (obj,) = lifter.objects([box], depth, CAM, 1.0, view)
+    assert obj.distance_m == pytest.approx(2.5, rel=1e-6) and lifter.last_sources == ["ground"]
+    (obj,) = Lifter(PRIORS, "median", 1.0, 0.3).objects([box], depth, CAM, 1.0, None)
+    assert obj.distance_m == pytest.approx(1.2, rel=1e-3)  # without a view: the region depth, as before
+
+
+class _SM:
+    def __init__(self, sensors):
+        self.subs = {"frames": None, "sensors": None}
+        self._s = sensors
+
+    def __getitem__(self, k):
+        return self._s if k == "sensors" else None
+
+
+def _node(sensors, *sets):
+    cfg = load_config(overrides=list(sets))
+    node = DetectorNode(cfg, sm=_SM(sensors))
+    node._down_rad = math.radians(10.0)
+    node.sm = node._sm
+    return node
+
+
+def _frame(stamp=10.0):
+    return Frame(frame_id=1, width=320, height=240, src_stamp=stamp)
+
+
+def _depth(standin=False):
+    return Depth(frame_id=1, width=320, height=240, dtype="float16", scale=1.0, kind="metric", standin=standin)
+
+
+def _sensors(down, stamp=10.0):
+    return Sensors(tof_mm=Tof(front=2000, down=down), accel_mps2=[0, 0, 9.8], gyro_rps=[0, 0, 0], src_stamp=stamp)
+
+
+def test_the_detector_process_takes_its_camera_height_from_the_down_tof():
+    node = _node(_sensors(960))
+    v = node.floor_view(_frame(), _depth())
+    assert v.height_m == pytest.approx(0.96 + 0.04) and v.down_rad == pytest.approx(math.radians(10))
+    assert node.floor_view(_frame(), _depth(standin=True)) is None  # auto: not on the simulator's true map
+    assert _node(_sensors(960), "detector.ground_contact=always").floor_view(_frame(), _depth(standin=True))
+    assert _node(_sensors(960), "detector.ground_contact=never").floor_view(_frame(), _depth()) is None
+    assert _node(_sensors(960, stamp=8.0)).floor_view(_frame(), _depth()) is None  # a stale reading
+    assert _node(_sensors(None)).floor_view(_frame(), _depth()) is None  # no reading
+    assert _node(_sensors(0)).floor_view(_frame(), _depth()) is None  # below the sensor's range
+    assert _node(None).floor_view(_frame(), _depth()) is None  # no sensors yet
+
+
+def test_a_wrong_ground_contact_setting_is_one_line():
+    with pytest.raises(ValueError, match="detector.ground_contact 'sometimes': use one of auto, always, never"):
+        _node(None, "detector.ground_contact=sometimes")
+    with pytest.raises(ValueError, match="ground_min_ratio"):
+        _node(None, "detector.ground_min_ratio=2")
