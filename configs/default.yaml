@@ -74,6 +74,7 @@ detector:
   track_max_age_s: 1.0      # a track's Kalman filter is dropped when unseen this long
   ground_contact: auto      # place a box standing on the floor where its bottom edge meets it (camera height from the down ToF): auto (with a depth network; not on the simulator's true map) | always | never
   ground_min_ratio: 0.3     # ...unless the depth map puts it nearer than this share of that (it stands on something)
+  floor_window_s: 1.0       # the camera height is the longest down ToF reading of this window (a moment over furniture does not raise the floor)
   device: auto              # auto (cuda when available) | cpu | cuda | mps ...
   threads: 1                # torch threads on the CPU (0: torch's default, every core); 2 stall on a loaded 2-core machine (1.5 s a frame against 27 ms)
   rate_hz: 10.0

@@ -49,13 +49,13 @@ def test_no_contact_when_the_bottom_is_cut_off_at_or_above_the_horizon_or_too_fa
 
 
 def test_fuse_keeps_the_depth_map_for_an_object_that_is_not_on_the_floor():
-    assert ground.fuse(1.4, 2.0, 0.3) == (2.0, "ground")  # the network runs short: the floor wins
+    assert ground.fuse(1.4, 2.0, 0.3) == (2.0, "floor")  # the network runs short: the floor wins
     assert ground.fuse(0.5, 4.0, 0.3) == (0.5, "region")  # far nearer than its contact: on a table
-    assert ground.fuse(math.nan, 2.0, 0.3) == (2.0, "ground")
+    assert ground.fuse(math.nan, 2.0, 0.3) == (2.0, "floor")
     assert ground.fuse(1.2, math.nan, 0.3) == (1.2, "region")
     zs, src = ground.fuse_boxes([[0, 0, 10, 150], [0, 0, 10, 150]], ["chair", "landing_pad"], [1.0, 1.0],
                                 FY, CY, H_PX, ground.FloorView(1.0, 0.17), 0.3)
-    assert src == ["ground", "region"]  # the pad lies flat: its bottom edge is its near rim
+    assert src == ["floor", "region"]  # the pad lies flat: its bottom edge is its near rim
     assert ground.fuse_boxes([[0, 0, 10, 150]], ["chair"], [1.0], FY, CY, H_PX, None, 0.3) == ([1.0], ["region"])
 
 
@@ -66,7 +66,7 @@ def test_lifter_places_a_standing_box_by_its_floor_contact():
     lifter = Lifter(PRIORS, "median", 1.0, 0.3)
     box = Box2D([140, row - 60, 180, row], 0.9, 1, "chair", 5)
     (obj,) = lifter.objects([box], depth, CAM, 1.0, view)
-    assert obj.distance_m == pytest.approx(2.5, rel=1e-6) and lifter.last_sources == ["ground"]
+    assert obj.distance_m == pytest.approx(2.5, rel=1e-6) and lifter.last_sources == ["floor"]
     (obj,) = Lifter(PRIORS, "median", 1.0, 0.3).objects([box], depth, CAM, 1.0, None)
     assert obj.distance_m == pytest.approx(1.2, rel=1e-3)  # without a view: the region depth, as before
 
@@ -113,8 +113,30 @@ def test_the_detector_process_takes_its_camera_height_from_the_down_tof():
     assert _node(None).floor_view(_frame(), _depth()) is None  # no sensors yet
 
 
+def test_a_moment_over_furniture_does_not_raise_the_floor():
+    node = _node(_sensors(960, stamp=9.5))
+    assert node.floor_view(_frame(), _depth()).height_m == pytest.approx(1.0)
+    node.sm._s = _sensors(420, stamp=9.9)  # over a chair's seat
+    assert node.floor_view(_frame(), _depth()).height_m == pytest.approx(1.0)
+    node.sm._s = _sensors(420, stamp=11.2)  # a second on, still over the seat: the seat it is
+    assert node.floor_view(_frame(11.3), _depth()).height_m == pytest.approx(0.46)
+
+
 def test_a_wrong_ground_contact_setting_is_one_line():
     with pytest.raises(ValueError, match="detector.ground_contact 'sometimes': use one of auto, always, never"):
         _node(None, "detector.ground_contact=sometimes")
     with pytest.raises(ValueError, match="ground_min_ratio"):
         _node(None, "detector.ground_min_ratio=2")
+
+
+def test_the_rule_policy_takes_a_floor_placed_box_at_its_near_face():
+    from dronesem.decide.rule_policy import front_clearance_with_objects
+    from dronesem.messages import DetectedObject
+
+    def sofa(placed_by):
+        return DetectedObject(bbox=[0, 0, 1, 1], score=0.9, class_id=2, class_name="sofa", center_m=[0.0, 0.0, 2.0],
+                              dims_m=[0.8, 0.9, 2.0], distance_m=2.0, placed_by=placed_by)
+
+    # At the region depth the box's centre is 2 m away: its near face 1 m; at the floor contact, 2 m.
+    assert front_clearance_with_objects(3000, [sofa("region")], 250.0, 20.0)[0] == 750
+    assert front_clearance_with_objects(3000, [sofa("floor")], 250.0, 20.0)[0] == 1750

@@ -60,7 +60,10 @@ class DetectedObject(msgspec.Struct, kw_only=True):
     # Kalman state [x, y, z, w, h, l, theta, vx, vy, vz, vtheta]
     state: list[float] = msgspec.field(default_factory=list)
     corners_px: list[list[float]] = msgspec.field(default_factory=list)  # 8 projected corners
-    distance_m: float | None = None  # depth used for the box (region statistic)
+    distance_m: float | None = None  # depth used for the box (region statistic, or the floor contact)
+    # "region": the depth map's statistic over the box (its visible surface, the box's centre);
+    # "floor": where the box's bottom edge meets the floor (its near face; perception/ground.py)
+    placed_by: str = "region"
 
 
 class Detections(Message):

@@ -66,7 +66,11 @@ def front_clearance_with_objects(
         b = bearing_deg(o)
         if d is None or b is None or abs(b) > corridor_deg:
             continue
+        # A box placed by its floor contact is at its near face already; one placed at the
+        # region depth has its centre there, so half its length comes off.
         depth = o.dims_m[2] if len(o.dims_m) == 3 and math.isfinite(o.dims_m[2]) else 0.0
+        if o.placed_by == "floor":
+            depth = 0.0
         near_mm = max(0, int((d - depth / 2.0) * 1000 - offset_mm))
         if best is None or near_mm < best:
             best, blocker = near_mm, o

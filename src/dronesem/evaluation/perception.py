@@ -380,7 +380,7 @@ def eval_sizes(det: Detector | None, items, meta, names, priors, conf: float,
                 if not (math.isfinite(z) and z > 0):
                     continue
                 if true.get("z_m"):
-                    dists.setdefault(names[gc[g]], []).append((true["z_m"], zr, z, src == "ground"))
+                    dists.setdefault(names[gc[g]], []).append((true["z_m"], zr, z, src == "floor"))
                 est = estimate_box(xyxy[j], cls_names[j], z, K, priors).dims
                 th, tw, tl = true["dims"]
                 e_h = (est[0] - th) / th

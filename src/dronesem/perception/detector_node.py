@@ -79,7 +79,7 @@ class Lifter:
         self.region = region
         self.ground_min_ratio = ground_min_ratio
         self.tracks = Tracks3D(max_age_s)
-        self.last_sources: list[str] = []  # where each placed box's depth came from: "region" or "ground"
+        self.last_sources: list[str] = []  # where each placed box's depth came from: "region" or "floor"
 
     def objects(
         self, boxes: list[Box2D], depth: np.ndarray | None, cal: Calibration, t: float,
@@ -136,10 +136,12 @@ class Lifter:
         corners = project_boxes(sc, sd, sy, cal.P)
         drawable = np.isfinite(corners).all(axis=(1, 2)).tolist()  # NaN: a corner behind the camera
         state_of = dict(zip(tracked, states.tolist()))
-        for j, (i, z, c, d, y, corner, ok) in enumerate(
-                zip(rows, zs, sc.tolist(), sd.tolist(), sy.tolist(), corners.tolist(), drawable)):
+        for j, (i, z, c, d, y, corner, ok, src) in enumerate(
+                zip(rows, zs, sc.tolist(), sd.tolist(), sy.tolist(), corners.tolist(), drawable,
+                    self.last_sources)):
             obj = out[i]
             obj.center_m, obj.dims_m, obj.yaw_rad, obj.distance_m = c, d, y, float(z)
+            obj.placed_by = src
             st = state_of.get(j)
             if st is not None:
                 obj.state = st
@@ -297,6 +299,8 @@ class DetectorNode(Node):
         self._cams = FrameCameras(config, keep=9)
         self.last_key: tuple | None = None
         self.processed = 0
+        self._downs: collections.deque[tuple[float | None, int | None]] = collections.deque(maxlen=512)
+        self._last_sensors = None
 
     def setup(self) -> None:
         priors = Priors.load(self.config["calibration"]["priors"])
@@ -414,30 +418,46 @@ class DetectorNode(Node):
         return self._cams(frame)
 
     def floor_view(self, frame: Frame, depth_msg: Depth) -> ground.FloorView | None:
-        """The camera's height over the floor (the down ToF's reading taken near the
-        frame's capture, plus ``camera.height_over_down_tof_m``) and its tilt, when the
+        """The camera's height over the floor (the longest down ToF reading of the
+        ``detector.floor_window_s`` before the frame's capture, plus
+        ``camera.height_over_down_tof_m``) and its tilt, when the
         boxes of this frame are to be placed by their floor contact; else None.
         The vehicle's own pitch is not added: the simulator's camera does not pitch
         with the vehicle, and a real one's pitch stays within a few degrees in slow flight."""
+        self._note_sensors()
         mode = self.cfg["ground_contact"]
         if mode == "never" or (mode == "auto" and depth_msg.standin):
             return None
-        subs = getattr(self.sm, "subs", {})
-        s = self.sm["sensors"] if "sensors" in subs else None
-        if s is None:
-            return None
-        if frame.src_stamp is not None and s.src_stamp is not None and abs(
-                frame.src_stamp - s.src_stamp) > float(self.config["depth"]["tof_max_age_s"]):
-            return None
-        down = s.tof_mm.down
-        if down is None or down < codec.TOF_MIN_MM:
-            return None  # no reading, or too close to the floor to mean anything
-        height = down / 1000.0 + float(self.config["camera"]["height_over_down_tof_m"])
+        t = frame.src_stamp
+        age, window = float(self.config["depth"]["tof_max_age_s"]), float(self.cfg["floor_window_s"])
+        # The floor is the farthest thing below: the longest reading of the window, so
+        # that a moment over a chair or a bed does not bring the floor up.
+        downs = [d for ts, d in self._downs if d is not None and d >= codec.TOF_MIN_MM
+                 and (t is None or ts is None or t - window - age <= ts <= t + age)]
+        if not downs:
+            return None  # no reading near the frame, or only too close to mean anything
+        height = max(downs) / 1000.0 + float(self.config["camera"]["height_over_down_tof_m"])
         return ground.FloorView(height, self._down_rad)
+
+    def _note_sensors(self) -> None:
+        """Keep the down ToF readings of the sensors messages of the last update."""
+        subs = getattr(self.sm, "subs", {})
+        if "sensors" not in subs:
+            return
+        msgs = list(getattr(self.sm, "msgs", {}).get("sensors") or [])
+        latest = self.sm["sensors"]
+        if latest is not None and (not msgs or msgs[-1] is not latest):
+            msgs.append(latest)
+        for m in msgs:
+            if m is self._last_sensors:
+                continue
+            self._last_sensors = m
+            self._downs.append((m.src_stamp, m.tof_mm.down))
 
     # --- loop ------------------------------------------------------------------------------------
     def step(self) -> None:
         self.sm.update(0)
+        self._note_sensors()
         self._take_depth(self.depth_sub.drain())
         if self.standin:
             self._take_sim()
@@ -505,7 +525,7 @@ class DetectorNode(Node):
             "depth_wait_ms": round((t_wait - t1) * 1000, 1),
             "lift_ms": round((t2 - t_wait) * 1000, 2),
             # how many boxes were placed by their floor contact, and from what camera height
-            "floor_placed": self.lifter.last_sources.count("ground"),
+            "floor_placed": self.lifter.last_sources.count("floor"),
             "camera_height_m": round(view.height_m, 3) if view is not None else None,
         }
         return Detections(

@@ -56,7 +56,7 @@ def contact_depth_m(bbox, fy: float, cy: float, image_h: float, view: FloorView,
 
 
 def fuse(region_z: float, contact_z: float, min_ratio: float) -> tuple[float, str]:
-    """The depth to place a box at, and where it came from ("ground" or "region").
+    """The depth to place a box at, and where it came from ("floor" or "region").
 
     The contact depth is taken unless the depth map puts the object nearer than
     ``min_ratio`` of it (the object is not on the floor: it stands on
@@ -65,7 +65,7 @@ def fuse(region_z: float, contact_z: float, min_ratio: float) -> tuple[float, st
         return region_z, "region"
     if math.isfinite(region_z) and region_z > 0 and region_z < min_ratio * contact_z:
         return region_z, "region"
-    return contact_z, "ground"
+    return contact_z, "floor"
 
 
 def fuse_boxes(bboxes: np.ndarray | list, class_names: list[str], region_z: list[float], fy: float, cy: float,
