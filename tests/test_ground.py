@@ -53,9 +53,13 @@ def test_fuse_keeps_the_depth_map_for_an_object_that_is_not_on_the_floor():
     assert ground.fuse(0.5, 4.0, 0.3) == (0.5, "region")  # far nearer than its contact: on a table
     assert ground.fuse(math.nan, 2.0, 0.3) == (2.0, "floor")
     assert ground.fuse(1.2, math.nan, 0.3) == (1.2, "region")
-    zs, src = ground.fuse_boxes([[0, 0, 10, 150], [0, 0, 10, 150]], ["chair", "landing_pad"], [1.0, 1.0],
-                                FY, CY, H_PX, ground.FloorView(1.0, 0.17), 0.3)
-    assert src == ["floor", "region"]  # the pad lies flat: its bottom edge is its near rim
+    view = ground.FloorView(1.0, 0.17)
+    zs, src = ground.fuse_boxes([[0, 130, 10, 170], [0, 130, 10, 170]], ["chair", "landing_pad"], [1.0, 1.0],
+                                FY, CY, H_PX, view, 0.3)
+    assert src == ["floor", "floor"]
+    # The pad lies flat: placed by the ray through its centre (row 150), not its near rim (row 170).
+    assert zs[0] == pytest.approx(ground.contact_depth_m([0, 0, 10, 170], FY, CY, H_PX, view))
+    assert zs[1] == pytest.approx(ground.contact_depth_m([0, 0, 10, 150], FY, CY, H_PX, view)) and zs[1] > zs[0]
     assert ground.fuse_boxes([[0, 0, 10, 150]], ["chair"], [1.0], FY, CY, H_PX, None, 0.3) == ([1.0], ["region"])
 
 

@@ -373,14 +373,14 @@ def eval_sizes(det: Detector | None, items, meta, names, priors, conf: float,
             view = ground.FloorView(down + cam_over_tof, down_rad) if use_floor and down else None
             for g, j in pairs:
                 true = objs[g]
-                if worldgen.class_index(true["class"]) == worldgen.class_index(worldgen.PAD_CLASS):
-                    continue  # a flat panel: no height to compare
                 zr = depth_metric.region_value(depth, xyxy[j], "median")
                 (z,), (src,) = ground.fuse_boxes([xyxy[j]], [cls_names[j]], [zr], fy, cy, h, view, min_ratio)
                 if not (math.isfinite(z) and z > 0):
                     continue
                 if true.get("z_m"):
                     dists.setdefault(names[gc[g]], []).append((true["z_m"], zr, z, src == "floor"))
+                if worldgen.class_index(true["class"]) == worldgen.class_index(worldgen.PAD_CLASS):
+                    continue  # a flat panel: no height to compare
                 est = estimate_box(xyxy[j], cls_names[j], z, K, priors).dims
                 th, tw, tl = true["dims"]
                 e_h = (est[0] - th) / th

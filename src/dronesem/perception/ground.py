@@ -9,6 +9,9 @@ this places furniture far nearer its true distance than the region depth of
 the trained depth network, which runs about 30 % short on objects (README
 "Evaluation: perception", object distances).
 
+A flat object (the landing pad) is placed where the ray through its box's
+centre meets the floor: its own centre.
+
 It cannot be used when the bottom edge is cut by the image's lower border
 (the contact is out of view), when the ray does not go down enough to meet the
 floor within ``max_m``, or when the object is not on the floor. The last is
@@ -24,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Classes that lie flat on the floor have no standing contact edge: the pad's
-# bottom edge is its near rim, not where its centre is.
+# Classes that lie flat on the floor: the ray through the box's centre, not its
+# bottom edge (the pad's near rim), meets the floor at the pad's centre.
 FLAT_CLASSES = frozenset({"landing_pad"})
 # The depth map may put an object this much nearer than its floor contact before
 # the contact is distrusted: the trained network runs ~30 % short on objects, and
@@ -42,12 +45,14 @@ class FloorView:
 
 
 def contact_depth_m(bbox, fy: float, cy: float, image_h: float, view: FloorView,
-                    bottom_margin_px: float = 2.0, max_m: float = 8.0) -> float:
-    """The camera-frame depth (m) where the box's bottom edge meets the floor, or nan."""
+                    bottom_margin_px: float = 2.0, max_m: float = 8.0, flat: bool = False) -> float:
+    """The camera-frame depth (m) where the box's bottom edge meets the floor (``flat``:
+    where the ray through its centre does), or nan."""
     y2 = float(bbox[3])
     if y2 >= image_h - bottom_margin_px or view.height_m <= 0:
         return math.nan
-    yn = (y2 - cy) / fy
+    row = (float(bbox[1]) + y2) / 2.0 if flat else y2
+    yn = (row - cy) / fy
     down = yn * math.cos(view.down_rad) + math.sin(view.down_rad)  # the ray's downward component
     if down <= 0:
         return math.nan
@@ -75,7 +80,7 @@ def fuse_boxes(bboxes: np.ndarray | list, class_names: list[str], region_z: list
         return list(region_z), ["region"] * len(region_z)
     zs, srcs = [], []
     for b, name, zr in zip(bboxes, class_names, region_z):
-        zc = math.nan if name in FLAT_CLASSES else contact_depth_m(b, fy, cy, image_h, view)
+        zc = contact_depth_m(b, fy, cy, image_h, view, flat=name in FLAT_CLASSES)
         z, src = fuse(zr, zc, min_ratio)
         zs.append(z)
         srcs.append(src)
