@@ -4,10 +4,10 @@ An object standing on the floor touches it along the bottom edge of its box.
 The ray through that edge's centre meets the floor at a depth that follows
 from the camera's height above the floor and its tilt alone, with no depth
 map: z = H / (y_n cos(phi) + sin(phi)), y_n = (v - c_y) / f_y, phi the
-camera's downward tilt (mount plus vehicle pitch). On the held-out renders
-this places furniture far nearer its true distance than the region depth of
-the trained depth network, which runs about 30 % short on objects (README
-"Evaluation: perception", object distances).
+camera's downward tilt. On the held-out renders this places objects much
+closer to their true distance than the region depth of the trained depth
+network, which puts them about 0.5 m too near (README "Evaluation:
+perception", object distances).
 
 A flat object (the landing pad) is placed where the ray through its box's
 centre meets the floor: its own centre.
@@ -32,7 +32,8 @@ import numpy as np
 FLAT_CLASSES = frozenset({"landing_pad"})
 # The depth map may put an object this much nearer than its floor contact before
 # the contact is distrusted: the trained network runs ~30 % short on objects, and
-# 0.3 kept the most right contacts on the held-out renders (0.5: 0.46 m mean error, 0.3: 0.37 m).
+# 0.3 kept the most right contacts on the held-out renders (the pad left out, mean error
+# 0.46 m at 0.5 and 0.37 m at 0.3).
 DEFAULT_MIN_RATIO = 0.3
 
 
