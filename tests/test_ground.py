@@ -70,18 +70,19 @@ def test_lifter_places_a_standing_box_by_its_floor_contact():
     lifter = Lifter(PRIORS, "median", 1.0, 0.3)
     box = Box2D([140, row - 60, 180, row], 0.9, 1, "chair", 5)
     (obj,) = lifter.objects([box], depth, CAM, 1.0, view)
-    assert obj.distance_m == pytest.approx(2.5, rel=1e-6) and lifter.last_sources == ["floor"]
+    assert obj.distance_m == pytest.approx(2.5, rel=1e-6) and obj.placed_by == "floor"
     (obj,) = Lifter(PRIORS, "median", 1.0, 0.3).objects([box], depth, CAM, 1.0, None)
     assert obj.distance_m == pytest.approx(1.2, rel=1e-3)  # without a view: the region depth, as before
 
 
 class _SM:
-    def __init__(self, sensors):
-        self.subs = {"frames": None, "sensors": None}
-        self._s = sensors
+    """What the node reads of a SubMaster: the sensors messages of the last update."""
 
-    def __getitem__(self, k):
-        return self._s if k == "sensors" else None
+    def __init__(self, sensors):
+        self.msgs = {"sensors": [sensors] if sensors is not None else []}
+
+    def give(self, sensors):  # the next update brings this message
+        self.msgs["sensors"] = [sensors]
 
 
 def _node(sensors, *sets):
@@ -89,6 +90,7 @@ def _node(sensors, *sets):
     node = DetectorNode(cfg, sm=_SM(sensors))
     node._down_rad = math.radians(10.0)
     node.sm = node._sm
+    node._note_sensors()  # as step() does after each update
     return node
 
 
@@ -120,9 +122,11 @@ def test_the_detector_process_takes_its_camera_height_from_the_down_tof():
 def test_a_moment_over_furniture_does_not_raise_the_floor():
     node = _node(_sensors(960, stamp=9.5))
     assert node.floor_view(_frame(), _depth()).height_m == pytest.approx(1.0)
-    node.sm._s = _sensors(420, stamp=9.9)  # over a chair's seat
+    node.sm.give(_sensors(420, stamp=9.9))  # over a chair's seat
+    node._note_sensors()
     assert node.floor_view(_frame(), _depth()).height_m == pytest.approx(1.0)
-    node.sm._s = _sensors(420, stamp=11.2)  # a second on, still over the seat: the seat it is
+    node.sm.give(_sensors(420, stamp=11.2))  # a second on, still over the seat: the seat it is
+    node._note_sensors()
     assert node.floor_view(_frame(11.3), _depth()).height_m == pytest.approx(0.46)
 
 

@@ -330,9 +330,8 @@ def eval_sizes(det: Detector | None, items, meta, names, priors, conf: float,
     from ..sim import dataset, worldgen
 
     cfg = config or defaults()
-    mode = cfg["detector"]["ground_contact"]
     # As the detector process decides it: the simulator's true map is the depth stand-in.
-    use_floor = mode == "always" or (mode == "auto" and depth_maps is not None)
+    use_floor = ground.applies(cfg["detector"]["ground_contact"], network_depth=depth_maps is not None)
     min_ratio = float(cfg["detector"]["ground_min_ratio"])
     cam_over_tof = float(cfg["camera"]["height_over_down_tof_m"])
     down_rad = math.radians(camera_pitch_deg({**cfg, "mode": "sim"}))

@@ -79,7 +79,6 @@ class Lifter:
         self.region = region
         self.ground_min_ratio = ground_min_ratio
         self.tracks = Tracks3D(max_age_s)
-        self.last_sources: list[str] = []  # where each placed box's depth came from: "region" or "floor"
 
     def objects(
         self, boxes: list[Box2D], depth: np.ndarray | None, cal: Calibration, t: float,
@@ -100,17 +99,17 @@ class Lifter:
         ]
         rows: list[int] = []
         zs: list[float] = []
-        self.last_sources = []
+        sources: list[str] = []  # where each placed box's depth came from: "region" or "floor"
         if depth is not None:
             region = [depth_metric.region_value(depth, b.bbox, self.region) for b in boxes]
-            fused, sources = ground.fuse_boxes(
+            fused, placed = ground.fuse_boxes(
                 [b.bbox for b in boxes], [b.class_name for b in boxes], region,
                 float(cal.K[1, 1]), float(cal.K[1, 2]), depth.shape[0], view, self.ground_min_ratio)
-            for i, (z, src) in enumerate(zip(fused, sources)):
+            for i, (z, src) in enumerate(zip(fused, placed)):
                 if math.isfinite(z) and z > 0:
                     rows.append(i)
                     zs.append(z)
-                    self.last_sources.append(src)
+                    sources.append(src)
         if not rows:
             self.tracks.step_arrays(t, [], _NO_MEASUREMENTS)  # ages the tracks out
             return out
@@ -137,8 +136,7 @@ class Lifter:
         drawable = np.isfinite(corners).all(axis=(1, 2)).tolist()  # NaN: a corner behind the camera
         state_of = dict(zip(tracked, states.tolist()))
         for j, (i, z, c, d, y, corner, ok, src) in enumerate(
-                zip(rows, zs, sc.tolist(), sd.tolist(), sy.tolist(), corners.tolist(), drawable,
-                    self.last_sources)):
+                zip(rows, zs, sc.tolist(), sd.tolist(), sy.tolist(), corners.tolist(), drawable, sources)):
             obj = out[i]
             obj.center_m, obj.dims_m, obj.yaw_rad, obj.distance_m = c, d, y, float(z)
             obj.placed_by = src
@@ -151,7 +149,6 @@ class Lifter:
 
 
 _NO_MEASUREMENTS = np.empty((0, 7))
-GROUND_CONTACT = ("auto", "always", "never")
 
 
 class YoloTracker:
@@ -285,9 +282,9 @@ class DetectorNode(Node):
         self.cfg = config["detector"]
         if int(self.cfg["threads"]) < 0:
             raise ValueError(f"detector.threads {self.cfg['threads']}: use 0 (torch's default) or a number of threads")
-        if self.cfg["ground_contact"] not in GROUND_CONTACT:
+        if self.cfg["ground_contact"] not in ground.MODES:
             raise ValueError(f"detector.ground_contact {self.cfg['ground_contact']!r}: use one of "
-                             f"{', '.join(GROUND_CONTACT)}")
+                             f"{', '.join(ground.MODES)}")
         if not 0.0 <= float(self.cfg["ground_min_ratio"]) <= 1.0:
             raise ValueError(f"detector.ground_min_ratio {self.cfg['ground_min_ratio']}: use a share from 0 to 1")
         self._pub, self._sm, self._sim_sub, self._depth_sub = detections, sm, sim_sub, depth_sub
@@ -300,7 +297,6 @@ class DetectorNode(Node):
         self.last_key: tuple | None = None
         self.processed = 0
         self._downs: collections.deque[tuple[float | None, int | None]] = collections.deque(maxlen=512)
-        self._last_sensors = None
 
     def setup(self) -> None:
         priors = Priors.load(self.config["calibration"]["priors"])
@@ -424,9 +420,7 @@ class DetectorNode(Node):
         boxes of this frame are to be placed by their floor contact; else None.
         The vehicle's own pitch is not added: the simulator's camera does not pitch
         with the vehicle, and a real one's pitch stays within a few degrees in slow flight."""
-        self._note_sensors()
-        mode = self.cfg["ground_contact"]
-        if mode == "never" or (mode == "auto" and depth_msg.standin):
+        if not ground.applies(self.cfg["ground_contact"], network_depth=not depth_msg.standin):
             return None
         t = frame.src_stamp
         age, window = float(self.config["depth"]["tof_max_age_s"]), float(self.cfg["floor_window_s"])
@@ -440,18 +434,9 @@ class DetectorNode(Node):
         return ground.FloorView(height, self._down_rad)
 
     def _note_sensors(self) -> None:
-        """Keep the down ToF readings of the sensors messages of the last update."""
-        subs = getattr(self.sm, "subs", {})
-        if "sensors" not in subs:
-            return
-        msgs = list(getattr(self.sm, "msgs", {}).get("sensors") or [])
-        latest = self.sm["sensors"]
-        if latest is not None and (not msgs or msgs[-1] is not latest):
-            msgs.append(latest)
-        for m in msgs:
-            if m is self._last_sensors:
-                continue
-            self._last_sensors = m
+        """Keep the down ToF readings of the sensors messages of the last update
+        (a SubMaster's ``msgs`` holds every one of a small topic's since the update before)."""
+        for m in self.sm.msgs.get("sensors", ()):
             self._downs.append((m.src_stamp, m.tof_mm.down))
 
     # --- loop ------------------------------------------------------------------------------------
@@ -525,7 +510,7 @@ class DetectorNode(Node):
             "depth_wait_ms": round((t_wait - t1) * 1000, 1),
             "lift_ms": round((t2 - t_wait) * 1000, 2),
             # how many boxes were placed by their floor contact, and from what camera height
-            "floor_placed": self.lifter.last_sources.count("floor"),
+            "floor_placed": sum(o.placed_by == "floor" for o in objects),
             "camera_height_m": round(view.height_m, 3) if view is not None else None,
         }
         return Detections(

@@ -37,6 +37,16 @@ FLAT_CLASSES = frozenset({"landing_pad"})
 DEFAULT_MIN_RATIO = 0.3
 
 
+# detector.ground_contact: auto places by the floor with a depth network's map, not on
+# the simulator's exact map (the paper's region depth is right there).
+MODES = ("auto", "always", "never")
+
+
+def applies(mode: str, network_depth: bool) -> bool:
+    """Whether boxes are placed by their floor contact under ``detector.ground_contact``."""
+    return mode == "always" or (mode == "auto" and network_depth)
+
+
 @dataclass(frozen=True)
 class FloorView:
     """The camera's height above the floor (m) and its downward tilt (rad) for one frame."""
