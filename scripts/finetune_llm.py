@@ -59,6 +59,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from dronesem.decide.llm.locate import default_llm_path  # noqa: E402
 from dronesem.decide.output import KEYS, LEVELS  # noqa: E402
+from dronesem.decide.structured_input import MEMORY  # noqa: E402
 from dronesem.evaluation.scenes import read_jsonl  # noqa: E402
 from dronesem.evaluation.sft import IGNORE, Formatter  # noqa: E402
 
@@ -74,6 +75,16 @@ def load_records(path: Path) -> list[dict]:
     if not recs:
         raise SystemExit(f"finetune_llm: no usable scene in {path}")
     return recs
+
+
+def memory_of(records: list[dict]) -> str:
+    """The llm.memory the scenes were made for: ``rule`` when their J_k carries the
+    rule policy's state (make_llm_dataset.py --teacher rule), else ``none``."""
+    with_memory = sum(bool(json.loads(r["input"]).get(MEMORY)) for r in records)
+    if with_memory and with_memory != len(records):
+        raise SystemExit(f"finetune_llm: {with_memory} of {len(records)} scenes carry a memory line: "
+                         "make the data with one --teacher")
+    return "rule" if with_memory else "none"
 
 
 def load_base(dtype):
@@ -273,6 +284,7 @@ def train(args) -> int:
     if args.limit:
         train_recs = train_recs[: args.limit]
     val_recs = random.Random(args.seed).sample(val_recs, min(len(val_recs), args.val_size))
+    args.memory = memory_of(train_recs)
     tr = [fmt.tokens(r["input"], r["label"]) for r in train_recs]
     va = [fmt.tokens(r["input"], r["label"]) for r in val_recs]
     lens = [len(a) for a, _ in tr]
@@ -421,6 +433,7 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
                    "accumulation": args.accum, "label_smoothing": args.smoothing, "patience": args.patience,
                    "eval_every": args.eval_every, "prompt": "short",
                    "input": args.input, "answer": args.answer, "loss": args.loss,
+                   "memory": getattr(args, "memory", "none"),
                    "class_weight": args.class_weight, "level_weights": getattr(args, "level_weights", None),
                    "compute": "bfloat16 autocast" if args.bf16 else "float32"},
         "data": {"train": n_tr, "val": n_va, "tokens_median": sorted(lens)[len(lens) // 2]},

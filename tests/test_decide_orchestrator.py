@@ -675,3 +675,34 @@ def test_the_same_scene_text_again_does_not_hold_back_the_next_one():
         assert arrive(3.0, "A sofa ahead.") == "scene: A sofa ahead."  # the same words, newer
         assert arrive(3.5, "A table ahead.") == "scene: A sofa ahead."  # held: shown 3.4 s
         assert arrive(4.2, "A table ahead.") == "scene: A table ahead."  # 4.1 s since first shown
+
+
+def test_llm_memory_rule_gives_j_k_the_exploration_state(bus_config, io):
+    """llm.memory: rule: each J_k the model reads carries the rule policy's state
+    as its mode line, and the policy follows the LLM's decisions too, so the
+    mode moves on (seek, then following the near wall) while the LLM flies."""
+    bus_config["orchestrator"]["decision_hz"] = 10.0
+    bus_config["llm"]["input"] = "compact"
+    bus_config["llm"]["memory"] = "rule"
+    pub, sub = io
+    backend = ScriptedBackend('{"output":{"vx":0.2,"vy":0.0,"vz":0.0,"yaw":0.0}}')
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
+        for _ in range(3):
+            wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors(right=800)))
+        modes = [next(line for line in j.splitlines() if line.startswith("mode: ")) for j in backend.inputs]
+        assert modes[0] == "mode: seek" and "mode: follow right" in modes[1:], modes
+        assert node.counts["llm"] >= 3 and node.counts["fallback"] == 0
+
+
+def test_llm_memory_none_keeps_the_papers_j_k_and_a_wrong_value_is_refused(bus_config, io):
+    bus_config["orchestrator"]["decision_hz"] = 10.0
+    bus_config["llm"]["input"] = "compact"
+    pub, sub = io
+    backend = ScriptedBackend('{"output":{"vx":0.2,"vy":0.0,"vz":0.0,"yaw":0.0}}')
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
+        wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors(right=800)))
+        assert not any("mode:" in j for j in backend.inputs)
+        assert node.rule.state.steps == 0  # the rule policy did not decide: nothing fell back
+    bus_config["llm"]["memory"] = "planner"
+    with pytest.raises(ValueError, match=r"llm.memory must be one of none, rule, got 'planner'"):
+        Orchestrator(bus_config, connect_vehicle=False, backend=backend)

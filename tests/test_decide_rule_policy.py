@@ -221,3 +221,24 @@ def test_hand_overs_happen_within_one_call(bus_config, monkeypatch):
     d = pol.decide({**ROOM, "right": None, "left": 150}, [], bus_config)
     assert pol.state.mode in (rule_policy.Mode.SEEK, rule_policy.Mode.FOLLOW) and d.vx == 0.0
     assert len(calls) == 5
+
+
+def test_memory_names_the_state_the_next_decision_starts_from(bus_config):
+    """RulePolicy.memory is J_k's mode line with llm.memory: rule: the state and the
+    side it concerns, as the state machine moves through a doorway and a turn."""
+    pol = rule_policy.RulePolicy(bus_config)
+    assert pol.memory() == "seek"
+    pol.decide(ROOM, [], bus_config)
+    assert pol.memory() == "follow right"  # the nearer wall, within reach
+    door = {**ROOM, "right": None}
+    pol.decide(door, [], bus_config)
+    assert pol.memory() == "pass right"
+    seen = set()
+    for _ in range(30):
+        pol.decide(door, [], bus_config)
+        seen.add(pol.memory())
+        if pol.state.mode == "enter":
+            break
+    assert {"turn in right", "enter"} <= seen
+    pol.decide({"front": 300, "back": 800, "left": 1800, "right": 600, "up": 900, "down": 900}, [], bus_config)
+    assert pol.memory() == "turn left"  # blocked ahead: toward the roomier side

@@ -173,3 +173,20 @@ def test_every_held_out_scene_renders_in_the_compact_form():
         assert len(clear) == 6 and all(v == "-" or v.isdigit() for v in clear), lines[-2]
         n += 1
     assert n == 301
+
+
+def test_memory_is_the_mode_line_after_the_scene(bus_config):
+    """llm.memory: rule: the rule policy's exploration state rides in J_k, in the
+    compact form as the line after the scene (it changes less often than the
+    readings after it), and in the paper's JSON as its ``memory`` key."""
+    bus_config["llm"]["input"] = "compact"
+    j = si.build(*paper_messages(), None, bus_config, memory="follow right")
+    assert j.text.splitlines()[:3] == [
+        "scene: In this room, there are two picture frames on the wall and a clock.",
+        "mode: follow right",
+        "seen: table 20 ahead, sofa 36 ahead left",
+    ]
+    assert j.data["memory"] == "follow right"
+    assert si.render_text(si.dumps(j.data), "compact") == j.text  # the scene files keep it
+    plain = si.build(*paper_messages(), None, bus_config)
+    assert "memory" not in plain.data and not any(line.startswith("mode:") for line in plain.text.splitlines())

@@ -492,3 +492,34 @@ def test_export_reports_every_stage_of_a_warm_started_adapter(tmp_path):
     (first / "report.json").unlink()
     with pytest.raises(SystemExit, match="first/report.json not found"):
         ft.stage_runs(second)
+
+
+def test_rule_led_scenes_carry_the_policys_state_and_its_decisions(config, house):
+    """--teacher rule: the rule policy flies and labels; each J_k holds the state
+    it started that decision from, and the label is what it decided from there."""
+    from dronesem.decide.rule_policy import RulePolicy
+    from dronesem.evaluation.scenes import objects_from_record
+
+    maker = SceneMaker(config, house, seed=5, world_name="configs/world.yaml")
+    try:
+        recs = list(maker.rollouts(12, steps=12, noise_p=0.0, teacher="rule"))
+        with pytest.raises(ValueError, match="teacher must be one of planner, rule"):
+            next(maker.rollouts(1, teacher="oracle"))
+    finally:
+        maker.close()
+    assert len(recs) == 12
+    modes = [json.loads(r["input"])["memory"] for r in recs]
+    assert modes[0] == "seek" and all(r["why"] == f"rule {m}" for r, m in zip(recs, modes))
+    # Replaying the first flight (until a pose jumps: a new flight) through a fresh
+    # policy gives the same states and labels.
+    flight = recs[:1]
+    for r in recs[1:]:
+        if math.dist(r["pose"][:2], flight[-1]["pose"][:2]) > 0.3:
+            break
+        flight.append(r)
+    assert len(flight) >= 3
+    pol = RulePolicy(config)
+    for r in flight:
+        assert pol.memory() == json.loads(r["input"])["memory"]
+        d = pol.decide(llm_eval.adjusted_from_input(r["input"]), objects_from_record(r["objects"]), config)
+        assert r["label"]["vx"] == round(d.vx, 1) + 0.0 and r["label"]["yaw"] == round(d.yaw, 2) + 0.0

@@ -35,12 +35,13 @@ from typing import Any
 import msgspec
 
 from .. import clock
+from ..config import ConfigError
 from ..messages import Command
 from ..node import Node
 from ..settings import LimitsSettings, OrchestratorSettings, ShieldSettings
 from . import output, rule_policy, shield
 from .pad_approach import PadApproach
-from .structured_input import StructuredInput, build
+from .structured_input import MEMORY_FORMS, StructuredInput, build
 
 log = logging.getLogger("dronesem.orchestrator")
 
@@ -199,6 +200,11 @@ class Orchestrator(Node):
         self.vehicle = vehicle
         self.mission = mission
         self.rule = rule_policy.RulePolicy(config)  # holds the exploration state
+        # llm.memory: rule puts the rule policy's exploration state into J_k; the
+        # policy then follows every decision, the LLM's too (see _decide).
+        self.memory = str(config["llm"].get("memory", "none"))
+        if self.memory not in MEMORY_FORMS:
+            raise ConfigError(f"llm.memory must be one of {', '.join(MEMORY_FORMS)}, got {self.memory!r}")
         self.approach = PadApproach(config)
         self._next_vehicle_info = 0.0
         self._connect_vehicle = connect_vehicle and vehicle is None
@@ -358,7 +364,8 @@ class Orchestrator(Node):
         det = self._fresh("detections", self.oc.detections_max_age_s, now)
         scene = self._scene(now)
         depth = self._fresh("depth", self.oc.depth_max_age_s, now)
-        j = build(self.latest.get("sensors"), det, scene, depth, self.config)
+        memory = self.rule.memory() if self.memory == "rule" and self.policy == "llm" else None
+        j = build(self.latest.get("sensors"), det, scene, depth, self.config, memory=memory)
         return j, (list(det.objects) if det is not None else [])
 
     def _scene(self, now: float):
@@ -442,6 +449,10 @@ class Orchestrator(Node):
                 what = "late" if late > self.oc.llm_timeout_s else "busy"
                 self._publish_rule(j, objects, "fallback", f"LLM {what} ({late * 1000:.0f} ms)")
             return
+        if self.memory == "rule":
+            # The exploration state moves on with this decision as the rule policy
+            # would make it: the next J_k's mode line is what it leads to.
+            self.rule.decide(j.adjusted, objects, self.config)
         self._job_seq += 1
         log.debug("J_k %d:\n%s", self._job_seq, j.text)
         w.submit(_Job(self._job_seq, j, objects, now))

@@ -165,6 +165,18 @@ class RulePolicy:
     def reset(self) -> None:
         self.state = _State()
 
+    def memory(self) -> str:
+        """The exploration state in a few words, for J_k's ``mode`` line (``llm.memory: rule``):
+        the state the next decision starts from, with the side it concerns."""
+        st = self.state
+        if st.mode is Mode.TURN:
+            return f"turn {'right' if st.turn_sign > 0 else 'left'}"
+        if st.mode in (Mode.FOLLOW, Mode.PASS):
+            return f"{st.mode.value} {st.side}"
+        if st.mode is Mode.TURN_IN:
+            return f"turn in {st.side}"
+        return st.mode.value
+
     # --- inputs ---------------------------------------------------------------------------------
     def _clearances(self, adjusted: dict[str, int | None], offsets: dict) -> dict[str, int | None]:
         """Horizontal clearances; a missing reading counts as far when the side's

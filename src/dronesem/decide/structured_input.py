@@ -139,8 +139,14 @@ def build(
     scene: Scene | None,
     depth: Depth | None,
     config: dict,
+    memory: str | None = None,
 ) -> StructuredInput:
-    """J_k from the newest messages (any may be None: the key stays, empty)."""
+    """J_k from the newest messages (any may be None: the key stays, empty).
+
+    ``memory`` (``llm.memory: rule``) is the exploration state the rule policy
+    tracks from decision to decision (``RulePolicy.memory``): where in its wall
+    following the drone is, which the readings of one moment do not show. It is
+    J_k's ``memory`` key (the compact form's ``mode`` line)."""
     oc = config["orchestrator"]
     offsets = config["shield"]["offsets_mm"]
     stamps: list[float] = []
@@ -181,6 +187,8 @@ def build(
     response["IMU"] = {"accel_mps2": accel, "gyro_rps": gyro}
     response["sensor_data"] = {key: adjusted[side] for side, key in CLEARANCE_KEYS}
     data = {"detections": [detection_entry(o) for o in objs], "response": response}
+    if memory:
+        data[MEMORY] = memory
     text = render(data, config["llm"].get("input", "paper"))
     return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps)
 
@@ -196,6 +204,11 @@ def dumps(data: dict) -> str:
 INPUT_FORMS = ("compact", "paper")
 
 
+MEMORY = "memory"
+# llm.memory: none (the paper's J_k) | rule (the rule policy's exploration state as J_k's memory)
+MEMORY_FORMS = ("none", "rule")
+
+
 def _dm(metres: float | None) -> str:
     """Decimetres as a whole number, '-' when unknown (two tokens at most)."""
     if metres is None or not isinstance(metres, (int, float)) or not math.isfinite(metres):
@@ -208,6 +221,7 @@ def compact(data: dict) -> str:
     compact form; distances in decimetres, the slowest-changing line first::
 
         scene: A living room with a sofa, a chair and a table.
+        mode: follow right
         seen: table 20 ahead, sofa 36 ahead left
         depth: 35 35 33
         clear: 18 16 12 19 36 15
@@ -216,12 +230,16 @@ def compact(data: dict) -> str:
     (``clear`` lists the sides in CLEARANCE_KEYS' order: up, down, left, right, front, back;
     ``mid`` is how far the middle between floor and ceiling is above the drone,
     ``(up - down) / 2``, signed, ``-`` without both readings: a small model
-    reads the one number the height rule needs instead of subtracting two.)
+    reads the one number the height rule needs instead of subtracting two;
+    ``mode``, only with a ``memory`` key, is the exploration state: it changes
+    less often than what follows it.)
     The IMU is left out: near hover it is gravity and sensor noise, it changes
     every frame (which would re-evaluate the lines after it), and nothing in
     the teacher's labels depends on it (docs/architecture.md §12)."""
     response = data.get("response") or {}
     lines = [f"scene: {response.get(CONTEXT) or 'none'}"]
+    if data.get(MEMORY):
+        lines.append(f"mode: {data[MEMORY]}")
     seen = [f"{d.get(NAME, '?')} {_dm(d.get(DISTANCE))} {d.get('direction', 'unknown')}"
             for d in data.get("detections") or []]
     lines.append("seen: " + (", ".join(seen) if seen else "none"))

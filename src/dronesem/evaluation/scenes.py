@@ -22,6 +22,11 @@ the off-route states a student visits. The kinematics are simple (the command
 is applied for one period, turns included); the IMU reads the commanded
 accelerations and turn rate with the simulator's noise.
 
+With ``teacher="rule"`` the rule policy leads and labels the flights instead,
+and J_k carries its exploration state before each decision (``llm.memory:
+rule``, the ``memory`` key; the compact form's ``mode`` line): the data for a
+student that explores the way the rule policy does.
+
 One scene is one JSON line: ``input`` (J_k text), ``label`` (the teacher's
 ``{vx, vy, vz, yaw}``), ``why`` (which rule gave it), ``objects`` (the
 detections, for the rule policy), ``world``, ``pose`` [x, y, altitude,
@@ -43,9 +48,10 @@ from ..decide.structured_input import StructuredInput, build, dumps
 from ..link import codec
 from ..messages import Depth, DetectedObject, Detections, Scene, Sensors, Tof
 from ..sim.world import FloorPlan
-from .teacher import Teacher, TeacherParams, wrap_pi
+from .teacher import Label, Teacher, TeacherParams, round_label, wrap_pi
 
 GRAVITY = 9.81
+TEACHERS = ("planner", "rule")
 # The fields of a detection the rule policy reads; the Kalman state and the
 # projected corners are left out of the file.
 OBJECT_FIELDS = ("bbox", "score", "class_id", "class_name", "track_id", "center_m", "dims_m", "yaw_rad",
@@ -123,7 +129,7 @@ class SceneMaker:
 
     # --- one observation ------------------------------------------------------------------------
     def observe(self, x: float, y: float, alt: float, yaw: float, t: float,
-                accel=(0.0, 0.0, GRAVITY), gyro=(0.0, 0.0, 0.0)) -> Observation:
+                accel=(0.0, 0.0, GRAVITY), gyro=(0.0, 0.0, 0.0), memory: str | None = None) -> Observation:
         """The inputs the orchestrator would hold at this pose (``yaw``: world,
         rad, counter-clockwise), and J_k built from them."""
         from ..perception import depth_metric
@@ -150,10 +156,13 @@ class SceneMaker:
                          width=frame.width, height=frame.height, standin=True, src_stamp=t)
         scene = Scene(description=standin.describe(det, depth), frame_id=frame.frame_id, objects=objects,
                       standin=True, src_stamp=t)
-        return Observation(sensors, det, scene, depth, build(sensors, det, scene, depth, cfg))
+        return Observation(sensors, det, scene, depth, build(sensors, det, scene, depth, cfg, memory=memory))
 
-    def record(self, obs: Observation, x: float, y: float, alt: float, yaw: float) -> tuple[dict, object]:
-        lab = self.teacher.label(x, y, yaw, obs.j.adjusted)
+    def record(self, obs: Observation, x: float, y: float, alt: float, yaw: float, rule=None
+               ) -> tuple[dict, object]:
+        """The scene line of an observation, labelled by the planner, or with ``rule``
+        (a :class:`RulePolicy` that has followed this flight) by the rule policy."""
+        lab = self.teacher.label(x, y, yaw, obs.j.adjusted) if rule is None else self._rule_label(obs, rule)
         rec = {
             "input": dumps(obs.j.data), "label": lab.as_dict(), "why": lab.why,
             "objects": [object_record(o) for o in obs.detections.objects],
@@ -161,6 +170,12 @@ class SceneMaker:
             "room": self.plan.room_at(x, y),
         }
         return rec, lab
+
+    def _rule_label(self, obs: Observation, rule) -> Label:
+        mode = rule.memory()
+        d = rule.decide(obs.j.adjusted, list(obs.detections.objects), self.config)
+        vx, vy, vz, yaw = round_label(d.vx, d.vy, d.vz, d.yaw, self.teacher.decimals)
+        return Label(vx, vy, vz, yaw, f"rule {mode}")
 
     # --- poses ---------------------------------------------------------------------------------
     def random_pose(self, near_wall: bool = False) -> tuple[float, float, float, float]:
@@ -177,15 +192,26 @@ class SceneMaker:
                 return x, y, float(self.rng.uniform(0.8, 1.6)), float(self.rng.uniform(-math.pi, math.pi))
         raise RuntimeError(f"{self.world_name}: found no free pose to start from")
 
-    def rollouts(self, n_scenes: int, steps: int = 20, noise_p: float = 0.3, near_wall_p: float = 0.15
-                 ) -> Iterator[dict]:
+    def rollouts(self, n_scenes: int, steps: int = 20, noise_p: float = 0.3, near_wall_p: float = 0.15,
+                 teacher: str = "planner") -> Iterator[dict]:
         """``n_scenes`` scenes from teacher-led flights of at most ``steps``
-        decisions each (decision period ``1 / orchestrator.decision_hz``)."""
+        decisions each (decision period ``1 / orchestrator.decision_hz``).
+
+        ``teacher``: ``planner`` (the floor plan's route, :mod:`.teacher`) or
+        ``rule``: the rule policy flies and labels, and J_k carries its
+        exploration state (``llm.memory: rule``) as the orchestrator builds it,
+        the state before each decision; a disturbance moves the drone without
+        telling the policy, as a student's different answer does in flight."""
+        from ..decide.rule_policy import RulePolicy
+
+        if teacher not in TEACHERS:
+            raise ValueError(f"teacher must be one of {', '.join(TEACHERS)}, got {teacher!r}")
         dt = 1.0 / float(self.config["orchestrator"]["decision_hz"])
         route = self.teacher.route
         made = 0
         while made < n_scenes:
             self.new_flight()
+            rule = RulePolicy(self.config) if teacher == "rule" else None
             x, y, alt, yaw = self.random_pose(near_wall=bool(self.rng.random() < near_wall_p))
             t = float(self.rng.uniform(0, 1000))
             v_last = v_before = np.zeros(3)  # body-frame commands of the last two periods
@@ -193,8 +219,9 @@ class SceneMaker:
             for _ in range(steps):
                 a = np.clip((v_last - v_before) / dt, -3.0, 3.0)  # sim.vehicle.accel_max
                 accel = (a[0], a[1], GRAVITY + a[2])
-                obs = self.observe(x, y, alt, yaw, t, accel=accel, gyro=(0.0, 0.0, rate))
-                rec, lab = self.record(obs, x, y, alt, yaw)
+                obs = self.observe(x, y, alt, yaw, t, accel=accel, gyro=(0.0, 0.0, rate),
+                                   memory=rule.memory() if rule is not None else None)
+                rec, lab = self.record(obs, x, y, alt, yaw, rule)
                 yield rec
                 made += 1
                 if made >= n_scenes or lab.why in ("pad", "unreachable"):

@@ -80,7 +80,9 @@ class LlamaCppBackend(LlmBackend):
         input_form: str = "paper",
         levels_value: str = "argmax",
         level_weights: str = "keep",
+        memory: str = "none",
     ):
+        self.memory = memory  # llm.memory, checked against the adapter's training data (_format_mismatch)
         if levels_value not in ("argmax", "mean"):
             raise ValueError(f"llm.levels_value must be argmax or mean, got {levels_value!r}")
         self.levels_value = levels_value
@@ -140,7 +142,7 @@ class LlamaCppBackend(LlmBackend):
             example=c["example"], flash_attn=c["flash_attn"], n_threads_batch=c["n_threads_batch"],
             max_decimals=c["max_decimals"], limits=config["limits"], lora=lora, prompt=c.get("prompt", "full"),
             input_form=c.get("input", "paper"), levels_value=c.get("levels_value", "argmax"),
-            level_weights=c.get("level_weights", "keep"),
+            level_weights=c.get("level_weights", "keep"), memory=c.get("memory", "none"),
         )
 
     # --- loading ---------------------------------------------------------------------------------
@@ -243,9 +245,11 @@ class LlamaCppBackend(LlmBackend):
         J_k form and answer; else one line saying how not."""
         answer = recipe.get("answer", "json")
         trained = {"llm.prompt": recipe.get("prompt", "short"), "llm.input": recipe.get("input", "paper"),
-                   "llm.constrain": prompt_mod.constrain_for(answer) if answer in prompt_mod.ANSWERS else answer}
+                   "llm.constrain": prompt_mod.constrain_for(answer) if answer in prompt_mod.ANSWERS else answer,
+                   "llm.memory": recipe.get("memory", "none")}
         here = {"llm.prompt": self.prompt, "llm.input": self.input_form,
-                "llm.constrain": prompt_mod.constrain_for(prompt_mod.ANSWER_OF_CONSTRAIN[self.constrain])}
+                "llm.constrain": prompt_mod.constrain_for(prompt_mod.ANSWER_OF_CONSTRAIN[self.constrain]),
+                "llm.memory": self.memory}
         off = [f"{k} {trained[k]} (set: {here[k]})" for k in trained if trained[k] != here[k]]
         if not off:
             return ""

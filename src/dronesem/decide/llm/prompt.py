@@ -17,6 +17,7 @@ _INPUT = {
 - response.sensor_data: free space around the drone in mm per side, after the safety margin.""",
     "compact": """ describes what it senses, one item per line, distances in decimetres:
 - scene: a description of the scene.
+- mode (when given): what the drone has been doing (following a wall, passing or turning into an opening, turning, seeking).
 - seen: objects the camera sees: name, distance, direction.
 - depth: free distance ahead on the left, centre and right of the image.
 - clear: free space around the drone, after the safety margin: up, down, left, right, front, back.
