@@ -33,6 +33,7 @@ camera:
   height: 240
   jpeg_quality: 80
   height_over_down_tof_m: 0.04  # the camera's height above the downward ToF: with its reading, the camera's height over the floor
+  floor_window_s: 1.0       # the camera's height over the floor is the longest down ToF reading of this window (a moment over furniture does not raise the floor)
   pitch_deg: 10.0           # the camera's downward tilt on the drone: the ToF beam's place in the image (depth), the pad's floor check and approach (mode sim: sim.camera_pitch_deg, the simulated mount)
   retry_s: 1.0              # a failed source is reopened this often
 
@@ -47,6 +48,7 @@ depth:
   input_size: 154           # the short side the network sees (the shipped one was trained at 126-154 px)
   rate_hz: 4.0
   conversion: auto          # auto (model for a metric network, tof-fit for a relative one) | tof-fit (disparity scale and shift fitted to the front ToF) | affine | model (a metric network's own metres)
+  floor_clamp: true         # cut the network's depth to the floor's where it says farther: nothing below the horizon lies beyond the floor (camera height from the down ToF)
   affine_scale: 3.0         # metres = affine_scale * (1 - normalised) + affine_offset
   affine_offset: 0.3
   region: median            # point | median | mean | min
@@ -74,7 +76,6 @@ detector:
   track_max_age_s: 1.0      # a track's Kalman filter is dropped when unseen this long
   ground_contact: auto      # place a box standing on the floor where its bottom edge meets it (camera height from the down ToF): auto (with a depth network; not on the simulator's true map) | always | never
   ground_min_ratio: 0.3     # ...unless the depth map puts it nearer than this share of that (it stands on something)
-  floor_window_s: 1.0       # the camera height is the longest down ToF reading of this window (a moment over furniture does not raise the floor)
   device: auto              # auto (cuda when available) | cpu | cuda | mps ...
   threads: 1                # torch threads on the CPU (0: torch's default, every core); 2 stall on a loaded 2-core machine (1.5 s a frame against 27 ms)
   rate_hz: 10.0

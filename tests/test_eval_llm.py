@@ -349,6 +349,18 @@ def test_an_adapter_used_with_other_formats_than_it_was_trained_on_is_flagged(tm
         assert warning in caplog.text and other.describe()["lora"] == str(adapter)  # still applied
     finally:
         other.close()
+    # An adapter trained on J_k with the rule policy's mode line, used without it.
+    adapter.with_suffix(".json").write_text(json.dumps(
+        {"recipe": {"prompt": "short", "input": "compact", "answer": "levels", "memory": "rule"}}))
+    plain = LlamaCppBackend(tiny, n_ctx=4096, lora=adapter, prompt="short", input_form="compact",
+                            constrain="levels")
+    plain.load()
+    try:
+        assert plain.describe()["lora_warning"] == (
+            "LLM adapter tiny-lora.gguf was trained with llm.memory rule (set: none); its answers will be poor: "
+            "set those keys or another llm.lora")
+    finally:
+        plain.close()
 
 
 # --- the level loss of scripts/finetune_llm.py ------------------------------------------------------

@@ -90,7 +90,7 @@ def _node(sensors, *sets):
     node = DetectorNode(cfg, sm=_SM(sensors))
     node._down_rad = math.radians(10.0)
     node.sm = node._sm
-    node._note_sensors()  # as step() does after each update
+    node.floor.add_sensors(node.sm.msgs["sensors"])  # as step() does after each update
     return node
 
 
@@ -123,10 +123,10 @@ def test_a_moment_over_furniture_does_not_raise_the_floor():
     node = _node(_sensors(960, stamp=9.5))
     assert node.floor_view(_frame(), _depth()).height_m == pytest.approx(1.0)
     node.sm.give(_sensors(420, stamp=9.9))  # over a chair's seat
-    node._note_sensors()
+    node.floor.add_sensors(node.sm.msgs["sensors"])
     assert node.floor_view(_frame(), _depth()).height_m == pytest.approx(1.0)
     node.sm.give(_sensors(420, stamp=11.2))  # a second on, still over the seat: the seat it is
-    node._note_sensors()
+    node.floor.add_sensors(node.sm.msgs["sensors"])
     assert node.floor_view(_frame(11.3), _depth()).height_m == pytest.approx(0.46)
 
 
@@ -148,3 +148,50 @@ def test_the_rule_policy_takes_a_floor_placed_box_at_its_near_face():
     # At the region depth the box's centre is 2 m away: its near face 1 m; at the floor contact, 2 m.
     assert front_clearance_with_objects(3000, [sofa("region")], 250.0, 20.0)[0] == 750
     assert front_clearance_with_objects(3000, [sofa("floor")], 250.0, 20.0)[0] == 1750
+
+
+def test_a_depth_map_is_cut_where_it_says_beyond_the_floor():
+    """Below the horizon nothing along a ray lies beyond the floor: a depth farther
+    than the floor's at its row is cut to it; nearer ones (an object) and the rows
+    above the horizon stay as they are."""
+    view = ground.FloorView(1.0, math.radians(10.0))
+    rows = ground.floor_depth_rows(H_PX, FY, CY, view)
+    for z in (1.5, 3.0, 6.0):  # the same geometry as a box's floor contact
+        r = _row_of_floor_point(z, 1.0, view.down_rad)
+        assert np.interp(r, np.arange(H_PX), rows) == pytest.approx(z, rel=0.01)
+    horizon = int(CY - FY * math.tan(view.down_rad))
+    assert np.isinf(rows[: horizon + 1]).all() and np.isfinite(rows[horizon + 1:]).all()
+    metres = np.full((H_PX, 320), 9.0, np.float32)  # a network that sees 9 m everywhere
+    metres[200:, :100] = 0.8  # an object near the drone, in front of the floor
+    out, share = ground.clamp_to_floor(metres, FY, CY, view)
+    assert out.dtype == np.float32 and out.shape == metres.shape
+    assert (out[: horizon + 1] == 9.0).all()  # above the horizon: a wall, a ceiling, anything
+    assert out[230, 200] == pytest.approx(rows[230], rel=1e-6) and out[230, 200] < 9.0
+    assert (out[200:, :100] == 0.8).all()
+    assert share == pytest.approx(float((metres > rows[:, None]).mean()))
+    same, none_cut = ground.clamp_to_floor(np.minimum(metres, 0.5), FY, CY, view)
+    assert none_cut == 0.0 and (same == 0.5).all()
+
+
+def test_the_depth_process_cuts_the_networks_map_at_the_floor(bus_config):
+    """depth.floor_clamp: the depth process takes the camera's height from the down
+    ToF as the detector does, and cuts the map there; without a reading, or off,
+    the map is the network's."""
+    from dronesem.perception.depth_node import DepthNode
+
+    node = DepthNode(load_config(overrides=["mode=hardware"]))
+    off = DepthNode(load_config(overrides=["mode=hardware", "depth.floor_clamp=false"]))
+    try:
+        frame = Frame(frame_id=1, width=320, height=240, src_stamp=10.0, intrinsics=[200.0, FY, 160.0, CY])
+        metres = np.full((240, 320), 9.0, np.float32)
+        assert (node.floor_clamped(metres, frame) == 9.0).all() and node.floor_cut is None  # no reading yet
+        for n in (node, off):
+            n.floor.add_sensors([_sensors(960, stamp=9.9)])
+        out = node.floor_clamped(metres, frame)
+        view = ground.FloorView(0.96 + 0.04, math.radians(bus_config["camera"]["pitch_deg"]))
+        assert out[239, 0] == pytest.approx(ground.floor_depth_rows(240, FY, CY, view)[239], rel=1e-5)
+        assert 0.3 < node.floor_cut < 0.6
+        assert (off.floor_clamped(metres, frame) == 9.0).all() and off.floor_cut is None
+    finally:
+        node._health.close()
+        off._health.close()

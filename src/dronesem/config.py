@@ -34,6 +34,8 @@ _ONE_TILT = "one camera tilt for depth, the pad check and the approach"
 MOVED = {
     "depth.camera_pitch_deg": ("camera.pitch_deg", _ONE_TILT),
     "mission.camera_pitch_deg": ("camera.pitch_deg", _ONE_TILT),
+    "detector.floor_window_s": ("camera.floor_window_s",
+                                "the camera's height over the floor, for the detector and the depth process alike"),
 }
 
 

@@ -245,7 +245,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     """The depth network through the depth process's conversion, flight by flight."""
     import cv2
 
-    from ..perception import depth_metric
+    from ..perception import depth_metric, ground
     from ..perception.calibration import camera_pitch_deg
     from ..sim import dataset
 
@@ -256,9 +256,11 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     maps: dict[str, np.ndarray] = {}
     metric = bool(getattr(model, "metric", False))
     conv = depth_metric.Converter(dcfg, metric=metric)
+    cuts: list[float] = []  # the share of each map cut to the floor (depth.floor_clamp)
     for seq in dataset.iter_sequences(items, meta):
         prev = None
         conv.fit.reset()  # each held-out flight starts without a fit, as the depth process does
+        floor = ground.FloorWindow.from_config(cfg)  # ... and without down readings
         for k, it in enumerate(seq):
             m = meta.get(it.name, {})
             bgr = cv2.imread(str(it.image), cv2.IMREAD_COLOR)
@@ -279,6 +281,12 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             md = conv.convert(raw, box, z_tof, k * FRAME_DT_S, disp=disp)
             fallbacks += bool(md.note)
             metres = md.metres
+            if m.get("tof_down_m"):
+                floor.add(k * FRAME_DT_S, int(round(float(m["tof_down_m"]) * 1000)))
+            height = floor.height_m(k * FRAME_DT_S)
+            if dcfg["floor_clamp"] and height is not None:
+                metres, cut = ground.clamp_to_floor(metres, fy, cy, ground.FloorView(height, math.radians(pitch)))
+                cuts.append(cut)
             if keep_maps:
                 maps[it.name] = metres
             valid = (gt >= DEPTH_RANGE[0]) & (gt <= DEPTH_RANGE[1])
@@ -306,6 +314,8 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     return {
         "frames": frames, "range_m": list(DEPTH_RANGE), "conversion": conv.conversion,
         "head": "metric" if metric else "relative", "tof_fit_fallback_frames": fallbacks,
+        "floor_clamp": bool(dcfg["floor_clamp"]),
+        "floor_cut_share": round(float(np.mean(cuts)), 4) if cuts else None,
         "ms_per_frame": round(float(np.median(ms)), 1) if ms else None,
         "vs_truth": acc.result(), "vs_truth_aligned_per_frame": acc_aligned.result(),
         "vs_tof": acc_tof.result(), "tof_vs_truth": acc_tof_truth.result(),

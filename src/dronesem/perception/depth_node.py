@@ -17,6 +17,7 @@ process at start with one line naming the path and how to get it.
 from __future__ import annotations
 
 import collections
+import math
 import os
 import time
 from pathlib import Path
@@ -29,7 +30,7 @@ from ..blobs import decode_jpeg, sim_depth
 from ..bus import Publisher, SubMaster, Subscriber
 from ..messages import Depth, Frame, SimFrame
 from ..node import Node
-from . import depth_metric
+from . import depth_metric, ground
 from .calibration import FrameCameras, camera_pitch_deg
 
 DTYPES = ("float16", "float32")
@@ -139,6 +140,8 @@ class DepthNode(Node):
         self.conv = depth_metric.Converter(d)  # set_metric once the model is loaded
         self.pitch_deg = camera_pitch_deg(config)  # the camera's tilt against the ToF beam
         self.tof_history: collections.deque[tuple[float, int | None]] = collections.deque(maxlen=256)
+        self.floor = ground.FloorWindow.from_config(config)
+        self.floor_cut: float | None = None  # the share of the last map cut to the floor (None: not applied)
         self.last_range: tuple[float, float] | None = None
 
     # --- setup -----------------------------------------------------------------------------
@@ -174,9 +177,11 @@ class DepthNode(Node):
 
     # --- metres, in one place -------------------------------------------------------------
     def _take_sensors(self) -> None:
-        for m in self.sm.msgs.get("sensors", []):
+        msgs = self.sm.msgs.get("sensors", [])
+        for m in msgs:
             t = m.src_stamp if m.src_stamp is not None else m.stamp
             self.tof_history.append((float(t), m.tof_mm.front))
+        self.floor.add_sensors(msgs)
 
     def front_tof_m(self, at: float | None = None) -> float | None:
         """The front ToF reading (m) taken nearest to ``at`` (the frame's capture time),
@@ -218,7 +223,24 @@ class DepthNode(Node):
         md = self.conv.convert(raw, self.beam_box(frame, w, h), z, t, disp=disp)
         if md.note:
             self.count_error("tof_fallback", f"depth scale not fitted ({md.note}): {md.conversion} map used")
+        md.metres = self.floor_clamped(md.metres, frame)
         return md
+
+    def floor_clamped(self, metres: np.ndarray, frame: Frame) -> np.ndarray:
+        """The network's map with nothing beyond the floor (``depth.floor_clamp``,
+        perception/ground.py), the camera's height from the down ToF. The
+        simulator's true map (the stand-in) never needs it."""
+        self.floor_cut = None
+        if not self.cfg["floor_clamp"]:
+            return metres
+        height = self.floor.height_m(frame.src_stamp)
+        if height is None:
+            return metres
+        K = self.camera_for(frame).K
+        sy = metres.shape[0] / float(frame.height or metres.shape[0])
+        view = ground.FloorView(height, math.radians(self.pitch_deg))
+        out, self.floor_cut = ground.clamp_to_floor(metres, float(K[1][1]) * sy, float(K[1][2]) * sy, view)
+        return out
 
     def camera_for(self, frame: Frame):
         return self._cams(frame)
@@ -255,6 +277,7 @@ class DepthNode(Node):
             "kind": msg.kind,
             "conversion": msg.conversion,
             "note": self.last_conversion if self.last_conversion != msg.conversion else "",
+            "floor_cut": None if self.floor_cut is None else round(self.floor_cut, 3),
         }
         if msg.conversion == "tof-fit":
             fit = self.conv.fit

@@ -33,7 +33,6 @@ from .. import models
 from ..blobs import decode_jpeg, depth_map
 from ..bus import Publisher, SubMaster, Subscriber
 from ..config import resolve_path
-from ..link import codec
 from ..messages import Depth, DetectedObject, Detections, Frame, SimFrame
 from ..node import Node
 from . import depth_metric, ground
@@ -296,7 +295,7 @@ class DetectorNode(Node):
         self._cams = FrameCameras(config, keep=9)
         self.last_key: tuple | None = None
         self.processed = 0
-        self._downs: collections.deque[tuple[float | None, int | None]] = collections.deque(maxlen=512)
+        self.floor = ground.FloorWindow.from_config(config)
 
     def setup(self) -> None:
         priors = Priors.load(self.config["calibration"]["priors"])
@@ -414,35 +413,20 @@ class DetectorNode(Node):
         return self._cams(frame)
 
     def floor_view(self, frame: Frame, depth_msg: Depth) -> ground.FloorView | None:
-        """The camera's height over the floor (the longest down ToF reading of the
-        ``detector.floor_window_s`` before the frame's capture, plus
-        ``camera.height_over_down_tof_m``) and its tilt, when the
-        boxes of this frame are to be placed by their floor contact; else None.
+        """The camera's height over the floor at the frame's capture
+        (``ground.FloorWindow``: the down ToF) and its tilt, when the boxes of this
+        frame are to be placed by their floor contact; else None.
         The vehicle's own pitch is not added: the simulator's camera does not pitch
         with the vehicle, and a real one's pitch stays within a few degrees in slow flight."""
         if not ground.applies(self.cfg["ground_contact"], network_depth=not depth_msg.standin):
             return None
-        t = frame.src_stamp
-        age, window = float(self.config["depth"]["tof_max_age_s"]), float(self.cfg["floor_window_s"])
-        # The floor is the farthest thing below: the longest reading of the window, so
-        # that a moment over a chair or a bed does not bring the floor up.
-        downs = [d for ts, d in self._downs if d is not None and d >= codec.TOF_MIN_MM
-                 and (t is None or ts is None or t - window - age <= ts <= t + age)]
-        if not downs:
-            return None  # no reading near the frame, or only too close to mean anything
-        height = max(downs) / 1000.0 + float(self.config["camera"]["height_over_down_tof_m"])
-        return ground.FloorView(height, self._down_rad)
-
-    def _note_sensors(self) -> None:
-        """Keep the down ToF readings of the sensors messages of the last update
-        (a SubMaster's ``msgs`` holds every one of a small topic's since the update before)."""
-        for m in self.sm.msgs.get("sensors", ()):
-            self._downs.append((m.src_stamp, m.tof_mm.down))
+        height = self.floor.height_m(frame.src_stamp)
+        return None if height is None else ground.FloorView(height, self._down_rad)
 
     # --- loop ------------------------------------------------------------------------------------
     def step(self) -> None:
         self.sm.update(0)
-        self._note_sensors()
+        self.floor.add_sensors(self.sm.msgs.get("sensors", ()))
         self._take_depth(self.depth_sub.drain())
         if self.standin:
             self._take_sim()

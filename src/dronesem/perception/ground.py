@@ -18,14 +18,25 @@ floor within ``max_m``, or when the object is not on the floor. The last is
 caught by :func:`fuse`: an object on a table or a shelf has its bottom edge
 higher in the image, so the floor behind it comes out much farther than the
 depth map says; then the depth map is kept.
+
+The same plane bounds a depth map (:func:`clamp_to_floor`): below the horizon
+nothing along a pixel's ray lies beyond the floor, so a network's depth
+farther than the floor's at that row is cut to it. Only ever nearer: a hole in
+the floor (a stairwell) would be seen as floor, the safe side.
+
+The camera's height over the floor comes from the down ToF
+(:class:`FloorWindow`), for the detector and the depth process alike.
 """
 
 from __future__ import annotations
 
 import math
+import collections
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..link import codec
 
 # Classes that lie flat on the floor: the ray through the box's centre, not its
 # bottom edge (the pad's near rim), meets the floor at the pad's centre.
@@ -53,6 +64,59 @@ class FloorView:
 
     height_m: float
     down_rad: float
+
+
+class FloorWindow:
+    """The down ToF readings of the last moments, for the camera's height over the
+    floor at a frame's capture: the longest reading within ``window_s`` before it
+    (``camera.floor_window_s``; the floor is the farthest thing below, so a moment
+    over a chair or a bed does not bring it up) plus the camera's height over the
+    sensor (``camera.height_over_down_tof_m``)."""
+
+    def __init__(self, window_s: float, max_age_s: float, camera_over_tof_m: float, keep: int = 512):
+        self.window_s, self.max_age_s, self.camera_over_tof_m = window_s, max_age_s, camera_over_tof_m
+        self._downs: collections.deque[tuple[float | None, int | None]] = collections.deque(maxlen=keep)
+
+    @classmethod
+    def from_config(cls, config: dict) -> "FloorWindow":
+        cam = config["camera"]
+        return cls(float(cam["floor_window_s"]), float(config["depth"]["tof_max_age_s"]),
+                   float(cam["height_over_down_tof_m"]))
+
+    def add(self, stamp: float | None, down_mm: int | None) -> None:
+        self._downs.append((stamp, down_mm))
+
+    def add_sensors(self, messages) -> None:
+        """Every sensors message of an update (a SubMaster's ``msgs`` for the topic)."""
+        for m in messages:
+            self.add(m.src_stamp, m.tof_mm.down)
+
+    def height_m(self, t: float | None) -> float | None:
+        """The camera's height (m) over the floor at time ``t`` (None: any time), or
+        None with no reading near it, or only ones too close to mean anything."""
+        lo, hi = (None, None) if t is None else (t - self.window_s - self.max_age_s, t + self.max_age_s)
+        downs = [d for ts, d in self._downs if d is not None and d >= codec.TOF_MIN_MM
+                 and (lo is None or ts is None or lo <= ts <= hi)]
+        return max(downs) / 1000.0 + self.camera_over_tof_m if downs else None
+
+
+def floor_depth_rows(height_px: int, fy: float, cy: float, view: FloorView) -> np.ndarray:
+    """The depth (m, along the camera axis) at which each image row's rays meet the
+    floor; inf for the rows at and above the horizon."""
+    yn = (np.arange(height_px, dtype=np.float64) - cy) / fy
+    down = yn * math.cos(view.down_rad) + math.sin(view.down_rad)
+    with np.errstate(divide="ignore"):
+        return np.where(down > 1e-6, view.height_m / np.maximum(down, 1e-6), np.inf)
+
+
+def clamp_to_floor(metres: np.ndarray, fy: float, cy: float, view: FloorView) -> tuple[np.ndarray, float]:
+    """The map with every depth beyond the floor's at its row cut to the floor's, and
+    the share of pixels cut (a pinhole camera tilted about its x axis only: the
+    floor's depth along the axis is the same across a row)."""
+    rows = floor_depth_rows(metres.shape[0], fy, cy, view).astype(np.float32)[:, None]
+    cut = metres > rows
+    share = float(cut.mean()) if cut.size else 0.0
+    return (np.where(cut, rows, metres).astype(metres.dtype, copy=False) if share else metres), share
 
 
 def contact_depth_m(bbox, fy: float, cy: float, image_h: float, view: FloorView,
