@@ -173,8 +173,16 @@ def level_loss_of(model, batch, smoothing: float, choices: list[list[int]], bf16
         allowed_t = torch.tensor(allowed, device=device)
         sub = logits[:, k, allowed_t].float()
         tgt = (target[:, k:k + 1] == allowed_t).float().argmax(dim=1)
-        w = None if weights is None else weights[k].to(device)
-        loss = loss + F.cross_entropy(sub, tgt, weight=w, label_smoothing=smoothing)
+        ce = F.cross_entropy(sub, tgt, label_smoothing=smoothing, reduction="none")
+        if weights is None:
+            loss = loss + ce.mean()
+        else:
+            # Each row weighs by its label's level alone. (cross_entropy's own weight=
+            # also weighs the smoothing term of every row by each level's weight, which
+            # pulls every answer toward the rarest levels: a level with a handful of
+            # training answers got a vy accuracy of 0.06 on rule-led data.)
+            w = weights[k].to(device)[tgt]
+            loss = loss + (ce * w).sum() / w.sum()
         right.append(int((sub.argmax(dim=1) == tgt).sum()))
     return loss / n, right
 

@@ -412,6 +412,19 @@ def test_level_loss_is_the_cross_entropy_over_each_keys_levels():
         want += float(F.cross_entropy(sub, tgt, label_smoothing=0.1)) / 4
         best[k] = int((sub.argmax(1) == tgt).sum())
     assert float(loss) == pytest.approx(want, rel=1e-5) and right == best
+    # With class weights each row weighs by its label's level; the smoothing spread
+    # over the other levels is not weighted (it would pull every row toward the rare ones).
+    weights = [torch.linspace(0.5, 4.0, len(c)) for c in choices]
+    with torch.no_grad():
+        wloss, _ = ft.level_loss_of(model, batch, 0.1, choices, weights=weights)
+    want_w = 0.0
+    for k, key in enumerate(KEYS):
+        sub = logits[:, -5 + k, choices[k]]
+        tgt = torch.tensor([list(LEVELS[key]).index(levels_text(lab)[k]) for lab in labels])
+        ce = F.cross_entropy(sub, tgt, label_smoothing=0.1, reduction="none")
+        w = weights[k][tgt]
+        want_w += float((ce * w).sum() / w.sum()) / 4
+    assert float(wloss) == pytest.approx(want_w, rel=1e-5)
 
 
 def test_class_weights_lift_the_rare_levels():
