@@ -59,8 +59,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from dronesem.decide.llm.locate import default_llm_path  # noqa: E402
 from dronesem.decide.output import KEYS, LEVELS  # noqa: E402
-from dronesem.decide.structured_input import MEMORY  # noqa: E402
-from dronesem.evaluation.scenes import read_jsonl  # noqa: E402
+from dronesem.evaluation.scenes import memory_of, read_jsonl  # noqa: E402
 from dronesem.evaluation.sft import IGNORE, Formatter  # noqa: E402
 
 
@@ -75,16 +74,6 @@ def load_records(path: Path) -> list[dict]:
     if not recs:
         raise SystemExit(f"finetune_llm: no usable scene in {path}")
     return recs
-
-
-def memory_of(records: list[dict]) -> str:
-    """The llm.memory the scenes were made for: ``rule`` when their J_k carries the
-    rule policy's state (make_llm_dataset.py --teacher rule), else ``none``."""
-    with_memory = sum(bool(json.loads(r["input"]).get(MEMORY)) for r in records)
-    if with_memory and with_memory != len(records):
-        raise SystemExit(f"finetune_llm: {with_memory} of {len(records)} scenes carry a memory line: "
-                         "make the data with one --teacher")
-    return "rule" if with_memory else "none"
 
 
 def load_base(dtype):
@@ -292,7 +281,10 @@ def train(args) -> int:
     if args.limit:
         train_recs = train_recs[: args.limit]
     val_recs = random.Random(args.seed).sample(val_recs, min(len(val_recs), args.val_size))
-    args.memory = memory_of(train_recs)
+    try:
+        args.memory = memory_of(train_recs)
+    except ValueError as e:
+        raise SystemExit(f"finetune_llm: {data / 'train.jsonl'}: {e}") from e
     tr = [fmt.tokens(r["input"], r["label"]) for r in train_recs]
     va = [fmt.tokens(r["input"], r["label"]) for r in val_recs]
     lens = [len(a) for a, _ in tr]

@@ -169,6 +169,24 @@ def test_eval_llm_refuses_a_missing_model_or_scenes_file(capsys, tmp_path):
     assert "not found" in capsys.readouterr().err
 
 
+def test_eval_llm_scores_the_rule_led_set_and_refuses_a_mixed_one(capsys, tmp_path):
+    """configs/eval/llm_heldout_rule.jsonl: the paper's house, rule-led, J_k with
+    the rule policy's state; the rule policy answering from a fresh state (without
+    that memory) does not score what its own labels would. A file that mixes J_k
+    with and without the state is refused in one line."""
+    rule_set = "configs/eval/llm_heldout_rule.jsonl"
+    scenes = read_jsonl(rule_set)
+    assert len(scenes) >= 200 and {s["world"] for s in scenes} == {"configs/world.yaml"}
+    assert all(json.loads(s["input"])["memory"] and s["why"].startswith("rule ") for s in scenes)
+    assert cli_main(["eval", "llm", "--policy", "rule", "--scenes", rule_set, "--json"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["policies"]["rule policy"]
+    assert 0.3 < row["accuracy"] < 0.95
+    mixed = tmp_path / "mixed.jsonl"
+    mixed.write_text(open(rule_set).readline() + open(HELDOUT).readline())
+    assert cli_main(["eval", "llm", "--policy", "rule", "--scenes", str(mixed)]) == 2
+    assert "1 of 2 scenes carry the rule policy's state" in capsys.readouterr().err
+
+
 def test_eval_llm_runs_a_model_through_the_backend(tmp_path, capsys):
     tiny = write_tiny_llama(tmp_path / "tiny.gguf")
     assert cli_main(["eval", "llm", "--model", str(tiny), "--limit", "3", "--json", "--set", "llm.example=false",

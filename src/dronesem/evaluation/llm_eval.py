@@ -271,7 +271,7 @@ def register(sub) -> None:
 
 def cmd_llm(args) -> int:
     from ..config import ConfigError, load_config, resolve_path
-    from .scenes import read_jsonl
+    from .scenes import memory_of, read_jsonl
 
     if args.limit < 0:
         print("dronesem eval llm: --limit must be positive", file=sys.stderr)
@@ -290,6 +290,12 @@ def cmd_llm(args) -> int:
         scenes = scenes[: args.limit]
     if not scenes:
         print(f"dronesem eval llm: no usable scene in {args.scenes}", file=sys.stderr)
+        return 2
+    try:
+        # The J_k the scenes carry decides llm.memory: an adapter trained with the other is flagged.
+        config["llm"]["memory"] = memory_of(scenes)
+    except ValueError as e:
+        print(f"dronesem eval llm: {args.scenes}: {e}", file=sys.stderr)
         return 2
     models = list(args.model)
     policies = list(args.policy)

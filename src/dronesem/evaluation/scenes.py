@@ -295,6 +295,19 @@ def read_jsonl(path: str | Path, on_bad=None) -> list[dict]:
     return out
 
 
+def memory_of(records: list[dict]) -> str:
+    """The ``llm.memory`` a set of scenes was made for: ``rule`` when their J_k
+    carries the rule policy's state (``make_llm_dataset.py --teacher rule``), else
+    ``none``; ValueError for a set that mixes the two."""
+    from ..decide.structured_input import MEMORY
+
+    with_memory = sum(bool(json.loads(r["input"]).get(MEMORY)) for r in records)
+    if with_memory and with_memory != len(records):
+        raise ValueError(f"{with_memory} of {len(records)} scenes carry the rule policy's state (a memory key): "
+                         "make the set with one --teacher")
+    return "rule" if with_memory else "none"
+
+
 # --- the paper's worked example -----------------------------------------------------------------
 PAPER_LABEL = {"vx": 0.0, "vy": 0.5, "vz": 0.0, "yaw": -0.14}  # -8.02 deg: slightly counter-clockwise
 
