@@ -196,13 +196,38 @@ def class_weights(seqs, choices: list[list[int]], power: float):
     return out
 
 
-def evaluate(model, val, pad_id, batch_size, smoothing, bf16=False, choices=None) -> tuple[float, list | None]:
-    """Validation loss, and with ``choices`` (the level loss) each key's level accuracy."""
+def free_running_right(model, batch, choices: list[list[int]], bf16: bool = False) -> list[int]:
+    """Per key, the rows whose level the model picks right when each digit follows
+    the model's own earlier digits, as the level decoder runs it (the level loss
+    feeds the label's earlier digits instead: a model that reads only them, e.g. a
+    yaw that follows the side step, scores well there and not in flight)."""
+    import torch
+
+    device = next(model.parameters()).device
+    ids, lab, att = (t.to(device) for t in batch)
+    n = len(KEYS)
+    ids, target = ids.clone(), lab[:, -n:]
+    right = []
+    for k, allowed in enumerate(choices):
+        allowed_t = torch.tensor(allowed, device=device)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            logits = model(input_ids=ids, attention_mask=att, logits_to_keep=n + 1).logits[:, k]
+        pick = allowed_t[logits[:, allowed_t].float().argmax(dim=1)]
+        right.append(int((pick == target[:, k]).sum()))
+        ids[:, -n + k] = pick  # the next digit reads this one, not the label's
+    return right
+
+
+def evaluate(model, val, pad_id, batch_size, smoothing, bf16=False, choices=None
+             ) -> tuple[float, list | None, list | None]:
+    """Validation loss, and with ``choices`` (the level loss) each key's level
+    accuracy, teacher-forced and free-running (``free_running_right``)."""
     import torch
 
     model.eval()
     total, n = 0.0, 0
     right = [0] * len(KEYS)
+    free = [0] * len(KEYS)
     with torch.no_grad():
         for b in batches(val, batch_size, None):
             if choices is None:
@@ -210,10 +235,14 @@ def evaluate(model, val, pad_id, batch_size, smoothing, bf16=False, choices=None
             else:
                 loss, r = level_loss_of(model, collate(b, pad_id), smoothing, choices, bf16)
                 right = [a + c for a, c in zip(right, r)]
+                free = [a + c for a, c in zip(free, free_running_right(model, collate(b, pad_id), choices, bf16))]
             total += float(loss) * len(b)
             n += len(b)
     model.train()
-    return total / max(n, 1), (None if choices is None else [round(r / max(n, 1), 4) for r in right])
+    if choices is None:
+        return total / max(n, 1), None, None
+    return (total / max(n, 1), [round(r / max(n, 1), 4) for r in right],
+            [round(r / max(n, 1), 4) for r in free])
 
 
 def read_log(path: Path) -> list[dict]:
@@ -308,13 +337,15 @@ def train(args) -> int:
 
     def validate(step: int, best: float = -math.inf) -> float:
         # "(best)" marks a new lowest loss; the step-0 measurement is not a candidate.
-        v, acc = evaluate(model, va, tok.pad_token_id, args.batch, args.smoothing, args.bf16, choices)
+        v, acc, free = evaluate(model, va, tok.pad_token_id, args.batch, args.smoothing, args.bf16, choices)
         row = {"step": step, "val_loss": v}
         if acc is not None:
             row["val_level_acc"] = dict(zip(KEYS, acc))
+            row["val_level_acc_free"] = dict(zip(KEYS, free))
         logf.write(json.dumps(row) + "\n")
         logf.flush()
-        more = "" if acc is None else ", level accuracy " + " ".join(f"{k} {a:.2f}" for k, a in zip(KEYS, acc))
+        more = "" if acc is None else (", level accuracy " + " ".join(f"{k} {a:.2f}" for k, a in zip(KEYS, acc))
+                                       + "; free-running " + " ".join(f"{k} {a:.2f}" for k, a in zip(KEYS, free)))
         print(f"step {step}: validation loss {v:.4f}{' (best)' if v < best - 1e-4 else ''}{more}", flush=True)
         return v
 
@@ -443,6 +474,8 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
         "first_val_loss": va[0][1] if va else None, "final_val_loss": va[-1][1] if va else None,
         "best_val_loss": best if math.isfinite(best) else None,
         "final_val_level_acc": next((r["val_level_acc"] for r in reversed(rows) if "val_level_acc" in r), None),
+        "final_val_level_acc_free": next((r["val_level_acc_free"] for r in reversed(rows)
+                                          if "val_level_acc_free" in r), None),
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                     "threads": args.threads, "device": args.device, "python": platform.python_version()},
     }

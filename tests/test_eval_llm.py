@@ -443,6 +443,17 @@ def test_level_loss_is_the_cross_entropy_over_each_keys_levels():
         w = weights[k][tgt]
         want_w += float((ce * w).sum() / w.sum()) / 4
     assert float(wloss) == pytest.approx(want_w, rel=1e-5)
+    # Free-running: each digit after the model's own earlier ones, as the level decoder runs it.
+    with torch.no_grad():
+        free = ft.free_running_right(model, batch, choices)
+        ids = batch[0].clone()
+        want_free = []
+        for k, key in enumerate(KEYS):
+            sub = model(input_ids=ids, attention_mask=batch[2]).logits[:, -5 + k, choices[k]]
+            pick = torch.tensor(choices[k])[sub.argmax(1)]
+            want_free.append(int((pick == batch[1][:, -4 + k]).sum()))
+            ids[:, -4 + k] = pick
+    assert free == want_free and free[0] == right[0]  # the first digit reads no earlier one
 
 
 def test_class_weights_lift_the_rare_levels():
