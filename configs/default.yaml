@@ -144,11 +144,11 @@ llm:
   constrain: levels         # levels (one digit token per value, decide/output.py LEVELS) | forced (keys written for the model, numbers decoded) | grammar (GBNF)
   levels_value: argmax      # constrain levels: argmax (the most likely level) | mean (the expected value over the levels)
   level_weights: keep       # constrain levels with an adapter trained with class weights: keep | undo (divide them out of its scores; the weights are in the adapter's report)
-  memory: none              # none (the paper's J_k) | rule (J_k carries the rule policy's exploration state as its mode line, the policy following every decision)
+  memory: rule              # rule (J_k carries the rule policy's exploration state as its mode line, the policy following every decision; what the shipped adapter was trained with) | none (the paper's J_k; for models/smollm2-135m-nav-lora.gguf)
   input: compact            # J_k as the model reads it: compact (few tokens, decimetres) | paper (the paper's JSON keys)
   example: true             # put the paper's worked example in the cached static prompt
   prompt: short             # full (instructions and llm.example) | short (one line: what a fine-tuned adapter was trained with)
-  lora: models/smollm2-135m-nav-lora.gguf  # a llama.cpp LoRA adapter GGUF applied on llm.model (scripts/finetune_llm.py); missing or corrupt: the base model, with an error line
+  lora: models/smollm2-135m-nav-rule-lora.gguf  # a llama.cpp LoRA adapter GGUF applied on llm.model (scripts/finetune_llm.py); missing or corrupt: the base model, with an error line
   http_url: http://127.0.0.1:8080/v1
   http_model: smollm2
   http_key: ""

@@ -697,6 +697,7 @@ def test_llm_memory_rule_gives_j_k_the_exploration_state(bus_config, io):
 def test_llm_memory_none_keeps_the_papers_j_k_and_a_wrong_value_is_refused(bus_config, io):
     bus_config["orchestrator"]["decision_hz"] = 10.0
     bus_config["llm"]["input"] = "compact"
+    bus_config["llm"]["memory"] = "none"
     pub, sub = io
     backend = ScriptedBackend('{"output":{"vx":0.2,"vy":0.0,"vz":0.0,"yaw":0.0}}')
     with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:

@@ -248,7 +248,7 @@ def test_ground_truth_only_when_the_config_asks(tmp_path):
 
 def test_the_shipped_adapter_is_in_use_by_default_and_a_missing_one_falls_back(tmp_path):
     st = models.status(load_config(), "llm_adapter")
-    assert st.in_use == "model" and st.path.endswith("models/smollm2-135m-nav-lora.gguf"), st
+    assert st.in_use == "model" and st.path.endswith("models/smollm2-135m-nav-rule-lora.gguf"), st
     gone = models.status(load_config(overrides=[f"llm.lora={tmp_path / 'none.gguf'}"]), "llm_adapter")
     assert gone.in_use == "standin" and "base model" in gone.standin
     off = models.status(load_config(overrides=["llm.lora="]), "llm_adapter")

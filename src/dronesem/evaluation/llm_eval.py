@@ -1,9 +1,10 @@
 """`dronesem eval llm`: the paper's LLM table on held-out scenes (docs/architecture.md §12).
 
-Each policy answers every scene of the set (``configs/eval/llm_heldout.jsonl``:
-J_k built by the pipeline in the paper's house, labels by the teacher in
-``evaluation/teacher.py``, the paper's worked example first with its own
-label), the way the orchestrator asks it:
+Each policy answers every scene of the set (``configs/eval/llm_heldout_rule.jsonl``
+by default: rule-led flights in the paper's house, J_k built by the pipeline with
+the rule policy's state, labels by the rule policy; ``configs/eval/llm_heldout.jsonl``:
+labels by the planner in ``evaluation/teacher.py``, the paper's worked example
+first with its own label), the way the orchestrator asks it:
 
 - an LLM through ``decide.llm.make_backend(config)``: ``load()`` once, then
   ``decide(J_k text)`` per scene in the file's order (the prompt cache carries
@@ -49,8 +50,10 @@ from pathlib import Path
 from ..decide.output import KEYS
 from ..stats import percentile
 
-DEFAULT_SCENES = "configs/eval/llm_heldout.jsonl"
-DEFAULT_ADAPTER = "models/smollm2-135m-nav-lora.gguf"
+# The default adapter and the held-out set it was trained for (llm.memory: rule); the
+# planner's set is configs/eval/llm_heldout.jsonl, for models/smollm2-135m-nav-lora.gguf.
+DEFAULT_SCENES = "configs/eval/llm_heldout_rule.jsonl"
+DEFAULT_ADAPTER = "models/smollm2-135m-nav-rule-lora.gguf"
 DEAD_BAND = (0.05, 0.05, 0.05, 0.05)
 TOLERANCE = (0.1, 0.1, 0.1, 0.1)
 DECIMALS = (1, 1, 1, 2)
