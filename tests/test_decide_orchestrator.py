@@ -677,15 +677,20 @@ def test_the_same_scene_text_again_does_not_hold_back_the_next_one():
         assert arrive(4.2, "A table ahead.") == "scene: A table ahead."  # 4.1 s since first shown
 
 
+def _compact_llm(cfg, memory):
+    """The config for an LLM reading the compact J_k at 10 Hz with ``llm.memory``, and
+    a backend that always flies ahead slowly."""
+    cfg["orchestrator"]["decision_hz"] = 10.0
+    cfg["llm"]["input"], cfg["llm"]["memory"] = "compact", memory
+    return ScriptedBackend('{"output":{"vx":0.2,"vy":0.0,"vz":0.0,"yaw":0.0}}')
+
+
 def test_llm_memory_rule_gives_j_k_the_exploration_state(bus_config, io):
     """llm.memory: rule: each J_k the model reads carries the rule policy's state
     as its mode line, and the policy follows the LLM's decisions too, so the
     mode moves on (seek, then following the near wall) while the LLM flies."""
-    bus_config["orchestrator"]["decision_hz"] = 10.0
-    bus_config["llm"]["input"] = "compact"
-    bus_config["llm"]["memory"] = "rule"
+    backend = _compact_llm(bus_config, "rule")
     pub, sub = io
-    backend = ScriptedBackend('{"output":{"vx":0.2,"vy":0.0,"vz":0.0,"yaw":0.0}}')
     with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
         for _ in range(3):
             wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors(right=800)))
@@ -695,11 +700,8 @@ def test_llm_memory_rule_gives_j_k_the_exploration_state(bus_config, io):
 
 
 def test_llm_memory_none_keeps_the_papers_j_k_and_a_wrong_value_is_refused(bus_config, io):
-    bus_config["orchestrator"]["decision_hz"] = 10.0
-    bus_config["llm"]["input"] = "compact"
-    bus_config["llm"]["memory"] = "none"
+    backend = _compact_llm(bus_config, "none")
     pub, sub = io
-    backend = ScriptedBackend('{"output":{"vx":0.2,"vy":0.0,"vz":0.0,"yaw":0.0}}')
     with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
         wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors(right=800)))
         assert not any("mode:" in j for j in backend.inputs)
