@@ -230,12 +230,13 @@ def evaluate(model, val, pad_id, batch_size, smoothing, bf16=False, choices=None
     free = [0] * len(KEYS)
     with torch.no_grad():
         for b in batches(val, batch_size, None):
+            batch = collate(b, pad_id)
             if choices is None:
-                loss = loss_of(model, collate(b, pad_id), smoothing, bf16)
+                loss = loss_of(model, batch, smoothing, bf16)
             else:
-                loss, r = level_loss_of(model, collate(b, pad_id), smoothing, choices, bf16)
+                loss, r = level_loss_of(model, batch, smoothing, choices, bf16)
                 right = [a + c for a, c in zip(right, r)]
-                free = [a + c for a, c in zip(free, free_running_right(model, collate(b, pad_id), choices, bf16))]
+                free = [a + c for a, c in zip(free, free_running_right(model, batch, choices, bf16))]
             total += float(loss) * len(b)
             n += len(b)
     model.train()
