@@ -501,6 +501,16 @@ def stage_runs(run: Path) -> list[Path]:
     return chain[::-1]
 
 
+def shown_path(path: Path) -> str:
+    """A path as a report may record it: relative to the current folder when it
+    lies inside it, else only its file name (a report never names the machine's
+    own folders)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return path.name
+
+
 def adapter_report(run: Path, gguf: Path, note: str = "") -> dict:
     """The report of an exported adapter, every stage of it in order (their
     commands, recipes and losses), and the stages' logs joined into one with
@@ -509,16 +519,16 @@ def adapter_report(run: Path, gguf: Path, note: str = "") -> dict:
     offset = 0
     for k, r in enumerate(stage_runs(run), 1):
         rep = json.loads((r / "report.json").read_text())
-        stages.append({"run": str(r), **rep})
+        stages.append({"run": shown_path(r), **rep})
         rows = read_log(r / "log.jsonl") if (r / "log.jsonl").is_file() else []
         log += [{**row, "step": row["step"] + offset, "stage": k} for row in rows if "step" in row]
         offset += int(rep.get("steps") or 0)
     last = stages[-1]
     out = {
-        "adapter": str(gguf),
+        "adapter": shown_path(gguf),
         "what": f"llama.cpp LoRA adapter (f16) for {last['base']}, trained for llm.prompt short",
         "commands": [st["command"] for st in stages]
-        + [f"python scripts/finetune_llm.py --export {run} --gguf {gguf}"],
+        + [f"python scripts/finetune_llm.py --export {shown_path(run)} --gguf {shown_path(gguf)}"],
         "note": note,
         "dataset": last.get("data"),
         "stages": stages,

@@ -508,7 +508,7 @@ def test_undoing_the_class_weights_divides_them_out_of_the_level_scores(tmp_path
         LlamaCppBackend(tiny, level_weights="halve")
 
 
-def test_export_reports_every_stage_of_a_warm_started_adapter(tmp_path):
+def test_export_reports_every_stage_of_a_warm_started_adapter(tmp_path, monkeypatch):
     """--export's report follows each run's --init back to the first stage and
     joins their logs, steps counted on, into one report and one curve."""
     import json
@@ -533,12 +533,17 @@ def test_export_reports_every_stage_of_a_warm_started_adapter(tmp_path):
     assert ft.stage_runs(second) == [first, second]
     gguf = tmp_path / "models" / "nav.gguf"
     gguf.parent.mkdir()
+    monkeypatch.chdir(tmp_path)  # the report names paths from the current folder, never the machine's
     js, png = ft.write_adapter_report(second, gguf, note="two stages")
     rep = json.loads(js.read_text())
-    assert [st["run"] for st in rep["stages"]] == [str(first), str(second)]
+    assert [st["run"] for st in rep["stages"]] == ["first", "second"]
+    assert rep["adapter"] == "models/nav.gguf"
     assert rep["steps"] == 7 and rep["train_s"] == 70.0 and rep["note"] == "two stages"
     assert rep["recipe"]["level_weights"] == {"vz": [1.0] * 7}  # what llm.level_weights: undo reads
-    assert rep["commands"][-1] == f"python scripts/finetune_llm.py --export {second} --gguf {gguf}"
+    assert rep["commands"][-1] == "python scripts/finetune_llm.py --export second --gguf models/nav.gguf"
+    monkeypatch.chdir(tmp_path / "models")
+    assert ft.adapter_report(second, gguf)["adapter"] == "nav.gguf"
+    assert ft.adapter_report(second, gguf)["stages"][0]["run"] == "first"  # outside: the name only
     steps2 = [r["step"] for r in rep["log"] if r["stage"] == 2]
     assert min(steps2) == 4 and max(steps2) == 7  # stage 2 counted on from stage 1's 4 steps
     assert png.is_file() and png.stat().st_size > 1000
