@@ -105,6 +105,8 @@ def main() -> int:
         return s.get("median_ms"), s.get("p95_ms")
 
     llm_ms, e2e_ms = stage("commands.llm"), stage("commands.e2e")
+    e2e_by_source = {k.rsplit(".", 1)[1]: {"median": v.get("median_ms"), "p95": v.get("p95_ms"), "n": v.get("n")}
+                     for k, v in sorted(stages.items()) if k.startswith("commands.e2e.")}
     figures = {
         "duration_s": args.duration, "overrides": args.overrides, "counts": dict(counts),
         "decisions": decisions,
@@ -118,6 +120,7 @@ def main() -> int:
         "top_reasons": reasons.most_common(8),
         "top_llm_answers": [[list(a), n] for a, n in answers.most_common(5)],
         "llm_ms": {"median": llm_ms[0], "p95": llm_ms[1]}, "e2e_ms": {"median": e2e_ms[0], "p95": e2e_ms[1]},
+        "e2e_ms_by_source": e2e_by_source,
         "cpu_percent": {r["name"]: r.get("cpu_percent") for r in (system or {}).get("processes") or []
                         if isinstance(r, dict) and "name" in r},
         "exit_code": up.returncode,
@@ -133,6 +136,8 @@ def main() -> int:
          "{median} / {p95}".format(**figures["llm_tokens_computed"]), ""],
         ["end to end (commands.e2e) median / p95", f"{e2e_ms[0]} / {e2e_ms[1]} ms", ""],
     ]
+    rows += [[f"  of the {src} commands (commands.e2e.{src})", f"{v['median']} / {v['p95']} ms", f"n {v['n']}"]
+             for src, v in e2e_by_source.items()]
     print_table("the live default system (dronesem up)", ["figure", "value", "target"], rows,
                 inputs={"duration_s": args.duration, "overrides": " ".join(args.overrides) or "none",
                         "load_avg_1m": round(os.getloadavg()[0], 2)})

@@ -175,6 +175,13 @@ def test_latency_median_and_p95(client, state):
     assert stages["commands.e2e"]["median_ms"] == 300.0
     assert stages["commands.e2e"]["p95_ms"] == pytest.approx(880.0)
     assert stages["commands.llm"]["median_ms"] == 250.0
+    assert stages["commands.e2e.llm"]["n"] == 5  # per source as well
+    now = time.time()
+    state.ingest("commands", Command(vx=0, vy=0, vz=0, yaw=0, source="reflex", e2e_ms=2.0, stamp=now,
+                                     src_stamp=now - 0.002), now)
+    stages = client.get("/api/latency").get_json()["stages"]
+    assert stages["commands.e2e.reflex"]["median_ms"] == 2.0 and stages["commands.e2e.llm"]["median_ms"] == 300.0
+    assert stages["commands.e2e"]["n"] == 6
     assert stages["frames"]["median_ms"] == pytest.approx(20.0, abs=0.01)
     assert stages["depth"]["median_ms"] == pytest.approx(200.0, abs=0.01)
     assert stages["sensors"]["n"] == 1

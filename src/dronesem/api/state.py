@@ -58,6 +58,10 @@ class LatencyTracker:
         if topic == "commands":
             if msg.e2e_ms is not None:
                 self.add("commands.e2e", msg.e2e_ms, now)
+                # Per source too: an LLM command's oldest input is the scene text
+                # (held up to orchestrator.scene_refresh_s), a reflex's a ToF reading.
+                if msg.source:
+                    self.add(f"commands.e2e.{msg.source}", msg.e2e_ms, now)
             if msg.llm_ms is not None:
                 self.add("commands.llm", msg.llm_ms, now)
         elif topic == "scene" and msg.vlm_ms is not None:
