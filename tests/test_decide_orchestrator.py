@@ -699,6 +699,24 @@ def test_llm_memory_rule_gives_j_k_the_exploration_state(bus_config, io):
         assert node.counts["llm"] >= 3 and node.counts["fallback"] == 0
 
 
+def test_llm_memory_rule_moves_the_state_once_when_the_llm_answer_does_not_fly(bus_config, io):
+    """An LLM answer that cannot fly (here: not JSON) is answered by the rule policy;
+    the step its submission moved the exploration state on is taken back first, so
+    the state moves once per decision that flew, as in the rule policy's own flights."""
+    _compact_llm(bus_config, "rule")
+    backend = ScriptedBackend("not json at all")
+    pub, sub = io
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend) as node:
+        for _ in range(8):
+            wait_for(sub, lambda c: c.source == "fallback", feed=lambda: pub.send(sensors(right=800)))
+        steps, fallbacks = node.rule.state.steps, node.counts["fallback"]
+        assert node.rule.state.mode.value == "follow"
+        # The first decision entered FOLLOW (its counter starting at 0), each later one
+        # counted once; a job in flight may have moved it one more. Counted twice: ~2n.
+        assert fallbacks - 1 <= steps <= fallbacks + 1, (steps, fallbacks)
+        assert node.counts.get("llm", 0) == 0 and node.errors.get("llm_invalid", 0) >= 8
+
+
 def test_llm_memory_none_keeps_the_papers_j_k_and_a_wrong_value_is_refused(bus_config, io):
     backend = _compact_llm(bus_config, "none")
     pub, sub = io

@@ -25,6 +25,7 @@ mission is exploring.
 
 from __future__ import annotations
 
+import copy
 import logging
 import queue
 import threading
@@ -98,6 +99,10 @@ class _Job:
     j: StructuredInput
     objects: list
     started: float  # clock.monotonic()
+    # llm.memory: rule: the rule policy's state before this job moved it on, and how
+    # many rule decisions had been made then (the undo of a decision that never flew)
+    rule_before: Any = None
+    rule_steps: int = 0
 
 
 @dataclass
@@ -200,6 +205,7 @@ class Orchestrator(Node):
         self.vehicle = vehicle
         self.mission = mission
         self.rule = rule_policy.RulePolicy(config)  # holds the exploration state
+        self._rule_steps = 0  # rule decisions made (llm.memory: rule undoes one that never flew)
         # llm.memory: rule puts the rule policy's exploration state into J_k; the
         # policy then follows every decision, the LLM's too (see _decide).
         self.memory = str(config["llm"].get("memory", "none"))
@@ -449,13 +455,28 @@ class Orchestrator(Node):
                 what = "late" if late > self.oc.llm_timeout_s else "busy"
                 self._publish_rule(j, objects, "fallback", f"LLM {what} ({late * 1000:.0f} ms)")
             return
+        job = _Job(self._job_seq + 1, j, objects, now)
         if self.memory == "rule":
             # The exploration state moves on with this decision as the rule policy
             # would make it: the next J_k's mode line is what it leads to.
-            self.rule.decide(j.adjusted, objects, self.config)
-        self._job_seq += 1
+            job.rule_before = copy.deepcopy(self.rule.state)
+            self._rule_decide(j, objects)
+            job.rule_steps = self._rule_steps
+        self._job_seq = job.seq
         log.debug("J_k %d:\n%s", self._job_seq, j.text)
-        w.submit(_Job(self._job_seq, j, objects, now))
+        w.submit(job)
+
+    def _rule_decide(self, j: StructuredInput, objects: list) -> rule_policy.RuleDecision:
+        self._rule_steps += 1
+        return self.rule.decide(j.adjusted, objects, self.config)
+
+    def _undo_rule_step(self, job: _Job) -> None:
+        """The LLM's answer to ``job`` will not fly: take back the step its submission
+        moved the rule policy on, unless the policy has decided since (the fallback
+        that answers in its place then moves the state once, not twice)."""
+        if job.rule_before is not None and self._rule_steps == job.rule_steps:
+            self.rule.state = job.rule_before
+            self._rule_steps -= 1
 
     def _collect_result(self, now: float) -> None:
         if self.worker is None:
@@ -492,6 +513,7 @@ class Orchestrator(Node):
         elapsed = now - job.started
         if res.error:
             self.count_error("llm", f"LLM call failed: {res.error}")
+            self._undo_rule_step(job)
             j, objects = self._inputs(now)
             self._publish_rule(j, objects, "fallback", f"LLM error: {res.error}"[:120])
             return
@@ -504,6 +526,7 @@ class Orchestrator(Node):
             return  # the world moved on while the model thought
         if elapsed > self.oc.llm_timeout_s:
             # Too old to fly: the rule policy answered the ticks it took; this one too.
+            self._undo_rule_step(job)
             j, objects = self._inputs(now)
             self._publish_rule(j, objects, "fallback", f"LLM late ({elapsed * 1000:.0f} ms)",
                                raw=reply.text, llm_ms=reply.ms)
@@ -513,6 +536,7 @@ class Orchestrator(Node):
             v = output.parse(reply.text, self.config["limits"])
         except output.OutputError as e:
             self.count_error("llm_invalid", f"invalid LLM output: {e}")
+            self._undo_rule_step(job)
             j, objects = self._inputs(now)
             self._publish_rule(j, objects, "fallback", f"invalid LLM output: {e}"[:120],
                                raw=reply.text, llm_ms=reply.ms)
@@ -527,7 +551,7 @@ class Orchestrator(Node):
         if source == "fallback" and self.oc.fallback == "none":
             self.counts["no_fallback"] = self.counts.get("no_fallback", 0) + 1
             return  # no answer: the no-decision hover acts after no_decision_hover_s
-        d = self.rule.decide(j.adjusted, objects, self.config)
+        d = self._rule_decide(j, objects)
         reason = f"{why}; {d.reason}" if why else d.reason
         cmd = self._command(d.vx, d.vy, d.vz, d.yaw, source, reason, src=j.src_stamps,
                             llm_ms=llm_ms, raw=raw)
