@@ -171,6 +171,9 @@ def test_a_depth_map_is_cut_where_it_says_beyond_the_floor():
     assert share == pytest.approx(float((metres > rows[:, None]).mean()))
     same, none_cut = ground.clamp_to_floor(np.minimum(metres, 0.5), FY, CY, view)
     assert none_cut == 0.0 and (same == 0.5).all()
+    at, at_share = ground.clamp_at_height(metres, FY, CY, 1.0, 10.0)  # the callers' one call
+    assert at_share == share and (at == out).all()
+    assert ground.clamp_at_height(metres, FY, CY, None, 10.0) == (metres, None)  # height not known yet
 
 
 def test_the_depth_process_cuts_the_networks_map_at_the_floor(bus_config):

@@ -283,10 +283,10 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             metres = md.metres
             if m.get("tof_down_m"):
                 floor.add(k * FRAME_DT_S, int(round(float(m["tof_down_m"]) * 1000)))
-            height = floor.height_m(k * FRAME_DT_S)
-            if dcfg["floor_clamp"] and height is not None:
-                metres, cut = ground.clamp_to_floor(metres, fy, cy, ground.FloorView(height, math.radians(pitch)))
-                cuts.append(cut)
+            if dcfg["floor_clamp"]:
+                metres, cut = ground.clamp_at_height(metres, fy, cy, floor.height_m(k * FRAME_DT_S), pitch)
+                if cut is not None:
+                    cuts.append(cut)
             if keep_maps:
                 maps[it.name] = metres
             valid = (gt >= DEPTH_RANGE[0]) & (gt <= DEPTH_RANGE[1])

@@ -17,7 +17,6 @@ process at start with one line naming the path and how to get it.
 from __future__ import annotations
 
 import collections
-import math
 import os
 import time
 from pathlib import Path
@@ -233,13 +232,10 @@ class DepthNode(Node):
         self.floor_cut = None
         if not self.cfg["floor_clamp"]:
             return metres
-        height = self.floor.height_m(frame.src_stamp)
-        if height is None:
-            return metres
         K = self.camera_for(frame).K
         sy = metres.shape[0] / float(frame.height or metres.shape[0])
-        view = ground.FloorView(height, math.radians(self.pitch_deg))
-        out, self.floor_cut = ground.clamp_to_floor(metres, float(K[1][1]) * sy, float(K[1][2]) * sy, view)
+        out, self.floor_cut = ground.clamp_at_height(metres, float(K[1][1]) * sy, float(K[1][2]) * sy,
+                                                     self.floor.height_m(frame.src_stamp), self.pitch_deg)
         return out
 
     def camera_for(self, frame: Frame):

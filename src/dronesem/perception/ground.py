@@ -119,6 +119,16 @@ def clamp_to_floor(metres: np.ndarray, fy: float, cy: float, view: FloorView) ->
     return (np.where(cut, rows, metres).astype(metres.dtype, copy=False) if share else metres), share
 
 
+def clamp_at_height(metres: np.ndarray, fy: float, cy: float, height_m: float | None,
+                    pitch_deg: float) -> tuple[np.ndarray, float | None]:
+    """:func:`clamp_to_floor` for a camera ``height_m`` above the floor, tilted down
+    by ``pitch_deg``; the map as it is (and no share) while the height is unknown.
+    The depth process and ``eval perception`` bound their maps through it."""
+    if height_m is None:
+        return metres, None
+    return clamp_to_floor(metres, fy, cy, FloorView(height_m, math.radians(pitch_deg)))
+
+
 def contact_depth_m(bbox, fy: float, cy: float, image_h: float, view: FloorView,
                     bottom_margin_px: float = 2.0, max_m: float = 8.0, flat: bool = False) -> float:
     """The camera-frame depth (m) where the box's bottom edge meets the floor (``flat``:
