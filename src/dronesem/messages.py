@@ -44,6 +44,9 @@ class Depth(Message):
     kind: str  # "relative" (min-max normalised, 1 = nearest) or "metric"
     conversion: str = ""  # how metres were obtained: "tof-fit", "affine", "ground-truth"
     standin: bool = False
+    # The nearest surface in the drone's corridor ahead, mm level from the camera, in a
+    # metric map (perception/corridor.py); None: off, not metric, or nothing in view there.
+    ahead_mm: int | None = None
     data: bytes = b""  # second multipart part
 
 

@@ -261,6 +261,8 @@ class ShieldSettings(Section):
     reflex_mm: float = at_least(0)
     reflex_speed: float = at_least(0)
     slow_mm: float = at_least(0)
+    corridor_width_mm: float = at_least(0)
+    corridor_height_mm: float = at_least(0)
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from ..config import ConfigError
 from ..messages import Command
 from ..node import Node
 from ..settings import LimitsSettings, OrchestratorSettings, ShieldSettings
+from ..perception import corridor
 from . import output, rule_policy, shield
 from .pad_approach import PadApproach
 from .structured_input import MEMORY_FORMS, StructuredInput, build
@@ -468,7 +469,7 @@ class Orchestrator(Node):
 
     def _rule_decide(self, j: StructuredInput, objects: list) -> rule_policy.RuleDecision:
         self._rule_steps += 1
-        return self.rule.decide(j.adjusted, objects, self.config)
+        return self.rule.decide(j.adjusted, objects, self.config, ahead_mm=j.ahead_mm)
 
     def _undo_rule_step(self, job: _Job) -> None:
         """The LLM's answer to ``job`` will not fly: take back the step its submission
@@ -649,12 +650,19 @@ class Orchestrator(Node):
         (the wall or bed beyond the pad is often near); the reflex still guards it."""
         if cmd.source == "land":
             return cmd
-        vx, vy, vz, sides = shield.slow_near(cmd.vx, cmd.vy, cmd.vz, self.adjusted,
+        near_by = dict(self.adjusted)
+        depth = self._fresh("depth", self.oc.depth_max_age_s, clock.monotonic())
+        ahead = corridor.adjusted_ahead_mm(depth.ahead_mm, self.config) if depth is not None else None
+        by_corridor = ahead is not None and near_by.get("front") is not None and ahead < near_by["front"]
+        if by_corridor:
+            near_by["front"] = ahead  # what the frame would meet beside the beam (perception/corridor.py)
+        vx, vy, vz, sides = shield.slow_near(cmd.vx, cmd.vy, cmd.vz, near_by,
                                              self.scfg.reflex_mm, self.scfg.slow_mm)
         if not sides:
             return cmd
         self.counts["slowed"] = self.counts.get("slowed", 0) + 1
-        near = ", ".join(f"{s} {self.adjusted[s]} mm" for s in sides)
+        near = ", ".join(f"{s} {near_by[s]} mm" + (" (depth corridor)" if s == "front" and by_corridor else "")
+                         for s in sides)
         return msgspec.structs.replace(cmd, vx=vx, vy=vy, vz=vz, reason=f"{cmd.reason}; slowed: {near}")
 
     def _command(self, vx, vy, vz, yaw, source: str, reason: str, src: list, llm_ms=None, raw=None,

@@ -198,13 +198,18 @@ class RulePolicy:
         return out
 
     def _inputs(self, adjusted: dict[str, int | None], objects: list[DetectedObject], cfg: dict,
-                vz: float) -> _Inputs | None:
+                vz: float, ahead_mm: int | None = None) -> _Inputs | None:
         oc, lim = cfg["orchestrator"], cfg["limits"]
         st = self.state
         offsets = cfg["shield"]["offsets_mm"]
         clear = self._clearances(adjusted, offsets)
         front_eff, blocker = front_clearance_with_objects(
             clear["front"], objects, float(offsets["front"]), float(oc["rule_corridor_deg"]))
+        note = f"; front limited to {front_eff} mm by {blocker.class_name}" if blocker is not None else ""
+        if ahead_mm is not None and front_eff is not None and ahead_mm < front_eff:
+            # The depth map's corridor sees what the front beam misses: a jamb beside the heading.
+            front_eff, blocker = ahead_mm, None
+            note = f"; front limited to {ahead_mm} mm by the corridor in the depth map"
         clear["front"] = front_eff
         known = {s: c for s, c in clear.items() if c is not None}
         if not known:
@@ -218,7 +223,7 @@ class RulePolicy:
             # An object ahead blocks from farther away than a wall: it may be wider than the beam.
             blocked=front is None or front < block or (blocker is not None and front < slow * 2 / 3),
             blocker=blocker,
-            note=f"; front limited to {front_eff} mm by {blocker.class_name}" if blocker is not None else "",
+            note=note,
             vz=vz, wall_c=wall_c, prev_c=prev_c,
             vmax=float(lim["vxy"]), yaw_max=yaw_max, stop=float(oc["rule_stop_mm"]), slow=slow,
             turn=min(float(oc["rule_turn_rad"]), yaw_max), wall=float(oc["rule_wall_mm"]), block=block,
@@ -227,12 +232,15 @@ class RulePolicy:
 
     # --- the decision ---------------------------------------------------------------------------
     def decide(self, adjusted: dict[str, int | None], objects: list[DetectedObject],
-               config: dict | None = None) -> RuleDecision:
+               config: dict | None = None, ahead_mm: int | None = None) -> RuleDecision:
+        """One decision from the adjusted ToF readings and the detections; ``ahead_mm``
+        (the depth map's corridor ahead, ``StructuredInput.ahead_mm``) shortens the
+        front like an object ahead does."""
         cfg = config or self.config
         self.config = cfg
         oc, lim = cfg["orchestrator"], cfg["limits"]
         vz = shield.centring_vz(adjusted, float(oc["centre_deadband_mm"]), float(lim["vz"]))
-        x = self._inputs(adjusted, objects, cfg, vz)
+        x = self._inputs(adjusted, objects, cfg, vz, ahead_mm)
         if x is None:
             self.reset()
             return RuleDecision(0.0, 0.0, vz, 0.0, "rule: no valid horizontal clearance, hold position")

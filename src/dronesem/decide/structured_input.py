@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..messages import Depth, DetectedObject, Detections, Scene, Sensors
+from ..perception import corridor
 from . import shield
 
 # The paper's key for each ToF side. Up and Bottom first: altitude hold keeps
@@ -127,6 +128,8 @@ class StructuredInput:
     text: str
     adjusted: dict[str, int | None]
     src_stamps: list[float] = field(default_factory=list)
+    # the depth map's corridor ahead, counted as the adjusted front is (perception/corridor.py)
+    ahead_mm: int | None = None
 
     @property
     def oldest_src_stamp(self) -> float | None:
@@ -190,7 +193,8 @@ def build(
     if memory:
         data[MEMORY] = memory
     text = render(data, config["llm"].get("input", "paper"))
-    return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps)
+    ahead_mm = corridor.adjusted_ahead_mm(depth.ahead_mm, config) if ahead is not None else None
+    return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps, ahead_mm=ahead_mm)
 
 
 def dumps(data: dict) -> str:

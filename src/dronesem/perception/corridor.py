@@ -1,0 +1,66 @@
+"""The drone's corridor ahead, in the metric depth map (docs/architecture.md §8).
+
+The front ToF reports the nearest surface in a 25–27° cone: 0.3 m ahead that cone
+is 14 cm across, less than half the frame's 32 cm. A door jamb or the end of a
+wall a little to one side of the heading lies in none of the six beams until the
+frame meets it (most collisions in the simulator's flights: the drone flying
+straight on, every beam clear). The camera sees 75° across, so the depth map
+holds what the beams miss.
+
+:func:`ahead_m` is the distance to what the frame would meet flying straight on:
+the map's points inside a box as wide and as tall as ``shield.corridor_width_mm``
+and ``shield.corridor_height_mm`` around the camera's axis (level: the camera's
+downward tilt taken out), the nearest few of them. The depth process publishes it
+with each metric map (``Depth.ahead_mm``); the shield slows a decision's forward
+speed by it as by the front ToF, and the rule policy takes it as its front.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def ahead_m(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitch_deg: float,
+            width_m: float, height_m: float, share: float = 0.02, min_points: int = 6,
+            stride: int = 2) -> float | None:
+    """The forward distance (m, level, from the camera) of the nearest surface in the
+    corridor ahead; None when the map shows nothing inside it (too few points: very
+    near, the corridor's edges leave the view). ``metres`` holds depth along the
+    camera's axis; intrinsics in the map's own pixels. The nearest ``share`` of the
+    corridor's points (at least ``min_points``) decides, so one stray pixel does not
+    stop the drone and a thin jamb still does."""
+    if width_m <= 0 or height_m <= 0 or metres.ndim != 2:
+        return None
+    z = np.asarray(metres[::stride, ::stride], dtype=np.float32)
+    v = (np.arange(0, metres.shape[0], stride, dtype=np.float32)[:, None] - cy) / fy
+    u = (np.arange(0, metres.shape[1], stride, dtype=np.float32)[None, :] - cx) / fx
+    p = math.radians(pitch_deg)
+    with np.errstate(invalid="ignore"):
+        right = u * z
+        forward = z * (math.cos(p) - v * math.sin(p))
+        down = z * (math.sin(p) + v * math.cos(p))
+        inside = (np.isfinite(z) & (z > 0) & (np.abs(right) <= width_m / 2) & (np.abs(down) <= height_m / 2)
+                  & (forward > 0))
+    ahead = forward[inside]
+    if ahead.size < min_points:
+        return None
+    k = max(min_points, int(math.ceil(share * ahead.size)))
+    return float(np.partition(ahead, k - 1)[k - 1])
+
+
+def corridor_mm(config: dict) -> tuple[float, float]:
+    """(width, height) of the corridor from ``shield``; a width of 0 turns it off."""
+    s = config["shield"]
+    return float(s["corridor_width_mm"]), float(s["corridor_height_mm"])
+
+
+def adjusted_ahead_mm(ahead_mm: int | None, config: dict) -> int | None:
+    """``Depth.ahead_mm`` (from the camera) as the shield counts the front: from the
+    front ToF (``depth.tof_offset_fwd_m`` behind the camera) less the front's offset,
+    so it and the adjusted front reading compare directly."""
+    if ahead_mm is None:
+        return None
+    from_tof = float(ahead_mm) + 1000.0 * float(config["depth"]["tof_offset_fwd_m"])
+    return max(0, int(round(from_tof - float(config["shield"]["offsets_mm"]["front"]))))

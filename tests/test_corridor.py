@@ -1,0 +1,137 @@
+"""The depth map's corridor ahead (perception/corridor.py): what the frame would meet
+flying straight on, which a door jamb beside the heading hides from every ToF beam."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from dronesem.bus import Publisher, Subscriber
+from dronesem.config import load_config
+from dronesem.decide.orchestrator import Orchestrator
+from dronesem.decide.rule_policy import RulePolicy
+from dronesem.decide.structured_input import build
+from dronesem.messages import Depth, Frame, Sensors, Tof
+from dronesem.perception import corridor
+
+H, W = 240, 320
+F = 120 / math.tan(math.radians(30))  # the simulator's 60° vertical view
+CX, CY, PITCH = 160.0, 120.0, 10.0
+
+
+def _room(wall_m=3.0, jamb=None, floor_below_m=1.2, stray=None):
+    """A depth map (along the camera's axis) of a wall ahead, the floor below and, with
+    ``jamb=(forward_m, right_from_m, right_to_m)``, a flat jamb face across part of the view."""
+    v = (np.arange(H)[:, None] - CY) / F
+    u = (np.arange(W)[None, :] - CX) / F
+    p = math.radians(PITCH)
+    forward_per_z = np.cos(p) - v * np.sin(p)  # level forward distance per metre of depth
+    down_per_z = np.sin(p) + v * np.cos(p)
+    z = np.where(forward_per_z > 0, wall_m / forward_per_z, np.inf) * np.ones((1, W))
+    z = np.minimum(z, np.where(down_per_z > 1e-6, floor_below_m / np.maximum(down_per_z, 1e-6), np.inf))
+    if jamb is not None:
+        fwd, r0, r1 = jamb
+        zj = (fwd / forward_per_z) * np.ones((1, W))
+        right = u * zj
+        z = np.where((right >= r0) & (right <= r1) & (zj < z), zj, z)
+    if stray is not None:
+        z[stray] = 0.3
+    return z.astype(np.float32)
+
+
+def _ahead(z, width_m=0.4, height_m=0.3):
+    return corridor.ahead_m(z, F, F, CX, CY, PITCH, width_m, height_m)
+
+
+def test_a_jamb_beside_the_heading_is_in_the_corridor_and_one_outside_it_is_not():
+    assert _ahead(_room()) == pytest.approx(3.0, abs=0.01)  # the wall ahead; the floor is below the corridor
+    assert _ahead(_room(jamb=(0.6, 0.12, 0.5))) == pytest.approx(0.6, abs=0.01)  # 12 cm right: the frame meets it
+    assert _ahead(_room(jamb=(0.6, -0.5, -0.15))) == pytest.approx(0.6, abs=0.01)  # and on the left
+    assert _ahead(_room(jamb=(0.6, 0.25, 0.5))) == pytest.approx(3.0, abs=0.01)  # 25 cm right: it flies past
+    assert _ahead(_room(jamb=(0.6, 0.12, 0.5)), width_m=0.2) == pytest.approx(3.0, abs=0.01)  # a narrower frame too
+
+
+def test_a_stray_pixel_does_not_stop_the_drone_and_an_empty_corridor_says_nothing():
+    assert _ahead(_room(stray=(110, 160))) == pytest.approx(3.0, abs=0.01)
+    assert _ahead(np.full((H, W), np.nan, np.float32)) is None  # no valid depth
+    assert _ahead(_room(), width_m=0) is None  # off
+
+
+def test_the_corridor_counts_as_the_adjusted_front_does():
+    cfg = load_config(None, [])
+    # 600 mm ahead of the camera; the front ToF sits 120 mm behind it; 250 mm of offset
+    assert corridor.adjusted_ahead_mm(600, cfg) == 600 + 120 - 250
+    assert corridor.adjusted_ahead_mm(50, cfg) == 0 and corridor.adjusted_ahead_mm(None, cfg) is None
+
+
+def test_the_depth_process_publishes_the_corridor_with_a_metric_map():
+    from dronesem.perception.depth_node import DepthNode
+
+    node = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}"]))
+    off = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}", "shield.corridor_width_mm=0"]))
+    try:
+        frame = Frame(frame_id=3, width=W, height=H, src_stamp=1.0, intrinsics=[F, F, CX, CY])
+        z = _room(jamb=(0.6, 0.12, 0.5))
+        assert node._message(frame, z, "metric", "ground-truth", True).ahead_mm == pytest.approx(600, abs=10)
+        half = z[::2, ::2]  # a map at half the frame's size: the intrinsics follow it
+        assert node._message(frame, half, "metric", "tof-fit", False).ahead_mm == pytest.approx(600, abs=15)
+        assert node._message(frame, z, "relative", "", False).ahead_mm is None  # no metres, no corridor
+        assert off._message(frame, z, "metric", "ground-truth", True).ahead_mm is None
+    finally:
+        node._health.close()
+        off._health.close()
+
+
+def _depth(ahead_mm, stamp=None):
+    z = np.full((24, 32), 3.0, np.float32)
+    return Depth(frame_id=1, width=32, height=24, dtype="float32", scale=1.0, kind="metric",
+                 conversion="ground-truth", ahead_mm=ahead_mm, data=z.tobytes(),
+                 src_stamp=stamp or time.time())
+
+
+def _sensors(front=3000, left=1500, right=1500):
+    return Sensors(tof_mm=Tof(front=front, back=2000, right=right, left=left, up=800, down=800),
+                   accel_mps2=[0.0, 0.0, 9.81], gyro_rps=[0.0, 0.0, 0.0], src_stamp=time.time())
+
+
+def test_the_rule_policy_turns_before_a_jamb_that_no_beam_sees(bus_config):
+    """Every beam clear (front 3 m): straight on; the corridor at 500 mm (370 mm adjusted,
+    under rule_block_mm): the way is blocked, and it turns."""
+    free = build(_sensors(), None, None, _depth(None), bus_config)
+    d = RulePolicy(bus_config).decide(free.adjusted, [], bus_config, ahead_mm=free.ahead_mm)
+    assert free.ahead_mm is None and d.vx > 0 and d.yaw == 0
+    jamb = build(_sensors(), None, None, _depth(500), bus_config)
+    assert jamb.ahead_mm == 500 + 120 - 250
+    d = RulePolicy(bus_config).decide(jamb.adjusted, [], bus_config, ahead_mm=jamb.ahead_mm)
+    assert d.vx == 0 and d.yaw != 0 and "corridor in the depth map" in d.reason
+    assert "depth:" in jamb.text and "ahead_mm" not in jamb.text  # J_k itself is as it was
+
+
+def test_the_shield_slows_a_decision_toward_a_jamb_in_the_corridor(bus_config):
+    """Layer 3 takes the nearer of the front beam and the corridor: an LLM decision
+    straight ahead with the beam clear is slowed by a jamb the depth map sees."""
+    from test_decide_orchestrator import FakeVehicle, ScriptedBackend, running, wait_for
+
+    bus_config["orchestrator"]["decision_hz"] = 10.0
+    backend = ScriptedBackend('{"output":{"vx":0.5,"vy":0.0,"vz":0.0,"yaw":0.0}}')
+    pub, depth_pub, sub = Publisher("sensors", bus_config), Publisher("depth", bus_config), Subscriber(
+        "commands", bus_config)
+    try:
+        with running(bus_config, vehicle=FakeVehicle(), backend=backend):
+            def feed():
+                pub.send(_sensors())
+                depth_pub.send(_depth(400))  # 270 mm adjusted: inside the 300 mm slow zone
+
+            c = wait_for(sub, lambda c: c.source == "llm" and "slowed" in c.reason, feed=feed)
+            assert c.vx == pytest.approx(0.5 * (270 - 30) / 270)
+            assert "slowed: front 270 mm (depth corridor)" in c.reason
+    finally:
+        pub.close()
+        depth_pub.close()
+        sub.close()
+
+
+def test_a_wrong_corridor_setting_is_refused():
+    with pytest.raises(Exception, match="corridor_width_mm"):
+        Orchestrator(load_config(None, ["shield.corridor_width_mm=-5"]), connect_vehicle=False)
