@@ -50,6 +50,9 @@ def test_a_jamb_beside_the_heading_is_in_the_corridor_and_one_outside_it_is_not(
     assert _ahead(_room(jamb=(0.6, -0.5, -0.15))) == pytest.approx(0.6, abs=0.01)  # and on the left
     assert _ahead(_room(jamb=(0.6, 0.25, 0.5))) == pytest.approx(3.0, abs=0.01)  # 25 cm right: it flies past
     assert _ahead(_room(jamb=(0.6, 0.12, 0.5)), width_m=0.2) == pytest.approx(3.0, abs=0.01)  # a narrower frame too
+    fwd, right = corridor.nearest(_room(jamb=(0.6, 0.12, 0.5)), F, F, CX, CY, PITCH, 0.4, 0.3)
+    assert fwd == pytest.approx(0.6, abs=0.01) and 0.12 <= right <= 0.2  # the frame's right side meets it
+    assert corridor.nearest(_room(jamb=(0.6, -0.5, -0.15)), F, F, CX, CY, PITCH, 0.4, 0.3)[1] < -0.15
 
 
 def test_a_stray_pixel_does_not_stop_the_drone_and_an_empty_corridor_says_nothing():
@@ -73,7 +76,8 @@ def test_the_depth_process_publishes_the_corridor_with_a_metric_map():
     try:
         frame = Frame(frame_id=3, width=W, height=H, src_stamp=1.0, intrinsics=[F, F, CX, CY])
         z = _room(jamb=(0.6, 0.12, 0.5))
-        assert node._message(frame, z, "metric", "ground-truth", True).ahead_mm == pytest.approx(600, abs=10)
+        msg = node._message(frame, z, "metric", "ground-truth", True)
+        assert msg.ahead_mm == pytest.approx(600, abs=10) and 120 <= msg.ahead_right_mm <= 200
         half = z[::2, ::2]  # a map at half the frame's size: the intrinsics follow it
         assert node._message(frame, half, "metric", "tof-fit", False).ahead_mm == pytest.approx(600, abs=15)
         assert node._message(frame, z, "relative", "", False).ahead_mm is None  # no metres, no corridor
@@ -83,11 +87,11 @@ def test_the_depth_process_publishes_the_corridor_with_a_metric_map():
         off._health.close()
 
 
-def _depth(ahead_mm, stamp=None):
+def _depth(ahead_mm, right_mm=150, stamp=None):
     z = np.full((24, 32), 3.0, np.float32)
     return Depth(frame_id=1, width=32, height=24, dtype="float32", scale=1.0, kind="metric",
-                 conversion="ground-truth", ahead_mm=ahead_mm, data=z.tobytes(),
-                 src_stamp=stamp or time.time())
+                 conversion="ground-truth", ahead_mm=ahead_mm, ahead_right_mm=None if ahead_mm is None else right_mm,
+                 data=z.tobytes(), src_stamp=stamp or time.time())
 
 
 def _sensors(front=3000, left=1500, right=1500):
@@ -95,17 +99,41 @@ def _sensors(front=3000, left=1500, right=1500):
                    accel_mps2=[0.0, 0.0, 9.81], gyro_rps=[0.0, 0.0, 0.0], src_stamp=time.time())
 
 
-def test_the_rule_policy_turns_before_a_jamb_that_no_beam_sees(bus_config):
-    """Every beam clear (front 3 m): straight on; the corridor at 500 mm (370 mm adjusted,
-    under rule_block_mm): the way is blocked, and it turns."""
-    free = build(_sensors(), None, None, _depth(None), bus_config)
-    d = RulePolicy(bus_config).decide(free.adjusted, [], bus_config, ahead_mm=free.ahead_mm)
-    assert free.ahead_mm is None and d.vx > 0 and d.yaw == 0
-    jamb = build(_sensors(), None, None, _depth(500), bus_config)
-    assert jamb.ahead_mm == 500 + 120 - 250
-    d = RulePolicy(bus_config).decide(jamb.adjusted, [], bus_config, ahead_mm=jamb.ahead_mm)
-    assert d.vx == 0 and d.yaw != 0 and "corridor in the depth map" in d.reason
-    assert "depth:" in jamb.text and "ahead_mm" not in jamb.text  # J_k itself is as it was
+def test_the_rule_policy_slides_away_from_a_jamb_that_no_beam_sees(bus_config):
+    """Every beam clear (front 3 m): straight on, with the corridor at 570 mm (a wall met
+    at a slant) too. At 370 mm (under rule_stop_mm), 150 mm right of the axis: it slides
+    left without turning, so the doorway stays ahead, and flies on once it is clear."""
+    from dronesem.decide.rule_policy import SLIDE_SPEED, SLIDE_STEPS
+
+    def decide(policy, depth, **tof):
+        j = build(_sensors(**tof), None, None, depth, bus_config)
+        return j, policy.decide(j.adjusted, [], bus_config, ahead=j.ahead)
+
+    free, d = decide(RulePolicy(bus_config), _depth(None))
+    assert free.ahead is None and d.vx > 0 and d.yaw == 0
+    slant, d = decide(RulePolicy(bus_config), _depth(700))
+    assert slant.ahead == (700 + 120 - 250, 150) and d.vx > 0 and d.yaw == 0
+    policy = RulePolicy(bus_config)
+    jamb, d = decide(policy, _depth(500))
+    assert jamb.ahead == (370, 150)
+    assert (d.vx, d.vy, d.yaw) == (0.0, -SLIDE_SPEED, 0.0) and "on the right beside the front beam" in d.reason
+    assert decide(policy, _depth(500, right_mm=-90))[1].vy == SLIDE_SPEED  # on the left: slide right
+    _, d = decide(policy, _depth(None))
+    assert d.vx > 0 and d.vy == 0 and policy.state.slides == 0  # clear: straight on
+    for _ in range(SLIDE_STEPS):
+        assert decide(policy, _depth(500))[1].vy == -SLIDE_SPEED
+    _, d = decide(policy, _depth(500))
+    assert d.vx == 0 and d.yaw != 0 and policy.state.mode.value == "turn"  # slid long enough: turns
+    _, d = decide(RulePolicy(bus_config), _depth(500), left=500)  # no room on the left (250 mm)
+    assert d.vx == 0 and d.yaw != 0
+    turning = RulePolicy(bus_config)
+    decide(turning, _depth(None), front=600)  # a wall ahead: it turns
+    assert turning.state.mode.value == "turn"
+    _, d = decide(turning, _depth(500))  # the beam opens past a jamb: it slides, not turns on
+    assert d.vy == -SLIDE_SPEED and d.yaw == 0
+    _, d = decide(RulePolicy(bus_config), _depth(500), front=700)  # a wall ahead (450 mm), the corridor as near
+    assert d.vy == 0 and d.yaw != 0  # a turn, not a slide
+    assert "depth:" in jamb.text and "ahead" not in jamb.text  # J_k itself is as it was
 
 
 def test_the_shield_slows_a_decision_toward_a_jamb_in_the_corridor(bus_config):

@@ -47,6 +47,7 @@ class Depth(Message):
     # The nearest surface in the drone's corridor ahead, mm level from the camera, in a
     # metric map (perception/corridor.py); None: off, not metric, or nothing in view there.
     ahead_mm: int | None = None
+    ahead_right_mm: int | None = None  # across, + right: the side of the frame that would meet it
     data: bytes = b""  # second multipart part
 
 

@@ -469,7 +469,7 @@ class Orchestrator(Node):
 
     def _rule_decide(self, j: StructuredInput, objects: list) -> rule_policy.RuleDecision:
         self._rule_steps += 1
-        return self.rule.decide(j.adjusted, objects, self.config, ahead_mm=j.ahead_mm)
+        return self.rule.decide(j.adjusted, objects, self.config, ahead=j.ahead)
 
     def _undo_rule_step(self, job: _Job) -> None:
         """The LLM's answer to ``job`` will not fly: take back the step its submission

@@ -100,6 +100,7 @@ class _State:
     side: str = "right"  # the wall followed: right (right-hand rule) or left
     prev_side: int | None = None  # its clearance at the last decision
     prev_v: tuple[float, float] = (0.0, 0.0)  # the last decision's vx, vy
+    slides: int = 0  # decisions spent sliding away from a jamb beside the beam
 
 
 @dataclass
@@ -112,6 +113,9 @@ class _Inputs:
     right: int | None
     blocked: bool  # the way ahead is blocked (by a wall, or an object)
     blocker: DetectedObject | None  # the object that shortened the front, if one did
+    # (adjusted forward, right) mm of the depth map's corridor when it is nearer than
+    # rule_stop_mm and the front: a surface beside the beam that the frame would meet
+    jamb: tuple[int, int] | None
     note: str  # what shortened the front, for the reason
     vz: float  # vertical centring
     wall_c: int | None  # the followed side's clearance when the decision began
@@ -137,6 +141,10 @@ class _Inputs:
 
 
 _SIGN_OF = {"right": 1.0, "left": -1.0}
+OPPOSITE_SIDE = {"right": "left", "left": "right"}
+SLIDE_SPEED = 0.15  # m/s across, away from a jamb beside the beam (75 mm a decision at 2 Hz)
+SLIDE_STEPS = 6  # decisions of sliding before it turns instead (the corridor is 400 mm wide)
+JAMB_MARGIN_MM = 300  # the front beam must see this much farther than the corridor for a jamb
 
 
 class RulePolicy:
@@ -198,7 +206,7 @@ class RulePolicy:
         return out
 
     def _inputs(self, adjusted: dict[str, int | None], objects: list[DetectedObject], cfg: dict,
-                vz: float, ahead_mm: int | None = None) -> _Inputs | None:
+                vz: float, ahead: tuple[int, int] | None = None) -> _Inputs | None:
         oc, lim = cfg["orchestrator"], cfg["limits"]
         st = self.state
         offsets = cfg["shield"]["offsets_mm"]
@@ -206,10 +214,14 @@ class RulePolicy:
         front_eff, blocker = front_clearance_with_objects(
             clear["front"], objects, float(offsets["front"]), float(oc["rule_corridor_deg"]))
         note = f"; front limited to {front_eff} mm by {blocker.class_name}" if blocker is not None else ""
-        if ahead_mm is not None and front_eff is not None and ahead_mm < front_eff:
-            # The depth map's corridor sees what the front beam misses: a jamb beside the heading.
-            front_eff, blocker = ahead_mm, None
-            note = f"; front limited to {ahead_mm} mm by the corridor in the depth map"
+        stop = float(oc["rule_stop_mm"])
+        # The depth map's corridor sees what the front beam misses, a jamb beside the
+        # heading; it blocks only when the frame is about to meet it (rule_stop_mm), since
+        # a wall met at a slant comes nearer the frame's corner than the beam, and turning
+        # at rule_block_mm for it would turn away from every doorway not met square on.
+        # A jamb: the corridor nearer than rule_stop_mm while the beam sees well past it (a
+        # wall ahead, square or at a slant, is as near in both: that is a turn, not a slide).
+        jamb = ahead is not None and ahead[0] < stop and (front_eff is None or ahead[0] < front_eff - JAMB_MARGIN_MM)
         clear["front"] = front_eff
         known = {s: c for s, c in clear.items() if c is not None}
         if not known:
@@ -222,6 +234,7 @@ class RulePolicy:
             known=known, front=front, left=known.get("left"), right=known.get("right"),
             # An object ahead blocks from farther away than a wall: it may be wider than the beam.
             blocked=front is None or front < block or (blocker is not None and front < slow * 2 / 3),
+            jamb=ahead if jamb else None,
             blocker=blocker,
             note=note,
             vz=vz, wall_c=wall_c, prev_c=prev_c,
@@ -232,19 +245,27 @@ class RulePolicy:
 
     # --- the decision ---------------------------------------------------------------------------
     def decide(self, adjusted: dict[str, int | None], objects: list[DetectedObject],
-               config: dict | None = None, ahead_mm: int | None = None) -> RuleDecision:
-        """One decision from the adjusted ToF readings and the detections; ``ahead_mm``
-        (the depth map's corridor ahead, ``StructuredInput.ahead_mm``) shortens the
-        front like an object ahead does."""
+               config: dict | None = None, ahead: tuple[int, int] | None = None) -> RuleDecision:
+        """One decision from the adjusted ToF readings and the detections. ``ahead``
+        (the depth map's corridor, ``StructuredInput.ahead``) nearer than ``rule_stop_mm``
+        is a jamb beside the beam: the drone slides away from it (``_slide``), or, with
+        no room to or after ``SLIDE_STEPS``, turns as for a wall ahead."""
         cfg = config or self.config
         self.config = cfg
         oc, lim = cfg["orchestrator"], cfg["limits"]
         vz = shield.centring_vz(adjusted, float(oc["centre_deadband_mm"]), float(lim["vz"]))
-        x = self._inputs(adjusted, objects, cfg, vz, ahead_mm)
+        x = self._inputs(adjusted, objects, cfg, vz, ahead)
         if x is None:
             self.reset()
             return RuleDecision(0.0, 0.0, vz, 0.0, "rule: no valid horizontal clearance, hold position")
         st = self.state
+        if x.jamb is None:
+            st.slides = 0
+        else:
+            slide = self._slide(x)
+            if slide is not None:
+                return slide
+            x.blocked = True
         if x.blocked and st.mode is not Mode.TURN:
             self._begin_turn(x)
         for _ in range(len(Mode)):
@@ -265,10 +286,26 @@ class RulePolicy:
         if best in ("left", "right"):
             st.turn_sign = 1.0 if best == "right" else -1.0
 
+    def _slide(self, x: _Inputs) -> RuleDecision | None:
+        """A jamb beside the beam (the depth map's corridor): slide away from it, straight
+        across and without turning, so the doorway it belongs to stays ahead; the state
+        is kept. None when the side away from it has no room, or after SLIDE_STEPS."""
+        st = self.state
+        forward, right = x.jamb
+        away = "left" if right > 0 else "right"
+        room = x.known.get(away)
+        if room is None or room < x.stop or st.slides >= SLIDE_STEPS:
+            return None
+        st.slides += 1
+        reason = (f"rule: a surface {forward} mm ahead on the {OPPOSITE_SIDE[away]} beside the front beam "
+                  f"(the depth map's corridor), sliding {away}")
+        return self._out(0.0, _SIGN_OF[away] * SLIDE_SPEED, x.vz, 0.0, reason + x.note, away, x.yaw_max)
+
     # --- the states: each returns (decision or None, next mode) ---------------------------------
     def _turn(self, x: _Inputs) -> tuple[RuleDecision | None, Mode]:
         st, known, front = self.state, x.known, x.front
-        opened = front is not None and front >= x.block + 300 and (x.blocker is None or front >= x.slow)
+        opened = (front is not None and front >= x.block + 300 and (x.blocker is None or front >= x.slow)
+                  and x.jamb is None)
         if opened and st.steps > 0:
             return None, self._wall_to_follow(x)
         st.steps += 1

@@ -128,8 +128,9 @@ class StructuredInput:
     text: str
     adjusted: dict[str, int | None]
     src_stamps: list[float] = field(default_factory=list)
-    # the depth map's corridor ahead, counted as the adjusted front is (perception/corridor.py)
-    ahead_mm: int | None = None
+    # the depth map's corridor ahead (perception/corridor.py): (forward mm counted as the
+    # adjusted front is, right mm across), or None
+    ahead: tuple[int, int] | None = None
 
     @property
     def oldest_src_stamp(self) -> float | None:
@@ -193,8 +194,8 @@ def build(
     if memory:
         data[MEMORY] = memory
     text = render(data, config["llm"].get("input", "paper"))
-    ahead_mm = corridor.adjusted_ahead_mm(depth.ahead_mm, config) if ahead is not None else None
-    return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps, ahead_mm=ahead_mm)
+    return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps,
+                           ahead=corridor.adjusted_ahead(depth, config) if ahead is not None else None)
 
 
 def dumps(data: dict) -> str:

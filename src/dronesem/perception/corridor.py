@@ -31,6 +31,16 @@ def ahead_m(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitc
     camera's axis; intrinsics in the map's own pixels. The nearest ``share`` of the
     corridor's points (at least ``min_points``) decides, so one stray pixel does not
     stop the drone and a thin jamb still does."""
+    found = nearest(metres, fx, fy, cx, cy, pitch_deg, width_m, height_m, share, min_points, stride)
+    return None if found is None else found[0]
+
+
+def nearest(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitch_deg: float,
+            width_m: float, height_m: float, share: float = 0.02, min_points: int = 6,
+            stride: int = 2) -> tuple[float, float] | None:
+    """(forward, right) in m of the nearest surface in the corridor (:func:`ahead_m`);
+    ``right`` is the median across of those nearest points, signed (+ right of the
+    axis): which side of the frame would meet it."""
     if width_m <= 0 or height_m <= 0 or metres.ndim != 2:
         return None
     z = np.asarray(metres[::stride, ::stride], dtype=np.float32)
@@ -43,17 +53,25 @@ def ahead_m(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitc
         down = z * (math.sin(p) + v * math.cos(p))
         inside = (np.isfinite(z) & (z > 0) & (np.abs(right) <= width_m / 2) & (np.abs(down) <= height_m / 2)
                   & (forward > 0))
-    ahead = forward[inside]
+    ahead, across = forward[inside], right[inside]
     if ahead.size < min_points:
         return None
     k = max(min_points, int(math.ceil(share * ahead.size)))
-    return float(np.partition(ahead, k - 1)[k - 1])
+    near = np.argpartition(ahead, k - 1)[:k]
+    return float(ahead[near].max()), float(np.median(across[near]))
 
 
 def corridor_mm(config: dict) -> tuple[float, float]:
     """(width, height) of the corridor from ``shield``; a width of 0 turns it off."""
     s = config["shield"]
     return float(s["corridor_width_mm"]), float(s["corridor_height_mm"])
+
+
+def adjusted_ahead(depth, config: dict) -> tuple[int, int] | None:
+    """(adjusted forward mm, right mm) of a ``Depth`` message's corridor, or None."""
+    if depth is None or depth.ahead_mm is None:
+        return None
+    return adjusted_ahead_mm(depth.ahead_mm, config), int(depth.ahead_right_mm or 0)
 
 
 def adjusted_ahead_mm(ahead_mm: int | None, config: dict) -> int | None:

@@ -238,17 +238,18 @@ class DepthNode(Node):
                                                      self.floor.height_m(frame.src_stamp), self.pitch_deg)
         return out
 
-    def corridor_ahead_mm(self, metres: np.ndarray, frame: Frame) -> int | None:
-        """The nearest surface in the drone's corridor ahead (perception/corridor.py)."""
+    def corridor_ahead_mm(self, metres: np.ndarray, frame: Frame) -> tuple[int, int] | None:
+        """(forward, right) mm of the nearest surface in the drone's corridor ahead
+        (perception/corridor.py)."""
         width_mm, height_mm = corridor.corridor_mm(self.config)
         if width_mm <= 0:
             return None
         K = self.camera_for(frame).K
         sx = metres.shape[1] / float(frame.width or metres.shape[1])
         sy = metres.shape[0] / float(frame.height or metres.shape[0])
-        m = corridor.ahead_m(metres, float(K[0][0]) * sx, float(K[1][1]) * sy, float(K[0][2]) * sx,
+        m = corridor.nearest(metres, float(K[0][0]) * sx, float(K[1][1]) * sy, float(K[0][2]) * sx,
                              float(K[1][2]) * sy, self.pitch_deg, width_mm / 1000.0, height_mm / 1000.0)
-        return None if m is None else int(round(m * 1000))
+        return None if m is None else (int(round(m[0] * 1000)), int(round(m[1] * 1000)))
 
     def camera_for(self, frame: Frame):
         return self._cams(frame)
@@ -298,6 +299,7 @@ class DepthNode(Node):
         dtype = self.cfg["dtype"]
         data = np.ascontiguousarray(metres, dtype=dtype)
         ahead = self.corridor_ahead_mm(metres, frame) if kind == "metric" else None
+        ahead_mm, ahead_right_mm = ahead if ahead is not None else (None, None)
         return Depth(
             frame_id=frame.frame_id,
             width=data.shape[1],
@@ -307,7 +309,8 @@ class DepthNode(Node):
             kind=kind,
             conversion=conversion,
             standin=standin,
-            ahead_mm=ahead,
+            ahead_mm=ahead_mm,
+            ahead_right_mm=ahead_right_mm,
             data=data.tobytes(),
             src_stamp=frame.src_stamp,
         )
