@@ -232,6 +232,14 @@ def test_an_adapter_is_applied_to_the_model(tmp_path, capsys):
                      f"llm.model={tiny}", "--set", "llm.n_ctx=4096"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["policies"]["fine-tuned (tiny-lora.gguf)"]
     assert row["info"]["lora"] == str(adapter) and row["info"]["prompt"] == "short"
+    # Two adapters of one file name (two training runs) get a row each, told apart by their path.
+    (tmp_path / "run2").mkdir()
+    other = write_tiny_lora(tmp_path / "run2" / "tiny-lora.gguf", seed=1)
+    assert cli_main(["eval", "llm", "--model", str(adapter), "--model", str(other), "--limit", "1", "--json",
+                     "--set", f"llm.model={tiny}", "--set", "llm.n_ctx=4096"]) == 0
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["policies"]
+    assert {rows[f"fine-tuned (tiny-lora.gguf) [{p}]"]["info"]["lora"] for p in (adapter, other)} == {
+        str(adapter), str(other)}
 
 
 def test_an_adapter_of_another_model_is_refused_not_crashed_on(tmp_path):

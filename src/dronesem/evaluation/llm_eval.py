@@ -220,6 +220,13 @@ def model_config(config: dict, model: str) -> tuple[str, dict]:
     return p.name, cfg
 
 
+def unique_names(runs: list[tuple[str, dict]], models: list[str]) -> list[tuple[str, dict]]:
+    """Each run's row name, told apart by the path given when two share a name (two
+    adapters of one file name in different folders would share one row)."""
+    names = [n for n, _ in runs]
+    return [((f"{n} [{m}]" if names.count(n) > 1 else n), c) for (n, c), m in zip(runs, models)]
+
+
 def run_llm(name: str, scenes: list[dict], config: dict, progress=None) -> Answers:
     from ..decide import output
     from ..decide.llm import make_backend
@@ -306,7 +313,7 @@ def cmd_llm(args) -> int:
         models = ["base"] + ([DEFAULT_ADAPTER] if resolve_path(DEFAULT_ADAPTER).is_file() else [])
         policies = ["rule"]
     try:
-        runs = [model_config(config, m) for m in models]
+        runs = unique_names([model_config(config, m) for m in models], models)
     except ConfigError as e:
         print(f"dronesem eval llm: {e}", file=sys.stderr)
         return 2
