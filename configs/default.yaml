@@ -159,7 +159,7 @@ shield:
   reflex_mm: 30             # an adjusted reading at or below this triggers the reflex
   reflex_speed: 0.3         # m/s away from the side
   slow_mm: 300              # a decision's speed toward a side nearer than this shrinks to 0 at reflex_mm (0: off)
-  corridor_width_mm: 400    # the depth map's corridor ahead (the frame's 320 mm and a margin): its nearest surface counts as the front for the slow zone and the rule policy, since a jamb beside the heading is in no ToF beam (0: off)
+  corridor_width_mm: 0      # the depth map's corridor ahead, e.g. 400 (the frame's 320 mm and a margin): its nearest surface counts as the front for the slow zone, and the rule policy slides away from a jamb beside the beam (0: off; README "The protective shield")
   corridor_height_mm: 300   # ... and its height around the camera's axis (the frame, propellers and a margin)
 
 limits:

@@ -71,8 +71,8 @@ def test_the_corridor_counts_as_the_adjusted_front_does():
 def test_the_depth_process_publishes_the_corridor_with_a_metric_map():
     from dronesem.perception.depth_node import DepthNode
 
-    node = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}"]))
-    off = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}", "shield.corridor_width_mm=0"]))
+    node = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}", "shield.corridor_width_mm=400"]))
+    off = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}"]))  # off by default
     try:
         frame = Frame(frame_id=3, width=W, height=H, src_stamp=1.0, intrinsics=[F, F, CX, CY])
         z = _room(jamb=(0.6, 0.12, 0.5))
@@ -142,6 +142,7 @@ def test_the_shield_slows_a_decision_toward_a_jamb_in_the_corridor(bus_config):
     from test_decide_orchestrator import FakeVehicle, ScriptedBackend, running, wait_for
 
     bus_config["orchestrator"]["decision_hz"] = 10.0
+    bus_config["shield"]["corridor_width_mm"] = 400
     backend = ScriptedBackend('{"output":{"vx":0.5,"vy":0.0,"vz":0.0,"yaw":0.0}}')
     pub, depth_pub, sub = Publisher("sensors", bus_config), Publisher("depth", bus_config), Subscriber(
         "commands", bus_config)
