@@ -41,7 +41,8 @@ def _room(wall_m=3.0, jamb=None, floor_below_m=1.2, stray=None):
 
 
 def _ahead(z, width_m=0.4, height_m=0.3):
-    return corridor.ahead_m(z, F, F, CX, CY, PITCH, width_m, height_m)
+    found = corridor.nearest(z, F, F, CX, CY, PITCH, width_m, height_m)
+    return None if found is None else found[0]
 
 
 def test_a_jamb_beside_the_heading_is_in_the_corridor_and_one_outside_it_is_not():

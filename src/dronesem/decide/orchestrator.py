@@ -652,10 +652,10 @@ class Orchestrator(Node):
             return cmd
         near_by = dict(self.adjusted)
         depth = self._fresh("depth", self.oc.depth_max_age_s, clock.monotonic())
-        ahead = corridor.adjusted_ahead_mm(depth.ahead_mm, self.config) if depth is not None else None
-        by_corridor = ahead is not None and near_by.get("front") is not None and ahead < near_by["front"]
+        ahead = corridor.adjusted_ahead(depth, self.config)
+        by_corridor = ahead is not None and near_by.get("front") is not None and ahead[0] < near_by["front"]
         if by_corridor:
-            near_by["front"] = ahead  # what the frame would meet beside the beam (perception/corridor.py)
+            near_by["front"] = ahead[0]  # what the frame would meet beside the beam (perception/corridor.py)
         vx, vy, vz, sides = shield.slow_near(cmd.vx, cmd.vy, cmd.vz, near_by,
                                              self.scfg.reflex_mm, self.scfg.slow_mm)
         if not sides:

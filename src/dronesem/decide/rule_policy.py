@@ -213,14 +213,12 @@ class RulePolicy:
         clear = self._clearances(adjusted, offsets)
         front_eff, blocker = front_clearance_with_objects(
             clear["front"], objects, float(offsets["front"]), float(oc["rule_corridor_deg"]))
-        note = f"; front limited to {front_eff} mm by {blocker.class_name}" if blocker is not None else ""
         stop = float(oc["rule_stop_mm"])
-        # The depth map's corridor sees what the front beam misses, a jamb beside the
-        # heading; it blocks only when the frame is about to meet it (rule_stop_mm), since
-        # a wall met at a slant comes nearer the frame's corner than the beam, and turning
-        # at rule_block_mm for it would turn away from every doorway not met square on.
-        # A jamb: the corridor nearer than rule_stop_mm while the beam sees well past it (a
-        # wall ahead, square or at a slant, is as near in both: that is a turn, not a slide).
+        # The depth map's corridor sees what the front beam misses: a jamb beside the
+        # heading, when the frame is about to meet it (rule_stop_mm) while the beam sees
+        # well past it. A wall ahead, square or at a slant, is about as near in both:
+        # that is a turn, not a slide (turning from every near corridor reading, at
+        # rule_block_mm, turned the drone away from doorways not met square on).
         jamb = ahead is not None and ahead[0] < stop and (front_eff is None or ahead[0] < front_eff - JAMB_MARGIN_MM)
         clear["front"] = front_eff
         known = {s: c for s, c in clear.items() if c is not None}
@@ -236,9 +234,9 @@ class RulePolicy:
             blocked=front is None or front < block or (blocker is not None and front < slow * 2 / 3),
             jamb=ahead if jamb else None,
             blocker=blocker,
-            note=note,
+            note=f"; front limited to {front_eff} mm by {blocker.class_name}" if blocker is not None else "",
             vz=vz, wall_c=wall_c, prev_c=prev_c,
-            vmax=float(lim["vxy"]), yaw_max=yaw_max, stop=float(oc["rule_stop_mm"]), slow=slow,
+            vmax=float(lim["vxy"]), yaw_max=yaw_max, stop=stop, slow=slow,
             turn=min(float(oc["rule_turn_rad"]), yaw_max), wall=float(oc["rule_wall_mm"]), block=block,
             period=1.0 / float(oc["decision_hz"]),
         )

@@ -7,12 +7,13 @@ frame meets it (most collisions in the simulator's flights: the drone flying
 straight on, every beam clear). The camera sees 75° across, so the depth map
 holds what the beams miss.
 
-:func:`ahead_m` is the distance to what the frame would meet flying straight on:
-the map's points inside a box as wide and as tall as ``shield.corridor_width_mm``
-and ``shield.corridor_height_mm`` around the camera's axis (level: the camera's
-downward tilt taken out), the nearest few of them. The depth process publishes it
-with each metric map (``Depth.ahead_mm``); the shield slows a decision's forward
-speed by it as by the front ToF, and the rule policy takes it as its front.
+:func:`nearest` is the distance to what the frame would meet flying straight on,
+and its side: the map's points inside a box as wide and as tall as
+``shield.corridor_width_mm`` and ``shield.corridor_height_mm`` around the camera's
+axis (level: the camera's downward tilt taken out), the nearest few of them. The
+depth process publishes it with each metric map (``Depth.ahead_mm``,
+``ahead_right_mm``); the shield slows a decision's forward speed by it as by the
+front ToF, and the rule policy slides away from a jamb it shows.
 """
 
 from __future__ import annotations
@@ -22,25 +23,17 @@ import math
 import numpy as np
 
 
-def ahead_m(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitch_deg: float,
-            width_m: float, height_m: float, share: float = 0.02, min_points: int = 6,
-            stride: int = 2) -> float | None:
-    """The forward distance (m, level, from the camera) of the nearest surface in the
-    corridor ahead; None when the map shows nothing inside it (too few points: very
-    near, the corridor's edges leave the view). ``metres`` holds depth along the
-    camera's axis; intrinsics in the map's own pixels. The nearest ``share`` of the
-    corridor's points (at least ``min_points``) decides, so one stray pixel does not
-    stop the drone and a thin jamb still does."""
-    found = nearest(metres, fx, fy, cx, cy, pitch_deg, width_m, height_m, share, min_points, stride)
-    return None if found is None else found[0]
-
-
 def nearest(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitch_deg: float,
             width_m: float, height_m: float, share: float = 0.02, min_points: int = 6,
             stride: int = 2) -> tuple[float, float] | None:
-    """(forward, right) in m of the nearest surface in the corridor (:func:`ahead_m`);
-    ``right`` is the median across of those nearest points, signed (+ right of the
-    axis): which side of the frame would meet it."""
+    """(forward, right) in m of the nearest surface in the corridor ahead: forward
+    level from the camera, right the median across of those nearest points, signed
+    (+ right of the axis: which side of the frame would meet it). None when the map
+    shows nothing inside the corridor (too few points: very near, its edges leave
+    the view). ``metres`` holds depth along the camera's axis; intrinsics in the
+    map's own pixels. The nearest ``share`` of the corridor's points (at least
+    ``min_points``) decides, so one stray pixel does not stop the drone and a thin
+    jamb still does."""
     if width_m <= 0 or height_m <= 0 or metres.ndim != 2:
         return None
     z = np.asarray(metres[::stride, ::stride], dtype=np.float32)
