@@ -165,3 +165,38 @@ def test_the_shield_slows_a_decision_toward_a_jamb_in_the_corridor(bus_config):
 def test_a_wrong_corridor_setting_is_refused():
     with pytest.raises(Exception, match="corridor_width_mm"):
         Orchestrator(load_config(None, ["shield.corridor_width_mm=-5"]), connect_vehicle=False)
+
+
+def test_the_free_profile_looks_along_each_bearing():
+    z = _room(jamb=(0.6, 0.12, 0.5))
+    free = corridor.profile(z, F, F, CX, CY, PITCH, 0.4, 0.3, 5.0)
+    n = (len(free) - 1) // 2
+    assert len(free) == 2 * n + 1 and n == int(math.degrees(math.atan2(CX, F)) // 5)  # the half view in 5° steps
+    at = {k * 5: free[n + k] for k in range(-n, n + 1)}
+    assert at[0] == pytest.approx(0.6, abs=0.02)  # the jamb on the right of the heading
+    assert at[20] == pytest.approx(0.6, abs=0.1)  # ... and toward it
+    assert at[-15] == pytest.approx(3.0 / math.cos(math.radians(15)), abs=0.05)  # left of it: the wall
+    # a published profile: between two bearings the nearer counts; outside it nothing is known
+    mm = [None if m is None else int(m * 1000) for m in free]
+    assert corridor.free_along_mm(mm, 5.0, -2.5) == min(mm[n - 1], mm[n])
+    assert corridor.free_along_mm(mm, 5.0, -15.0) == mm[n - 3]
+    assert corridor.free_along_mm(mm, 5.0, 5.0 * n + 3) is None and corridor.free_along_mm([], 5.0, 0) is None
+    assert corridor.profile(z, F, F, CX, CY, PITCH, 0.4, 0.3, 0.0) == []  # off
+
+
+def test_the_depth_process_publishes_the_free_profile_by_default():
+    from dronesem.perception.depth_node import DepthNode
+
+    node = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}"]))
+    off = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}", "shield.profile_step_deg=0"]))
+    try:
+        frame = Frame(frame_id=3, width=W, height=H, src_stamp=1.0, intrinsics=[F, F, CX, CY])
+        msg = node._message(frame, _room(jamb=(0.6, 0.12, 0.5)), "metric", "ground-truth", True)
+        n = (len(msg.free_mm) - 1) // 2
+        assert msg.free_step_deg == 5.0 and msg.free_mm[n] == pytest.approx(600, abs=20)
+        assert msg.free_mm[n - 3] == pytest.approx(3106, abs=50)
+        assert node._message(frame, _room(), "relative", "", False).free_mm == []  # no metres, no profile
+        assert off._message(frame, _room(), "metric", "ground-truth", True).free_mm == []
+    finally:
+        node._health.close()
+        off._health.close()

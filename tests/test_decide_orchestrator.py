@@ -2,6 +2,7 @@
 vehicle object injected in place of the MAVLink layer."""
 
 import contextlib
+import math
 import threading
 import time
 
@@ -228,31 +229,85 @@ def test_control_hover_resume_land(bus_config, io):
 
 @pytest.mark.parametrize("front", [3000, 400])  # 400 mm: a wall 150 mm beyond the shield, in the slow zone
 def test_landing_pad_requests_land(bus_config, io, front):
-    """The pad approach flies at approach_speed even beside a wall (the slow zone
-    would make it land short of the distance it times), then lands."""
+    """The pad approach flies straight at a pad nearly ahead, slowed near a wall
+    like any decision, and lands once its dead reckoning of the set-points sent
+    covers the distance (so a slowed approach does not land short)."""
     bus_config["orchestrator"]["policy"] = "rule"
     pub, sub = io
     det = Publisher("detections", bus_config)
     mission = FakeMission()
     # 1.5 m along the optical axis, 0.5 m below it: with the simulator's 10° camera
-    # pitch, 1.5 cos 10° - 0.5 sin 10° = 1.39 m ahead, 0.2 m to the right.
+    # pitch, 1.5 cos 10° - 0.5 sin 10° = 1.39 m ahead, 0.2 m to the right (8° off: no turn first).
     pad = Detections(frame_id=1, objects=[DetectedObject(bbox=[0, 0, 9, 9], score=0.9, class_id=80,
                                                          class_name="landing_pad", center_m=[0.2, 0.5, 1.5])])
+    slow = 1.0 if front == 3000 else (400 - 250 - 30) / (300 - 30)  # shield.slow_near's factor
     try:
         with running(bus_config, vehicle=FakeVehicle(), mission=mission):
             wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors(front=front)))  # connected
-            c = wait_for(sub, lambda c: c.source == "land",
-                         feed=lambda: (pub.send(sensors(front=front)), det.send(pad)))
-            # It flies onto the pad first, straight at it, at mission.approach_speed...
+            sent = [0]
+
+            def once():
+                pub.send(sensors(front=front))
+                if not sent[0]:
+                    det.send(pad)
+                    sent[0] = 1
+            c = wait_for(sub, lambda c: c.source == "land", feed=once)
+            t0 = time.monotonic()
+            # It flies onto the pad first, straight at it, at mission.approach_speed, yawing toward it...
             assert c.reason.startswith("approaching the landing pad (1.4 m")
-            assert c.vx == pytest.approx(0.3 * 1.39 / 1.404, abs=0.01) and c.vy == pytest.approx(0.3 * 0.2 / 1.404, abs=0.01)
+            assert c.vx == pytest.approx(0.3 * 1.39 / 1.404 * slow, abs=0.01)
+            assert c.vy == pytest.approx(0.3 * 0.2 / 1.404, abs=0.01)
+            assert c.yaw == pytest.approx(math.atan2(0.2, 1.39), abs=0.01)
             assert mission.land_reasons == []
-            # ...and lands once that distance is flown (1.4 m at 0.3 m/s: ~4.7 s).
+            # ...and lands once that distance is flown by dead reckoning (less land_within_m 0.3 m).
             c = wait_for(sub, lambda c: c.source == "land" and c.reason == "over the landing pad",
-                         feed=lambda: pub.send(sensors(front=front)), timeout=10.0)
+                         feed=lambda: pub.send(sensors(front=front)), timeout=20.0)
             assert mission.land_reasons == ["over the landing pad"]
+            if front == 400:
+                assert time.monotonic() - t0 > 1.1 / 0.3  # slower than the unslowed 1.1 m at 0.3 m/s
     finally:
         det.close()
+
+
+def test_a_pad_seen_past_a_door_frame_is_not_flown_at_nor_landed_beside(bus_config, io):
+    """The depth map's line to the pad is blocked (a jamb 1 m off toward it): the
+    drone neither flies the straight line nor lands where it is; the policy flies on,
+    and once the line is free the approach starts."""
+    import numpy as np
+
+    from dronesem.messages import Depth
+
+    bus_config["orchestrator"]["policy"] = "rule"
+    pub, sub = io
+    det, dep = Publisher("detections", bus_config), Publisher("depth", bus_config)
+    mission = FakeMission()
+    pad = Detections(frame_id=1, objects=[DetectedObject(bbox=[0, 0, 9, 9], score=0.9, class_id=80,
+                                                         class_name="landing_pad", center_m=[1.5, 0.5, 2.5])])
+    n = 7
+    blocked, free = [5000] * (2 * n + 1), [5000] * (2 * n + 1)
+    blocked[n + 6] = blocked[n + 7] = 1000  # toward the pad, ~31° right
+
+    def depth(profile):
+        return Depth(frame_id=1, width=4, height=4, dtype="float32", scale=1.0, kind="metric",
+                     conversion="ground-truth", free_mm=profile, free_step_deg=5.0,
+                     data=np.full((4, 4), 3.0, np.float32).tobytes(), src_stamp=time.time())
+    try:
+        with running(bus_config, vehicle=FakeVehicle(), mission=mission) as node:
+            wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
+            end = time.monotonic() + 1.5
+            while time.monotonic() < end:
+                pub.send(sensors())
+                dep.send(depth(blocked))
+                det.send(pad)
+                c = sub.recv(20)
+                assert c is None or c.source in ("rule", "hover"), (c.source, c.reason)
+            assert mission.land_reasons == [] and not node.approach.active
+            c = wait_for(sub, lambda c: c.source == "land",
+                         feed=lambda: (pub.send(sensors()), dep.send(depth(free)), det.send(pad)))
+            assert "turning to face it" in c.reason and c.yaw == pytest.approx(0.5)  # 31° off: turn first
+    finally:
+        det.close()
+        dep.close()
 
 
 def test_a_marker_sighting_alone_lands_where_the_drone_is(bus_config, io):

@@ -48,6 +48,10 @@ class Depth(Message):
     # metric map (perception/corridor.py); None: off, not metric, or nothing in view there.
     ahead_mm: int | None = None
     ahead_right_mm: int | None = None  # across, + right: the side of the frame that would meet it
+    # The free distance (mm, from the camera) along bearings free_step_deg apart, -n..n steps
+    # (+ right), in corridors shield.profile_width_mm wide; None where nothing is seen.
+    free_mm: list[int | None] = msgspec.field(default_factory=list)
+    free_step_deg: float = 0.0
     data: bytes = b""  # second multipart part
 
 

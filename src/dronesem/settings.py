@@ -204,6 +204,10 @@ class MissionSettings(Section):
     pad_confirm: int = at_least(1)
     approach_speed: float = above(0)
     land_within_m: float = at_least(0)
+    approach_face_deg: float = within(0, 90)
+    approach_turn_rad: float = above(0)
+    approach_clear_m: float = at_least(0)
+    approach_stall_s: float = at_least(0)
     connect_timeout_s: float = at_least(0)
     takeoff: TakeoffHow
     takeoff_tolerance: float = within(0.1, 1.0)
@@ -263,6 +267,8 @@ class ShieldSettings(Section):
     slow_mm: float = at_least(0)
     corridor_width_mm: float = at_least(0)
     corridor_height_mm: float = at_least(0)
+    profile_step_deg: float = at_least(0)
+    profile_width_mm: float = at_least(0)
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import math
 import queue
 import threading
 from dataclasses import dataclass
@@ -39,10 +40,10 @@ from .. import clock
 from ..config import ConfigError
 from ..messages import Command
 from ..node import Node
-from ..settings import LimitsSettings, OrchestratorSettings, ShieldSettings
 from ..perception import corridor
+from ..settings import LimitsSettings, OrchestratorSettings, ShieldSettings
 from . import output, rule_policy, shield
-from .pad_approach import PadApproach
+from .pad_approach import PROGRESS_M, PadApproach, Sighting
 from .structured_input import MEMORY_FORMS, StructuredInput, build
 
 log = logging.getLogger("dronesem.orchestrator")
@@ -582,6 +583,7 @@ class Orchestrator(Node):
         if self.vehicle is not None and self._exploring():
             try:
                 self.vehicle.hover()
+                self.approach.sent(0.0, 0.0, 0.0, now)
             except Exception as e:
                 self.count_error("vehicle", f"hover not sent: {e}")
         self.pub.send(cmd)
@@ -623,33 +625,43 @@ class Orchestrator(Node):
             self.count_error("mission", f"pad check failed: {e}")
             return
         was = self.approach.active
-        if self.approach.sighting(det, clock.monotonic()):
-            if not was:
-                t = self.approach.target
-                log.info("landing pad seen %.1f m ahead, %.1f m right: flying onto it", t.forward_m, t.right_m)
-                self.next_decision = clock.monotonic()
-        elif not was:
+        now = clock.monotonic()
+        seen = self.approach.sighting(det, now, depth=self._fresh("depth", self.oc.depth_max_age_s, now))
+        if seen is Sighting.PLACED and not was:
+            t = self.approach.target
+            log.info("landing pad seen %.1f m ahead, %.1f m right: flying onto it", t.forward_m, t.right_m)
+            self.next_decision = now
+        elif seen is Sighting.BLOCKED and was:
+            log.info("pad approach paused: %s; exploring on", self.approach.last_blocked)
+            self.next_decision = now
+        elif seen is Sighting.NONE and not was:
             # A marker sighting alone places no pad: land here (saying how it was seen).
             self._land("landing pad seen" + self.mission.sighting_text())
 
     def _approach(self, now: float) -> None:
+        if self.approach.stalled(now):
+            log.info("pad approach given up: no %.1f m of progress in %.0f s; exploring for as long",
+                     PROGRESS_M, self.approach.stall_s)
+            self.counts["approach_stalled"] = self.counts.get("approach_stalled", 0) + 1
+            self.approach.give_up(now)
+            self._decide(now)
+            return
         v = self.approach.command(now)
         if v is None:
             self._land("over the landing pad")
             return
         t = self.approach.target
+        what = (f"turning to face it ({math.degrees(t.bearing_rad):+.0f}°)" if v[0] == 0.0 and v[1] == 0.0
+                else f"seen {now - t.seen_at:.1f} s ago")
         cmd = self._command(v[0], v[1], 0.0, v[2], "land",
-                            f"approaching the landing pad ({t.distance_m:.1f} m at the last sighting)", src=[])
+                            f"approaching the landing pad ({t.distance_m:.1f} m; {what})", src=[])
         self._accept(cmd)
 
     # --- commands ----------------------------------------------------------------------------------------
     def _slowed(self, cmd: Command) -> Command:
         """Shield layer 3 on a decision: slower toward a near side (decide/shield.py).
-        Not on the pad approach: it flies a measured distance to a confirmed pad
-        by time at approach_speed, so a slowed approach would land short of it
-        (the wall or bed beyond the pad is often near); the reflex still guards it."""
-        if cmd.source == "land":
-            return cmd
+        The pad approach too: it dead-reckons by the set-points sent, slowed ones
+        included (decide/pad_approach.py)."""
         near_by = dict(self.adjusted)
         depth = self._fresh("depth", self.oc.depth_max_age_s, clock.monotonic())
         ahead = corridor.adjusted_ahead(depth, self.config)
@@ -711,6 +723,8 @@ class Orchestrator(Node):
             self.vehicle.send_velocity(cmd.vx, cmd.vy, cmd.vz, cmd.yaw)
         except Exception as e:
             self.count_error("vehicle", f"command not sent: {e}")
+            return
+        self.approach.sent(cmd.vx, cmd.vy, cmd.yaw, clock.monotonic())
 
 
 def main(config: dict) -> int:

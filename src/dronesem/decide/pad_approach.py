@@ -3,19 +3,58 @@
 The pad is seen from metres away, often through a doorway; landing right there
 would put the drone down in the wrong room. So the orchestrator flies to it
 first: the pad's 3D position from the detector (camera frame: x right, y down,
-z forward) is turned into the body frame with the camera's downward pitch,
-and the drone flies straight at it at ``mission.approach_speed``. Close in,
-the pad drops out of the camera's view, so the last sighting is flown by dead
-reckoning: once the time to cover its distance has passed (or the pad was
-seen within ``mission.land_within_m``), the drone lands.
+z forward) is turned into the body frame with the camera's downward pitch.
+
+- **The line first.** Seen through a doorway at a slant, the straight line to
+  the pad passes the door frame, which no ToF beam sees: flown straight, the
+  frame's corner met the jamb (a third of the rule policy's collisions). So an
+  approach starts, and goes on at each sighting, only while the depth map's
+  free distance toward the pad (``Depth.free_mm``, a corridor as wide as the
+  frame and a margin) reaches the pad less ``mission.approach_clear_m``;
+  otherwise the exploring policy flies on and a later sighting, from nearer the
+  door, tries again.
+- **Facing it.** While the pad lies more than ``mission.approach_face_deg`` off
+  the heading the drone turns in place toward it (at most
+  ``approach_turn_rad`` a set-point); then it flies at it at
+  ``mission.approach_speed``, yawing to keep it ahead. The camera keeps the pad
+  in view, every sighting re-aims, and the front beam and the shield's slow zone
+  look where it flies.
+- **Dead reckoning.** Close in, the pad drops out of the camera's view. The
+  target is carried in the body frame by every set-point sent since the last
+  sighting (:meth:`PadApproach.sent`: velocity × time, then the set-point's
+  yaw), so a set-point the slow zone shortened counts as what it is. The drone
+  lands once the target is within ``mission.land_within_m``.
+- **Cut boxes.** A pad box cut by the image border is not the pad: its centre
+  lies inward of the pad's, and close in (the near edge below the view) its
+  centre's ray meets the floor beyond the pad. Flown on, such a sighting put the
+  drone down 0.5 m past the pad's centre, against the bed beside it. So while
+  an approach flies, a cut sighting does not re-aim it; only a whole box does.
+- **Stalls.** No 0.2 m of progress for ``mission.approach_stall_s`` (pressed
+  against something the line check did not see): the approach is given up, and
+  for as long again the policy explores before a sighting may start another.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
 from ..perception.calibration import camera_pitch_deg
+from ..perception.corridor import free_along_mm
+
+BORDER_PX = 2.0  # a box edge this near the image border is cut by it
+PROGRESS_M = 0.2  # the progress a stall check asks for within approach_stall_s
+
+
+class Sighting(enum.StrEnum):
+    """What one detections message meant for the approach."""
+
+    PLACED = "placed"  # a pad placed: the target is (re)set from it
+    KEPT = "kept"  # a pad seen, but only cut by the border: the approach flies on as it was
+    BLOCKED = "blocked"  # a pad placed, but the depth map's line to it is not free: no approach
+    RESTING = "resting"  # a pad placed within the pause after a stall: no approach yet
+    NONE = "none"  # no pad with a 3D position in these detections
 
 
 @dataclass
@@ -28,6 +67,10 @@ class Target:
     def distance_m(self) -> float:
         return math.hypot(self.forward_m, self.right_m)
 
+    @property
+    def bearing_rad(self) -> float:
+        return math.atan2(self.right_m, self.forward_m)
+
 
 def body_position(center_m: list[float], pitch_rad: float) -> tuple[float, float]:
     """(forward, right) in metres of a point given in the camera frame of a
@@ -36,47 +79,132 @@ def body_position(center_m: list[float], pitch_rad: float) -> tuple[float, float
     return z * math.cos(pitch_rad) - y * math.sin(pitch_rad), x
 
 
+def cut_by_border(bbox: list[float], detections) -> bool:
+    """True when the box touches the border of its image (size unknown: never)."""
+    w, h = float(getattr(detections, "width", 0) or 0), float(getattr(detections, "height", 0) or 0)
+    if w <= 0 or h <= 0 or len(bbox) < 4:
+        return False
+    x1, y1, x2, y2 = (float(v) for v in bbox[:4])
+    return x1 <= BORDER_PX or y1 <= BORDER_PX or x2 >= w - BORDER_PX or y2 >= h - BORDER_PX
+
+
+def line_free(depth, forward_m: float, right_m: float, clear_m: float) -> bool | None:
+    """Whether the depth map's free distance toward a body-frame point reaches it
+    (less ``clear_m``); None when the map has no profile or none toward it."""
+    if depth is None or not getattr(depth, "free_mm", None):
+        return None
+    bearing = math.degrees(math.atan2(right_m, forward_m))
+    free = free_along_mm(list(depth.free_mm), float(depth.free_step_deg), bearing)
+    if free is None:
+        return None
+    return free >= (math.hypot(forward_m, right_m) - clear_m) * 1000.0
+
+
 class PadApproach:
     def __init__(self, config: dict):
         m = config["mission"]
         self.speed = float(m["approach_speed"])
         self.land_within_m = float(m["land_within_m"])
+        self.face_rad = math.radians(float(m["approach_face_deg"]))
+        self.turn_rad = float(m["approach_turn_rad"])
+        self.clear_m = float(m["approach_clear_m"])
+        self.stall_s = float(m["approach_stall_s"])
         self.pitch = math.radians(camera_pitch_deg(config))
         self.pad_class = str(m["pad_class"])
         self.target: Target | None = None
+        self._flying: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the last set-point sent (vx, vy, t)
+        self._best: tuple[float, float] = (math.inf, 0.0)  # (nearest distance so far, when)
+        self.resting_until = -math.inf
+        self.last_blocked: str = ""
 
     @property
     def active(self) -> bool:
         return self.target is not None
 
-    def pad_position(self, detections) -> tuple[float, float] | None:
-        """The nearest pad in these detections with a 3D position, body frame."""
+    def pad_position(self, detections, whole_only: bool = False) -> tuple[float, float] | None:
+        """The nearest pad in these detections with a 3D position, body frame;
+        with ``whole_only``, of the boxes clear of the image border only."""
         best = None
         for obj in getattr(detections, "objects", None) or []:
             if obj.class_name != self.pad_class or not obj.center_m or float(obj.center_m[2]) <= 0:
+                continue
+            if whole_only and cut_by_border(obj.bbox, detections):
                 continue
             f, r = body_position(obj.center_m, self.pitch)
             if best is None or math.hypot(f, r) < math.hypot(*best):
                 best = (f, r)
         return best
 
-    def sighting(self, detections, now: float) -> bool:
-        """Take a new sighting; False when these detections place no pad."""
-        pos = self.pad_position(detections)
+    def sighting(self, detections, now: float, depth=None) -> Sighting:
+        """Take a new sighting. The first may be a cut box (better than none);
+        later ones re-aim the approach only when whole. With ``depth`` (a metric
+        ``Depth`` with a profile) the line to the pad must be free: a blocked
+        sighting ends an approach and starts none."""
+        pos = self.pad_position(detections, whole_only=self.active)
         if pos is None:
-            return False
+            return Sighting.KEPT if self.active and self.pad_position(detections) is not None else Sighting.NONE
+        if not self.active and now < self.resting_until:
+            return Sighting.RESTING
+        free = line_free(depth, pos[0], pos[1], self.clear_m)
+        if free is False:
+            self.last_blocked = f"the way to the pad ({math.hypot(*pos):.1f} m) is not free in the depth map"
+            self.target = None
+            return Sighting.BLOCKED
+        if self.target is None:
+            self._best = (math.inf, now)
         self.target = Target(pos[0], pos[1], now)
-        return True
+        self._flying = (self._flying[0], self._flying[1], now)
+        return Sighting.PLACED
+
+    def _advance(self, now: float) -> None:
+        """Carry the target by the last set-point's velocity since it was sent (or
+        since the last sighting)."""
+        t = self.target
+        if t is None:
+            return
+        vx, vy, since = self._flying
+        dt = max(0.0, min(now - since, 3.0))  # ArduCopter stops 3 s after the last set-point
+        t.forward_m -= vx * dt
+        t.right_m -= vy * dt
+        self._flying = (vx, vy, now)
+
+    def sent(self, vx: float, vy: float, yaw: float, now: float) -> None:
+        """A set-point went to the vehicle (any source): carry the target by the
+        one before it, then turn it by this one's heading change (``yaw``, + right)."""
+        if self.target is None:
+            self._flying = (vx, vy, now)
+            return
+        self._advance(now)
+        t = self.target
+        c, s = math.cos(yaw), math.sin(yaw)
+        t.forward_m, t.right_m = t.forward_m * c + t.right_m * s, t.right_m * c - t.forward_m * s
+        self._flying = (vx, vy, now)
+
+    def give_up(self, now: float) -> None:
+        self.target = None
+        self.resting_until = now + self.stall_s
+
+    def stalled(self, now: float) -> bool:
+        """No PROGRESS_M nearer within ``approach_stall_s`` (0: never)."""
+        if self.target is None or self.stall_s <= 0:
+            return False
+        d = self.target.distance_m
+        best, since = self._best
+        if d <= best - PROGRESS_M or best == math.inf:
+            self._best = (d, now)
+            return False
+        return now - since > self.stall_s
 
     def command(self, now: float) -> tuple[float, float, float] | None:
         """(vx, vy, yaw) toward the pad, or None when it is time to land."""
+        self._advance(now)
         t = self.target
         if t is None:
             return None
         d = t.distance_m
-        flown = self.speed * max(0.0, now - t.seen_at)
-        if d <= self.land_within_m or flown >= d:
+        if d <= self.land_within_m:
             return None
-        vx, vy = self.speed * t.forward_m / d, self.speed * t.right_m / d
-        # Turning while flying at it would bend the path off the last sighting.
-        return vx, vy, 0.0
+        b = t.bearing_rad
+        if abs(b) > self.face_rad:
+            return 0.0, 0.0, max(-self.turn_rad, min(self.turn_rad, b))
+        return self.speed * t.forward_m / d, self.speed * t.right_m / d, b

@@ -23,35 +23,92 @@ import math
 import numpy as np
 
 
+def level_points(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitch_deg: float,
+                 stride: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(forward, right, down) in m of the map's valid points, level from the camera
+    (its downward tilt taken out); every ``stride``-th pixel each way."""
+    z = np.asarray(metres[::stride, ::stride], dtype=np.float32)
+    v = (np.arange(0, metres.shape[0], stride, dtype=np.float32)[:, None] - cy) / fy
+    u = (np.arange(0, metres.shape[1], stride, dtype=np.float32)[None, :] - cx) / fx
+    p = math.radians(pitch_deg)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z) & (z > 0)
+        zv = z[valid]
+        uv = np.broadcast_to(u, z.shape)[valid]
+        vv = np.broadcast_to(v, z.shape)[valid]
+        return zv * (math.cos(p) - vv * math.sin(p)), uv * zv, zv * (math.sin(p) + vv * math.cos(p))
+
+
+def nearest_in(points: tuple[np.ndarray, np.ndarray, np.ndarray], width_m: float, height_m: float,
+               bearing_deg: float = 0.0, share: float = 0.02,
+               min_points: int = 6) -> tuple[float, float] | None:
+    """(along, across) in m of the nearest surface in a corridor of ``width_m`` ×
+    ``height_m`` from the camera along ``bearing_deg`` (level, + right), of
+    :func:`level_points`. The nearest ``share`` of the corridor's points (at least
+    ``min_points``) decides, so one stray pixel does not stop the drone and a thin
+    jamb still does. None when too few points lie inside (very near, the
+    corridor's edges leave the view)."""
+    if width_m <= 0 or height_m <= 0:
+        return None
+    forward, right, down = points
+    b = math.radians(bearing_deg)
+    along = forward * math.cos(b) + right * math.sin(b)
+    across = right * math.cos(b) - forward * math.sin(b)
+    inside = (np.abs(across) <= width_m / 2) & (np.abs(down) <= height_m / 2) & (along > 0)
+    ahead, side = along[inside], across[inside]
+    if ahead.size < min_points:
+        return None
+    k = max(min_points, int(math.ceil(share * ahead.size)))
+    near = np.argpartition(ahead, k - 1)[:k]
+    return float(ahead[near].max()), float(np.median(side[near]))
+
+
 def nearest(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitch_deg: float,
             width_m: float, height_m: float, share: float = 0.02, min_points: int = 6,
             stride: int = 2) -> tuple[float, float] | None:
     """(forward, right) in m of the nearest surface in the corridor ahead: forward
     level from the camera, right the median across of those nearest points, signed
     (+ right of the axis: which side of the frame would meet it). None when the map
-    shows nothing inside the corridor (too few points: very near, its edges leave
-    the view). ``metres`` holds depth along the camera's axis; intrinsics in the
-    map's own pixels. The nearest ``share`` of the corridor's points (at least
-    ``min_points``) decides, so one stray pixel does not stop the drone and a thin
-    jamb still does."""
+    shows nothing inside the corridor. ``metres`` holds depth along the camera's
+    axis; intrinsics in the map's own pixels."""
     if width_m <= 0 or height_m <= 0 or metres.ndim != 2:
         return None
-    z = np.asarray(metres[::stride, ::stride], dtype=np.float32)
-    v = (np.arange(0, metres.shape[0], stride, dtype=np.float32)[:, None] - cy) / fy
-    u = (np.arange(0, metres.shape[1], stride, dtype=np.float32)[None, :] - cx) / fx
-    p = math.radians(pitch_deg)
-    with np.errstate(invalid="ignore"):
-        right = u * z
-        forward = z * (math.cos(p) - v * math.sin(p))
-        down = z * (math.sin(p) + v * math.cos(p))
-        inside = (np.isfinite(z) & (z > 0) & (np.abs(right) <= width_m / 2) & (np.abs(down) <= height_m / 2)
-                  & (forward > 0))
-    ahead, across = forward[inside], right[inside]
-    if ahead.size < min_points:
+    pts = level_points(metres, fx, fy, cx, cy, pitch_deg, stride)
+    return nearest_in(pts, width_m, height_m, 0.0, share, min_points)
+
+
+def profile(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitch_deg: float,
+            width_m: float, height_m: float, step_deg: float, stride: int = 2) -> list[float | None]:
+    """The free distance (m) along each bearing ``k * step_deg`` across the view
+    (k from -n to n, n as many steps as the half view holds): how far the frame
+    could fly straight that way, turned to face it, before meeting a surface.
+    None where nothing is seen inside that corridor. The pad approach checks its
+    line with it (decide/pad_approach.py)."""
+    if step_deg <= 0 or width_m <= 0 or height_m <= 0 or metres.ndim != 2:
+        return []
+    half_deg = math.degrees(math.atan2(max(cx, metres.shape[1] - cx), fx))
+    n = int(half_deg // step_deg)
+    pts = level_points(metres, fx, fy, cx, cy, pitch_deg, stride)
+    out: list[float | None] = []
+    for k in range(-n, n + 1):
+        m = nearest_in(pts, width_m, height_m, k * step_deg)
+        out.append(None if m is None else m[0])
+    return out
+
+
+def free_along_mm(free_mm: list[int | None], step_deg: float, bearing_deg: float) -> int | None:
+    """The free distance (mm) toward ``bearing_deg`` of a published profile
+    (``Depth.free_mm``): the nearer of the two bearings around it, so an edge
+    between them counts. None outside the profile or where it saw nothing."""
+    if not free_mm or step_deg <= 0:
         return None
-    k = max(min_points, int(math.ceil(share * ahead.size)))
-    near = np.argpartition(ahead, k - 1)[:k]
-    return float(ahead[near].max()), float(np.median(across[near]))
+    n = (len(free_mm) - 1) // 2
+    x = bearing_deg / step_deg + n
+    if x < 0 or x > len(free_mm) - 1:
+        return None
+    lo, hi = int(math.floor(x)), int(math.ceil(x))
+    vals = [free_mm[i] for i in {lo, hi} if free_mm[i] is not None]
+    return min(vals) if vals else None
 
 
 def corridor_mm(config: dict) -> tuple[float, float]:

@@ -251,6 +251,21 @@ class DepthNode(Node):
                              float(K[1][2]) * sy, self.pitch_deg, width_mm / 1000.0, height_mm / 1000.0)
         return None if m is None else (int(round(m[0] * 1000)), int(round(m[1] * 1000)))
 
+    def free_profile_mm(self, metres: np.ndarray, frame: Frame) -> tuple[list[int | None], float]:
+        """The map's free distance per bearing (perception/corridor.py ``profile``)
+        and its step; ([], 0) when ``shield.profile_step_deg`` is 0."""
+        s = self.config["shield"]
+        step, width_mm = float(s["profile_step_deg"]), float(s["profile_width_mm"])
+        if step <= 0 or width_mm <= 0:
+            return [], 0.0
+        K = self.camera_for(frame).K
+        sx = metres.shape[1] / float(frame.width or metres.shape[1])
+        sy = metres.shape[0] / float(frame.height or metres.shape[0])
+        free = corridor.profile(metres, float(K[0][0]) * sx, float(K[1][1]) * sy, float(K[0][2]) * sx,
+                                float(K[1][2]) * sy, self.pitch_deg, width_mm / 1000.0,
+                                float(s["corridor_height_mm"]) / 1000.0, step)
+        return [None if m is None else int(round(m * 1000)) for m in free], step
+
     def camera_for(self, frame: Frame):
         return self._cams(frame)
 
@@ -300,6 +315,7 @@ class DepthNode(Node):
         data = np.ascontiguousarray(metres, dtype=dtype)
         ahead = self.corridor_ahead_mm(metres, frame) if kind == "metric" else None
         ahead_mm, ahead_right_mm = ahead if ahead is not None else (None, None)
+        free_mm, free_step = self.free_profile_mm(metres, frame) if kind == "metric" else ([], 0.0)
         return Depth(
             frame_id=frame.frame_id,
             width=data.shape[1],
@@ -311,6 +327,8 @@ class DepthNode(Node):
             standin=standin,
             ahead_mm=ahead_mm,
             ahead_right_mm=ahead_right_mm,
+            free_mm=free_mm,
+            free_step_deg=free_step,
             data=data.tobytes(),
             src_stamp=frame.src_stamp,
         )

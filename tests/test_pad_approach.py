@@ -1,0 +1,112 @@
+"""The pad approach (decide/pad_approach.py): the line check, facing the pad, dead
+reckoning by the set-points sent, cut boxes and stalls."""
+
+import math
+
+import numpy as np
+import pytest
+
+from dronesem.config import load_config
+from dronesem.decide.pad_approach import PadApproach, Sighting, cut_by_border
+from dronesem.messages import Depth, DetectedObject, Detections
+
+PITCH = math.radians(10.0)  # the simulator's camera pitch (sim.camera_pitch_deg)
+
+
+def _pad_at(forward_m, right_m, bbox=(100, 100, 140, 130), size=(320, 240)):
+    """Detections of a pad on the floor at a body-frame point, 1.1 m below the camera."""
+    # the inverse of body_position: camera frame of a point `forward` ahead, 1.1 m down
+    y_level, f = 1.1, forward_m
+    z = f * math.cos(PITCH) + y_level * math.sin(PITCH)
+    y = y_level * math.cos(PITCH) - f * math.sin(PITCH)
+    obj = DetectedObject(bbox=list(bbox), score=0.9, class_id=80, class_name="landing_pad",
+                         center_m=[right_m, y, z])
+    return Detections(frame_id=1, objects=[obj], width=size[0], height=size[1])
+
+
+def _depth(free_mm, step=5.0):
+    return Depth(frame_id=1, width=4, height=4, dtype="float32", scale=1.0, kind="metric",
+                 conversion="ground-truth", free_mm=free_mm, free_step_deg=step,
+                 data=np.zeros((4, 4), np.float32).tobytes())
+
+
+@pytest.fixture
+def approach():
+    return PadApproach(load_config(None, []))
+
+
+def test_the_pad_is_placed_in_the_body_frame(approach):
+    assert approach.sighting(_pad_at(2.0, 0.3), 0.0) is Sighting.PLACED
+    t = approach.target
+    assert t.forward_m == pytest.approx(2.0, abs=1e-6) and t.right_m == pytest.approx(0.3)
+
+
+def test_it_turns_to_face_a_pad_off_the_heading_then_flies_at_it(approach):
+    approach.sighting(_pad_at(2.0, 2.0), 0.0)  # 45° right
+    vx, vy, yaw = approach.command(0.0)
+    assert (vx, vy) == (0.0, 0.0) and yaw == pytest.approx(0.5)  # mission.approach_turn_rad a set-point
+    approach.sent(vx, vy, yaw, 0.0)
+    assert math.degrees(approach.target.bearing_rad) == pytest.approx(45 - math.degrees(0.5), abs=0.01)
+    vx, vy, yaw = approach.command(0.5)
+    approach.sent(vx, vy, yaw, 0.5)
+    assert abs(approach.target.bearing_rad) < math.radians(10)  # faced: within approach_face_deg
+    vx, vy, yaw = approach.command(1.0)
+    assert math.hypot(vx, vy) == pytest.approx(0.3) and vx > 0.29  # mission.approach_speed, straight on
+    assert approach.target.distance_m == pytest.approx(math.hypot(2, 2), abs=1e-6)  # turning moves it not
+
+
+def test_it_dead_reckons_the_set_points_sent_and_lands_near_the_pad(approach):
+    approach.sighting(_pad_at(1.0, 0.0), 0.0)
+    approach.sent(*approach.command(0.0), 0.0)
+    assert approach.command(2.0) == pytest.approx((0.3, 0.0, 0.0))  # 0.6 m flown: 0.4 m to go
+    assert approach.target.distance_m == pytest.approx(0.4)
+    approach.sent(0.1, 0.0, 0.0, 2.0)  # the slow zone cut it to a third: that is what counts
+    approach.command(4.0)
+    assert approach.target.distance_m == pytest.approx(0.2)
+    approach.sent(0.0, 0.0, 0.0, 4.0)  # a hover (the reflex cleared) moves it not
+    approach.command(9.0)
+    assert approach.target.distance_m == pytest.approx(0.2)
+    approach.sent(0.3, 0.0, 0.0, 9.0)
+    assert approach.command(9.5) is None  # within mission.land_within_m (0.15 m): land
+
+
+def test_a_box_cut_by_the_border_does_not_re_aim_the_approach(approach):
+    cut = _pad_at(1.0, 0.0, bbox=(100, 200, 150, 239))  # its near edge below the view
+    assert cut_by_border(cut.objects[0].bbox, cut) and not cut_by_border([10, 10, 20, 20], cut)
+    assert approach.sighting(cut, 0.0) is Sighting.PLACED  # the first: better than none
+    approach.sighting(_pad_at(2.5, 0.0), 0.0)
+    assert approach.sighting(cut, 1.0) is Sighting.KEPT
+    assert approach.target.forward_m == pytest.approx(2.5)  # the whole one's
+    assert approach.sighting(Detections(frame_id=2), 1.0) is Sighting.NONE
+
+
+def test_no_approach_while_the_depth_maps_line_to_the_pad_is_blocked(approach):
+    n = 7  # bearings -35 .. +35 in 5° steps
+    free = [5000] * (2 * n + 1)
+    free[n + 6] = 1200  # 30° right: a door jamb 1.2 m off
+    at_30 = _pad_at(3.0 * math.cos(math.radians(30)), 3.0 * math.sin(math.radians(30)))
+    assert approach.sighting(at_30, 0.0, depth=_depth(free)) is Sighting.BLOCKED
+    assert not approach.active and "not free" in approach.last_blocked
+    ahead = _pad_at(3.0, 0.0)
+    assert approach.sighting(ahead, 0.5, depth=_depth(free)) is Sighting.PLACED  # straight ahead it is free
+    assert approach.sighting(at_30, 1.0, depth=_depth(free)) is Sighting.BLOCKED  # and it ends an approach
+    assert not approach.active
+    # free to the pad less mission.approach_clear_m (0.2 m) is enough; no profile: no check
+    free[n + 6] = 2850
+    assert approach.sighting(at_30, 1.5, depth=_depth(free)) is Sighting.PLACED
+    assert approach.sighting(at_30, 2.0, depth=_depth([])) is Sighting.PLACED
+
+
+def test_a_stalled_approach_is_given_up_and_rests_before_another(approach):
+    approach.sighting(_pad_at(3.0, 0.0), 0.0)
+    assert not approach.stalled(0.0)
+    approach.sent(0.0, 0.0, 0.0, 0.0)  # held: no progress
+    assert not approach.stalled(10.0) and approach.stalled(15.5)  # mission.approach_stall_s 15
+    approach.give_up(15.5)
+    assert not approach.active
+    assert approach.sighting(_pad_at(3.0, 0.0), 20.0) is Sighting.RESTING
+    assert approach.sighting(_pad_at(3.0, 0.0), 31.0) is Sighting.PLACED
+    # progress keeps it going
+    approach.sent(0.3, 0.0, 0.0, 31.0)
+    approach.command(35.0)
+    assert not approach.stalled(35.0) and not approach.stalled(49.0)
