@@ -159,7 +159,7 @@ shield:
   reflex_mm: 30             # an adjusted reading at or below this triggers the reflex
   reflex_speed: 0.3         # m/s away from the side
   slow_mm: 300              # a decision's speed toward a side nearer than this shrinks to 0 at reflex_mm (0: off)
-  corridor_width_mm: 0      # the depth map's corridor ahead, e.g. 400 (the frame's 320 mm and a margin): its nearest surface counts as the front for the slow zone, and the rule policy slides away from a jamb beside the beam (0: off; README "The protective shield")
+  corridor_width_mm: 400   # the depth map's corridor ahead (the frame's 320 mm and a margin): its nearest surface counts as the front for the slow zone, and the rule policy slides away from a jamb beside the beam (0: off; README "The protective shield")
   corridor_height_mm: 300   # ... and its height around the camera's axis (the frame, propellers and a margin)
   profile_step_deg: 5.0     # the depth map's free distance every this many degrees across the view (Depth.free_mm; the pad approach's line check; 0: off)
   profile_width_mm: 400     # ... in a corridor this wide (the frame turned to face that way, and a margin) and corridor_height_mm tall
@@ -216,6 +216,7 @@ mission:
   approach_face_deg: 10.0   # the approach turns in place to face the pad while it lies farther off the heading than this
   approach_turn_rad: 0.5    # ... at most this much per set-point
   approach_clear_m: 0.2     # start (or go on with) the approach only when the depth map's line to the pad is free to its distance less this
+  approach_room_mm: 200     # start it only with this much adjusted room on every side (the depth corridor's ahead too): it stops, then turns
   approach_stall_s: 15.0    # no 0.2 m of progress this long: give the approach up, explore this long before another (0: never)
   connect_timeout_s: 30.0   # no heartbeat this long: the mission fails (0: wait for ever)
   takeoff: auto             # auto: MAV_CMD_NAV_TAKEOFF in GUIDED, else climb | command | climb

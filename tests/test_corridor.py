@@ -73,7 +73,7 @@ def test_the_depth_process_publishes_the_corridor_with_a_metric_map():
     from dronesem.perception.depth_node import DepthNode
 
     node = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}", "shield.corridor_width_mm=400"]))
-    off = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}"]))  # off by default
+    off = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}", "shield.corridor_width_mm=0"]))
     try:
         frame = Frame(frame_id=3, width=W, height=H, src_stamp=1.0, intrinsics=[F, F, CX, CY])
         z = _room(jamb=(0.6, 0.12, 0.5))

@@ -247,11 +247,13 @@ def test_landing_pad_requests_land(bus_config, io, front):
             sent = [0]
 
             def once():
-                pub.send(sensors(front=front))
+                pub.send(sensors())  # room to turn when it starts; the wall comes after
                 if not sent[0]:
                     det.send(pad)
                     sent[0] = 1
             c = wait_for(sub, lambda c: c.source == "land", feed=once)
+            assert "stopping before it turns" in c.reason and (c.vx, c.vy, c.yaw) == (0.0, 0.0, 0.0)
+            c = wait_for(sub, lambda c: c.source == "land", feed=lambda: pub.send(sensors(front=front)))
             t0 = time.monotonic()
             # It flies onto the pad first, straight at it, at mission.approach_speed, yawing toward it...
             assert c.reason.startswith("approaching the landing pad (1.4 m")
@@ -302,7 +304,7 @@ def test_a_pad_seen_past_a_door_frame_is_not_flown_at_nor_landed_beside(bus_conf
                 c = sub.recv(20)
                 assert c is None or c.source in ("rule", "hover"), (c.source, c.reason)
             assert mission.land_reasons == [] and not node.approach.active
-            c = wait_for(sub, lambda c: c.source == "land",
+            c = wait_for(sub, lambda c: c.source == "land" and "stopping" not in c.reason,
                          feed=lambda: (pub.send(sensors()), dep.send(depth(free)), det.send(pad)))
             assert "turning to face it" in c.reason and c.yaw == pytest.approx(0.5)  # 31° off: turn first
     finally:

@@ -43,6 +43,8 @@ def test_the_pad_is_placed_in_the_body_frame(approach):
 
 def test_it_turns_to_face_a_pad_off_the_heading_then_flies_at_it(approach):
     approach.sighting(_pad_at(2.0, 2.0), 0.0)  # 45° right
+    assert approach.command(0.0) == (0.0, 0.0, 0.0)  # first it stops: no turn at speed
+    approach.sent(0.0, 0.0, 0.0, 0.0)
     vx, vy, yaw = approach.command(0.0)
     assert (vx, vy) == (0.0, 0.0) and yaw == pytest.approx(0.5)  # mission.approach_turn_rad a set-point
     approach.sent(vx, vy, yaw, 0.0)
@@ -57,6 +59,7 @@ def test_it_turns_to_face_a_pad_off_the_heading_then_flies_at_it(approach):
 
 def test_it_dead_reckons_the_set_points_sent_and_lands_near_the_pad(approach):
     approach.sighting(_pad_at(1.0, 0.0), 0.0)
+    approach.command(0.0)  # the stop
     approach.sent(*approach.command(0.0), 0.0)
     assert approach.command(2.0) == pytest.approx((0.3, 0.0, 0.0))  # 0.6 m flown: 0.4 m to go
     assert approach.target.distance_m == pytest.approx(0.4)
@@ -95,6 +98,13 @@ def test_no_approach_while_the_depth_maps_line_to_the_pad_is_blocked(approach):
     free[n + 6] = 2850
     assert approach.sighting(at_30, 1.5, depth=_depth(free)) is Sighting.PLACED
     assert approach.sighting(at_30, 2.0, depth=_depth([])) is Sighting.PLACED
+
+
+def test_no_approach_starts_too_near_a_surface_to_turn(approach):
+    assert approach.sighting(_pad_at(2.0, 1.0), 0.0, nearest_mm=120) is Sighting.BLOCKED
+    assert "too near to turn" in approach.last_blocked and not approach.active
+    assert approach.sighting(_pad_at(2.0, 1.0), 0.5, nearest_mm=450) is Sighting.PLACED
+    assert approach.sighting(_pad_at(2.0, 1.0), 1.0, nearest_mm=120) is Sighting.PLACED  # flying: the shield's
 
 
 def test_a_stalled_approach_is_given_up_and_rests_before_another(approach):

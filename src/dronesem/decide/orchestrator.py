@@ -626,7 +626,8 @@ class Orchestrator(Node):
             return
         was = self.approach.active
         now = clock.monotonic()
-        seen = self.approach.sighting(det, now, depth=self._fresh("depth", self.oc.depth_max_age_s, now))
+        depth = self._fresh("depth", self.oc.depth_max_age_s, now)
+        seen = self.approach.sighting(det, now, depth=depth, nearest_mm=self._nearest_mm(depth))
         if seen is Sighting.PLACED and not was:
             t = self.approach.target
             log.info("landing pad seen %.1f m ahead, %.1f m right: flying onto it", t.forward_m, t.right_m)
@@ -637,6 +638,14 @@ class Orchestrator(Node):
         elif seen is Sighting.NONE and not was:
             # A marker sighting alone places no pad: land here (saying how it was seen).
             self._land("landing pad seen" + self.mission.sighting_text())
+
+    def _nearest_mm(self, depth) -> float | None:
+        """The nearest adjusted horizontal clearance, the depth corridor's ahead included."""
+        near = [v for s, v in self.adjusted.items() if s in shield.HORIZONTAL and v is not None]
+        ahead = corridor.adjusted_ahead(depth, self.config)
+        if ahead is not None:
+            near.append(ahead[0])
+        return float(min(near)) if near else None
 
     def _approach(self, now: float) -> None:
         if self.approach.stalled(now):
@@ -651,8 +660,12 @@ class Orchestrator(Node):
             self._land("over the landing pad")
             return
         t = self.approach.target
-        what = (f"turning to face it ({math.degrees(t.bearing_rad):+.0f}°)" if v[0] == 0.0 and v[1] == 0.0
-                else f"seen {now - t.seen_at:.1f} s ago")
+        if v == (0.0, 0.0, 0.0):
+            what = "stopping before it turns"
+        elif v[0] == 0.0 and v[1] == 0.0:
+            what = f"turning to face it ({math.degrees(t.bearing_rad):+.0f}°)"
+        else:
+            what = f"seen {now - t.seen_at:.1f} s ago"
         cmd = self._command(v[0], v[1], 0.0, v[2], "land",
                             f"approaching the landing pad ({t.distance_m:.1f} m; {what})", src=[])
         self._accept(cmd)

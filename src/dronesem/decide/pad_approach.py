@@ -13,6 +13,10 @@ z forward) is turned into the body frame with the camera's downward pitch.
   frame and a margin) reaches the pad less ``mission.approach_clear_m``;
   otherwise the exploring policy flies on and a later sighting, from nearer the
   door, tries again.
+- **Room to turn.** An approach starts only with every adjusted horizontal
+  clearance (and the depth corridor's) at least ``mission.approach_room_mm``,
+  and its first set-point stops the drone: turning at speed beside a door jamb
+  swung a corner of the frame into it.
 - **Facing it.** While the pad lies more than ``mission.approach_face_deg`` off
   the heading the drone turns in place toward it (at most
   ``approach_turn_rad`` a set-point); then it flies at it at
@@ -109,6 +113,8 @@ class PadApproach:
         self.turn_rad = float(m["approach_turn_rad"])
         self.clear_m = float(m["approach_clear_m"])
         self.stall_s = float(m["approach_stall_s"])
+        self.room_mm = float(m["approach_room_mm"])
+        self._settle = False  # the first set-point of an approach stops the drone before it turns
         self.pitch = math.radians(camera_pitch_deg(config))
         self.pad_class = str(m["pad_class"])
         self.target: Target | None = None
@@ -135,16 +141,22 @@ class PadApproach:
                 best = (f, r)
         return best
 
-    def sighting(self, detections, now: float, depth=None) -> Sighting:
+    def sighting(self, detections, now: float, depth=None, nearest_mm: float | None = None) -> Sighting:
         """Take a new sighting. The first may be a cut box (better than none);
         later ones re-aim the approach only when whole. With ``depth`` (a metric
         ``Depth`` with a profile) the line to the pad must be free: a blocked
-        sighting ends an approach and starts none."""
+        sighting ends an approach and starts none. ``nearest_mm``, the nearest
+        adjusted horizontal clearance (the depth corridor's included): under
+        ``mission.approach_room_mm`` no approach starts (turning there would
+        swing a corner of the frame into what is that near)."""
         pos = self.pad_position(detections, whole_only=self.active)
         if pos is None:
             return Sighting.KEPT if self.active and self.pad_position(detections) is not None else Sighting.NONE
         if not self.active and now < self.resting_until:
             return Sighting.RESTING
+        if not self.active and nearest_mm is not None and nearest_mm < self.room_mm:
+            self.last_blocked = f"a surface {nearest_mm:.0f} mm off, too near to turn"
+            return Sighting.BLOCKED
         free = line_free(depth, pos[0], pos[1], self.clear_m)
         if free is False:
             self.last_blocked = f"the way to the pad ({math.hypot(*pos):.1f} m) is not free in the depth map"
@@ -152,6 +164,7 @@ class PadApproach:
             return Sighting.BLOCKED
         if self.target is None:
             self._best = (math.inf, now)
+            self._settle = True
         self.target = Target(pos[0], pos[1], now)
         self._flying = (self._flying[0], self._flying[1], now)
         return Sighting.PLACED
@@ -204,6 +217,9 @@ class PadApproach:
         d = t.distance_m
         if d <= self.land_within_m:
             return None
+        if self._settle:
+            self._settle = False
+            return 0.0, 0.0, 0.0
         b = t.bearing_rad
         if abs(b) > self.face_rad:
             return 0.0, 0.0, max(-self.turn_rad, min(self.turn_rad, b))
