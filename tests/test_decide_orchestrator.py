@@ -272,9 +272,9 @@ def test_landing_pad_requests_land(bus_config, io, front):
 
 
 def test_a_pad_seen_past_a_door_frame_is_not_flown_at_nor_landed_beside(bus_config, io):
-    """The depth map's line to the pad is blocked (a jamb 1 m off toward it): the
-    drone neither flies the straight line nor lands where it is; the policy flies on,
-    and once the line is free the approach starts."""
+    """The depth map's line to the pad is blocked, and no bearing near it is free (a
+    wall 1 m off): the drone neither flies the straight line nor lands where it is;
+    the policy flies on, and once the line is free the approach starts."""
     import numpy as np
 
     from dronesem.messages import Depth
@@ -286,8 +286,7 @@ def test_a_pad_seen_past_a_door_frame_is_not_flown_at_nor_landed_beside(bus_conf
     pad = Detections(frame_id=1, objects=[DetectedObject(bbox=[0, 0, 9, 9], score=0.9, class_id=80,
                                                          class_name="landing_pad", center_m=[1.5, 0.5, 2.5])])
     n = 7
-    blocked, free = [5000] * (2 * n + 1), [5000] * (2 * n + 1)
-    blocked[n + 6] = blocked[n + 7] = 1000  # toward the pad, ~31° right
+    blocked, free = [1000] * (2 * n + 1), [5000] * (2 * n + 1)  # a wall 1 m off across the view
 
     def depth(profile):
         return Depth(frame_id=1, width=4, height=4, dtype="float32", scale=1.0, kind="metric",

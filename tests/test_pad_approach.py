@@ -83,21 +83,33 @@ def test_a_box_cut_by_the_border_does_not_re_aim_the_approach(approach):
     assert approach.sighting(Detections(frame_id=2), 1.0) is Sighting.NONE
 
 
-def test_no_approach_while_the_depth_maps_line_to_the_pad_is_blocked(approach):
+def test_a_blocked_line_goes_round_by_a_free_bearing_or_not_at_all(approach):
     n = 7  # bearings -35 .. +35 in 5° steps
-    free = [5000] * (2 * n + 1)
-    free[n + 6] = 1200  # 30° right: a door jamb 1.2 m off
+    free = [1000] * (2 * n + 1)  # a wall 1 m off everywhere ...
+    free[n + 2] = 4000  # ... but a doorway at 10° right
     at_30 = _pad_at(3.0 * math.cos(math.radians(30)), 3.0 * math.sin(math.radians(30)))
-    assert approach.sighting(at_30, 0.0, depth=_depth(free)) is Sighting.BLOCKED
-    assert not approach.active and "not free" in approach.last_blocked
-    ahead = _pad_at(3.0, 0.0)
-    assert approach.sighting(ahead, 0.5, depth=_depth(free)) is Sighting.PLACED  # straight ahead it is free
-    assert approach.sighting(at_30, 1.0, depth=_depth(free)) is Sighting.BLOCKED  # and it ends an approach
-    assert not approach.active
-    # free to the pad less mission.approach_clear_m (0.2 m) is enough; no profile: no check
-    free[n + 6] = 2850
-    assert approach.sighting(at_30, 1.5, depth=_depth(free)) is Sighting.PLACED
-    assert approach.sighting(at_30, 2.0, depth=_depth([])) is Sighting.PLACED
+    # seen past the door frame: first to a way point along the doorway's bearing
+    assert approach.sighting(at_30, 0.0, depth=_depth(free)) is Sighting.PLACED
+    via = approach.via
+    assert math.degrees(via.bearing_rad) == pytest.approx(10.0) and via.distance_m == pytest.approx(1.5)
+    approach.command(0.0)  # the stop
+    vx, vy, yaw = approach.command(0.0)
+    assert (vx, vy) == (0.0, 0.0) and yaw == pytest.approx(math.radians(10))  # it faces the way point
+    approach.sent(vx, vy, yaw, 0.0)
+    vx, vy, yaw = approach.command(0.0)
+    assert vx == pytest.approx(0.3, abs=0.01)  # and flies at it
+    approach.sent(vx, vy, yaw, 0.0)
+    approach.sent(*approach.command(3.0), 3.0)
+    approach.command(5.0)  # 1.5 m flown: the way point is reached, on to the pad
+    assert approach.via is None and approach.active
+    # with no bearing free within 35° of the pad's: no approach, and a flying one ends
+    free[n + 2] = 1000
+    assert approach.sighting(at_30, 6.0, depth=_depth(free)) is Sighting.BLOCKED
+    assert not approach.active and "nor a way round" in approach.last_blocked
+    # free to the pad less mission.approach_clear_m (0.2 m) is a straight line; no profile: no check
+    free[n + 6] = free[n + 7] = 2850
+    assert approach.sighting(at_30, 7.0, depth=_depth(free)) is Sighting.PLACED and approach.via is None
+    assert approach.sighting(at_30, 8.0, depth=_depth([])) is Sighting.PLACED and approach.via is None
 
 
 def test_no_approach_starts_too_near_a_surface_to_turn(approach):

@@ -11,8 +11,10 @@ z forward) is turned into the body frame with the camera's downward pitch.
   approach starts, and goes on at each sighting, only while the depth map's
   free distance toward the pad (``Depth.free_mm``, a corridor as wide as the
   frame and a margin) reaches the pad less ``mission.approach_clear_m``;
-  otherwise the exploring policy flies on and a later sighting, from nearer the
-  door, tries again.
+  otherwise it flies first to a way point along the bearing nearest the pad's
+  (within 35°) that the profile shows free for 1.5 m or to the pad (the
+  bearing through the doorway, seen from the hall at a slant), and with no such
+  bearing the exploring policy flies on and a later sighting tries again.
 - **Room to turn.** An approach starts only with every adjusted horizontal
   clearance (and the depth corridor's) at least ``mission.approach_room_mm``,
   and its first set-point stops the drone: turning at speed beside a door jamb
@@ -104,6 +106,43 @@ def line_free(depth, forward_m: float, right_m: float, clear_m: float) -> bool |
     return free >= (math.hypot(forward_m, right_m) - clear_m) * 1000.0
 
 
+VIA_REACH_M = 1.5  # a way round: a bearing free this far (or to the pad) ...
+VIA_WITHIN_DEG = 35.0  # ... within this of the pad's bearing (the pad stays in view)
+VIA_MARGIN_M = 0.5  # the way point stops this short of what that bearing meets
+
+
+def way_round(depth, forward_m: float, right_m: float) -> tuple[float, float] | None:
+    """A body-frame way point toward the pad when its straight line is blocked: along
+    the profile's bearing nearest the pad's (within VIA_WITHIN_DEG) that is free for
+    VIA_REACH_M or to the pad, at most VIA_REACH_M out and VIA_MARGIN_M short of what
+    it meets (the bearing through the doorway, seen from the hall at a slant). None
+    when no bearing is."""
+    free_mm = list(getattr(depth, "free_mm", None) or [])
+    step = float(getattr(depth, "free_step_deg", 0.0) or 0.0)
+    if not free_mm or step <= 0:
+        return None
+    d = math.hypot(forward_m, right_m)
+    pad_deg = math.degrees(math.atan2(right_m, forward_m))
+    n = (len(free_mm) - 1) // 2
+    best = None
+    for i, f in enumerate(free_mm):
+        b = (i - n) * step
+        if abs(b - pad_deg) > VIA_WITHIN_DEG:
+            continue
+        free_m = math.inf if f is None else f / 1000.0
+        if free_m < min(d, VIA_REACH_M):
+            continue
+        if best is None or abs(b - pad_deg) < abs(best[0] - pad_deg):
+            best = (b, free_m)
+    if best is None:
+        return None
+    reach = min(VIA_REACH_M, best[1] - VIA_MARGIN_M, d)
+    if reach < 0.3:
+        return None
+    b = math.radians(best[0])
+    return reach * math.cos(b), reach * math.sin(b)
+
+
 class PadApproach:
     def __init__(self, config: dict):
         m = config["mission"]
@@ -118,6 +157,7 @@ class PadApproach:
         self.pitch = math.radians(camera_pitch_deg(config))
         self.pad_class = str(m["pad_class"])
         self.target: Target | None = None
+        self.via: Target | None = None  # a way point round what blocks the line to the pad
         self._flying: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the last set-point sent (vx, vy, t)
         self._best: tuple[float, float] = (math.inf, 0.0)  # (nearest distance so far, when)
         self.resting_until = -math.inf
@@ -158,10 +198,15 @@ class PadApproach:
             self.last_blocked = f"a surface {nearest_mm:.0f} mm off, too near to turn"
             return Sighting.BLOCKED
         free = line_free(depth, pos[0], pos[1], self.clear_m)
+        via = None
         if free is False:
-            self.last_blocked = f"the way to the pad ({math.hypot(*pos):.1f} m) is not free in the depth map"
-            self.target = None
-            return Sighting.BLOCKED
+            via = way_round(depth, pos[0], pos[1])
+            if via is None:
+                self.last_blocked = (f"the way to the pad ({math.hypot(*pos):.1f} m) is not free in the "
+                                     f"depth map, nor a way round")
+                self.target = self.via = None
+                return Sighting.BLOCKED
+        self.via = None if via is None else Target(via[0], via[1], now)
         if self.target is None:
             self._best = (math.inf, now)
             self._settle = True
@@ -177,8 +222,10 @@ class PadApproach:
             return
         vx, vy, since = self._flying
         dt = max(0.0, min(now - since, 3.0))  # ArduCopter stops 3 s after the last set-point
-        t.forward_m -= vx * dt
-        t.right_m -= vy * dt
+        for p in (t, self.via):
+            if p is not None:
+                p.forward_m -= vx * dt
+                p.right_m -= vy * dt
         self._flying = (vx, vy, now)
 
     def sent(self, vx: float, vy: float, yaw: float, now: float) -> None:
@@ -188,13 +235,14 @@ class PadApproach:
             self._flying = (vx, vy, now)
             return
         self._advance(now)
-        t = self.target
         c, s = math.cos(yaw), math.sin(yaw)
-        t.forward_m, t.right_m = t.forward_m * c + t.right_m * s, t.right_m * c - t.forward_m * s
+        for p in (self.target, self.via):
+            if p is not None:
+                p.forward_m, p.right_m = p.forward_m * c + p.right_m * s, p.right_m * c - p.forward_m * s
         self._flying = (vx, vy, now)
 
     def give_up(self, now: float) -> None:
-        self.target = None
+        self.target = self.via = None
         self.resting_until = now + self.stall_s
 
     def stalled(self, now: float) -> bool:
@@ -220,6 +268,11 @@ class PadApproach:
         if self._settle:
             self._settle = False
             return 0.0, 0.0, 0.0
+        if self.via is not None and self.via.distance_m <= max(self.land_within_m, 0.15):
+            self.via = None  # reached: on to the pad (the next sighting checks its line again)
+        if self.via is not None:
+            t = self.via
+            d = t.distance_m
         b = t.bearing_rad
         if abs(b) > self.face_rad:
             return 0.0, 0.0, max(-self.turn_rad, min(self.turn_rad, b))
