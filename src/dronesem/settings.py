@@ -207,8 +207,8 @@ class MissionSettings(Section):
     approach_face_deg: float = within(0, 90)
     approach_turn_rad: float = above(0)
     approach_clear_m: float = at_least(0)
-    approach_stall_s: float = at_least(0)
     approach_room_mm: float = at_least(0)
+    approach_stall_s: float = at_least(0)
     connect_timeout_s: float = at_least(0)
     takeoff: TakeoffHow
     takeoff_tolerance: float = within(0.1, 1.0)
