@@ -47,7 +47,7 @@ import math
 from dataclasses import dataclass
 
 from ..perception.calibration import camera_pitch_deg
-from ..perception.corridor import free_along_mm
+from ..perception.corridor import free_along_mm, profile_bearings_deg
 
 BORDER_PX = 2.0  # a box edge this near the image border is cut by it
 PROGRESS_M = 0.2  # the progress a stall check asks for within approach_stall_s
@@ -123,10 +123,8 @@ def way_round(depth, forward_m: float, right_m: float) -> tuple[float, float] | 
         return None
     d = math.hypot(forward_m, right_m)
     pad_deg = math.degrees(math.atan2(right_m, forward_m))
-    n = (len(free_mm) - 1) // 2
     best = None
-    for i, f in enumerate(free_mm):
-        b = (i - n) * step
+    for b, f in zip(profile_bearings_deg(len(free_mm), step), free_mm):
         if abs(b - pad_deg) > VIA_WITHIN_DEG:
             continue
         free_m = math.inf if f is None else f / 1000.0

@@ -77,6 +77,29 @@ def nearest(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitc
     return nearest_in(pts, width_m, height_m, 0.0, share, min_points)
 
 
+def half_view_deg(width_px: int, fx: float, cx: float) -> float:
+    """Half the map's horizontal view (the wider side of the principal point), degrees."""
+    return math.degrees(math.atan2(max(cx, width_px - cx), fx))
+
+
+def profile_bearings_deg(count: int, step_deg: float) -> list[float]:
+    """The bearings of a profile's ``count`` entries: ``k * step_deg``, k from -n to n."""
+    n = (count - 1) // 2
+    return [(i - n) * step_deg for i in range(count)]
+
+
+def profile_in(points: tuple[np.ndarray, np.ndarray, np.ndarray], half_deg: float, width_m: float,
+               height_m: float, step_deg: float) -> list[float | None]:
+    """:func:`profile` on the :func:`level_points` of a map whose half view is ``half_deg``."""
+    if step_deg <= 0 or width_m <= 0 or height_m <= 0:
+        return []
+    out: list[float | None] = []
+    for b in profile_bearings_deg(2 * int(half_deg // step_deg) + 1, step_deg):
+        m = nearest_in(points, width_m, height_m, b)
+        out.append(None if m is None else m[0])
+    return out
+
+
 def profile(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitch_deg: float,
             width_m: float, height_m: float, step_deg: float, stride: int = 2) -> list[float | None]:
     """The free distance (m) along each bearing ``k * step_deg`` across the view
@@ -86,14 +109,8 @@ def profile(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float, pitc
     line with it (decide/pad_approach.py)."""
     if step_deg <= 0 or width_m <= 0 or height_m <= 0 or metres.ndim != 2:
         return []
-    half_deg = math.degrees(math.atan2(max(cx, metres.shape[1] - cx), fx))
-    n = int(half_deg // step_deg)
     pts = level_points(metres, fx, fy, cx, cy, pitch_deg, stride)
-    out: list[float | None] = []
-    for k in range(-n, n + 1):
-        m = nearest_in(pts, width_m, height_m, k * step_deg)
-        out.append(None if m is None else m[0])
-    return out
+    return profile_in(pts, half_view_deg(metres.shape[1], fx, cx), width_m, height_m, step_deg)
 
 
 def free_along_mm(free_mm: list[int | None], step_deg: float, bearing_deg: float) -> int | None:
@@ -102,8 +119,7 @@ def free_along_mm(free_mm: list[int | None], step_deg: float, bearing_deg: float
     between them counts. None outside the profile or where it saw nothing."""
     if not free_mm or step_deg <= 0:
         return None
-    n = (len(free_mm) - 1) // 2
-    x = bearing_deg / step_deg + n
+    x = (bearing_deg - profile_bearings_deg(len(free_mm), step_deg)[0]) / step_deg
     if x < 0 or x > len(free_mm) - 1:
         return None
     lo, hi = int(math.floor(x)), int(math.ceil(x))

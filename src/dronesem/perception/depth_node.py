@@ -238,32 +238,32 @@ class DepthNode(Node):
                                                      self.floor.height_m(frame.src_stamp), self.pitch_deg)
         return out
 
-    def corridor_ahead_mm(self, metres: np.ndarray, frame: Frame) -> tuple[int, int] | None:
-        """(forward, right) mm of the nearest surface in the drone's corridor ahead
-        (perception/corridor.py)."""
-        width_mm, height_mm = corridor.corridor_mm(self.config)
-        if width_mm <= 0:
-            return None
+    def _level_points(self, metres: np.ndarray, frame: Frame):
+        """The map's points level from the camera (perception/corridor.py), with its
+        half view in degrees: computed once a map for the corridor and the profile."""
         K = self.camera_for(frame).K
         sx = metres.shape[1] / float(frame.width or metres.shape[1])
         sy = metres.shape[0] / float(frame.height or metres.shape[0])
-        m = corridor.nearest(metres, float(K[0][0]) * sx, float(K[1][1]) * sy, float(K[0][2]) * sx,
-                             float(K[1][2]) * sy, self.pitch_deg, width_mm / 1000.0, height_mm / 1000.0)
+        fx, cx = float(K[0][0]) * sx, float(K[0][2]) * sx
+        pts = corridor.level_points(metres, fx, float(K[1][1]) * sy, cx, float(K[1][2]) * sy, self.pitch_deg)
+        return pts, corridor.half_view_deg(metres.shape[1], fx, cx)
+
+    def corridor_ahead_mm(self, points) -> tuple[int, int] | None:
+        """(forward, right) mm of the nearest surface in the drone's corridor ahead
+        (perception/corridor.py), of the map's ``_level_points``."""
+        width_mm, height_mm = corridor.corridor_mm(self.config)
+        m = corridor.nearest_in(points, width_mm / 1000.0, height_mm / 1000.0)
         return None if m is None else (int(round(m[0] * 1000)), int(round(m[1] * 1000)))
 
-    def free_profile_mm(self, metres: np.ndarray, frame: Frame) -> tuple[list[int | None], float]:
+    def free_profile_mm(self, points, half_deg: float) -> tuple[list[int | None], float]:
         """The map's free distance per bearing (perception/corridor.py ``profile``)
         and its step; ([], 0) when ``shield.profile_step_deg`` is 0."""
         s = self.config["shield"]
         step, width_mm = float(s["profile_step_deg"]), float(s["profile_width_mm"])
         if step <= 0 or width_mm <= 0:
             return [], 0.0
-        K = self.camera_for(frame).K
-        sx = metres.shape[1] / float(frame.width or metres.shape[1])
-        sy = metres.shape[0] / float(frame.height or metres.shape[0])
-        free = corridor.profile(metres, float(K[0][0]) * sx, float(K[1][1]) * sy, float(K[0][2]) * sx,
-                                float(K[1][2]) * sy, self.pitch_deg, width_mm / 1000.0,
-                                float(s["corridor_height_mm"]) / 1000.0, step)
+        free = corridor.profile_in(points, half_deg, width_mm / 1000.0,
+                                   float(s["corridor_height_mm"]) / 1000.0, step)
         return [None if m is None else int(round(m * 1000)) for m in free], step
 
     def camera_for(self, frame: Frame):
@@ -313,9 +313,14 @@ class DepthNode(Node):
     ) -> Depth:
         dtype = self.cfg["dtype"]
         data = np.ascontiguousarray(metres, dtype=dtype)
-        ahead = self.corridor_ahead_mm(metres, frame) if kind == "metric" else None
+        ahead, free_mm, free_step = None, [], 0.0
+        sh = self.config["shield"]
+        wanted = float(sh["corridor_width_mm"]) > 0 or float(sh["profile_step_deg"]) > 0
+        if kind == "metric" and metres.ndim == 2 and wanted:
+            points, half_deg = self._level_points(metres, frame)
+            ahead = self.corridor_ahead_mm(points)
+            free_mm, free_step = self.free_profile_mm(points, half_deg)
         ahead_mm, ahead_right_mm = ahead if ahead is not None else (None, None)
-        free_mm, free_step = self.free_profile_mm(metres, frame) if kind == "metric" else ([], 0.0)
         return Depth(
             frame_id=frame.frame_id,
             width=data.shape[1],
