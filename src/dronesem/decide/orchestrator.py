@@ -32,7 +32,7 @@ import queue
 import threading
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, Callable
 
 import msgspec
 
@@ -208,6 +208,9 @@ class Orchestrator(Node):
         self.mission = mission
         self.rule = rule_policy.RulePolicy(config)  # holds the exploration state
         self._rule_steps = 0  # rule decisions made (llm.memory: rule undoes one that never flew)
+        # A tap on every rule decision, called with (J_k, objects, decision): the
+        # DAgger data of the student's own flights (evaluation/dagger.py).
+        self.on_rule_decision: Callable[[StructuredInput, list, rule_policy.RuleDecision], None] | None = None
         # llm.memory: rule puts the rule policy's exploration state into J_k; the
         # policy then follows every decision, the LLM's too (see _decide).
         self.memory = str(config["llm"].get("memory", "none"))
@@ -470,7 +473,10 @@ class Orchestrator(Node):
 
     def _rule_decide(self, j: StructuredInput, objects: list) -> rule_policy.RuleDecision:
         self._rule_steps += 1
-        return self.rule.decide(j.adjusted, objects, self.config, ahead=j.ahead)
+        d = self.rule.decide(j.adjusted, objects, self.config, ahead=j.ahead)
+        if self.on_rule_decision is not None:
+            self.on_rule_decision(j, objects, d)
+        return d
 
     def _undo_rule_step(self, job: _Job) -> None:
         """The LLM's answer to ``job`` will not fly: take back the step its submission

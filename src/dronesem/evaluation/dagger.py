@@ -1,0 +1,119 @@
+"""DAgger for the LLM: the student flies, the rule policy labels the states it
+visits (docs/architecture.md §12).
+
+The rule-led scenes (``make_llm_dataset.py --teacher rule``) hold the states
+the rule policy visits. A student that answers differently soon flies where
+the teacher never was (into a corner of the porch, circling), and plain
+imitation has no labels there. So here the fine-tuned LLM flies whole
+missions in the synchronous simulator (``sim.sync.SyncTrial``, the real
+pipeline: renders, depth, detections, the shield, the pad approach) through
+generated floor plans, and every decision of the orchestrator's rule policy
+is recorded with the J_k it was made from:
+
+- with ``llm.memory: rule`` the orchestrator runs the rule policy beside every
+  LLM submission, so its exploration state follows the flight, the student's
+  turns included (``Orchestrator._decide``); that decision, which does not fly,
+  is the label of the student's state;
+- a fallback (the LLM late or its answer invalid) is a rule decision too and
+  is recorded the same way.
+
+The lines have the format of :mod:`.scenes` (``input``, ``label``, ``why``,
+``objects``, ``world``, ``pose``, ``room``), so ``finetune_llm.py`` trains on
+them with the rule-led scenes (``scripts/dagger_llm.py`` writes both into one
+data folder).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tempfile
+import time
+from pathlib import Path
+
+from ..decide.structured_input import MEMORY, dumps
+from .scenes import object_record
+from .teacher import round_label
+
+
+def decimals_of(config: dict) -> tuple:
+    d = config["llm"]["max_decimals"]
+    return tuple(d) if isinstance(d, list) else (d,) * 4
+
+
+class DecisionTap:
+    """Records the rule policy's decisions of a running :class:`SyncTrial`'s
+    orchestrator as scene lines (``records``)."""
+
+    def __init__(self, trial, world_name: str):
+        self.trial = trial
+        self.world_name = world_name
+        self.decimals = decimals_of(trial.config)
+        self.records: list[dict] = []
+        self.attached_to = None
+
+    def attach(self) -> None:
+        """Hook the trial's current orchestrator (again after a restart)."""
+        orch = self.trial.orch
+        if orch is not None and orch is not self.attached_to:
+            orch.on_rule_decision = self._record
+            self.attached_to = orch
+
+    def _record(self, j, objects, d) -> None:
+        if not j.data.get(MEMORY):
+            raise ValueError("J_k carries no rule state: DAgger data needs llm.memory: rule and policy llm")
+        vx, vy, vz, yaw = round_label(d.vx, d.vy, d.vz, d.yaw, self.decimals)
+        st = self.trial.sim.vehicle.state
+        x, y = float(st.pos[0]), float(st.pos[1])
+        alt = self.trial.sim.vehicle.altitude
+        self.records.append({
+            "input": dumps(j.data), "label": {"vx": vx, "vy": vy, "vz": vz, "yaw": yaw},
+            "why": f"rule {j.data[MEMORY]}", "objects": [object_record(o) for o in objects],
+            "world": self.world_name,
+            "pose": [round(x, 3), round(y, 3), round(alt, 3), round(math.degrees(float(st.yaw)), 1)],
+            "room": self.trial.sim.plan.room_at(x, y),
+        })
+
+
+def student_config(base: dict, world_path: str, seed: int) -> dict:
+    """The trial config of one DAgger flight: the LLM flies with the rule
+    policy's state in J_k, from the world's start (jittered by the seed)."""
+    c = copy.deepcopy(base)
+    c["sim"]["world"] = str(world_path)
+    c["sim"]["seed"] = int(seed)
+    c["orchestrator"]["policy"] = "llm"
+    c["llm"]["memory"] = "rule"
+    return c
+
+
+def fly(config: dict, max_s: float, world_name: str, backend=None) -> tuple[list[dict], dict]:
+    """One student flight; returns its scene lines and a short summary."""
+    from ..sim.sync import SyncTrial
+
+    t0 = time.monotonic()
+    trial = SyncTrial(config, backend=backend)
+    try:
+        tap = DecisionTap(trial, world_name)
+        tap.attach()
+        s = trial.sim
+        while s.t + 1e-9 < max_s and not trial.finished():
+            trial.step()
+            tap.attach()
+        rep = trial.report()
+    finally:
+        trial.close()
+    counts = rep.get("commands_by_source", {})
+    return tap.records, {"world": world_name, "scenes": len(tap.records), "landed": bool(rep.get("landed_on_pad")),
+                         "rooms": rep.get("rooms"), "collisions": rep.get("collisions"),
+                         "llm_commands": int(counts.get("llm", 0)), "simulated_s": round(s.t, 1),
+                         "wall_s": round(time.monotonic() - t0, 1)}
+
+
+def fly_generated(base: dict, world_seed: int, max_s: float, backend=None) -> tuple[list[dict], dict]:
+    """A student flight through the generated floor plan ``world_seed``
+    (``backend``: the LLM backend; default the config's, loaded by the trial)."""
+    from ..sim import worldgen
+
+    with tempfile.TemporaryDirectory(prefix="dronesem-dagger-") as tmp:
+        path = worldgen.write(world_seed, Path(tmp) / f"world-{world_seed}.yaml")
+        return fly(student_config(base, str(path), world_seed), max_s, f"worldgen:{world_seed}", backend)

@@ -1,0 +1,112 @@
+"""DAgger data: the student flies a generated house in the synchronous
+simulator and the rule policy labels the states it visits."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from dronesem.config import load_config
+from dronesem.decide.llm.base import LlmBackend, LlmReply
+from dronesem.evaluation import dagger
+from dronesem.evaluation.scenes import check_record, read_jsonl, write_jsonl
+
+pytestmark = pytest.mark.timeout(900)
+
+SPIN = '{"output":{"vx":0.0,"vy":0.0,"vz":0.0,"yaw":0.4}}'  # the student only turns right
+
+
+class SpinningStudent(LlmBackend):
+    name = "spinning"
+
+    def __init__(self):
+        self.inputs = []
+
+    def load(self):
+        pass
+
+    def decide(self, dynamic):
+        self.inputs.append(dynamic)
+        return LlmReply(text=SPIN, ms=1.0, prompt_tokens=10, evaluated_tokens=5, output_tokens=3)
+
+    def describe(self):
+        return {"backend": self.name, "standin": False}
+
+
+@pytest.fixture(scope="module")
+def flight():
+    base = load_config(None, ["mission.sync_s=5", "detector.ground_truth=true", "depth.ground_truth=true",
+                              "llm.memory=none"])  # the student's config is made to carry the state
+    student = SpinningStudent()
+    records, summary = dagger.fly_generated(base, 40000, 35.0, backend=student)
+    return records, summary, student
+
+
+def test_the_student_flies_and_the_rule_policy_labels_its_states(flight):
+    records, summary, student = flight
+    assert summary["world"] == "worldgen:40000" and summary["scenes"] == len(records)
+    assert summary["llm_commands"] >= 10  # the student was in charge
+    assert len(records) >= summary["llm_commands"]  # a label beside every submission
+    for r in records:
+        check_record(r)
+        j = json.loads(r["input"])
+        assert r["why"] == f"rule {j['memory']}" and r["world"] == "worldgen:40000"
+    # The student only turned: the drone stayed near its start while its heading
+    # went round; the labels are the teacher's, which fly forward somewhere.
+    xs = [r["pose"][:2] for r in records]
+    assert max(math.dist(xs[0], p) for p in xs) < 1.0
+    yaws = {round(r["pose"][3] / 30) for r in records}
+    assert len(yaws) >= 4
+    assert any(r["label"]["vx"] > 0 for r in records)
+    assert all(r["label"] != {"vx": 0.0, "vy": 0.0, "vz": 0.0, "yaw": 0.4} for r in records)
+    # The J_k the student read carried the rule policy's state.
+    assert any("mode: " in t for t in student.inputs)
+
+
+def test_dagger_script_adds_the_flights_to_a_base_data_folder(tmp_path, monkeypatch, capsys, flight):
+    import importlib.util
+
+    records = flight[0][:5]
+    spec = importlib.util.spec_from_file_location("dagger_llm", "scripts/dagger_llm.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    base = tmp_path / "base"
+    write_jsonl(records[:3], base / "train.jsonl")
+    (base / "train.jsonl").write_text((base / "train.jsonl").read_text() + "{not json\n")
+    write_jsonl(records[3:], base / "val.jsonl")
+    monkeypatch.setattr(mod, "_one", lambda config, seed, max_s: (records, {"world": f"worldgen:{seed}"}))
+    monkeypatch.setattr(mod, "ProcessPoolExecutor", _InlinePool)
+    out = tmp_path / "out"
+    assert mod.main(["--out", str(out), "--base", str(base), "--worlds", "2", "--repeat", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "train.jsonl:4:" in err and "skipped" in err
+    assert len(read_jsonl(out / "dagger.jsonl")) == 10
+    assert len(read_jsonl(out / "train.jsonl")) == 3 + 2 * 10
+    assert (out / "val.jsonl").read_text() == (base / "val.jsonl").read_text()
+    assert [f["world"] for f in json.loads((out / "flights.json").read_text())] == ["worldgen:40000",
+                                                                                   "worldgen:40001"]
+    with pytest.raises(SystemExit):  # a base folder without train.jsonl: refused before any flight
+        mod.main(["--out", str(out), "--base", str(tmp_path / "none")])
+    assert "no train.jsonl there" in capsys.readouterr().err
+
+
+class _InlinePool:
+    """ProcessPoolExecutor's interface, run in this process."""
+
+    def __init__(self, max_workers=None, mp_context=None):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        f = Future()
+        f.set_result(fn(*args))
+        return f
