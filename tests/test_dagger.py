@@ -46,7 +46,7 @@ def flight():
 
 def test_the_student_flies_and_the_rule_policy_labels_its_states(flight):
     records, summary, student = flight
-    assert summary["world"] == "worldgen:40000" and summary["scenes"] == len(records)
+    assert summary["world"] == "worldgen:40000" and summary["scenes"] == len(records) and summary["rooms"]
     assert summary["llm_commands"] >= 10  # the student was in charge
     assert len(records) >= summary["llm_commands"]  # a label beside every submission
     for r in records:

@@ -109,6 +109,7 @@ def line_free(depth, forward_m: float, right_m: float, clear_m: float) -> bool |
 VIA_REACH_M = 1.5  # a way round: a bearing free this far (or to the pad) ...
 VIA_WITHIN_DEG = 35.0  # ... within this of the pad's bearing (the pad stays in view)
 VIA_MARGIN_M = 0.5  # the way point stops this short of what that bearing meets
+VIA_REACHED_M = 0.15  # a way point this near (or land_within_m, if more) is reached
 
 
 def way_round(depth, forward_m: float, right_m: float) -> tuple[float, float] | None:
@@ -266,7 +267,7 @@ class PadApproach:
         if self._settle:
             self._settle = False
             return 0.0, 0.0, 0.0
-        if self.via is not None and self.via.distance_m <= max(self.land_within_m, 0.15):
+        if self.via is not None and self.via.distance_m <= max(self.land_within_m, VIA_REACHED_M):
             self.via = None  # reached: on to the pad (the next sighting checks its line again)
         if self.via is not None:
             t = self.via

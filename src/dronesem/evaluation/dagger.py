@@ -103,8 +103,12 @@ def fly(config: dict, max_s: float, world_name: str, backend=None) -> tuple[list
     finally:
         trial.close()
     counts = rep.get("commands_by_source", {})
+    rooms: list = []
+    for r in tap.records:  # the rooms in the order flown through
+        if r["room"] is not None and (not rooms or rooms[-1] != r["room"]):
+            rooms.append(r["room"])
     return tap.records, {"world": world_name, "scenes": len(tap.records), "landed": bool(rep.get("landed_on_pad")),
-                         "rooms": rep.get("rooms"), "collisions": rep.get("collisions"),
+                         "rooms": rooms, "collisions": rep.get("collisions"),
                          "llm_commands": int(counts.get("llm", 0)), "simulated_s": round(s.t, 1),
                          "wall_s": round(time.monotonic() - t0, 1)}
 
