@@ -3,14 +3,16 @@ synchronous simulator and the rule policy labels every state it visits
 (``dronesem.evaluation.dagger``; docs/architecture.md §12). The paper's house
 is never flown here: it stays held out.
 
-    python scripts/dagger_llm.py --out runs/llm_dagger --base runs/llm_rule --worlds 12 --world-seed 40000 \\
-        --max-s 180 --jobs 2 --repeat 2 --set detector.ground_truth=true --set depth.ground_truth=true
+    python scripts/dagger_llm.py --out runs/llm_dagger --base runs/llm_rule --worlds 10 --world-seed 40000 \\
+        --max-s 180 --jobs 2 --repeat 2 --val-worlds 1 --set detector.ground_truth=true --set depth.ground_truth=true
 
 writes ``dagger.jsonl`` (the student's states, one scene line each),
 ``flights.json`` (one summary per flight) and, with ``--base``, a data folder
 for ``finetune_llm.py``: ``train.jsonl`` (the base's training scenes, then the
-DAgger scenes) and ``val.jsonl`` (the base's, unchanged, so validation losses
-compare across stages). Then:
+DAgger scenes ``--repeat`` times) and ``val.jsonl`` (the base's, then the
+scenes of the last ``--val-worlds`` flights). ``--merge-only`` merges an
+earlier run's ``dagger.jsonl`` again (other ``--repeat``, ``--val-worlds``)
+without flying. Then:
 
     python scripts/finetune_llm.py --data runs/llm_dagger --init runs/finetune-rule3/best ...
 """
@@ -20,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
-import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -48,10 +49,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1,
                     help="with --base: the DAgger scenes this many times in train.jsonl (their weight against "
                          "the base's many)")
+    ap.add_argument("--val-worlds", type=int, default=0,
+                    help="with --base: the last N worlds' scenes go to val.jsonl (after the base's), not train")
+    ap.add_argument("--merge-only", action="store_true",
+                    help="fly nothing: merge OUT/dagger.jsonl of an earlier run with --base")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     args = ap.parse_args(argv)
-    if args.worlds < 1 or args.jobs < 1 or args.repeat < 1 or args.max_s <= 0:
-        ap.error("--worlds, --jobs and --repeat must be at least 1, --max-s above 0")
+    if args.worlds < 1 or args.jobs < 1 or args.repeat < 1 or args.max_s <= 0 or args.val_worlds < 0:
+        ap.error("--worlds, --jobs and --repeat must be at least 1, --val-worlds 0 or more, --max-s above 0")
     config = load_config(overrides=args.set)
     out = resolve_path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -60,10 +65,34 @@ def main(argv=None) -> int:
         ap.error(f"--base {args.base}: no train.jsonl there (make_llm_dataset.py train --teacher rule --out ...)")
     seeds = [args.world_seed + i for i in range(args.worlds)]
     t0 = time.monotonic()
+    if args.merge_only:
+        if not (out / "dagger.jsonl").is_file():
+            ap.error(f"--merge-only: no {out / 'dagger.jsonl'} (run without --merge-only first)")
+        scenes = read_jsonl(out / "dagger.jsonl", _bad(out / "dagger.jsonl"))
+        msg = f"{len(scenes)} DAgger scenes read from {out / 'dagger.jsonl'}"
+    else:
+        scenes, flown = fly_all(config, seeds, args.max_s, args.jobs, out)
+        msg = f"{len(scenes)} DAgger scenes from {flown} of {len(seeds)} flights -> {out / 'dagger.jsonl'}"
+        if not flown:
+            print(msg, file=sys.stderr)
+            return 1
+    if base is not None:
+        msg += "; " + merge(base, scenes, out, args.repeat, args.val_worlds)
+    print(f"{msg} in {time.monotonic() - t0:.0f} s")
+    return 0
+
+
+def _bad(where):
+    return lambda line, why: print(f"{where}:{line}: {why}; skipped", file=sys.stderr)
+
+
+def fly_all(config: dict, seeds: list[int], max_s: float, jobs: int, out: Path) -> tuple[list[dict], int]:
+    """One student flight per seed; writes ``dagger.jsonl`` (in seed order) and
+    ``flights.json``; returns the scenes and how many flights gave them."""
     records: dict[int, list[dict]] = {}
     flights: dict[int, dict] = {}
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(_one, config, s, args.max_s): s for s in seeds}
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_one, config, s, max_s): s for s in seeds}
         for f in as_completed(futures):
             s = futures[f]
             try:
@@ -74,19 +103,25 @@ def main(argv=None) -> int:
                 continue
             print(f"world {s}: {json.dumps(flights[s])}", file=sys.stderr, flush=True)
     scenes = [r for s in seeds for r in records.get(s, [])]
-    n = write_jsonl(scenes, out / "dagger.jsonl")
+    write_jsonl(scenes, out / "dagger.jsonl")
     (out / "flights.json").write_text(json.dumps([flights[s] for s in seeds], indent=1) + "\n")
-    msg = f"{n} DAgger scenes from {len(records)} of {len(seeds)} flights -> {out / 'dagger.jsonl'}"
-    if base is not None:
-        def bad(where):
-            return lambda line, why: print(f"{where}:{line}: {why}; skipped", file=sys.stderr)
+    return scenes, len(records)
 
-        train = read_jsonl(base / "train.jsonl", bad(base / "train.jsonl")) + scenes * args.repeat
-        nt = write_jsonl(train, out / "train.jsonl")
-        shutil.copyfile(base / "val.jsonl", out / "val.jsonl")
-        msg += f"; {nt} training scenes (the base's and these x{args.repeat}) in {out / 'train.jsonl'}, val from {base}"
-    print(f"{msg} in {time.monotonic() - t0:.0f} s")
-    return 0 if records else 1
+
+def merge(base: Path, scenes: list[dict], out: Path, repeat: int, val_worlds: int) -> str:
+    """``train.jsonl``: the base's training scenes, then the DAgger scenes of all
+    but the last ``val_worlds`` worlds, ``repeat`` times; ``val.jsonl``: the
+    base's, then those last worlds' scenes (once)."""
+    worlds = list(dict.fromkeys(r["world"] for r in scenes))
+    held = set(worlds[len(worlds) - val_worlds:]) if val_worlds else set()
+    dag_train = [r for r in scenes if r["world"] not in held]
+    dag_val = [r for r in scenes if r["world"] in held]
+    nt = write_jsonl(read_jsonl(base / "train.jsonl", _bad(base / "train.jsonl")) + dag_train * repeat,
+                     out / "train.jsonl")
+    val = read_jsonl(base / "val.jsonl", _bad(base / "val.jsonl")) if (base / "val.jsonl").is_file() else []
+    nv = write_jsonl(val + dag_val, out / "val.jsonl")
+    return (f"{nt} training scenes (the base's, then {len(dag_train)} of these x{repeat}) and {nv} validation "
+            f"scenes (the base's, then {len(dag_val)} of {len(held)} held-out world(s)) in {out}")
 
 
 if __name__ == "__main__":

@@ -76,17 +76,28 @@ def test_dagger_script_adds_the_flights_to_a_base_data_folder(tmp_path, monkeypa
     write_jsonl(records[:3], base / "train.jsonl")
     (base / "train.jsonl").write_text((base / "train.jsonl").read_text() + "{not json\n")
     write_jsonl(records[3:], base / "val.jsonl")
-    monkeypatch.setattr(mod, "_one", lambda config, seed, max_s: (records, {"world": f"worldgen:{seed}"}))
+
+    def one(config, seed, max_s):  # a flight of five scenes per world
+        return [dict(r, world=f"worldgen:{seed}") for r in records], {"world": f"worldgen:{seed}"}
+
+    monkeypatch.setattr(mod, "_one", one)
     monkeypatch.setattr(mod, "ProcessPoolExecutor", _InlinePool)
     out = tmp_path / "out"
-    assert mod.main(["--out", str(out), "--base", str(base), "--worlds", "2", "--repeat", "2"]) == 0
+    assert mod.main(["--out", str(out), "--base", str(base), "--worlds", "3", "--repeat", "2",
+                     "--val-worlds", "1"]) == 0
     err = capsys.readouterr().err
     assert "train.jsonl:4:" in err and "skipped" in err
-    assert len(read_jsonl(out / "dagger.jsonl")) == 10
-    assert len(read_jsonl(out / "train.jsonl")) == 3 + 2 * 10
-    assert (out / "val.jsonl").read_text() == (base / "val.jsonl").read_text()
-    assert [f["world"] for f in json.loads((out / "flights.json").read_text())] == ["worldgen:40000",
-                                                                                   "worldgen:40001"]
+    assert [r["world"] for r in read_jsonl(out / "dagger.jsonl")] == ["worldgen:40000"] * 5 + \
+        ["worldgen:40001"] * 5 + ["worldgen:40002"] * 5
+    train, val = read_jsonl(out / "train.jsonl"), read_jsonl(out / "val.jsonl")
+    assert len(train) == 3 + 2 * 10 and not any(r["world"] == "worldgen:40002" for r in train)
+    assert len(val) == 2 + 5 and [r["world"] for r in val[2:]] == ["worldgen:40002"] * 5
+    assert [f["world"] for f in json.loads((out / "flights.json").read_text())] == [
+        "worldgen:40000", "worldgen:40001", "worldgen:40002"]
+    # Merged again without flying, all worlds into training once.
+    monkeypatch.setattr(mod, "_one", None)
+    assert mod.main(["--out", str(out), "--base", str(base), "--merge-only"]) == 0
+    assert len(read_jsonl(out / "train.jsonl")) == 3 + 15 and len(read_jsonl(out / "val.jsonl")) == 2
     with pytest.raises(SystemExit):  # a base folder without train.jsonl: refused before any flight
         mod.main(["--out", str(out), "--base", str(tmp_path / "none")])
     assert "no train.jsonl there" in capsys.readouterr().err
