@@ -37,6 +37,17 @@ def test_shortest_path_goes_through_the_doorways():
     assert flights.shortest_path_m(plan, (2.0, 2.0)) == pytest.approx(expect, rel=1e-6)
 
 
+def test_a_landing_beside_the_pad_is_counted_apart_from_the_landings_on_it():
+    base = {"policy": "llm", "collisions": 0, "commands_by_source": {}, "llm_latency_ms": {"median": None}}
+    results = [dict(base, seed=0, outcome="direct", landed_on_pad=True, landed_off_pad=False),
+               dict(base, seed=1, outcome="wandering", landed_on_pad=False, landed_off_pad=True),
+               dict(base, seed=2, outcome="failure", landed_on_pad=False, landed_off_pad=False)]
+    s = flights.summarise(results, ["llm"])["llm"]
+    assert (s["success"], s["landed_off_pad"]) == (1, 1)
+    table = flights.markdown({"llm": s})
+    assert "| landed on the pad | 1 (33 %" in table and "| landed beside the pad | 1 |" in table
+
+
 def test_wilson_interval():
     lo, hi = flights.wilson(10, 20)
     assert lo == pytest.approx(0.299, abs=0.002) and hi == pytest.approx(0.701, abs=0.002)
@@ -102,7 +113,10 @@ def test_two_rule_trials_end_to_end(tmp_path):
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["policies"]["rule"]["trials"] == 2
     assert (tmp_path / "outcomes.png").exists() and (tmp_path / "summary.md").exists()
-    assert len(list((tmp_path / "trials").glob("rule-seed*.json"))) == 2
+    trials = [json.loads(f.read_text()) for f in (tmp_path / "trials").glob("rule-seed*.json")]
+    assert len(trials) == 2
+    for t in trials:  # 40 s: still flying, so neither landed nor a miss distance
+        assert t["landed_off_pad"] is False and t["pad_miss_m"] is None and len(t["final_position"]) == 2
 
 
 def test_a_sigterm_to_the_runner_stops_its_trials_too(tmp_path):

@@ -143,9 +143,18 @@ def trial_metrics(report: dict, log_arrays: dict, plan, offsets_mm: dict[str, in
             landed_t = t
     llm_ms = report.get("llm_ms") or []
     breaches = int(report["shield_breaches"])
+    final = report.get("final_position")
+    landed = bool(report.get("landed"))
+    pad = plan.pad
     return {
         "outcome": outcome,
         "landed_on_pad": on_pad,
+        # On the ground after flying but outside the pad (and its margin): the
+        # mission thought it was over the pad, or landed for another reason.
+        "landed_off_pad": landed and not on_pad,
+        "final_position": final,
+        "pad_miss_m": (round(math.hypot(final[0] - pad.x, final[1] - pad.y), 3)
+                       if landed and final is not None and pad is not None else None),
         "rooms": rooms,
         "time_to_land_s": landed_t if on_pad else None,
         "path_length_m": round(path, 3),
@@ -346,6 +355,7 @@ def summarise(results: list[dict], policies: list[str]) -> dict:
             "success": len(ok),
             "success_rate": round(len(ok) / n, 3) if n else 0.0,
             "success_ci95": [round(lo, 3), round(hi, 3)],
+            "landed_off_pad": sum(1 for r in rs if r.get("landed_off_pad")),
             "outcomes": {o: sum(1 for r in rs if r.get("outcome") == o) for o in OUTCOMES},
             "failed_trials": [{"seed": r.get("seed"), "reason": r.get("reason")} for r in rs if r.get("failed")],
             "no_collision_rate": round(sum(1 for r in rs if r.get("collisions", 0) == 0 and not r.get("failed")) / n, 3) if n else 0.0,
@@ -373,6 +383,7 @@ def markdown(summary: dict) -> str:
         ("trials", lambda s: str(s["trials"])),
         ("landed on the pad", lambda s: f"{s['success']} ({100 * s['success_rate']:.0f} %, 95 % CI "
                                         f"{100 * s['success_ci95'][0]:.0f}–{100 * s['success_ci95'][1]:.0f} %)"),
+        ("landed beside the pad", lambda s: str(s.get("landed_off_pad", 0))),
         *[(OUTCOME_LABELS[o], (lambda o: lambda s: str(s["outcomes"][o]))(o)) for o in OUTCOMES],
         ("trials without a collision", lambda s: f"{100 * s['no_collision_rate']:.0f} %"),
         ("collisions (all trials)", lambda s: str(s["collisions"])),
