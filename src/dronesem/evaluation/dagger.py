@@ -26,19 +26,13 @@ data folder).
 from __future__ import annotations
 
 import copy
-import math
 import tempfile
 import time
 from pathlib import Path
 
-from ..decide.structured_input import MEMORY, dumps
-from .scenes import object_record
-from .teacher import round_label
-
-
-def decimals_of(config: dict) -> tuple:
-    d = config["llm"]["max_decimals"]
-    return tuple(d) if isinstance(d, list) else (d,) * 4
+from ..decide.structured_input import MEMORY
+from .scenes import rule_label, scene_line
+from .teacher import decimals_of
 
 
 class DecisionTap:
@@ -62,17 +56,10 @@ class DecisionTap:
     def _record(self, j, objects, d) -> None:
         if not j.data.get(MEMORY):
             raise ValueError("J_k carries no rule state: DAgger data needs llm.memory: rule and policy llm")
-        vx, vy, vz, yaw = round_label(d.vx, d.vy, d.vz, d.yaw, self.decimals)
-        st = self.trial.sim.vehicle.state
-        x, y = float(st.pos[0]), float(st.pos[1])
-        alt = self.trial.sim.vehicle.altitude
-        self.records.append({
-            "input": dumps(j.data), "label": {"vx": vx, "vy": vy, "vz": vz, "yaw": yaw},
-            "why": f"rule {j.data[MEMORY]}", "objects": [object_record(o) for o in objects],
-            "world": self.world_name,
-            "pose": [round(x, 3), round(y, 3), round(alt, 3), round(math.degrees(float(st.yaw)), 1)],
-            "room": self.trial.sim.plan.room_at(x, y),
-        })
+        v = self.trial.sim.vehicle
+        x, y = float(v.state.pos[0]), float(v.state.pos[1])
+        self.records.append(scene_line(j, rule_label(d, self.decimals, j.data[MEMORY]), objects, self.world_name,
+                                       self.trial.sim.plan, x, y, v.altitude, float(v.state.yaw)))
 
 
 def student_config(base: dict, world_path: str, seed: int) -> dict:

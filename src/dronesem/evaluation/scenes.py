@@ -72,6 +72,23 @@ def object_record(o: DetectedObject) -> dict:
     return {k: d[k] for k in OBJECT_FIELDS}
 
 
+def rule_label(d, decimals: tuple, mode: str) -> Label:
+    """The label of a rule-policy decision ``d`` made from the state ``mode``."""
+    vx, vy, vz, yaw = round_label(d.vx, d.vy, d.vz, d.yaw, decimals)
+    return Label(vx, vy, vz, yaw, f"rule {mode}")
+
+
+def scene_line(j: StructuredInput, label: Label, objects, world: str, plan: FloorPlan, x: float, y: float,
+               alt: float, yaw: float) -> dict:
+    """One scene line: J_k, its label and where it was (``yaw``: world, rad)."""
+    return {
+        "input": dumps(j.data), "label": label.as_dict(), "why": label.why,
+        "objects": [object_record(o) for o in objects],
+        "world": world, "pose": [round(x, 3), round(y, 3), round(alt, 3), round(math.degrees(yaw), 1)],
+        "room": plan.room_at(x, y),
+    }
+
+
 def objects_from_record(items: list[dict]) -> list[DetectedObject]:
     return [msgspec.convert(o, DetectedObject) for o in items]
 
@@ -162,20 +179,13 @@ class SceneMaker:
                ) -> tuple[dict, object]:
         """The scene line of an observation, labelled by the planner, or with ``rule``
         (a :class:`RulePolicy` that has followed this flight) by the rule policy."""
-        lab = self.teacher.label(x, y, yaw, obs.j.adjusted) if rule is None else self._rule_label(obs, rule)
-        rec = {
-            "input": dumps(obs.j.data), "label": lab.as_dict(), "why": lab.why,
-            "objects": [object_record(o) for o in obs.detections.objects],
-            "world": self.world_name, "pose": [round(x, 3), round(y, 3), round(alt, 3), round(math.degrees(yaw), 1)],
-            "room": self.plan.room_at(x, y),
-        }
-        return rec, lab
-
-    def _rule_label(self, obs: Observation, rule) -> Label:
-        mode = rule.memory()
-        d = rule.decide(obs.j.adjusted, list(obs.detections.objects), self.config)
-        vx, vy, vz, yaw = round_label(d.vx, d.vy, d.vz, d.yaw, self.teacher.decimals)
-        return Label(vx, vy, vz, yaw, f"rule {mode}")
+        if rule is None:
+            lab = self.teacher.label(x, y, yaw, obs.j.adjusted)
+        else:
+            mode = rule.memory()
+            lab = rule_label(rule.decide(obs.j.adjusted, list(obs.detections.objects), self.config),
+                             self.teacher.decimals, mode)
+        return scene_line(obs.j, lab, obs.detections.objects, self.world_name, self.plan, x, y, alt, yaw), lab
 
     # --- poses ---------------------------------------------------------------------------------
     def random_pose(self, near_wall: bool = False) -> tuple[float, float, float, float]:

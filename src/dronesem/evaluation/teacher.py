@@ -87,6 +87,12 @@ class Label:
         return {"vx": self.vx, "vy": self.vy, "vz": self.vz, "yaw": self.yaw}
 
 
+def decimals_of(config: dict) -> tuple:
+    """``llm.max_decimals`` per key (vx, vy, vz, yaw): the rounding of a label."""
+    d = config["llm"]["max_decimals"]
+    return tuple(d) if isinstance(d, list) else (d,) * 4
+
+
 def round_label(vx: float, vy: float, vz: float, yaw: float, decimals=(1, 1, 1, 2)) -> tuple:
     # +0.0 turns -0.0 into 0.0: the text "-0.0" is not what a label means.
     return tuple(round(float(v), int(d)) + 0.0 for v, d in zip((vx, vy, vz, yaw), decimals))
@@ -217,8 +223,7 @@ class Teacher:
         self.config = config
         self.p = params or TeacherParams()
         self.route = RoutePlanner(plan, self.p)
-        self.decimals = tuple(config["llm"]["max_decimals"]) if isinstance(config["llm"]["max_decimals"], list) \
-            else (config["llm"]["max_decimals"],) * 4
+        self.decimals = decimals_of(config)
 
     def label(self, x: float, y: float, yaw_world: float, adjusted: dict[str, int | None]) -> Label:
         """``yaw_world``: the heading in the world frame (rad, counter-clockwise
