@@ -156,6 +156,55 @@ def test_the_shield_slows_a_decision_toward_a_jamb_in_the_corridor(bus_config):
             c = wait_for(sub, lambda c: c.source == "llm" and "slowed" in c.reason, feed=feed)
             assert c.vx == pytest.approx(0.5 * (270 - 30) / 270)
             assert "slowed: front 270 mm (depth corridor)" in c.reason
+
+            def feed_open():  # the beam sees nothing in range: through a doorway, beside its jamb
+                pub.send(_sensors(front=None))
+                depth_pub.send(_depth(350))
+
+            c = wait_for(sub, lambda c: c.source == "llm" and "front 220 mm" in c.reason, feed=feed_open)
+            assert c.vx == pytest.approx(0.5 * (220 - 30) / 270)
+    finally:
+        pub.close()
+        depth_pub.close()
+        sub.close()
+
+
+def test_between_decisions_the_shield_sends_the_decision_again_slowed_and_sliding(bus_config):
+    """At 0.5 m/s the drone flies 0.25 m between two decisions: a jamb seen after one is
+    sent goes to the vehicle at once (source "shield"): slower, sliding away from the
+    jamb's side, with what is left of its turn by the vehicle's heading."""
+    from test_decide_orchestrator import FakeVehicle, ScriptedBackend, running, wait_for
+
+    class TurningVehicle(FakeVehicle):
+        now_heading = 1.0
+
+        def heading(self):
+            return self.now_heading
+
+    bus_config["orchestrator"]["decision_hz"] = 0.5  # 2 s between decisions: the re-send comes between
+    backend = ScriptedBackend('{"output":{"vx":0.5,"vy":0.0,"vz":0.0,"yaw":0.2}}')
+    vehicle = TurningVehicle()
+    pub, depth_pub, sub = Publisher("sensors", bus_config), Publisher("depth", bus_config), Subscriber(
+        "commands", bus_config)
+    ahead = [None]
+    try:
+        with running(bus_config, vehicle=vehicle, backend=backend):
+            def feed():
+                pub.send(_sensors(front=None))  # the beam sees through the doorway
+                depth_pub.send(_depth(ahead[0]))
+
+            c = wait_for(sub, lambda c: c.source == "llm", feed=feed)
+            assert (c.vx, c.vy, c.yaw) == pytest.approx((0.5, 0.0, 0.2))
+            t_llm = time.monotonic()
+            vehicle.now_heading = 1.1  # half the turn made
+            ahead[0] = 330  # 200 mm adjusted, on the right of the beam
+            c = wait_for(sub, lambda c: c.source == "shield", feed=feed)
+            assert time.monotonic() - t_llm < 1.5  # before the next decision
+            assert c.vx == pytest.approx(0.5 * (200 - 30) / 270) and c.vy == pytest.approx(-0.15)
+            assert c.yaw == pytest.approx(0.1)  # the rest of the turn, not all of it again
+            assert "slid left from a jamb 200 mm ahead" in c.reason
+            sent = vehicle.of("velocity")[-1]
+            assert sent[1:] == pytest.approx((c.vx, c.vy, 0.0, 0.1))
     finally:
         pub.close()
         depth_pub.close()

@@ -132,3 +132,52 @@ def test_a_stalled_approach_is_given_up_and_rests_before_another(approach):
     approach.sent(0.3, 0.0, 0.0, 31.0)
     approach.command(35.0)
     assert not approach.stalled(35.0) and not approach.stalled(49.0)
+
+
+def test_the_vehicle_heading_turns_the_target_not_the_yaws_sent(approach):
+    """A relative yaw counts from where the drone points when it arrives: a turn
+    the next set-point cut short must not be taken for whole (it landed beside the pad)."""
+    approach.observe_heading(1.0)
+    approach.sighting(_pad_at(2.0, 2.0), 0.0)  # 45° right
+    approach.sent(*approach.command(0.0), 0.0)  # the stop
+    vx, vy, yaw = approach.command(0.0)
+    approach.sent(vx, vy, yaw, 0.0)  # 0.5 rad asked for ...
+    approach.observe_heading(1.2)  # ... 0.2 turned
+    assert math.degrees(approach.target.bearing_rad) == pytest.approx(45 - math.degrees(0.2), abs=0.01)
+    # flying: the velocity is turned by the heading at its receipt, as ArduCopter does
+    approach.observe_heading(1.0 + math.pi / 4)
+    vx, vy, yaw = approach.command(0.5)
+    assert (vx, vy) == pytest.approx((0.3, 0.0), abs=1e-9)
+    approach.sent(vx, vy, yaw, 0.5)
+    approach.observe_heading(1.0)  # a yaw while it flies does not swing the travel
+    approach.command(3.5)  # 0.9 m along the old heading
+    assert approach.target.distance_m == pytest.approx(math.hypot(2, 2) - 0.9, abs=1e-6)
+    assert math.degrees(approach.target.bearing_rad) == pytest.approx(45, abs=0.01)
+    # no heading from the vehicle: the yaws sent are summed
+    approach.observe_heading(None)
+    approach.sent(0.0, 0.0, -0.3, 3.5)
+    assert math.degrees(approach.target.bearing_rad) == pytest.approx(45 + math.degrees(0.3), abs=0.01)
+
+
+def test_an_approach_from_a_cut_box_faces_the_pad_and_flies_only_once_it_is_whole(approach):
+    """A pad at the side of the view is cut by the border, its centre inward of the
+    pad's: flown on from it, the drone landed beside the pad."""
+    from dronesem.decide.pad_approach import CONFIRM_WAIT_S
+
+    cut = _pad_at(1.5, 1.0, bbox=(280, 120, 319, 160))  # cut by the right border
+    assert approach.sighting(cut, 0.0) is Sighting.PLACED and approach.provisional
+    approach.sent(*approach.command(0.0), 0.0)  # the stop
+    vx, vy, yaw = approach.command(0.1)
+    assert (vx, vy) == (0.0, 0.0) and yaw > 0  # it turns to face it, no nearer
+    approach.sent(vx, vy, yaw, 0.1)
+    assert approach.command(0.6) == (0.0, 0.0, 0.0)  # faced: it waits for a whole box
+    assert approach.command(0.6 + CONFIRM_WAIT_S - 0.1) == (0.0, 0.0, 0.0)
+    assert approach.sighting(_pad_at(2.0, 0.2), 1.0) is Sighting.PLACED and not approach.provisional
+    assert approach.target.right_m == pytest.approx(0.2)  # the whole box's place
+    vx, vy, yaw = approach.command(1.0)
+    assert vx > 0  # and it flies
+    # no whole box comes (too near to see whole): after the wait it flies on the cut one
+    late = PadApproach(load_config(None, []))
+    late.sighting(_pad_at(1.0, 0.05, bbox=(100, 200, 150, 239)), 0.0)
+    late.sent(*late.command(0.0), 0.0)
+    assert late.command(0.5) == (0.0, 0.0, 0.0) and late.command(0.5 + CONFIRM_WAIT_S + 0.1)[0] > 0

@@ -38,6 +38,7 @@ import msgspec
 
 from .. import clock
 from ..config import ConfigError
+from ..conventions import wrap_pi
 from ..messages import Command
 from ..node import Node
 from ..perception import corridor
@@ -48,6 +49,9 @@ from .structured_input import MEMORY_FORMS, StructuredInput, build
 
 log = logging.getLogger("dronesem.orchestrator")
 
+DECISION_SOURCES = ("llm", "rule", "fallback")  # what decides while exploring (the shield re-sends these)
+GOVERN_PERIOD_S = 0.1  # the decision flying is sent again at most this often ...
+GOVERN_STEP_MPS = 0.03  # ... and only when the shield changes it by this much
 INPUT_TOPICS = ("detections", "scene", "sensors", "depth", "telemetry", "control")
 
 
@@ -248,6 +252,9 @@ class Orchestrator(Node):
         # The scene in J_k, when its text was first shown, when it arrived (_scene).
         self._scene_held: tuple[Any, float, float] | None = None
         self._owed = False  # a tick found the LLM busy but not late: its answer is that tick's decision
+        # The decision flying (as decided, as sent, when, the heading it turns to): _govern.
+        self._flying: tuple[Command, Command, float, float | None] | None = None
+        self._governed_at = -math.inf
 
     # --- set-up ------------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -314,10 +321,13 @@ class Orchestrator(Node):
             self._control(c.action, c.origin)
         for s in self.sm.msgs["sensors"]:
             self.on_sensors(s)
+        self.approach.observe_heading(self._heading())
         if self.sm.updated["detections"] or self.sm.updated.get("frames"):
             self._check_pad(self.latest.get("detections"), self.latest.get("frames"))
         self._collect_result(now)
         self._tick(now)
+        if self.sm.updated["sensors"] or self.sm.updated["depth"]:
+            self._govern(now)
         if self.mission is not None:
             try:
                 self.info["mission"] = self.mission.info()
@@ -353,6 +363,7 @@ class Orchestrator(Node):
                 self.next_decision = clock.monotonic()
             return
         self.reflex_active = True
+        self._flying = None
         self.counts["reflex"] += 1
         cmd = self._command(r.vx, r.vy, r.vz, 0.0, "reflex", r.reason, src=[s.src_stamp])
         now = clock.monotonic()
@@ -566,7 +577,13 @@ class Orchestrator(Node):
         self._accept(cmd)
 
     def _accept(self, cmd: Command) -> None:
+        decision = cmd
         cmd = self._slowed(cmd)
+        if cmd.source in DECISION_SOURCES:
+            heading = self._heading()
+            self._flying = (decision, cmd, clock.monotonic(), None if heading is None else heading + cmd.yaw)
+        else:
+            self._flying = None
         self.counts[cmd.source] = self.counts.get(cmd.source, 0) + 1
         self.last_valid_decision = clock.monotonic()
         self.hold = ""
@@ -584,6 +601,7 @@ class Orchestrator(Node):
         if self.hold != key:
             log.info("hover: %s", reason)
         self.hold, self._hold_last_send = key, now
+        self._flying = None
         self.counts[source] = self.counts.get(source, 0) + 1
         cmd = self._command(0.0, 0.0, 0.0, 0.0, source, reason, src=[])
         if self.vehicle is not None and self._exploring():
@@ -645,6 +663,16 @@ class Orchestrator(Node):
             # A marker sighting alone places no pad: land here (saying how it was seen).
             self._land("landing pad seen" + self.mission.sighting_text())
 
+    def _heading(self) -> float | None:
+        """The flight controller's heading, fresh, for the pad approach's dead reckoning."""
+        get = getattr(self.vehicle, "heading", None)
+        if get is None:
+            return None
+        try:
+            return get()
+        except Exception:
+            return None
+
     def _nearest_mm(self, depth) -> float | None:
         """The nearest adjusted horizontal clearance, the depth corridor's ahead included."""
         near = [v for s, v in self.adjusted.items() if s in shield.HORIZONTAL and v is not None]
@@ -678,23 +706,61 @@ class Orchestrator(Node):
 
     # --- commands ----------------------------------------------------------------------------------------
     def _slowed(self, cmd: Command) -> Command:
-        """Shield layer 3 on a decision: slower toward a near side (decide/shield.py).
-        The pad approach too: it dead-reckons by the set-points sent, slowed ones
-        included (decide/pad_approach.py)."""
+        """Shield layer 3 on a decision: slower toward a near side, and sliding away
+        from a jamb the depth corridor sees beside the front beam (decide/shield.py).
+        The pad approach is slowed too (it dead-reckons by the set-points sent, slowed
+        ones included: decide/pad_approach.py), but it slides not: it aims by its own line check."""
         near_by = dict(self.adjusted)
         depth = self._fresh("depth", self.oc.depth_max_age_s, clock.monotonic())
         ahead = corridor.adjusted_ahead(depth, self.config)
-        by_corridor = ahead is not None and near_by.get("front") is not None and ahead[0] < near_by["front"]
+        front = near_by.get("front")
+        # The beam out of range (None) through a doorway is exactly when a jamb beside it counts.
+        by_corridor = ahead is not None and (front is None or ahead[0] < front)
         if by_corridor:
             near_by["front"] = ahead[0]  # what the frame would meet beside the beam (perception/corridor.py)
         vx, vy, vz, sides = shield.slow_near(cmd.vx, cmd.vy, cmd.vz, near_by,
                                              self.scfg.reflex_mm, self.scfg.slow_mm)
-        if not sides:
+        slid = None
+        if (cmd.source in DECISION_SOURCES and cmd.vx > 0
+                and corridor.jamb_beside(ahead, front, self.scfg.slow_mm)):
+            slid = shield.slide_from_jamb(vy, ahead, near_by, self.scfg.slow_mm)
+            if slid is not None:
+                vy = slid[0]
+        if not sides and slid is None:
             return cmd
         self.counts["slowed"] = self.counts.get("slowed", 0) + 1
         near = ", ".join(f"{s} {near_by[s]} mm" + (" (depth corridor)" if s == "front" and by_corridor else "")
                          for s in sides)
-        return msgspec.structs.replace(cmd, vx=vx, vy=vy, vz=vz, reason=f"{cmd.reason}; slowed: {near}")
+        what = [f"slowed: {near}"] if sides else []
+        if slid is not None:
+            what.append(f"slid {slid[1]} from a jamb {ahead[0]} mm ahead")
+        return msgspec.structs.replace(cmd, vx=vx, vy=vy, vz=vz, reason=f"{cmd.reason}; {'; '.join(what)}")
+
+    def _govern(self, now: float) -> None:
+        """Shield layer 3 between decisions: the decision flying is checked again
+        against the newest ToF and depth corridor and, where they call for it, sent
+        again slowed or sliding (source "shield"), with what is left of its turn by
+        the vehicle's heading. At 0.5 m/s the drone flies 0.25 m between two
+        decisions: a jamb first seen 0.3 m off was met before the next one."""
+        f = self._flying
+        if f is None or self.mode is not Mode.DECIDING or self.reflex_active or self.landing:
+            return
+        decision, sent, at, heading_to = f
+        if now - at > 2.0 / self.oc.decision_hz or now - self._governed_at < GOVERN_PERIOD_S:
+            return
+        new = self._slowed(decision)
+        if max(abs(new.vx - sent.vx), abs(new.vy - sent.vy), abs(new.vz - sent.vz)) < GOVERN_STEP_MPS:
+            return
+        heading = self._heading()
+        yaw = 0.0 if heading_to is None or heading is None else wrap_pi(heading_to - heading)
+        cmd = msgspec.structs.replace(new, yaw=yaw, source="shield",
+                                      reason=f"shield: the {decision.source} decision again; " +
+                                      (new.reason.split("; ", 1)[1] if "; " in new.reason else "clear again"))
+        self._governed_at = now
+        self._flying = (decision, cmd, at, heading_to)
+        self.counts["shield"] = self.counts.get("shield", 0) + 1
+        self._to_vehicle(cmd)
+        self.pub.send(cmd)
 
     def _command(self, vx, vy, vz, yaw, source: str, reason: str, src: list, llm_ms=None, raw=None,
                  llm_tokens=None) -> Command:

@@ -26,15 +26,25 @@ z forward) is turned into the body frame with the camera's downward pitch.
   in view, every sighting re-aims, and the front beam and the shield's slow zone
   look where it flies.
 - **Dead reckoning.** Close in, the pad drops out of the camera's view. The
-  target is carried in the body frame by every set-point sent since the last
-  sighting (:meth:`PadApproach.sent`: velocity × time, then the set-point's
-  yaw), so a set-point the slow zone shortened counts as what it is. The drone
-  lands once the target is within ``mission.land_within_m``.
+  target is kept in a level frame fixed to the ground (north, east from the
+  drone) and carried by every set-point sent since the last sighting
+  (:meth:`PadApproach.sent`: the velocity turned by the heading at its receipt,
+  as ArduCopter does, × time), so a set-point the slow zone shortened counts as
+  what it is. The heading is the flight controller's (ATTITUDE, through
+  :meth:`PadApproach.observe_heading`), not the sum of the yaws sent: a new
+  set-point's relative yaw counts from where the drone points *then*, so a turn
+  the next set-point cut short was taken for whole, and the approach landed 0.7
+  to 1 m beside the pad. With no heading from the vehicle the sent yaws are
+  summed. The drone lands once the target is within ``mission.land_within_m``.
 - **Cut boxes.** A pad box cut by the image border is not the pad: its centre
   lies inward of the pad's, and close in (the near edge below the view) its
   centre's ray meets the floor beyond the pad. Flown on, such a sighting put the
   drone down 0.5 m past the pad's centre, against the bed beside it. So while
   an approach flies, a cut sighting does not re-aim it; only a whole box does.
+  An approach that starts from a cut box (the pad at the side of the view) only
+  turns to face it, and waits up to ``CONFIRM_WAIT_S`` faced, until a whole box
+  places it: flown on from the cut box, the target lay 0.4 m short of the pad's
+  side and the drone landed beside it.
 - **Stalls.** No 0.2 m of progress for ``mission.approach_stall_s`` (pressed
   against something the line check did not see): the approach is given up, and
   for as long again the policy explores before a sighting may start another.
@@ -51,6 +61,7 @@ from ..perception.corridor import free_along_mm, profile_bearings_deg
 
 BORDER_PX = 2.0  # a box edge this near the image border is cut by it
 PROGRESS_M = 0.2  # the progress a stall check asks for within approach_stall_s
+CONFIRM_WAIT_S = 2.0  # faced, an approach placed from a cut box waits this long for a whole one
 
 
 class Sighting(enum.StrEnum):
@@ -65,6 +76,8 @@ class Sighting(enum.StrEnum):
 
 @dataclass
 class Target:
+    """A point in the body frame (forward, right), as the approach sees it now."""
+
     forward_m: float
     right_m: float
     seen_at: float  # clock.monotonic()
@@ -76,6 +89,26 @@ class Target:
     @property
     def bearing_rad(self) -> float:
         return math.atan2(self.right_m, self.forward_m)
+
+
+@dataclass
+class GroundPoint:
+    """A point kept level and fixed to the ground: metres north and east of the drone."""
+
+    north_m: float
+    east_m: float
+    seen_at: float
+
+
+def to_ground(forward_m: float, right_m: float, heading: float) -> tuple[float, float]:
+    """Body (forward, right) to (north, east) at ``heading`` (rad, clockwise from north)."""
+    c, s = math.cos(heading), math.sin(heading)
+    return forward_m * c - right_m * s, forward_m * s + right_m * c
+
+
+def to_body(north_m: float, east_m: float, heading: float) -> tuple[float, float]:
+    c, s = math.cos(heading), math.sin(heading)
+    return north_m * c + east_m * s, east_m * c - north_m * s
 
 
 def body_position(center_m: list[float], pitch_rad: float) -> tuple[float, float]:
@@ -155,29 +188,62 @@ class PadApproach:
         self._settle = False  # the first set-point of an approach stops the drone before it turns
         self.pitch = math.radians(camera_pitch_deg(config))
         self.pad_class = str(m["pad_class"])
-        self.target: Target | None = None
-        self.via: Target | None = None  # a way point round what blocks the line to the pad
-        self._flying: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the last set-point sent (vx, vy, t)
+        self._target: GroundPoint | None = None
+        self._via: GroundPoint | None = None  # a way point round what blocks the line to the pad
+        self.heading = 0.0  # rad, clockwise from north: the vehicle's, or the sum of the yaws sent
+        self.heading_measured = False
+        self.provisional = False  # placed from a cut box: turn to face it, fly once a whole box places it
+        self._faced_at: float | None = None  # when a provisional target was first faced
+        self._flying: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the last set-point: (north, east m/s, t)
         self._best: tuple[float, float] = (math.inf, 0.0)  # (nearest distance so far, when)
         self.resting_until = -math.inf
         self.last_blocked: str = ""
 
     @property
     def active(self) -> bool:
-        return self.target is not None
+        return self._target is not None
+
+    def _body(self, p: GroundPoint | None) -> Target | None:
+        if p is None:
+            return None
+        f, r = to_body(p.north_m, p.east_m, self.heading)
+        return Target(f, r, p.seen_at)
+
+    @property
+    def target(self) -> Target | None:
+        """The pad, body frame, by the latest heading."""
+        return self._body(self._target)
+
+    @property
+    def via(self) -> Target | None:
+        """The way point round what blocks the line to the pad, body frame (None: straight on)."""
+        return self._body(self._via)
+
+    def observe_heading(self, heading: float | None) -> None:
+        """The vehicle's heading (rad, clockwise from north; ATTITUDE's yaw), or None
+        when it has none fresh: the yaws sent are summed instead."""
+        self.heading_measured = heading is not None
+        if heading is not None:
+            self.heading = float(heading)
 
     def pad_position(self, detections, whole_only: bool = False) -> tuple[float, float] | None:
         """The nearest pad in these detections with a 3D position, body frame;
         with ``whole_only``, of the boxes clear of the image border only."""
+        best = self._nearest_pad(detections, whole_only)
+        return None if best is None else best[:2]
+
+    def _nearest_pad(self, detections, whole_only: bool) -> tuple[float, float, bool] | None:
+        """(forward, right, cut by the border) of the nearest pad, or None."""
         best = None
         for obj in getattr(detections, "objects", None) or []:
             if obj.class_name != self.pad_class or not obj.center_m or float(obj.center_m[2]) <= 0:
                 continue
-            if whole_only and cut_by_border(obj.bbox, detections):
+            cut = cut_by_border(obj.bbox, detections)
+            if whole_only and cut:
                 continue
             f, r = body_position(obj.center_m, self.pitch)
-            if best is None or math.hypot(f, r) < math.hypot(*best):
-                best = (f, r)
+            if best is None or math.hypot(f, r) < math.hypot(best[0], best[1]):
+                best = (f, r, cut)
         return best
 
     def sighting(self, detections, now: float, depth=None, nearest_mm: float | None = None) -> Sighting:
@@ -188,7 +254,8 @@ class PadApproach:
         adjusted horizontal clearance (the depth corridor's included): under
         ``mission.approach_room_mm`` no approach starts (turning there would
         swing a corner of the frame into what is that near)."""
-        pos = self.pad_position(detections, whole_only=self.active)
+        nearest = self._nearest_pad(detections, whole_only=self.active)
+        pos = None if nearest is None else nearest[:2]
         if pos is None:
             return Sighting.KEPT if self.active and self.pad_position(detections) is not None else Sighting.NONE
         if not self.active and now < self.resting_until:
@@ -203,50 +270,47 @@ class PadApproach:
             if via is None:
                 self.last_blocked = (f"the way to the pad ({math.hypot(*pos):.1f} m) is not free in the "
                                      f"depth map, nor a way round")
-                self.target = self.via = None
+                self._target = self._via = None
                 return Sighting.BLOCKED
-        self.via = None if via is None else Target(via[0], via[1], now)
-        if self.target is None:
+        if not self.active:
+            self._faced_at = None
+        self.provisional = nearest[2]  # re-aiming a flying approach, only a whole box comes here
+        self._advance(now)  # the set-point flying now carries the new sighting on from here
+        self._via = None if via is None else GroundPoint(*to_ground(via[0], via[1], self.heading), now)
+        if self._target is None:
             self._best = (math.inf, now)
             self._settle = True
-        self.target = Target(pos[0], pos[1], now)
-        self._flying = (self._flying[0], self._flying[1], now)
+        self._target = GroundPoint(*to_ground(pos[0], pos[1], self.heading), now)
         return Sighting.PLACED
 
     def _advance(self, now: float) -> None:
         """Carry the target by the last set-point's velocity since it was sent (or
         since the last sighting)."""
-        t = self.target
-        if t is None:
-            return
-        vx, vy, since = self._flying
+        vn, ve, since = self._flying
         dt = max(0.0, min(now - since, 3.0))  # ArduCopter stops 3 s after the last set-point
-        for p in (t, self.via):
+        for p in (self._target, self._via):
             if p is not None:
-                p.forward_m -= vx * dt
-                p.right_m -= vy * dt
-        self._flying = (vx, vy, now)
+                p.north_m -= vn * dt
+                p.east_m -= ve * dt
+        self._flying = (vn, ve, now)
 
     def sent(self, vx: float, vy: float, yaw: float, now: float) -> None:
-        """A set-point went to the vehicle (any source): carry the target by the
-        one before it, then turn it by this one's heading change (``yaw``, + right)."""
-        if self.target is None:
-            self._flying = (vx, vy, now)
-            return
+        """A set-point went to the vehicle (any source): carry the target by the one
+        before it; this one flies along the heading at its receipt. Without a
+        measured heading, its yaw (+ right) is taken as turned."""
         self._advance(now)
-        c, s = math.cos(yaw), math.sin(yaw)
-        for p in (self.target, self.via):
-            if p is not None:
-                p.forward_m, p.right_m = p.forward_m * c + p.right_m * s, p.right_m * c - p.forward_m * s
-        self._flying = (vx, vy, now)
+        vn, ve = to_ground(vx, vy, self.heading)
+        self._flying = (vn, ve, now)
+        if not self.heading_measured:
+            self.heading = (self.heading + yaw + math.pi) % (2 * math.pi) - math.pi
 
     def give_up(self, now: float) -> None:
-        self.target = self.via = None
+        self._target = self._via = None
         self.resting_until = now + self.stall_s
 
     def stalled(self, now: float) -> bool:
         """No PROGRESS_M nearer within ``approach_stall_s`` (0: never)."""
-        if self.target is None or self.stall_s <= 0:
+        if self._target is None or self.stall_s <= 0:
             return False
         d = self.target.distance_m
         best, since = self._best
@@ -267,10 +331,20 @@ class PadApproach:
         if self._settle:
             self._settle = False
             return 0.0, 0.0, 0.0
-        if self.via is not None and self.via.distance_m <= max(self.land_within_m, VIA_REACHED_M):
-            self.via = None  # reached: on to the pad (the next sighting checks its line again)
-        if self.via is not None:
-            t = self.via
+        if self.provisional:
+            b = t.bearing_rad
+            if abs(b) > self.face_rad:
+                return 0.0, 0.0, max(-self.turn_rad, min(self.turn_rad, b))
+            if self._faced_at is None:
+                self._faced_at = now
+            if now - self._faced_at < CONFIRM_WAIT_S:
+                return 0.0, 0.0, 0.0  # faced: the next frames see it whole, or it is too near to
+            self.provisional = False
+        via = self.via
+        if via is not None and via.distance_m <= max(self.land_within_m, VIA_REACHED_M):
+            self._via = via = None  # reached: on to the pad (the next sighting checks its line again)
+        if via is not None:
+            t = via
             d = t.distance_m
         b = t.bearing_rad
         if abs(b) > self.face_rad:

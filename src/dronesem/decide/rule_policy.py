@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 
 from ..link import codec
 from ..messages import DetectedObject
+from ..perception import corridor
 from . import shield
 from .structured_input import bearing_deg, object_distance_m
 
@@ -142,9 +143,8 @@ class _Inputs:
 
 _SIGN_OF = {"right": 1.0, "left": -1.0}
 OPPOSITE_SIDE = {"right": "left", "left": "right"}
-SLIDE_SPEED = 0.15  # m/s across, away from a jamb beside the beam (75 mm a decision at 2 Hz)
+SLIDE_SPEED = shield.JAMB_SLIDE_SPEED  # m/s across, away from a jamb beside the beam
 SLIDE_STEPS = 6  # decisions of sliding before it turns instead (the corridor is 400 mm wide)
-JAMB_MARGIN_MM = 300  # the front beam must see this much farther than the corridor for a jamb
 
 
 class RulePolicy:
@@ -219,7 +219,7 @@ class RulePolicy:
         # well past it. A wall ahead, square or at a slant, is about as near in both:
         # that is a turn, not a slide (turning from every near corridor reading, at
         # rule_block_mm, turned the drone away from doorways not met square on).
-        jamb = ahead is not None and ahead[0] < stop and (front_eff is None or ahead[0] < front_eff - JAMB_MARGIN_MM)
+        jamb = corridor.jamb_beside(ahead, front_eff, stop)
         clear["front"] = front_eff
         known = {s: c for s, c in clear.items() if c is not None}
         if not known:

@@ -12,7 +12,14 @@ policy flies into a wall and leaves it to the reflex (ArduPilot's simple
 avoidance does the same inside the flight controller). It is applied when a
 decision is sent: between two decisions the drone travels at most
 ``limits.vxy / decision_hz`` (250 mm by default), less than the zone is deep,
-so the ramp stops it short of the reflex distance.
+so the ramp stops it short of the reflex distance. The depth map's corridor
+ahead (perception/corridor.py) counts as the front when nearer; when it is a
+jamb beside the beam (the beam looks through the doorway), a decision flying
+forward also slides away from it at ``JAMB_SLIDE_SPEED``, so the frame threads
+the doorway instead of meeting its edge. The corridor is re-checked at every
+sensors and depth message while a decision flies (the orchestrator's
+``_govern``), not only when it is sent: flying at 0.5 m/s at a jamb 0.4 m off,
+one check a decision came too late.
 
 Sides are the ToF names of the sensors message (front, back, right, left, up,
 down); the body frame is vx forward, vy right, vz up.
@@ -36,6 +43,7 @@ SIDE_DIRECTION: dict[str, tuple[float, float, float]] = {
 }
 OPPOSITE = {"front": "back", "back": "front", "right": "left", "left": "right", "up": "down", "down": "up"}
 HORIZONTAL = ("front", "back", "right", "left")
+JAMB_SLIDE_SPEED = 0.15  # m/s across, away from a jamb beside the front beam (75 mm a decision at 2 Hz)
 
 
 def adjust(tof: Tof, offsets_mm: dict[str, int]) -> dict[str, int | None]:
@@ -149,3 +157,18 @@ def slow_near(vx: float, vy: float, vz: float, adjusted: dict[str, int | None], 
         v[axis] *= max(0.0, (c - reflex_mm) / (slow_mm - reflex_mm))
         slowed.append(side)
     return v[0], v[1], v[2], slowed
+
+
+def slide_from_jamb(vy: float, ahead: tuple[int, int], adjusted: dict[str, int | None],
+                    slow_mm: float) -> tuple[float, str] | None:
+    """A jamb ``ahead`` (adjusted mm, right mm: the side of the frame that would meet
+    it): the sideways speed away from it, and its side's name, or None when that
+    side has no room (under ``slow_mm``) or the decision already moves away faster."""
+    away = "left" if ahead[1] >= 0 else "right"
+    room = adjusted.get(away)
+    if room is not None and room < slow_mm:
+        return None
+    want = -JAMB_SLIDE_SPEED if away == "left" else JAMB_SLIDE_SPEED
+    if vy * want > 0 and abs(vy) >= abs(want):
+        return None
+    return want, away

@@ -127,6 +127,17 @@ def free_along_mm(free_mm: list[int | None], step_deg: float, bearing_deg: float
     return min(vals) if vals else None
 
 
+JAMB_MARGIN_MM = 300  # the front beam must see this much farther than the corridor for a jamb
+
+
+def jamb_beside(ahead: tuple[int, int] | None, front_mm: float | None, within_mm: float) -> bool:
+    """Whether the corridor's nearest surface (``ahead``: adjusted mm, right mm) is a
+    jamb beside the front beam: nearer than ``within_mm`` while the beam (adjusted,
+    None: nothing in range) sees JAMB_MARGIN_MM farther. A wall ahead, square or at a
+    slant, is about as near in both: that is no jamb."""
+    return ahead is not None and ahead[0] < within_mm and (front_mm is None or ahead[0] < front_mm - JAMB_MARGIN_MM)
+
+
 def corridor_mm(config: dict) -> tuple[float, float]:
     """(width, height) of the corridor from ``shield``; a width of 0 turns it off."""
     s = config["shield"]

@@ -296,6 +296,14 @@ class Vehicle:
                 control=self.control, url=self.url,
             )
 
+    def heading(self, max_age_s: float = 0.5) -> float | None:
+        """The flight controller's heading (rad, clockwise from north; ATTITUDE's
+        yaw), or None when no ATTITUDE came within ``max_age_s``."""
+        with self._cond:
+            if self._att_time is None or clock.monotonic() - self._att_time > max_age_s:
+                return None
+            return self._att[2]
+
     def _altitude(self) -> tuple[float, str]:
         order = ALT_SOURCES if self.alt_source == "auto" else (self.alt_source,)
         for src in order:
