@@ -218,6 +218,7 @@ mission:
   approach_clear_m: 0.2     # start (or go on with) the approach only when the depth map's line to the pad is free to its distance less this
   approach_room_mm: 200     # start it only with this much adjusted room on every side (the depth corridor's ahead too): it stops, then turns
   approach_stall_s: 15.0    # no 0.2 m of progress this long: give the approach up, explore this long before another (0: never)
+  approach_lag_s: 0.35      # the vehicle's velocity response (first order; the simulator's sim.vehicle.tau_s): the dead reckoning lags the set-points by it, and the approach lands where the drone will stop (0: an instant response)
   connect_timeout_s: 30.0   # no heartbeat this long: the mission fails (0: wait for ever)
   takeoff: auto             # auto: MAV_CMD_NAV_TAKEOFF in GUIDED, else climb | command | climb
   takeoff_tolerance: 0.9    # take-off is done at this fraction of takeoff_m

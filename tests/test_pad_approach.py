@@ -32,7 +32,8 @@ def _depth(free_mm, step=5.0):
 
 @pytest.fixture
 def approach():
-    return PadApproach(load_config(None, []))
+    """An approach with an instant vehicle (no lag): the travel is the set-points'."""
+    return PadApproach(load_config(None, ["mission.approach_lag_s=0"]))
 
 
 def test_the_pad_is_placed_in_the_body_frame(approach):
@@ -177,7 +178,27 @@ def test_an_approach_from_a_cut_box_faces_the_pad_and_flies_only_once_it_is_whol
     vx, vy, yaw = approach.command(1.0)
     assert vx > 0  # and it flies
     # no whole box comes (too near to see whole): after the wait it flies on the cut one
-    late = PadApproach(load_config(None, []))
+    late = PadApproach(load_config(None, ["mission.approach_lag_s=0"]))
     late.sighting(_pad_at(1.0, 0.05, bbox=(100, 200, 150, 239)), 0.0)
     late.sent(*late.command(0.0), 0.0)
     assert late.command(0.5) == (0.0, 0.0, 0.0) and late.command(0.5 + CONFIRM_WAIT_S + 0.1)[0] > 0
+
+
+def test_the_dead_reckoning_lags_as_the_vehicle_does_and_lands_where_it_will_stop():
+    """The velocity follows a set-point with mission.approach_lag_s (0.35 s): counted
+    as instant, the target came 0.1 m too near, and the stop drifted 0.1 m on."""
+    approach = PadApproach(load_config(None, []))
+    approach.sighting(_pad_at(1.0, 0.0), 0.0)
+    approach.sent(*approach.command(0.0), 0.0)  # the stop
+    approach.sent(*approach.command(0.0), 0.0)  # 0.3 m/s from rest
+    approach.command(2.0)
+    lag = 0.35
+    flown = 0.3 * 2.0 - 0.3 * lag * (1 - math.exp(-2.0 / lag))
+    assert approach.target.distance_m == pytest.approx(1.0 - flown, abs=1e-6)
+    # it lands once the stop point (the target less 0.35 s of its speed) is within 0.15 m
+    t = 2.0
+    while approach.command(t) is not None:
+        t += 0.02
+        assert t < 5.0
+    assert approach.stop_point().distance_m <= 0.15 < approach.target.distance_m
+    assert approach.target.distance_m == pytest.approx(0.15 + 0.3 * lag, abs=0.02)

@@ -209,6 +209,7 @@ class MissionSettings(Section):
     approach_clear_m: float = at_least(0)
     approach_room_mm: float = at_least(0)
     approach_stall_s: float = at_least(0)
+    approach_lag_s: float = at_least(0)
     connect_timeout_s: float = at_least(0)
     takeoff: TakeoffHow
     takeoff_tolerance: float = within(0.1, 1.0)

@@ -35,7 +35,11 @@ z forward) is turned into the body frame with the camera's downward pitch.
   set-point's relative yaw counts from where the drone points *then*, so a turn
   the next set-point cut short was taken for whole, and the approach landed 0.7
   to 1 m beside the pad. With no heading from the vehicle the sent yaws are
-  summed. The drone lands once the target is within ``mission.land_within_m``.
+  summed. The velocity follows each set-point with the vehicle's first-order
+  lag (``mission.approach_lag_s``), and the drone lands once the point where it
+  will stop (the target less the drift of that lag) is within
+  ``mission.land_within_m``: counted as instant, the set-points put the target
+  0.1 m nearer than it was, and the stop drifted 0.1 m on: 0.2 m short in all.
 - **Cut boxes.** A pad box cut by the image border is not the pad: its centre
   lies inward of the pad's, and close in (the near edge below the view) its
   centre's ray meets the floor beyond the pad. Flown on, such a sighting put the
@@ -175,6 +179,18 @@ def way_round(depth, forward_m: float, right_m: float) -> tuple[float, float] | 
     return reach * math.cos(b), reach * math.sin(b)
 
 
+def lagged_travel(command: tuple[float, float], velocity: tuple[float, float], dt: float,
+                  lag_s: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(distance travelled, velocity after) over ``dt`` of a velocity following
+    ``command`` with a first-order lag ``lag_s`` (0: at once), per axis."""
+    if lag_s <= 0:
+        return (command[0] * dt, command[1] * dt), command
+    k = math.exp(-dt / lag_s)
+    travel = tuple(c * dt + (v - c) * lag_s * (1.0 - k) for c, v in zip(command, velocity))
+    after = tuple(c + (v - c) * k for c, v in zip(command, velocity))
+    return travel, after
+
+
 class PadApproach:
     def __init__(self, config: dict):
         m = config["mission"]
@@ -184,6 +200,8 @@ class PadApproach:
         self.turn_rad = float(m["approach_turn_rad"])
         self.clear_m = float(m["approach_clear_m"])
         self.stall_s = float(m["approach_stall_s"])
+        self.lag_s = float(m["approach_lag_s"])
+        self._velocity = (0.0, 0.0)  # the vehicle's (north, east m/s), by the lag model
         self.room_mm = float(m["approach_room_mm"])
         self._settle = False  # the first set-point of an approach stops the drone before it turns
         self.pitch = math.radians(camera_pitch_deg(config))
@@ -288,11 +306,21 @@ class PadApproach:
         since the last sighting)."""
         vn, ve, since = self._flying
         dt = max(0.0, min(now - since, 3.0))  # ArduCopter stops 3 s after the last set-point
+        (dn, de), self._velocity = lagged_travel((vn, ve), self._velocity, dt, self.lag_s)
         for p in (self._target, self._via):
             if p is not None:
-                p.north_m -= vn * dt
-                p.east_m -= ve * dt
+                p.north_m -= dn
+                p.east_m -= de
         self._flying = (vn, ve, now)
+
+    def stop_point(self) -> Target | None:
+        """The target as it will be once the drone has stopped from its speed now
+        (it drifts ``approach_lag_s`` × its velocity on)."""
+        t = self._target
+        if t is None:
+            return None
+        vn, ve = self._velocity
+        return self._body(GroundPoint(t.north_m - vn * self.lag_s, t.east_m - ve * self.lag_s, t.seen_at))
 
     def sent(self, vx: float, vy: float, yaw: float, now: float) -> None:
         """A set-point went to the vehicle (any source): carry the target by the one
@@ -325,8 +353,7 @@ class PadApproach:
         t = self.target
         if t is None:
             return None
-        d = t.distance_m
-        if d <= self.land_within_m:
+        if self.stop_point().distance_m <= self.land_within_m:
             return None
         if self._settle:
             self._settle = False
@@ -345,7 +372,7 @@ class PadApproach:
             self._via = via = None  # reached: on to the pad (the next sighting checks its line again)
         if via is not None:
             t = via
-            d = t.distance_m
+        d = t.distance_m
         b = t.bearing_rad
         if abs(b) > self.face_rad:
             return 0.0, 0.0, max(-self.turn_rad, min(self.turn_rad, b))
