@@ -758,7 +758,7 @@ class Orchestrator(Node):
                                       (new.reason.split("; ", 1)[1] if "; " in new.reason else "clear again"))
         self._governed_at = now
         self._flying = (decision, cmd, at, heading_to)
-        self.counts["shield"] = self.counts.get("shield", 0) + 1
+        self.counts["resent"] = self.counts.get("resent", 0) + 1  # by the shield
         self._to_vehicle(cmd)
         self.pub.send(cmd)
 
