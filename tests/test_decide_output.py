@@ -91,3 +91,17 @@ def test_levels_are_symmetric_ordered_and_tie_toward_zero():
 def test_bad_level_digits_are_rejected(digits, why):
     with pytest.raises(OutputError, match=why):
         output.from_levels(digits)
+
+
+def test_max_decimals_per_key_is_one_rule_for_the_backend_and_the_labels():
+    from dronesem.decide.llm.llama_backend import LlamaCppBackend
+    from dronesem.evaluation.teacher import decimals_of
+
+    assert output.decimals_per_key(2) == (2, 2, 2, 2)
+    assert output.decimals_per_key([1, 1, 1, 2]) == (1, 1, 1, 2)
+    assert decimals_of({"llm": {"max_decimals": [1, 1, 1, 2]}}) == (1, 1, 1, 2)
+    for bad in (3, [1, 2], True, [1, 1, 1, 0]):
+        with pytest.raises(ValueError, match="llm.max_decimals must be 1 or 2"):
+            output.decimals_per_key(bad)
+        with pytest.raises(ValueError, match="llm.max_decimals must be 1 or 2"):
+            LlamaCppBackend("missing.gguf", max_decimals=bad)

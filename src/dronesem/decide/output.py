@@ -54,6 +54,15 @@ LEVELS: dict[str, dict[str, float]] = {
 }
 
 
+def decimals_per_key(max_decimals) -> tuple[int, ...]:
+    """``llm.max_decimals`` (1 or 2, or a list of four: vx, vy, vz, yaw) per key;
+    ValueError naming the setting otherwise."""
+    per_key = tuple(max_decimals) if isinstance(max_decimals, (list, tuple)) else (max_decimals,) * len(KEYS)
+    if len(per_key) != len(KEYS) or any(d not in (1, 2) or isinstance(d, bool) for d in per_key):
+        raise ValueError(f"llm.max_decimals must be 1 or 2, or a list of four (vx, vy, vz, yaw), got {max_decimals!r}")
+    return per_key
+
+
 def level_of(key: str, value: float) -> str:
     """The digit of ``key``'s level nearest ``value`` (a tie goes toward zero)."""
     table = LEVELS[key]

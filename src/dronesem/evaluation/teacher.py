@@ -89,8 +89,7 @@ class Label:
 
 def decimals_of(config: dict) -> tuple:
     """``llm.max_decimals`` per key (vx, vy, vz, yaw): the rounding of a label."""
-    d = config["llm"]["max_decimals"]
-    return tuple(d) if isinstance(d, list) else (d,) * 4
+    return output.decimals_per_key(config["llm"]["max_decimals"])
 
 
 def round_label(vx: float, vy: float, vz: float, yaw: float, decimals=(1, 1, 1, 2)) -> tuple:

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..output import GBNF, KEYS, LEVELS, PREFIX, from_levels, json_text
+from ..output import GBNF, KEYS, LEVELS, PREFIX, decimals_per_key, from_levels, json_text
 from . import prompt as prompt_mod
 from .base import BackendError, LlmBackend, LlmReply
 
@@ -111,10 +111,7 @@ class LlamaCppBackend(LlmBackend):
         # Prompt batches are compute-bound and split well over cores; single-token
         # decoding is not, and extra threads only spin-wait there.
         self.n_threads_batch = n_threads_batch or n_threads
-        per_key = list(max_decimals) if isinstance(max_decimals, (list, tuple)) else [max_decimals] * len(KEYS)
-        if len(per_key) != len(KEYS) or any(d not in (1, 2) or isinstance(d, bool) for d in per_key):
-            raise ValueError(f"llm.max_decimals must be 1 or 2, or a list of four (vx, vy, vz, yaw), got {max_decimals!r}")
-        self.max_decimals = per_key
+        self.max_decimals = list(decimals_per_key(max_decimals))
         self.bounds = None
         if limits is not None:
             b = float(limits["vxy"]), float(limits["vxy"]), float(limits["vz"]), float(limits["yaw"])
