@@ -314,7 +314,7 @@ def test_repointed_link_is_followed(bus_config, tmp_path):
             msg = recv_while(sub, lambda: new.write(codec.encode_sensor(
                 next(seq), 0, [555] * 6, [0, 0, 0], [0, 0, 0])), timeout=5, what="sample on the new pty")
             while msg.tof_mm.front != 555:
-                msg = sub.recv(2000)
+                msg = sub.recv(int(LOADED * 1000))  # old samples still queued; a loaded machine is slow to send the rest
                 assert msg is not None
             assert node.info["port"]["opens"] == 2
             os.close(old_master)
