@@ -35,6 +35,7 @@ camera:
   height_over_down_tof_m: 0.04  # the camera's height above the downward ToF: with its reading, the camera's height over the floor
   floor_window_s: 1.0       # the camera's height over the floor is the longest down ToF reading of this window (a moment over furniture does not raise the floor)
   pitch_deg: 10.0           # the camera's downward tilt on the drone: the ToF beam's place in the image (depth), the pad's floor check and approach (mode sim: sim.camera_pitch_deg, the simulated mount)
+  offset_fwd_m: 0.12        # how far the camera sits ahead of the drone's centre: the pad approach brings the centre, not the camera, over the pad (mode sim: sim.camera_offset_fwd_m)
   retry_s: 1.0              # a failed source is reopened this often
 
 calibration:
@@ -261,6 +262,7 @@ sim:
   render_fps: 10.0          # camera renders per simulated s (the detector's rate; 30 would take a core's third from the models on a 2-core laptop); 0 = camera.fps
   camera_fov_deg: 60.0      # vertical field of view; fx = fy = (height / 2) / tan(fov / 2)
   camera_pitch_deg: 10.0    # camera tilted down, so the floor pad comes into view
+  camera_offset_fwd_m: 0.12 # the simulated camera sits this far ahead of the drone's centre (and 0.04 m above it)
   tof_noise_mm: 10.0        # ToF noise sigma = tof_noise_mm + tof_noise_per_m * distance (MAE ~1.4 cm)
   tof_noise_per_m: 5.0
   tof_fov_deg: 25.0         # each ToF reports the nearest surface in this cone (VL53L0X/L1X); 0 = one ray

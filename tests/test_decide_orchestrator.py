@@ -234,6 +234,7 @@ def test_landing_pad_requests_land(bus_config, io, front):
     covers the distance (so a slowed approach does not land short)."""
     bus_config["orchestrator"]["policy"] = "rule"
     bus_config["mission"]["approach_lag_s"] = 0.0  # an instant vehicle: the distance is the set-points' (the lag: test_pad_approach)
+    bus_config["sim"]["camera_offset_fwd_m"] = 0.0  # the camera at the centre (its offset: test_pad_approach)
     pub, sub = io
     det = Publisher("detections", bus_config)
     mission = FakeMission()

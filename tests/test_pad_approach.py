@@ -33,7 +33,7 @@ def _depth(free_mm, step=5.0):
 @pytest.fixture
 def approach():
     """An approach with an instant vehicle (no lag): the travel is the set-points'."""
-    return PadApproach(load_config(None, ["mission.approach_lag_s=0"]))
+    return PadApproach(load_config(None, ["mission.approach_lag_s=0", "sim.camera_offset_fwd_m=0"]))
 
 
 def test_the_pad_is_placed_in_the_body_frame(approach):
@@ -178,7 +178,7 @@ def test_an_approach_from_a_cut_box_faces_the_pad_and_flies_only_once_it_is_whol
     vx, vy, yaw = approach.command(1.0)
     assert vx > 0  # and it flies
     # no whole box comes (too near to see whole): after the wait it flies on the cut one
-    late = PadApproach(load_config(None, ["mission.approach_lag_s=0"]))
+    late = PadApproach(load_config(None, ["mission.approach_lag_s=0", "sim.camera_offset_fwd_m=0"]))
     late.sighting(_pad_at(1.0, 0.05, bbox=(100, 200, 150, 239)), 0.0)
     late.sent(*late.command(0.0), 0.0)
     assert late.command(0.5) == (0.0, 0.0, 0.0) and late.command(0.5 + CONFIRM_WAIT_S + 0.1)[0] > 0
@@ -187,7 +187,7 @@ def test_an_approach_from_a_cut_box_faces_the_pad_and_flies_only_once_it_is_whol
 def test_the_dead_reckoning_lags_as_the_vehicle_does_and_lands_where_it_will_stop():
     """The velocity follows a set-point with mission.approach_lag_s (0.35 s): counted
     as instant, the target came 0.1 m too near, and the stop drifted 0.1 m on."""
-    approach = PadApproach(load_config(None, []))
+    approach = PadApproach(load_config(None, ["sim.camera_offset_fwd_m=0"]))
     approach.sighting(_pad_at(1.0, 0.0), 0.0)
     approach.sent(*approach.command(0.0), 0.0)  # the stop
     approach.sent(*approach.command(0.0), 0.0)  # 0.3 m/s from rest
@@ -202,3 +202,14 @@ def test_the_dead_reckoning_lags_as_the_vehicle_does_and_lands_where_it_will_sto
         assert t < 5.0
     assert approach.stop_point().distance_m <= 0.15 < approach.target.distance_m
     assert approach.target.distance_m == pytest.approx(0.15 + 0.3 * lag, abs=0.02)
+
+
+def test_the_target_is_the_pad_from_the_drones_centre_not_from_the_camera():
+    """The camera sits camera.offset_fwd_m ahead of the centre (the simulator's 0.12 m):
+    brought over the pad by the camera's view of it, the centre came down 0.12 m short."""
+    sim = PadApproach(load_config(None, ["mission.approach_lag_s=0"]))
+    sim.sighting(_pad_at(2.0, 0.3), 0.0)
+    assert sim.target.forward_m == pytest.approx(2.12) and sim.target.right_m == pytest.approx(0.3)
+    real = PadApproach(load_config(None, ["mode=hardware", "camera.offset_fwd_m=0.05", "camera.pitch_deg=10"]))
+    real.sighting(_pad_at(2.0, 0.3), 0.0)
+    assert real.target.forward_m == pytest.approx(2.05)

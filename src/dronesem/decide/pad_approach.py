@@ -40,6 +40,10 @@ z forward) is turned into the body frame with the camera's downward pitch.
   will stop (the target less the drift of that lag) is within
   ``mission.land_within_m``: counted as instant, the set-points put the target
   0.1 m nearer than it was, and the stop drifted 0.1 m on: 0.2 m short in all.
+- **The centre lands.** The camera sits ``camera.offset_fwd_m`` ahead of the
+  drone's centre (the simulator's: ``sim.camera_offset_fwd_m``); the target is
+  the pad from the centre, so the centre comes down over it, not the camera
+  (every landing was 0.12 m short of the pad's centre by it).
 - **Cut boxes.** A pad box cut by the image border is not the pad: its centre
   lies inward of the pad's, and close in (the near edge below the view) its
   centre's ray meets the floor beyond the pad. Flown on, such a sighting put the
@@ -60,7 +64,7 @@ import enum
 import math
 from dataclasses import dataclass
 
-from ..perception.calibration import camera_pitch_deg
+from ..perception.calibration import camera_offset_fwd_m, camera_pitch_deg
 from ..perception.corridor import free_along_mm, profile_bearings_deg
 
 BORDER_PX = 2.0  # a box edge this near the image border is cut by it
@@ -116,8 +120,8 @@ def to_body(north_m: float, east_m: float, heading: float) -> tuple[float, float
 
 
 def body_position(center_m: list[float], pitch_rad: float) -> tuple[float, float]:
-    """(forward, right) in metres of a point given in the camera frame of a
-    camera pitched down by ``pitch_rad``."""
+    """(forward, right) in metres, from the camera and level, of a point given in
+    the camera frame of a camera pitched down by ``pitch_rad``."""
     x, y, z = (float(v) for v in center_m[:3])
     return z * math.cos(pitch_rad) - y * math.sin(pitch_rad), x
 
@@ -205,6 +209,7 @@ class PadApproach:
         self.room_mm = float(m["approach_room_mm"])
         self._settle = False  # the first set-point of an approach stops the drone before it turns
         self.pitch = math.radians(camera_pitch_deg(config))
+        self.camera_fwd = camera_offset_fwd_m(config)  # the camera ahead of the centre the approach lands
         self.pad_class = str(m["pad_class"])
         self._target: GroundPoint | None = None
         self._via: GroundPoint | None = None  # a way point round what blocks the line to the pad
@@ -294,11 +299,14 @@ class PadApproach:
             self._faced_at = None
         self.provisional = nearest[2]  # re-aiming a flying approach, only a whole box comes here
         self._advance(now)  # the set-point flying now carries the new sighting on from here
-        self._via = None if via is None else GroundPoint(*to_ground(via[0], via[1], self.heading), now)
+        # The camera sees (and the depth map checks the line) from where it sits; the
+        # drone's centre, which lands, is camera_fwd behind it.
+        c = self.camera_fwd
+        self._via = None if via is None else GroundPoint(*to_ground(via[0] + c, via[1], self.heading), now)
         if self._target is None:
             self._best = (math.inf, now)
             self._settle = True
-        self._target = GroundPoint(*to_ground(pos[0], pos[1], self.heading), now)
+        self._target = GroundPoint(*to_ground(pos[0] + c, pos[1], self.heading), now)
         return Sighting.PLACED
 
     def _advance(self, now: float) -> None:

@@ -120,7 +120,7 @@ class SceneMaker:
             self.world.build()
             self.tof = TofModel(self.client, self.rng, sc["tof_noise_mm"], sc["tof_noise_per_m"], sc["tof_fov_deg"])
             self.camera = Camera(self.world, cam["width"], cam["height"], sc["camera_fov_deg"],
-                                 sc["camera_pitch_deg"])
+                                 sc["camera_pitch_deg"], offset_fwd_m=sc["camera_offset_fwd_m"])
         except BaseException:
             p.disconnect(self.client)
             raise

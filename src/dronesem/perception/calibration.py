@@ -249,6 +249,14 @@ def camera_pitch_deg(config: dict) -> float:
     return float(config["camera"]["pitch_deg"])
 
 
+def camera_offset_fwd_m(config: dict) -> float:
+    """How far the camera sits ahead of the drone's centre: the simulator knows
+    its own (``sim.camera_offset_fwd_m``); a real drone's is ``camera.offset_fwd_m``."""
+    if config.get("mode") == "sim":
+        return float(config["sim"]["camera_offset_fwd_m"])
+    return float(config["camera"]["offset_fwd_m"])
+
+
 class FrameCameras:
     """The calibration of each frame size (and the source's own intrinsics, when
     it sends them), loaded once: a frame's camera is asked for many times a second."""

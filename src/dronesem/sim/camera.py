@@ -154,7 +154,8 @@ def _render_main(config: dict, fps: float, shared, stats, stop_event, parent_pid
     world = World(load_floor_plan(config["sim"]["world"]), client)
     world.build()
     sc, cam_cfg = config["sim"], config["camera"]
-    cam = Camera(world, cam_cfg["width"], cam_cfg["height"], sc["camera_fov_deg"], sc["camera_pitch_deg"])
+    cam = Camera(world, cam_cfg["width"], cam_cfg["height"], sc["camera_fov_deg"], sc["camera_pitch_deg"],
+                 offset_fwd_m=sc["camera_offset_fwd_m"])
     pub = Publisher("sim_camera", config)
     period = 1.0 / fps
     next_t = 0.0

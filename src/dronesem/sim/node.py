@@ -125,7 +125,7 @@ class Simulation:
         self.receiver = Receiver(self.fc, serial_link_path(config), self.rng) if receiver else None
         cam = config["camera"]
         self.camera = Camera(self.world, cam["width"], cam["height"], sc["camera_fov_deg"],
-                             sc["camera_pitch_deg"]) if camera else None
+                             sc["camera_pitch_deg"], offset_fwd_m=sc["camera_offset_fwd_m"]) if camera else None
         fps = float(sc["render_fps"]) or float(cam["fps"])
         self.frame_period = 1.0 / fps
         self.sensor_period = 1.0 / float(sc["sensor_hz"])
