@@ -203,6 +203,7 @@ def test_between_decisions_the_shield_sends_the_decision_again_slowed_and_slidin
             assert c.vx == pytest.approx(0.5 * (200 - 30) / 270) and c.vy == pytest.approx(-0.15)
             assert c.yaw == pytest.approx(0.1)  # the rest of the turn, not all of it again
             assert "slid left from a jamb 200 mm ahead" in c.reason
+            assert c.llm_ms is None and c.raw is None and c.e2e_ms is None  # not the model's answer twice
             sent = vehicle.of("velocity")[-1]
             assert sent[1:] == pytest.approx((c.vx, c.vy, 0.0, 0.1))
     finally:

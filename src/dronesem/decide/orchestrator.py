@@ -753,7 +753,10 @@ class Orchestrator(Node):
             return
         heading = self._heading()
         yaw = 0.0 if heading_to is None or heading is None else wrap_pi(heading_to - heading)
-        cmd = msgspec.structs.replace(new, yaw=yaw, source="shield",
+        # Not the model's answer again: no LLM latency, tokens or text to count twice, and
+        # no end-to-end time (what it answers is the newest ToF and depth, not the decision's inputs).
+        cmd = msgspec.structs.replace(new, yaw=yaw, source="shield", llm_ms=None, llm_tokens=None, raw=None,
+                                      e2e_ms=None, src_stamp=None,
                                       reason=f"shield: the {decision.source} decision again; " +
                                       (new.reason.split("; ", 1)[1] if "; " in new.reason else "clear again"))
         self._governed_at = now
