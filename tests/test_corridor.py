@@ -188,7 +188,7 @@ def test_between_decisions_the_shield_sends_the_decision_again_slowed_and_slidin
         "commands", bus_config)
     ahead = [None]
     try:
-        with running(bus_config, vehicle=vehicle, backend=backend):
+        with running(bus_config, vehicle=vehicle, backend=backend) as node:
             def feed():
                 pub.send(_sensors(front=None))  # the beam sees through the doorway
                 depth_pub.send(_depth(ahead[0]))
@@ -206,6 +206,10 @@ def test_between_decisions_the_shield_sends_the_decision_again_slowed_and_slidin
             assert c.llm_ms is None and c.raw is None and c.e2e_ms is None  # not the model's answer twice
             sent = vehicle.of("velocity")[-1]
             assert sent[1:] == pytest.approx((c.vx, c.vy, 0.0, 0.1))
+            for _ in range(20):  # re-checked at every message: counted only as decisions sent slowed
+                feed()
+                time.sleep(0.01)
+            assert node.counts.get("slowed", 0) <= node.counts["llm"]
     finally:
         pub.close()
         depth_pub.close()

@@ -579,6 +579,8 @@ class Orchestrator(Node):
     def _accept(self, cmd: Command) -> None:
         decision = cmd
         cmd = self._slowed(cmd)
+        if cmd is not decision:
+            self.counts["slowed"] = self.counts.get("slowed", 0) + 1
         if cmd.source in DECISION_SOURCES:
             heading = self._heading()
             self._flying = (decision, cmd, clock.monotonic(), None if heading is None else heading + cmd.yaw)
@@ -706,10 +708,19 @@ class Orchestrator(Node):
 
     # --- commands ----------------------------------------------------------------------------------------
     def _slowed(self, cmd: Command) -> Command:
-        """Shield layer 3 on a decision: slower toward a near side, and sliding away
-        from a jamb the depth corridor sees beside the front beam (decide/shield.py).
-        The pad approach is slowed too (it dead-reckons by the set-points sent, slowed
-        ones included: decide/pad_approach.py), but it slides not: it aims by its own line check."""
+        """Shield layer 3 on a decision: ``cmd`` with the velocity ``_shielded`` gives,
+        its notes added to the reason (``cmd`` itself when the shield leaves it alone)."""
+        vx, vy, vz, notes = self._shielded(cmd)
+        if not notes:
+            return cmd
+        return msgspec.structs.replace(cmd, vx=vx, vy=vy, vz=vz, reason=f"{cmd.reason}; {'; '.join(notes)}")
+
+    def _shielded(self, cmd: Command) -> tuple[float, float, float, list[str]]:
+        """Shield layer 3: the velocity slower toward a near side, and sliding away
+        from a jamb the depth corridor sees beside the front beam (decide/shield.py),
+        with what was done (none: as it was). The pad approach is slowed too (it
+        dead-reckons by the set-points sent, slowed ones included:
+        decide/pad_approach.py), but it slides not: it aims by its own line check."""
         near_by = dict(self.adjusted)
         depth = self._fresh("depth", self.oc.depth_max_age_s, clock.monotonic())
         ahead = corridor.adjusted_ahead(depth, self.config)
@@ -720,21 +731,18 @@ class Orchestrator(Node):
             near_by["front"] = ahead[0]  # what the frame would meet beside the beam (perception/corridor.py)
         vx, vy, vz, sides = shield.slow_near(cmd.vx, cmd.vy, cmd.vz, near_by,
                                              self.scfg.reflex_mm, self.scfg.slow_mm)
-        slid = None
+        notes = []
+        if sides:
+            notes.append("slowed: " + ", ".join(
+                f"{s} {near_by[s]} mm" + (" (depth corridor)" if s == "front" and by_corridor else "")
+                for s in sides))
         if (cmd.source in DECISION_SOURCES and cmd.vx > 0
                 and corridor.jamb_beside(ahead, front, self.scfg.slow_mm)):
             slid = shield.slide_from_jamb(vy, ahead, near_by, self.scfg.slow_mm)
             if slid is not None:
                 vy = slid[0]
-        if not sides and slid is None:
-            return cmd
-        self.counts["slowed"] = self.counts.get("slowed", 0) + 1
-        near = ", ".join(f"{s} {near_by[s]} mm" + (" (depth corridor)" if s == "front" and by_corridor else "")
-                         for s in sides)
-        what = [f"slowed: {near}"] if sides else []
-        if slid is not None:
-            what.append(f"slid {slid[1]} from a jamb {ahead[0]} mm ahead")
-        return msgspec.structs.replace(cmd, vx=vx, vy=vy, vz=vz, reason=f"{cmd.reason}; {'; '.join(what)}")
+                notes.append(f"slid {slid[1]} from a jamb {ahead[0]} mm ahead")
+        return vx, vy, vz, notes
 
     def _govern(self, now: float) -> None:
         """Shield layer 3 between decisions: the decision flying is checked again
@@ -748,17 +756,17 @@ class Orchestrator(Node):
         decision, sent, at, heading_to = f
         if now - at > 2.0 / self.oc.decision_hz or now - self._governed_at < GOVERN_PERIOD_S:
             return
-        new = self._slowed(decision)
-        if max(abs(new.vx - sent.vx), abs(new.vy - sent.vy), abs(new.vz - sent.vz)) < GOVERN_STEP_MPS:
+        vx, vy, vz, notes = self._shielded(decision)
+        if max(abs(vx - sent.vx), abs(vy - sent.vy), abs(vz - sent.vz)) < GOVERN_STEP_MPS:
             return
         heading = self._heading()
         yaw = 0.0 if heading_to is None or heading is None else wrap_pi(heading_to - heading)
         # Not the model's answer again: no LLM latency, tokens or text to count twice, and
         # no end-to-end time (what it answers is the newest ToF and depth, not the decision's inputs).
-        cmd = msgspec.structs.replace(new, yaw=yaw, source="shield", llm_ms=None, llm_tokens=None, raw=None,
-                                      e2e_ms=None, src_stamp=None,
+        cmd = msgspec.structs.replace(decision, vx=vx, vy=vy, vz=vz, yaw=yaw, source="shield", llm_ms=None,
+                                      llm_tokens=None, raw=None, e2e_ms=None, src_stamp=None,
                                       reason=f"shield: the {decision.source} decision again; " +
-                                      (new.reason.split("; ", 1)[1] if "; " in new.reason else "clear again"))
+                                      ("; ".join(notes) or "clear again"))
         self._governed_at = now
         self._flying = (decision, cmd, at, heading_to)
         self.counts["resent"] = self.counts.get("resent", 0) + 1  # by the shield
