@@ -64,6 +64,7 @@ import enum
 import math
 from dataclasses import dataclass
 
+from ..conventions import wrap_pi
 from ..perception.calibration import camera_offset_fwd_m, camera_pitch_deg
 from ..perception.corridor import free_along_mm, profile_bearings_deg
 
@@ -338,7 +339,7 @@ class PadApproach:
         vn, ve = to_ground(vx, vy, self.heading)
         self._flying = (vn, ve, now)
         if not self.heading_measured:
-            self.heading = (self.heading + yaw + math.pi) % (2 * math.pi) - math.pi
+            self.heading = wrap_pi(self.heading + yaw)
 
     def give_up(self, now: float) -> None:
         self._target = self._via = None
@@ -367,9 +368,9 @@ class PadApproach:
             self._settle = False
             return 0.0, 0.0, 0.0
         if self.provisional:
-            b = t.bearing_rad
-            if abs(b) > self.face_rad:
-                return 0.0, 0.0, max(-self.turn_rad, min(self.turn_rad, b))
+            turn = self._turn_toward(t)
+            if turn is not None:
+                return turn
             if self._faced_at is None:
                 self._faced_at = now
             if now - self._faced_at < CONFIRM_WAIT_S:
@@ -380,8 +381,16 @@ class PadApproach:
             self._via = via = None  # reached: on to the pad (the next sighting checks its line again)
         if via is not None:
             t = via
+        turn = self._turn_toward(t)
+        if turn is not None:
+            return turn
         d = t.distance_m
+        return self.speed * t.forward_m / d, self.speed * t.right_m / d, t.bearing_rad
+
+    def _turn_toward(self, t: Target) -> tuple[float, float, float] | None:
+        """A turn in place toward ``t`` (at most ``approach_turn_rad``) while it lies
+        beyond ``approach_face_deg`` off the heading; None once it is faced."""
         b = t.bearing_rad
-        if abs(b) > self.face_rad:
-            return 0.0, 0.0, max(-self.turn_rad, min(self.turn_rad, b))
-        return self.speed * t.forward_m / d, self.speed * t.right_m / d, b
+        if abs(b) <= self.face_rad:
+            return None
+        return 0.0, 0.0, max(-self.turn_rad, min(self.turn_rad, b))
