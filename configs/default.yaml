@@ -164,6 +164,9 @@ shield:
   corridor_height_mm: 300   # ... and its height around the camera's axis (the frame, propellers and a margin)
   profile_step_deg: 5.0     # the depth map's free distance every this many degrees across the view (Depth.free_mm; the pad approach's line check; 0: off)
   profile_width_mm: 400     # ... in a corridor this wide (the frame turned to face that way, and a margin) and corridor_height_mm tall
+  scan_step_deg: 2.5        # the depth map as a level range scan every this many degrees (Depth.scan_mm): the near memory's points (0: off)
+  frame_mm: 320             # the frame's square side (motor to motor across a side): what the near memory's points are measured from
+  memory_s: 8.0             # the near memory keeps a point this long after the camera last saw it (decide/near_memory.py; 0: off)
 
 limits:
   vxy: 0.5                  # |vx|, |vy| m/s

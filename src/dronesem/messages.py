@@ -52,6 +52,11 @@ class Depth(Message):
     # (+ right), in corridors shield.profile_width_mm wide; None where nothing is seen.
     free_mm: list[int | None] = msgspec.field(default_factory=list)
     free_step_deg: float = 0.0
+    # The map as a level range scan: per bearing bin scan_step_deg wide, -n..n (+ right), the
+    # range (mm, from the camera) of the nearest surface at the camera's level (within
+    # shield.corridor_height_mm); None where none is seen. The orchestrator's near memory.
+    scan_mm: list[int | None] = msgspec.field(default_factory=list)
+    scan_step_deg: float = 0.0
     data: bytes = b""  # second multipart part
 
 

@@ -271,6 +271,9 @@ class ShieldSettings(Section):
     corridor_height_mm: float = at_least(0)
     profile_step_deg: float = at_least(0)
     profile_width_mm: float = at_least(0)
+    scan_step_deg: float = at_least(0)
+    frame_mm: float = at_least(0)
+    memory_s: float = at_least(0)
 
 
 @dataclass(frozen=True)

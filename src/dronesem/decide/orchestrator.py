@@ -44,6 +44,8 @@ from ..node import Node
 from ..perception import corridor
 from ..settings import LimitsSettings, OrchestratorSettings, ShieldSettings
 from . import output, rule_policy, shield
+from ..perception.calibration import camera_offset_fwd_m
+from .near_memory import NearMemory
 from .pad_approach import PROGRESS_M, PadApproach, Sighting
 from .structured_input import MEMORY_FORMS, StructuredInput, build
 
@@ -52,6 +54,7 @@ log = logging.getLogger("dronesem.orchestrator")
 DECISION_SOURCES = ("llm", "rule", "fallback")  # what decides while exploring (the shield re-sends these)
 GOVERN_PERIOD_S = 0.1  # the decision flying is sent again at most this often ...
 GOVERN_STEP_MPS = 0.03  # ... and only when the shield changes it by this much
+GOVERN_TURN_RAD = 0.02  # ... or starts or stops cutting its turn
 INPUT_TOPICS = ("detections", "scene", "sensors", "depth", "telemetry", "control")
 
 
@@ -221,6 +224,11 @@ class Orchestrator(Node):
         if self.memory not in MEMORY_FORMS:
             raise ConfigError(f"llm.memory must be one of {', '.join(MEMORY_FORMS)}, got {self.memory!r}")
         self.approach = PadApproach(config)
+        # What the camera saw beside the frame a moment ago (decide/near_memory.py), and the
+        # frame it is measured from: half its side, and the sides' offset beyond its edge.
+        self.near = NearMemory(self.scfg.memory_s, camera_offset_fwd_m(config))
+        self._half_frame_m = self.scfg.frame_mm / 2000.0
+        self._frame_margin_mm = min(float(self.scfg.offsets_mm[s]) for s in shield.HORIZONTAL) - self.scfg.frame_mm / 2
         self._next_vehicle_info = 0.0
         self._connect_vehicle = connect_vehicle and vehicle is None
         self.backend = backend
@@ -253,7 +261,7 @@ class Orchestrator(Node):
         self._scene_held: tuple[Any, float, float] | None = None
         self._owed = False  # a tick found the LLM busy but not late: its answer is that tick's decision
         # The decision flying (as decided, as sent, when, the heading it turns to): _govern.
-        self._flying: tuple[Command, Command, float, float | None] | None = None
+        self._flying: tuple[Command, Command, float, float | None, bool] | None = None  # ..., turn cut
         self._governed_at = -math.inf
 
     # --- set-up ------------------------------------------------------------------------------------
@@ -322,6 +330,8 @@ class Orchestrator(Node):
         for s in self.sm.msgs["sensors"]:
             self.on_sensors(s)
         self.approach.observe_heading(self._heading())
+        if self.near.enabled:
+            self._remember(now)
         if self.sm.updated["detections"] or self.sm.updated.get("frames"):
             self._check_pad(self.latest.get("detections"), self.latest.get("frames"))
         self._collect_result(now)
@@ -583,7 +593,9 @@ class Orchestrator(Node):
             self.counts["slowed"] = self.counts.get("slowed", 0) + 1
         if cmd.source in DECISION_SOURCES:
             heading = self._heading()
-            self._flying = (decision, cmd, clock.monotonic(), None if heading is None else heading + cmd.yaw)
+            # The decision's whole turn: what the near memory cut is flown once it is clear.
+            self._flying = (decision, cmd, clock.monotonic(), None if heading is None else heading + decision.yaw,
+                            abs(cmd.yaw - decision.yaw) > GOVERN_TURN_RAD)
         else:
             self._flying = None
         self.counts[cmd.source] = self.counts.get(cmd.source, 0) + 1
@@ -675,6 +687,26 @@ class Orchestrator(Node):
         except Exception:
             return None
 
+    def _pose(self) -> tuple[float, float, float] | None:
+        """(north, east, heading) from the flight controller, fresh; None without a position."""
+        get = getattr(self.vehicle, "position", None)
+        heading = self._heading()
+        if get is None or heading is None:
+            return None
+        try:
+            pos = get()
+        except Exception:
+            return None
+        return None if pos is None else (pos[0], pos[1], heading)
+
+    def _remember(self, now: float) -> None:
+        """The near memory: the pose now, and a new depth message's scan placed at its capture."""
+        self.near.track(now, self._pose())
+        d = self.latest.get("depth") if self.sm.updated["depth"] else None
+        if d is not None and d.scan_mm:
+            age = max(0.0, clock.time() - d.src_stamp) if d.src_stamp else 0.0
+            self.near.observe(d.scan_mm, d.scan_step_deg, now - age, now)
+
     def _nearest_mm(self, depth) -> float | None:
         """The nearest adjusted horizontal clearance, the depth corridor's ahead included."""
         near = [v for s, v in self.adjusted.items() if s in shield.HORIZONTAL and v is not None]
@@ -708,19 +740,23 @@ class Orchestrator(Node):
 
     # --- commands ----------------------------------------------------------------------------------------
     def _slowed(self, cmd: Command) -> Command:
-        """Shield layer 3 on a decision: ``cmd`` with the velocity ``_shielded`` gives,
-        its notes added to the reason (``cmd`` itself when the shield leaves it alone)."""
-        vx, vy, vz, notes = self._shielded(cmd)
+        """Shield layer 3 on a decision: ``cmd`` with the velocity and turn ``_shielded``
+        gives, its notes added to the reason (``cmd`` itself when the shield leaves it alone)."""
+        vx, vy, vz, yaw, notes = self._shielded(cmd)
         if not notes:
             return cmd
-        return msgspec.structs.replace(cmd, vx=vx, vy=vy, vz=vz, reason=f"{cmd.reason}; {'; '.join(notes)}")
+        return msgspec.structs.replace(cmd, vx=vx, vy=vy, vz=vz, yaw=yaw,
+                                       reason=f"{cmd.reason}; {'; '.join(notes)}")
 
-    def _shielded(self, cmd: Command) -> tuple[float, float, float, list[str]]:
+    def _shielded(self, cmd: Command, yaw: float | None = None) -> tuple[float, float, float, float, list[str]]:
         """Shield layer 3: the velocity slower toward a near side, and sliding away
-        from a jamb the depth corridor sees beside the front beam (decide/shield.py),
+        from a jamb the depth corridor sees beside the front beam, then slower toward
+        the points the near memory keeps beside the frame, and the turn (``yaw``, the
+        command's by default) short of sweeping a corner into one (decide/shield.py),
         with what was done (none: as it was). The pad approach is slowed too (it
         dead-reckons by the set-points sent, slowed ones included:
         decide/pad_approach.py), but it slides not: it aims by its own line check."""
+        yaw = cmd.yaw if yaw is None else yaw
         near_by = dict(self.adjusted)
         depth = self._fresh("depth", self.oc.depth_max_age_s, clock.monotonic())
         ahead = corridor.adjusted_ahead(depth, self.config)
@@ -742,25 +778,40 @@ class Orchestrator(Node):
             if slid is not None:
                 vy = slid[0]
                 notes.append(f"slid {slid[1]} from a jamb {ahead[0]} mm ahead")
-        return vx, vy, vz, notes
+        points = self.near.near(clock.monotonic()) if self.near.enabled else []
+        if points:
+            m = shield.slow_near_points(vx, vy, yaw, points, self._half_frame_m, self._frame_margin_mm,
+                                        self.scfg.reflex_mm, self.scfg.slow_mm)
+            if m.nearest_mm is not None and math.hypot(m.vx - vx, m.vy - vy) >= 0.005:
+                notes.append(f"slowed: a point {m.nearest_mm} mm beside the frame (near memory)")
+            if m.turn_cut:
+                notes.append(f"turn {yaw:+.2f} -> {m.yaw:+.2f} rad: a corner would meet a point (near memory)")
+            vx, vy, yaw = m.vx, m.vy, m.yaw
+        return vx, vy, vz, yaw, notes
 
     def _govern(self, now: float) -> None:
         """Shield layer 3 between decisions: the decision flying is checked again
-        against the newest ToF and depth corridor and, where they call for it, sent
-        again slowed or sliding (source "shield"), with what is left of its turn by
-        the vehicle's heading. At 0.5 m/s the drone flies 0.25 m between two
-        decisions: a jamb first seen 0.3 m off was met before the next one."""
+        against the newest ToF, depth corridor and near memory and, where they call
+        for it, sent again slowed, sliding or turning less (source "shield"), with
+        what is left of its turn by the vehicle's heading. At 0.5 m/s the drone
+        flies 0.25 m between two decisions: a jamb first seen 0.3 m off was met
+        before the next one."""
         f = self._flying
         if f is None or self.mode is not Mode.DECIDING or self.reflex_active or self.landing:
             return
-        decision, sent, at, heading_to = f
+        decision, sent, at, heading_to, was_cut = f
         if now - at > 2.0 / self.oc.decision_hz or now - self._governed_at < GOVERN_PERIOD_S:
             return
-        vx, vy, vz, notes = self._shielded(decision)
-        if max(abs(vx - sent.vx), abs(vy - sent.vy), abs(vz - sent.vz)) < GOVERN_STEP_MPS:
-            return
         heading = self._heading()
-        yaw = 0.0 if heading_to is None or heading is None else wrap_pi(heading_to - heading)
+        if heading_to is None or heading is None:
+            left = 0.0  # no heading to tell what is left: the turn already asked for, not again
+        else:
+            left = wrap_pi(heading_to - heading)
+        vx, vy, vz, yaw, notes = self._shielded(decision, yaw=left)
+        cut = abs(yaw - left) > GOVERN_TURN_RAD
+        if (max(abs(vx - sent.vx), abs(vy - sent.vy), abs(vz - sent.vz)) < GOVERN_STEP_MPS
+                and not cut and not was_cut):
+            return
         # Not the model's answer again: no LLM latency, tokens or text to count twice, and
         # no end-to-end time (what it answers is the newest ToF and depth, not the decision's inputs).
         cmd = msgspec.structs.replace(decision, vx=vx, vy=vy, vz=vz, yaw=yaw, source="shield", llm_ms=None,
@@ -768,7 +819,7 @@ class Orchestrator(Node):
                                       reason=f"shield: the {decision.source} decision again; " +
                                       ("; ".join(notes) or "clear again"))
         self._governed_at = now
-        self._flying = (decision, cmd, at, heading_to)
+        self._flying = (decision, cmd, at, heading_to, cut)
         self.counts["resent"] = self.counts.get("resent", 0) + 1  # by the shield
         self._to_vehicle(cmd)
         self.pub.send(cmd)

@@ -27,6 +27,7 @@ down); the body frame is vx forward, vy right, vz up.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from ..link.codec import TOF_MIN_MM
@@ -172,3 +173,90 @@ def slide_from_jamb(vy: float, ahead: tuple[int, int], adjusted: dict[str, int |
     if vy * want > 0 and abs(vy) >= abs(want):
         return None
     return want, away
+
+
+def box_gap(forward_m: float, right_m: float, half_m: float) -> tuple[float, float, float]:
+    """The distance (m) from a square frame of half side ``half_m`` to a point in the
+    body frame, and the unit direction (forward, right) from the frame's nearest
+    point toward it (from the centre for a point inside: gap 0)."""
+    df = max(abs(forward_m) - half_m, 0.0) * math.copysign(1.0, forward_m)
+    dr = max(abs(right_m) - half_m, 0.0) * math.copysign(1.0, right_m)
+    gap = math.hypot(df, dr)
+    if gap > 0:
+        return gap, df / gap, dr / gap
+    norm = math.hypot(forward_m, right_m) or 1.0
+    return 0.0, forward_m / norm, right_m / norm
+
+
+def turned(forward_m: float, right_m: float, yaw: float) -> tuple[float, float]:
+    """A ground point's body coordinates after the drone turns by ``yaw`` (rad, + right)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return forward_m * c + right_m * s, right_m * c - forward_m * s
+
+
+@dataclass
+class NearSlowing:
+    vx: float
+    vy: float
+    yaw: float
+    nearest_mm: int | None  # the nearest point's adjusted gap that slowed the velocity, or None
+    turn_cut: bool  # the turn was shortened, so that no corner sweeps into a point
+
+
+SWEEP_RAD = 0.5  # the part of a turn checked: the next decision comes before more is flown
+SWEEP_STEPS = 5
+
+
+def slow_near_points(vx: float, vy: float, yaw: float, points: list[tuple[float, float]], half_m: float,
+                     margin_mm: float, reflex_mm: float, slow_mm: float) -> NearSlowing:
+    """Layer 3 against points kept near the frame (decide/near_memory.py): the
+    slow zone of the ToF sides, measured from the frame's edge to each point
+    (``margin_mm`` less, so it reads as an adjusted ToF reading: the sides'
+    offset less half the frame) in the direction of that point, so a jamb at
+    the front corner slows the velocity toward the corner and leaves the rest:
+    the frame slides past it. A turn that would sweep a corner of the frame
+    within ``reflex_mm`` of a point, nearer than it is, is shortened to what
+    keeps it out (halving, down to none)."""
+    if slow_mm <= reflex_mm or not points:
+        return NearSlowing(vx, vy, yaw, None, False)
+    reach = half_m * math.sqrt(2.0) + (slow_mm + margin_mm) / 1000.0
+    near = []
+    for f, r in points:
+        if abs(f) > reach or abs(r) > reach:
+            continue
+        gap, nf, nr = box_gap(f, r, half_m)
+        d = gap * 1000.0 - margin_mm
+        if d < slow_mm:
+            near.append((d, nf, nr, f, r))
+    near.sort()
+    slowed_by = None
+    for d, nf, nr, _, _ in near:
+        toward = vx * nf + vy * nr
+        if toward <= 0:
+            continue
+        k = max(0.0, (d - reflex_mm) / (slow_mm - reflex_mm))
+        vx -= (1.0 - k) * toward * nf
+        vy -= (1.0 - k) * toward * nr
+        if slowed_by is None:
+            slowed_by = int(round(d))
+    cut = False
+    if yaw and near:
+        sweep = max(-SWEEP_RAD, min(SWEEP_RAD, yaw))
+        for share in (1.0, 0.5, 0.25, 0.0):
+            if share == 0.0 or _turn_clear(sweep * share, near, half_m, margin_mm, reflex_mm):
+                break
+        if share < 1.0:
+            yaw, cut = yaw * share if abs(yaw) <= SWEEP_RAD else sweep * share, True
+    return NearSlowing(vx, vy, yaw, slowed_by, cut)
+
+
+def _turn_clear(yaw: float, near, half_m: float, margin_mm: float, reflex_mm: float) -> bool:
+    """Whether turning by ``yaw`` keeps every point out of the reflex distance, or at
+    least no nearer than it is now."""
+    for d0, _, _, f, r in near:
+        for i in range(1, SWEEP_STEPS + 1):
+            tf, tr = turned(f, r, yaw * i / SWEEP_STEPS)
+            d = box_gap(tf, tr, half_m)[0] * 1000.0 - margin_mm
+            if d < reflex_mm and d < d0 - 1.0:
+                return False
+    return True

@@ -127,6 +127,39 @@ def free_along_mm(free_mm: list[int | None], step_deg: float, bearing_deg: float
     return min(vals) if vals else None
 
 
+def scan_in(points: tuple[np.ndarray, np.ndarray, np.ndarray], half_deg: float, height_m: float,
+            step_deg: float, rank: int = 2) -> list[float | None]:
+    """The map as a level range scan (ROS's depthimage_to_laserscan): per bearing bin
+    ``step_deg`` wide (the profile's bearings, :func:`profile_bearings_deg`), the
+    range (m, level from the camera) of the nearest surface within ``height_m``
+    around the camera's level, the ``rank``-th nearest so one stray pixel is not a
+    wall. None where the bin holds fewer points. The orchestrator keeps these
+    points while they leave the view (decide/near_memory.py): a jamb beside the
+    frame is out of the camera's view for its last 0.5 m."""
+    if step_deg <= 0 or height_m <= 0:
+        return []
+    forward, right, down = points
+    bearings = profile_bearings_deg(2 * int(half_deg // step_deg) + 1, step_deg)
+    n = (len(bearings) - 1) // 2
+    keep = (np.abs(down) <= height_m / 2) & (forward > 0)
+    f, r = forward[keep], right[keep]
+    rng = np.hypot(f, r)
+    idx = np.rint(np.degrees(np.arctan2(r, f)) / step_deg).astype(np.int64) + n
+    inside = (idx >= 0) & (idx < len(bearings))
+    rng, idx = rng[inside], idx[inside]
+    out: list[float | None] = [None] * len(bearings)
+    if rng.size == 0:
+        return out
+    order = np.lexsort((rng, idx))
+    idx_sorted, rng_sorted = idx[order], rng[order]
+    starts = np.searchsorted(idx_sorted, np.arange(len(bearings)), side="left")
+    ends = np.searchsorted(idx_sorted, np.arange(len(bearings)), side="right")
+    for i in range(len(bearings)):
+        if ends[i] - starts[i] >= rank:
+            out[i] = float(rng_sorted[starts[i] + rank - 1])
+    return out
+
+
 JAMB_MARGIN_MM = 300  # the front beam must see this much farther than the corridor for a jamb
 
 

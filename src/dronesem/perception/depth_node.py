@@ -266,6 +266,16 @@ class DepthNode(Node):
                                    float(s["corridor_height_mm"]) / 1000.0, step)
         return [None if m is None else int(round(m * 1000)) for m in free], step
 
+    def scan_mm(self, points, half_deg: float) -> tuple[list[int | None], float]:
+        """The map as a level range scan (perception/corridor.py ``scan_in``) and its
+        step; ([], 0) when ``shield.scan_step_deg`` is 0."""
+        s = self.config["shield"]
+        step = float(s["scan_step_deg"])
+        if step <= 0:
+            return [], 0.0
+        scan = corridor.scan_in(points, half_deg, float(s["corridor_height_mm"]) / 1000.0, step)
+        return [None if m is None else int(round(m * 1000)) for m in scan], step
+
     def camera_for(self, frame: Frame):
         return self._cams(frame)
 
@@ -313,13 +323,14 @@ class DepthNode(Node):
     ) -> Depth:
         dtype = self.cfg["dtype"]
         data = np.ascontiguousarray(metres, dtype=dtype)
-        ahead, free_mm, free_step = None, [], 0.0
+        ahead, free_mm, free_step, scan, scan_step = None, [], 0.0, [], 0.0
         sh = self.config["shield"]
-        wanted = float(sh["corridor_width_mm"]) > 0 or float(sh["profile_step_deg"]) > 0
+        wanted = any(float(sh[k]) > 0 for k in ("corridor_width_mm", "profile_step_deg", "scan_step_deg"))
         if kind == "metric" and metres.ndim == 2 and wanted:
             points, half_deg = self._level_points(metres, frame)
             ahead = self.corridor_ahead_mm(points)
             free_mm, free_step = self.free_profile_mm(points, half_deg)
+            scan, scan_step = self.scan_mm(points, half_deg)
         ahead_mm, ahead_right_mm = ahead if ahead is not None else (None, None)
         return Depth(
             frame_id=frame.frame_id,
@@ -334,6 +345,8 @@ class DepthNode(Node):
             ahead_right_mm=ahead_right_mm,
             free_mm=free_mm,
             free_step_deg=free_step,
+            scan_mm=scan,
+            scan_step_deg=scan_step,
             data=data.tobytes(),
             src_stamp=frame.src_stamp,
         )

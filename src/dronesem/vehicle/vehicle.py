@@ -221,6 +221,8 @@ class Vehicle:
         self._tx = 0
         self._streams_asked: float | None = None  # monotonic time of the last REQUEST_DATA_STREAM
         self._att_time: float | None = None
+        self._pos = (0.0, 0.0)  # LOCAL_POSITION_NED north, east (m)
+        self._pos_time: float | None = None
         self.listeners: list[Callable[[Any], None]] = []  # called with each decoded message (I/O thread)
 
     # --- link ----------------------------------------------------------------------
@@ -304,6 +306,15 @@ class Vehicle:
                 return None
             return self._att[2]
 
+    def position(self, max_age_s: float = 0.5) -> tuple[float, float] | None:
+        """The flight controller's local position (north, east in m; LOCAL_POSITION_NED,
+        what its EKF makes of optical flow or another position source), or None when
+        none came within ``max_age_s`` (a board with no position estimate sends none)."""
+        with self._cond:
+            if self._pos_time is None or clock.monotonic() - self._pos_time > max_age_s:
+                return None
+            return self._pos
+
     def _altitude(self) -> tuple[float, str]:
         order = ALT_SOURCES if self.alt_source == "auto" else (self.alt_source,)
         for src in order:
@@ -381,6 +392,8 @@ class Vehicle:
                 self._att_time = clock.monotonic()
             elif t == "LOCAL_POSITION_NED":
                 self._alt["local"] = -float(f["z"])  # NED z is down
+                self._pos = (float(f["x"]), float(f["y"]))
+                self._pos_time = clock.monotonic()
             elif t == "GLOBAL_POSITION_INT":
                 self._alt["relative"] = float(f["relative_alt"]) / 1000.0  # mm
             elif t == "VFR_HUD":

@@ -1,0 +1,197 @@
+"""The near memory (decide/near_memory.py) and the slow zone it feeds
+(decide/shield.py ``slow_near_points``): a door jamb that left the camera's view
+still slows the frame's corner that would meet it."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from dronesem.config import load_config
+from dronesem.decide import shield
+from dronesem.decide.near_memory import NearMemory
+from dronesem.messages import Frame
+from dronesem.perception import corridor
+from test_corridor import CX, CY, F, H, PITCH, W, _room
+
+HALF = 0.16  # the default frame's half side
+MARGIN = 250 - 160  # the sides' offset beyond its edge
+
+
+def test_the_scan_is_the_nearest_surface_at_the_cameras_level_per_bearing():
+    z = _room(jamb=(0.6, 0.12, 0.5))
+    pts = corridor.level_points(z, F, F, CX, CY, PITCH)
+    half = corridor.half_view_deg(W, F, CX)
+    scan = corridor.scan_in(pts, half, 0.3, 2.5)
+    n = (len(scan) - 1) // 2
+    assert len(scan) == 2 * n + 1 and n == int(half // 2.5)
+    at = dict(zip(corridor.profile_bearings_deg(len(scan), 2.5), scan))
+    assert at[-20.0] == pytest.approx(3.0 / math.cos(math.radians(20)), rel=0.02)  # the wall, level
+    assert at[30.0] == pytest.approx(0.6 / math.cos(math.radians(30)), rel=0.03)  # the jamb on the right
+    assert at[0.0] == pytest.approx(3.0, rel=0.02)  # the floor lies below the band: not a surface ahead
+    assert corridor.scan_in(pts, half, 0.3, 0.0) == []  # off
+
+
+def test_the_depth_process_publishes_the_scan_by_default():
+    from dronesem.perception.depth_node import DepthNode
+
+    node = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}"]))
+    off = DepthNode(load_config(overrides=["mode=hardware", f"camera.pitch_deg={PITCH}", "shield.scan_step_deg=0"]))
+    try:
+        frame = Frame(frame_id=3, width=W, height=H, src_stamp=1.0, intrinsics=[F, F, CX, CY])
+        msg = node._message(frame, _room(), "metric", "ground-truth", True)
+        n = (len(msg.scan_mm) - 1) // 2
+        assert msg.scan_step_deg == 2.5 and msg.scan_mm[n] == pytest.approx(3000, abs=40)
+        assert node._message(frame, _room(), "relative", "", False).scan_mm == []  # no metres, no scan
+        assert off._message(frame, _room(), "metric", "ground-truth", True).scan_mm == []
+    finally:
+        node._health.close()
+        off._health.close()
+
+
+def _scan_of(points_body, step=2.5, half_deg=37.5, camera_fwd=0.12):
+    """A scan (mm from the camera) that sees the given (forward, right) points from the centre."""
+    bearings = corridor.profile_bearings_deg(2 * int(half_deg // step) + 1, step)
+    scan = [None] * len(bearings)
+    for f, r in points_body:
+        fc = f - camera_fwd
+        b = math.degrees(math.atan2(r, fc))
+        i = int(round(b / step)) + (len(bearings) - 1) // 2
+        if fc > 0 and 0 <= i < len(bearings):
+            scan[i] = int(round(math.hypot(fc, r) * 1000))
+    return scan
+
+
+def test_a_jamb_is_kept_once_it_leaves_the_view_and_forgotten_when_it_is_seen_gone():
+    mem = NearMemory(keep_s=8.0, camera_offset_fwd_m=0.12)
+    mem.track(0.0, (0.0, 0.0, 0.0))  # at the origin, facing north
+    assert mem.observe(_scan_of([(1.0, 0.3)]), 2.5, 0.0, 0.0) == 1  # a jamb 1 m ahead, 0.3 m right
+    mem.track(0.8, (0.8, 0.0, 0.0))  # flown 0.8 m north: the jamb 0.2 m ahead, out of the view
+    mem.observe(_scan_of([]), 2.5, 0.8, 0.8)
+    (f, r), = mem.near(0.8)
+    assert (f, r) == pytest.approx((0.2, 0.3), abs=0.02)
+    mem.track(1.0, (0.8, 0.0, math.pi / 2))  # turned to face east: the point now left behind ... no: behind-right
+    assert mem.near(1.0)[0] == pytest.approx((0.3, -0.2), abs=0.02)
+    # facing it again, a scan that sees nothing there: gone (a person walked off, a wrong pixel)
+    mem.track(1.1, (0.0, 0.0, 0.0))
+    mem.observe(_scan_of([]), 2.5, 1.1, 1.1)
+    assert mem.near(1.1) == []
+
+
+def test_points_expire_and_nothing_is_kept_without_a_position():
+    mem = NearMemory(keep_s=2.0, camera_offset_fwd_m=0.12)
+    mem.track(0.0, (0.0, 0.0, 0.0))
+    mem.observe(_scan_of([(1.0, 0.3)]), 2.5, 0.0, 0.0)
+    mem.track(1.0, (0.0, 0.0, math.pi))  # facing away: it is out of view, kept
+    assert len(mem.near(1.0)) == 1
+    mem.track(2.5, (0.0, 0.0, math.pi))
+    assert mem.near(2.5) == []  # 2 s after it was last seen
+    mem.track(3.0, (0.0, 0.0, 0.0))
+    mem.observe(_scan_of([(1.0, 0.3)]), 2.5, 3.0, 3.0)
+    mem.track(3.1, None)  # the position lost: a point placed by a guess would stop the drone at nothing
+    assert mem.near(3.1) == [] and len(mem) == 0
+    assert mem.observe(_scan_of([(1.0, 0.3)]), 2.5, 3.1, 3.1) == 0
+    assert not NearMemory(keep_s=0.0, camera_offset_fwd_m=0.12).enabled
+
+
+def test_a_scan_is_placed_where_its_frame_was_captured():
+    mem = NearMemory(keep_s=8.0, camera_offset_fwd_m=0.12)
+    for i in range(5):  # flying north at 1 m/s, poses at 10 Hz
+        mem.track(i * 0.1, (i * 0.1, 0.0, 0.0))
+    mem.observe(_scan_of([(1.0, 0.0)]), 2.5, 0.1, 0.4)  # seen from 0.1 m, arrived at 0.4 s
+    assert mem.near(0.4)[0] == pytest.approx((0.7, 0.0), abs=0.01)  # 1.1 m north, the drone at 0.4 m
+
+
+def test_box_gap_measures_from_the_frames_edge():
+    assert shield.box_gap(0.5, 0.0, HALF) == pytest.approx((0.34, 1.0, 0.0))
+    gap, nf, nr = shield.box_gap(0.26, 0.26, HALF)
+    assert gap == pytest.approx(0.1 * math.sqrt(2)) and (nf, nr) == pytest.approx((math.sqrt(0.5),) * 2)
+    assert shield.box_gap(0.1, 0.0, HALF)[0] == 0.0  # inside the frame
+
+
+def test_a_jamb_at_the_front_corner_slows_the_drone_toward_it_and_lets_it_slide_past():
+    # the hall door of the trials: the jamb 0.2 m ahead and 0.23 m right of the centre
+    m = shield.slow_near_points(0.5, 0.1, 0.0, [(0.2, 0.23)], HALF, MARGIN, 30, 300)
+    gap = shield.box_gap(0.2, 0.23, HALF)[0] * 1000 - MARGIN
+    assert m.nearest_mm == round(gap) and gap < 30  # inside the reflex distance: nothing toward it
+    _, nf, nr = shield.box_gap(0.2, 0.23, HALF)
+    assert m.vx * nf + m.vy * nr == pytest.approx(0.0, abs=1e-9)
+    assert m.vy < 0 and m.vx > 0  # it slides left past the jamb
+    # farther off, part of the speed toward it is left; a point behind or beside a
+    # velocity that runs along it does not slow the drone at all
+    far = shield.slow_near_points(0.5, 0.0, 0.0, [(0.45, 0.35)], HALF, MARGIN, 30, 300)
+    assert 0.3 < far.vx < 0.5
+    assert shield.slow_near_points(0.5, 0.0, 0.0, [(-0.3, 0.0)], HALF, MARGIN, 30, 300).nearest_mm is None
+    beside = shield.slow_near_points(0.5, 0.0, 0.0, [(0.0, 0.3)], HALF, MARGIN, 30, 300)
+    assert (beside.vx, beside.vy) == (0.5, 0.0)
+    assert shield.slow_near_points(0.5, 0.0, 0.0, [(2.0, 0.0)], HALF, MARGIN, 30, 300).vx == 0.5  # out of the zone
+
+
+def test_a_turn_that_would_sweep_a_corner_into_a_point_is_cut():
+    # a jamb beside the front half of the right side (the hall door of the trials):
+    # turning right swings the front-right corner into it, turning left swings it away
+    right = shield.slow_near_points(0.0, 0.0, 0.4, [(0.12, 0.26)], HALF, MARGIN, 30, 300)
+    assert right.turn_cut and right.yaw == 0.0
+    left = shield.slow_near_points(0.0, 0.0, -0.4, [(0.12, 0.26)], HALF, MARGIN, 30, 300)
+    assert not left.turn_cut and left.yaw == -0.4
+    # beside the middle of a side, either turn brings a corner nearer
+    assert shield.slow_near_points(0.0, 0.0, -0.4, [(0.0, 0.26)], HALF, MARGIN, 30, 300).turn_cut
+    # off the corner's diagonal, either turn draws the corner back from it
+    assert not shield.slow_near_points(0.0, 0.0, 0.4, [(0.22, 0.22)], HALF, MARGIN, 30, 300).turn_cut
+    # a part of the turn is kept where it keeps the corner out of the reflex distance
+    part = shield.slow_near_points(0.0, 0.0, 0.4, [(0.12, 0.31)], HALF, MARGIN, 30, 300)
+    assert part.turn_cut and 0.0 < part.yaw < 0.4
+    # in the middle of a 1 m doorway the jambs are 0.5 m off: turning is free
+    free = shield.slow_near_points(0.0, 0.0, 0.4, [(0.0, 0.5), (0.0, -0.5)], HALF, MARGIN, 30, 300)
+    assert not free.turn_cut and free.yaw == 0.4
+
+
+def test_the_orchestrator_slows_a_decision_by_a_jamb_the_camera_no_longer_sees(bus_config):
+    """Over real sockets: the depth process's scan saw a jamb ahead-right; flown on, it
+    is beside the front corner and out of the view; the LLM's forward-right decision
+    goes out slowed toward it, and the reason says so."""
+    from test_corridor import _sensors
+    from test_decide_orchestrator import FakeVehicle, ScriptedBackend, running, wait_for
+
+    from dronesem.bus import Publisher, Subscriber
+    from dronesem.messages import Depth
+
+    class FlyingVehicle(FakeVehicle):
+        pos = (0.0, 0.0)
+
+        def heading(self):
+            return 0.0
+
+        def position(self):
+            return self.pos
+
+    def depth(scan):
+        z = np.full((24, 32), 3.0, np.float32)
+        return Depth(frame_id=1, width=32, height=24, dtype="float32", scale=1.0, kind="metric",
+                     conversion="ground-truth", scan_mm=scan, scan_step_deg=2.5, data=z.tobytes(),
+                     src_stamp=time.time())
+
+    bus_config["orchestrator"]["decision_hz"] = 10.0
+    backend = ScriptedBackend('{"output":{"vx":0.5,"vy":0.1,"vz":0.0,"yaw":0.0}}')
+    vehicle = FlyingVehicle()
+    pub, depth_pub, sub = Publisher("sensors", bus_config), Publisher("depth", bus_config), Subscriber(
+        "commands", bus_config)
+    scan = [_scan_of([(1.0, 0.23)])]
+    try:
+        with running(bus_config, vehicle=vehicle, backend=backend) as node:
+            def feed():
+                pub.send(_sensors(front=None))
+                depth_pub.send(depth(scan[0]))
+
+            c = wait_for(sub, lambda c: c.source == "llm", feed=feed)
+            wait_for(sub, lambda c: len(node.near) > 0, feed=feed)
+            vehicle.pos = (0.8, 0.0)  # 0.8 m on: the jamb 0.2 m ahead, 0.23 m right, out of view
+            scan[0] = _scan_of([])
+            c = wait_for(sub, lambda c: c.source in ("llm", "shield") and "near memory" in c.reason, feed=feed)
+            assert c.vy < 0.1 and c.vx < 0.5
+            assert "beside the frame (near memory)" in c.reason
+    finally:
+        pub.close()
+        depth_pub.close()
+        sub.close()
