@@ -187,6 +187,15 @@ def test_the_orchestrator_slows_a_decision_by_a_jamb_the_camera_no_longer_sees(b
             c = wait_for(sub, lambda c: c.source == "llm", feed=feed)
             wait_for(sub, lambda c: len(node.near) > 0, feed=feed)
             vehicle.pos = (0.8, 0.0)  # 0.8 m on: the jamb 0.2 m ahead, 0.23 m right, out of view
+            # a real vehicle moves on between frames; here the scans after the jump must be
+            # placed at the new pose, so the orchestrator takes it in first
+            def moved(_):
+                try:
+                    return node.near.pose_at(time.monotonic()) == (0.8, 0.0, 0.0)
+                except RuntimeError:  # the orchestrator's thread changed the history meanwhile
+                    return False
+
+            wait_for(sub, moved, feed=feed)
             scan[0] = _scan_of([])
             c = wait_for(sub, lambda c: c.source in ("llm", "shield") and "near memory" in c.reason, feed=feed)
             assert c.vy < 0.1 and c.vx < 0.5

@@ -129,10 +129,10 @@ def test_processes_killed_in_flight_and_the_mission_goes_on():
 
 
 def test_flight_finds_the_pad_and_lands_on_it():
-    """Seed 3, without the depth corridor (with it the drone takes another route), sees
+    """Seed 3, without the depth corridor and the near memory (with them the drone takes another route), sees
     the pad from the hall: the approach waits while the depth map's line to it is
     blocked, then flies onto it (not down where it saw it) and lands inside the "H"."""
-    report, trial = fly(trial_config("sim.seed=3", "shield.corridor_width_mm=0"), 120.0)
+    report, trial = fly(trial_config("sim.seed=3", "shield.corridor_width_mm=0", "shield.memory_s=0"), 120.0)
     assert report["mission"]["phase"] == "landed"
     assert report["mission"]["land_reason"] == "over the landing pad"
     assert report["rooms_visited"][-1] == 6

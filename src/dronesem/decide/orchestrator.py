@@ -228,7 +228,7 @@ class Orchestrator(Node):
         # frame it is measured from: half its side, and the sides' offset beyond its edge.
         self.near = NearMemory(self.scfg.memory_s, camera_offset_fwd_m(config))
         self._half_frame_m = self.scfg.frame_mm / 2000.0
-        self._frame_margin_mm = min(float(self.scfg.offsets_mm[s]) for s in shield.HORIZONTAL) - self.scfg.frame_mm / 2
+        self._frame_margin_mm = min(self.scfg.offsets_mm[s] for s in shield.HORIZONTAL) - self.scfg.frame_mm / 2
         self._next_vehicle_info = 0.0
         self._connect_vehicle = connect_vehicle and vehicle is None
         self.backend = backend

@@ -19,7 +19,10 @@ forward also slides away from it at ``JAMB_SLIDE_SPEED``, so the frame threads
 the doorway instead of meeting its edge. The corridor is re-checked at every
 sensors and depth message while a decision flies (the orchestrator's
 ``_govern``), not only when it is sent: flying at 0.5 m/s at a jamb 0.4 m off,
-one check a decision came too late.
+one check a decision came too late. Last, the points the near memory keeps
+beside the frame, out of the camera's view (decide/near_memory.py), slow the
+velocity toward each of them and cut a turn that would sweep a corner into
+one (``slow_near_points``).
 
 Sides are the ToF names of the sensors message (front, back, right, left, up,
 down); the body frame is vx forward, vy right, vz up.

@@ -392,8 +392,9 @@ class Vehicle:
                 self._att_time = clock.monotonic()
             elif t == "LOCAL_POSITION_NED":
                 self._alt["local"] = -float(f["z"])  # NED z is down
-                self._pos = (float(f["x"]), float(f["y"]))
-                self._pos_time = clock.monotonic()
+                if "x" in f and "y" in f:
+                    self._pos = (float(f["x"]), float(f["y"]))
+                    self._pos_time = clock.monotonic()
             elif t == "GLOBAL_POSITION_INT":
                 self._alt["relative"] = float(f["relative_alt"]) / 1000.0  # mm
             elif t == "VFR_HUD":
