@@ -167,6 +167,7 @@ shield:
   scan_step_deg: 2.5        # the depth map as a level range scan every this many degrees (Depth.scan_mm): the near memory's points (0: off)
   frame_mm: 320             # the frame's square side (motor to motor across a side): what the near memory's points are measured from
   memory_s: 8.0             # the near memory keeps a point this long after the camera last saw it (decide/near_memory.py; 0: off)
+  memory_slow_mm: 150       # ... and a decision's speed toward a kept point shrinks from this (adjusted, as slow_mm) to 0 at reflex_mm
 
 limits:
   vxy: 0.5                  # |vx|, |vy| m/s

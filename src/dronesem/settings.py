@@ -274,6 +274,7 @@ class ShieldSettings(Section):
     scan_step_deg: float = at_least(0)
     frame_mm: float = at_least(0)
     memory_s: float = at_least(0)
+    memory_slow_mm: float = at_least(0)
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ DECISION_SOURCES = ("llm", "rule", "fallback")  # what decides while exploring (
 GOVERN_PERIOD_S = 0.1  # the decision flying is sent again at most this often ...
 GOVERN_STEP_MPS = 0.03  # ... and only when the shield changes it by this much
 GOVERN_TURN_RAD = 0.02  # ... or starts or stops cutting its turn
+NEAR_SLIDE_ASIDE_M = 0.1  # a kept point this far beside the axis is a jamb to slide from, not a wall ahead
 INPUT_TOPICS = ("detections", "scene", "sensors", "depth", "telemetry", "control")
 
 
@@ -781,9 +782,18 @@ class Orchestrator(Node):
         points = self.near.near(clock.monotonic()) if self.near.enabled else []
         if points:
             m = shield.slow_near_points(vx, vy, yaw, points, self._half_frame_m, self._frame_margin_mm,
-                                        self.scfg.reflex_mm, self.scfg.slow_mm)
+                                        self.scfg.reflex_mm, self.scfg.memory_slow_mm)
             if m.nearest_mm is not None and math.hypot(m.vx - vx, m.vy - vy) >= 0.005:
                 notes.append(f"slowed: a point {m.nearest_mm} mm beside the frame (near memory)")
+                if (cmd.source in DECISION_SOURCES and cmd.vx > 0
+                        and abs(m.nearest_right_m) >= NEAR_SLIDE_ASIDE_M):
+                    # A jamb at a front corner: slide off it, as from one the corridor sees, so
+                    # the frame threads the doorway instead of stopping before it.
+                    slid = shield.slide_from_jamb(m.vy, (m.nearest_mm, int(m.nearest_right_m * 1000)),
+                                                  near_by, self.scfg.slow_mm)
+                    if slid is not None:
+                        m.vy = slid[0]
+                        notes.append(f"slid {slid[1]} from it")
             if m.turn_cut:
                 notes.append(f"turn {yaw:+.2f} -> {m.yaw:+.2f} rad: a corner would meet a point (near memory)")
             vx, vy, yaw = m.vx, m.vy, m.yaw

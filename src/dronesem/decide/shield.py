@@ -204,6 +204,7 @@ class NearSlowing:
     yaw: float
     nearest_mm: int | None  # the nearest point's adjusted gap that slowed the velocity, or None
     turn_cut: bool  # the turn was shortened, so that no corner sweeps into a point
+    nearest_right_m: float = 0.0  # ... and how far right of the axis it lies (the side to slide from)
 
 
 SWEEP_RAD = 0.5  # the part of a turn checked: the next decision comes before more is flown
@@ -225,23 +226,26 @@ def slow_near_points(vx: float, vy: float, yaw: float, points: list[tuple[float,
     reach = half_m * math.sqrt(2.0) + (slow_mm + margin_mm) / 1000.0
     near = []
     for f, r in points:
-        if abs(f) > reach or abs(r) > reach:
-            continue
+        if abs(f) > reach or abs(r) > reach or f < 0:
+            continue  # behind the centre: the policies fly forward, and the back beam watches
         gap, nf, nr = box_gap(f, r, half_m)
         d = gap * 1000.0 - margin_mm
         if d < slow_mm:
             near.append((d, nf, nr, f, r))
     near.sort()
-    slowed_by = None
-    for d, nf, nr, _, _ in near:
+    slowed_by, slowed_right = None, 0.0
+    vx0, vy0 = vx, vy
+    for d, nf, nr, _, r in near:
+        # Each point caps the speed toward it at its share of the decision's own: a wall
+        # seen as fifty points slows the drone as one point does, not fifty times over.
+        allowed = max(0.0, (d - reflex_mm) / (slow_mm - reflex_mm)) * max(0.0, vx0 * nf + vy0 * nr)
         toward = vx * nf + vy * nr
-        if toward <= 0:
+        if toward <= allowed:
             continue
-        k = max(0.0, (d - reflex_mm) / (slow_mm - reflex_mm))
-        vx -= (1.0 - k) * toward * nf
-        vy -= (1.0 - k) * toward * nr
+        vx -= (toward - allowed) * nf
+        vy -= (toward - allowed) * nr
         if slowed_by is None:
-            slowed_by = int(round(d))
+            slowed_by, slowed_right = int(round(d)), r
     cut = False
     if yaw and near:
         sweep = max(-SWEEP_RAD, min(SWEEP_RAD, yaw))
@@ -250,7 +254,7 @@ def slow_near_points(vx: float, vy: float, yaw: float, points: list[tuple[float,
                 break
         if share < 1.0:
             yaw, cut = yaw * share if abs(yaw) <= SWEEP_RAD else sweep * share, True
-    return NearSlowing(vx, vy, yaw, slowed_by, cut)
+    return NearSlowing(vx, vy, yaw, slowed_by, cut, slowed_right)
 
 
 def _turn_clear(yaw: float, near, half_m: float, margin_mm: float, reflex_mm: float) -> bool:
