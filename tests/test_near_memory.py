@@ -128,6 +128,14 @@ def test_a_jamb_at_the_front_corner_slows_the_drone_toward_it_and_lets_it_slide_
     assert shield.slow_near_points(0.5, 0.0, 0.0, [(2.0, 0.0)], HALF, MARGIN, 30, 300).vx == 0.5  # out of the zone
 
 
+def test_a_wall_of_many_points_slows_the_drone_as_one_point_does():
+    one = shield.slow_near_points(0.5, 0.0, 0.0, [(0.3, 0.4)], HALF, MARGIN, 30, 300)
+    wall = shield.slow_near_points(0.5, 0.0, 0.0, [(0.3 + 0.005 * i, 0.4) for i in range(-3, 4)],
+                                   HALF, MARGIN, 30, 300)
+    assert one.vx < 0.5 and wall.vx == pytest.approx(one.vx, abs=0.03)  # capped, not compounded
+    assert one.nearest_right_m == pytest.approx(0.4)  # the side it lies on: the side to slide from
+
+
 def test_a_turn_that_would_sweep_a_corner_into_a_point_is_cut():
     # a jamb beside the front half of the right side (the hall door of the trials):
     # turning right swings the front-right corner into it, turning left swings it away
@@ -147,10 +155,11 @@ def test_a_turn_that_would_sweep_a_corner_into_a_point_is_cut():
     assert not free.turn_cut and free.yaw == 0.4
 
 
-def test_the_orchestrator_slows_a_decision_by_a_jamb_the_camera_no_longer_sees(bus_config):
-    """Over real sockets: the depth process's scan saw a jamb ahead-right; flown on, it
-    is beside the front corner and out of the view; the LLM's forward-right decision
-    goes out slowed toward it, and the reason says so."""
+def _fly_past_a_jamb(bus_config, jamb, decision):
+    """Over real sockets: the depth process's scan sees a jamb at ``jamb`` (forward,
+    right from the centre); the vehicle then jumps 0.8 m north, which puts the jamb
+    beside the front corner, out of the view. Returns the first command whose reason
+    names the near memory."""
     from test_corridor import _sensors
     from test_decide_orchestrator import FakeVehicle, ScriptedBackend, running, wait_for
 
@@ -173,22 +182,24 @@ def test_the_orchestrator_slows_a_decision_by_a_jamb_the_camera_no_longer_sees(b
                      src_stamp=time.time())
 
     bus_config["orchestrator"]["decision_hz"] = 10.0
-    backend = ScriptedBackend('{"output":{"vx":0.5,"vy":0.1,"vz":0.0,"yaw":0.0}}')
+    vx, vy = decision
+    backend = ScriptedBackend(f'{{"output":{{"vx":{vx},"vy":{vy},"vz":0.0,"yaw":0.0}}}}')
     vehicle = FlyingVehicle()
     pub, depth_pub, sub = Publisher("sensors", bus_config), Publisher("depth", bus_config), Subscriber(
         "commands", bus_config)
-    scan = [_scan_of([(1.0, 0.23)])]
+    scan = [_scan_of([(jamb[0] + 0.8, jamb[1])])]
     try:
         with running(bus_config, vehicle=vehicle, backend=backend) as node:
             def feed():
                 pub.send(_sensors(front=None))
                 depth_pub.send(depth(scan[0]))
 
-            c = wait_for(sub, lambda c: c.source == "llm", feed=feed)
+            wait_for(sub, lambda c: c.source == "llm", feed=feed)
             wait_for(sub, lambda c: len(node.near) > 0, feed=feed)
-            vehicle.pos = (0.8, 0.0)  # 0.8 m on: the jamb 0.2 m ahead, 0.23 m right, out of view
+            vehicle.pos = (0.8, 0.0)
             # a real vehicle moves on between frames; here the scans after the jump must be
             # placed at the new pose, so the orchestrator takes it in first
+
             def moved(_):
                 try:
                     return node.near.pose_at(time.monotonic()) == (0.8, 0.0, 0.0)
@@ -197,10 +208,25 @@ def test_the_orchestrator_slows_a_decision_by_a_jamb_the_camera_no_longer_sees(b
 
             wait_for(sub, moved, feed=feed)
             scan[0] = _scan_of([])
-            c = wait_for(sub, lambda c: c.source in ("llm", "shield") and "near memory" in c.reason, feed=feed)
-            assert c.vy < 0.1 and c.vx < 0.5
-            assert "beside the frame (near memory)" in c.reason
+            return wait_for(sub, lambda c: c.source in ("llm", "shield") and "near memory" in c.reason, feed=feed)
     finally:
         pub.close()
         depth_pub.close()
         sub.close()
+
+
+def test_the_orchestrator_slows_a_decision_by_a_jamb_the_camera_no_longer_sees(bus_config):
+    """The jamb 0.2 m ahead and 0.23 m right of the centre (inside the reflex distance of
+    the front-right corner): the LLM's forward-right decision goes out with nothing
+    toward it, left off it at least at the slide's 0.15 m/s, and the reason says so."""
+    c = _fly_past_a_jamb(bus_config, (0.2, 0.23), (0.5, 0.1))
+    assert c.vx < 0.5 and c.vy <= -0.15 + 1e-6
+    assert "beside the frame (near memory)" in c.reason
+
+
+def test_a_forward_decision_slides_off_a_jamb_at_the_front_corner(bus_config):
+    """Farther off (0.25 m ahead, 0.32 m right) the slow band leaves most of the forward
+    speed, and the decision slides left at 0.15 m/s: it threads the doorway."""
+    c = _fly_past_a_jamb(bus_config, (0.25, 0.32), (0.5, 0.0))
+    assert 0.3 < c.vx < 0.5 and c.vy == pytest.approx(-0.15)
+    assert "slid left from it" in c.reason
