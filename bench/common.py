@@ -7,6 +7,10 @@ import argparse
 import json
 import os
 import platform
+import statistics
+import time
+
+from dronesem.stats import percentile
 
 
 def machine() -> dict:
@@ -45,3 +49,25 @@ def print_table(title: str, header: list[str], rows: list[list], inputs: dict | 
 
 def emit_json(figures: dict) -> None:
     print(json.dumps({"machine": machine(), **figures}))
+
+
+def timeit(fn, n: int, warmup: int = 1) -> list[float]:
+    """``n`` timed calls of ``fn`` after ``warmup`` untimed ones, in ms."""
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
+def stats(ms: list[float]) -> dict:
+    """The median and 90th percentile (ms) of :func:`timeit`'s times, and how many."""
+    s = sorted(ms)
+    return {
+        "median_ms": round(statistics.median(s), 4),
+        "p90_ms": round(percentile(s, 90), 4),
+        "runs": len(s),
+    }

@@ -19,10 +19,8 @@ runs other work too, so the median is the figure to compare.
 from __future__ import annotations
 
 import os
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 # ultralytics reads these at import: no downloads, no pip, settings in a temp folder.
@@ -36,9 +34,8 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import emit_json, parser, print_table
+from common import emit_json, parser, print_table, stats, timeit
 
-from dronesem.stats import percentile
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = {320: (320, 240), 640: (640, 480)}
@@ -55,26 +52,6 @@ CLASSES = [
     "door",
     "fire extinguisher",
 ]
-
-
-def timeit(fn, n: int, warmup: int = 1) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    out = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        out.append((time.perf_counter() - t0) * 1e3)
-    return out
-
-
-def stats(ms: list[float]) -> dict:
-    s = sorted(ms)
-    return {
-        "median_ms": round(statistics.median(s), 4),
-        "p90_ms": round(percentile(s, 90), 4),
-        "runs": len(s),
-    }
 
 
 def scene(width: int, height: int) -> np.ndarray:

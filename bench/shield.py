@@ -16,20 +16,17 @@ median over repeated runs (and the 90th percentile).
 from __future__ import annotations
 
 import math
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import emit_json, parser, print_table
+from common import emit_json, parser, print_table, stats, timeit
 
 from dronesem.decide import shield
 from dronesem.decide.near_memory import NearMemory
 from dronesem.perception import corridor
-from dronesem.stats import percentile
 
 H, W = 240, 320
 F = 120 / math.tan(math.radians(30))
@@ -47,21 +44,6 @@ def room() -> np.ndarray:
     zj = (0.6 / fwd) * np.ones((1, W))
     right = u * zj
     return np.where((right >= 0.12) & (right <= 0.5) & (zj < z), zj, z).astype(np.float32)
-
-
-def timeit(fn, n: int) -> list[float]:
-    fn()
-    out = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        out.append((time.perf_counter() - t0) * 1e3)
-    return out
-
-
-def stats(ms: list[float]) -> dict:
-    s = sorted(ms)
-    return {"median_ms": round(statistics.median(s), 4), "p90_ms": round(percentile(s, 90), 4)}
 
 
 def memory_with(points: int) -> NearMemory:
