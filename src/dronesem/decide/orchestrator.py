@@ -680,7 +680,12 @@ class Orchestrator(Node):
 
     def _heading(self) -> float | None:
         """The flight controller's heading, fresh, for the pad approach's dead reckoning."""
-        get = getattr(self.vehicle, "heading", None)
+        return self._from_vehicle("heading")
+
+    def _from_vehicle(self, reading: str):
+        """A fresh reading of the vehicle's (``heading``, ``position``), or None when it
+        has none, or no such reading (a vehicle stand-in in a test)."""
+        get = getattr(self.vehicle, reading, None)
         if get is None:
             return None
         try:
@@ -690,14 +695,8 @@ class Orchestrator(Node):
 
     def _pose(self) -> tuple[float, float, float] | None:
         """(north, east, heading) from the flight controller, fresh; None without a position."""
-        get = getattr(self.vehicle, "position", None)
         heading = self._heading()
-        if get is None or heading is None:
-            return None
-        try:
-            pos = get()
-        except Exception:
-            return None
+        pos = None if heading is None else self._from_vehicle("position")
         return None if pos is None else (pos[0], pos[1], heading)
 
     def _remember(self, now: float) -> None:

@@ -253,7 +253,7 @@ def slow_near_points(vx: float, vy: float, yaw: float, points: list[tuple[float,
             if share == 0.0 or _turn_clear(sweep * share, near, half_m, margin_mm, reflex_mm):
                 break
         if share < 1.0:
-            yaw, cut = yaw * share if abs(yaw) <= SWEEP_RAD else sweep * share, True
+            yaw, cut = sweep * share, True
     return NearSlowing(vx, vy, yaw, slowed_by, cut, slowed_right)
 
 

@@ -56,6 +56,11 @@ def set_threads(n: int, device: str = "cpu") -> None:
         torch.set_num_threads(n)
 
 
+def _to_mm(metres: list[float | None]) -> list[int | None]:
+    """A per-bearing list in m as the Depth message carries it: whole mm, None kept."""
+    return [None if m is None else int(round(m * 1000)) for m in metres]
+
+
 class DepthAnything:
     """Depth Anything V2 from a transformers save_pretrained folder."""
 
@@ -264,7 +269,7 @@ class DepthNode(Node):
             return [], 0.0
         free = corridor.profile_in(points, half_deg, width_mm / 1000.0,
                                    float(s["corridor_height_mm"]) / 1000.0, step)
-        return [None if m is None else int(round(m * 1000)) for m in free], step
+        return _to_mm(free), step
 
     def scan_mm(self, points, half_deg: float) -> tuple[list[int | None], float]:
         """The map as a level range scan (perception/corridor.py ``scan_in``) and its
@@ -274,7 +279,7 @@ class DepthNode(Node):
         if step <= 0:
             return [], 0.0
         scan = corridor.scan_in(points, half_deg, float(s["corridor_height_mm"]) / 1000.0, step)
-        return [None if m is None else int(round(m * 1000)) for m in scan], step
+        return _to_mm(scan), step
 
     def camera_for(self, frame: Frame):
         return self._cams(frame)
