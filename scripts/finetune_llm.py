@@ -47,6 +47,7 @@ import os
 import platform
 import random
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -353,10 +354,27 @@ def train(args) -> int:
     ckpt = out / "checkpoint"
     if args.resume and (ckpt / "state.pt").is_file():
         model = PeftModel.from_pretrained(base, str(ckpt), is_trainable=True)
+    elif args.init and args.init.endswith(".gguf"):
+        # Warm start from a committed adapter whose run folder is gone.
+        from dronesem.evaluation.lora_gguf import AdapterError, peft_from_lora_gguf
+
+        if not Path(args.init).is_file():
+            raise SystemExit(f"finetune_llm: --init {args.init}: no such adapter file")
+        rep = Path(args.init).with_suffix(".json")
+        if not rep.is_file():
+            raise SystemExit(f"finetune_llm: --init {args.init}: its report {rep.name} is not beside it")
+        # Kept with the run: an export in place replaces the adapter's own report.
+        shutil.copyfile(rep, out / INIT_REPORT)
+        try:
+            model = peft_from_lora_gguf(base, args.init, args.dropout)
+        except AdapterError as e:
+            raise SystemExit(f"finetune_llm: --init {e}") from e
+        print(f"initialised from {args.init}", flush=True)
     elif args.init:
         # Warm start: an earlier run's adapter, with a new optimizer and schedule.
         if not (Path(args.init) / "adapter_config.json").is_file():
-            raise SystemExit(f"finetune_llm: --init {args.init}: no peft adapter there (a run's best/ folder)")
+            raise SystemExit(f"finetune_llm: --init {args.init}: no peft adapter there (a run's best/ folder, "
+                             "or a .gguf adapter)")
         model = PeftModel.from_pretrained(base, args.init, is_trainable=True)
         print(f"initialised from {args.init}", flush=True)
     else:
@@ -483,12 +501,16 @@ def _report(out: Path, args, gguf: Path, n_tr: int, n_va: int, n_params: int, st
     (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
 
 
+INIT_REPORT = "init_report.json"  # the --init adapter's report, copied into the run
+
+
 def stage_runs(run: Path) -> list[Path]:
     """The runs that made ``run``'s adapter, first to last: each report's
-    ``init`` (an earlier RUN/best) names the stage before it."""
+    ``init`` (an earlier RUN/best) names the stage before it. A chain that
+    starts from a committed ``.gguf`` adapter ends there (``gguf_stages``)."""
     chain, seen = [], set()
     cur: Path | None = Path(run)
-    while cur is not None:
+    while cur is not None and cur.suffix != ".gguf":
         if cur.resolve() in seen:
             raise SystemExit(f"finetune_llm: the --init chain of {run} loops at {cur}")
         seen.add(cur.resolve())
@@ -497,8 +519,23 @@ def stage_runs(run: Path) -> list[Path]:
             raise SystemExit(f"finetune_llm: {rep} not found; every stage of an exported adapter needs its report")
         chain.append(cur)
         init = json.loads(rep.read_text()).get("init")
-        cur = Path(init).parent if init else None
+        cur = (Path(init) if init.endswith(".gguf") else Path(init).parent) if init else None
     return chain[::-1]
+
+
+def gguf_stages(run: Path) -> dict:
+    """The report of the committed adapter the first stage of ``run`` started
+    from (``--init X.gguf``: X.json as it was then, kept in that run's folder,
+    with its stages and joined log), or {}."""
+    first = stage_runs(run)[0]
+    init = json.loads((first / "report.json").read_text()).get("init") or ""
+    if not init.endswith(".gguf"):
+        return {}
+    rep = first / INIT_REPORT
+    if not rep.is_file():
+        raise SystemExit(f"finetune_llm: {rep} not found; a stage started from {init} keeps that adapter's report "
+                         "there")
+    return json.loads(rep.read_text())
 
 
 def shown_path(path: Path) -> str:
@@ -515,9 +552,10 @@ def adapter_report(run: Path, gguf: Path, note: str = "") -> dict:
     """The report of an exported adapter, every stage of it in order (their
     commands, recipes and losses), and the stages' logs joined into one with
     the steps counted on from stage to stage (each row keeps its ``stage``)."""
-    stages, log = [], []
-    offset = 0
-    for k, r in enumerate(stage_runs(run), 1):
+    prior = gguf_stages(run)
+    stages, log = list(prior.get("stages", [])), list(prior.get("log", []))
+    offset = int(prior.get("steps") or 0)
+    for k, r in enumerate(stage_runs(run), len(stages) + 1):
         rep = json.loads((r / "report.json").read_text())
         stages.append({"run": shown_path(r), **rep})
         rows = read_log(r / "log.jsonl") if (r / "log.jsonl").is_file() else []
@@ -527,7 +565,8 @@ def adapter_report(run: Path, gguf: Path, note: str = "") -> dict:
     out = {
         "adapter": shown_path(gguf),
         "what": f"llama.cpp LoRA adapter (f16) for {last['base']}, trained for llm.prompt short",
-        "commands": [st["command"] for st in stages]
+        # A committed adapter's own commands (its export included) come first.
+        "commands": prior.get("commands", []) + [st["command"] for st in stages[len(prior.get("stages", [])):]]
         + [f"python scripts/finetune_llm.py --export {shown_path(run)} --gguf {shown_path(gguf)}"],
         "note": note,
         "dataset": last.get("data"),
@@ -630,7 +669,8 @@ def main(argv=None) -> int:
                          "levels): over each key's level digits only, the choice the level decoder makes")
     ap.add_argument("--class-weight", type=float, default=0.0,
                     help="with --loss levels: weight each level by its training share to the power -W (0: none)")
-    ap.add_argument("--init", metavar="ADAPTER", help="start from this peft adapter (a run's best/ folder) "
+    ap.add_argument("--init", metavar="ADAPTER", help="start from this peft adapter (a run's best/ folder, or a "
+                    "committed .gguf adapter with its .json report beside it) "
                     "with a new optimizer and schedule, e.g. after a change of J_k's form")
     ap.add_argument("--resume", action="store_true", help="go on from --out/checkpoint")
     ap.add_argument("--export", metavar="RUN", help="convert RUN/best to a llama.cpp LoRA GGUF instead of training")

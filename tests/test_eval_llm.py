@@ -556,6 +556,21 @@ def test_export_reports_every_stage_of_a_warm_started_adapter(tmp_path, monkeypa
     assert min(steps2) == 4 and max(steps2) == 7  # stage 2 counted on from stage 1's 4 steps
     assert png.is_file() and png.stat().st_size > 1000
     assert not list(gguf.parent.glob("*.jsonl"))  # the joined log lives in the report only
+    # A stage started from the committed adapter (--init models/nav.gguf, its run
+    # folders gone) goes on from the adapter's own report: its stages, log and commands.
+    third = stage("third", 2, init=gguf)
+    (third / ft.INIT_REPORT).write_text(js.read_text())  # what training copies from beside the .gguf
+    assert ft.stage_runs(third) == [third]
+    monkeypatch.chdir(tmp_path)
+    rep3 = ft.adapter_report(third, tmp_path / "models" / "nav2.gguf")
+    assert [st["run"] for st in rep3["stages"]] == ["first", "second", "third"] and rep3["steps"] == 9
+    assert rep3["commands"][: len(rep["commands"])] == rep["commands"]  # the old export included
+    assert rep3["commands"][-2:] == [f"python scripts/finetune_llm.py --out {third}",
+                                     "python scripts/finetune_llm.py --export third --gguf models/nav2.gguf"]
+    assert {r["stage"] for r in rep3["log"]} == {1, 2, 3} and max(r["step"] for r in rep3["log"]) == 9
+    (third / ft.INIT_REPORT).unlink()
+    with pytest.raises(SystemExit, match="init_report.json not found"):
+        ft.adapter_report(third, tmp_path / "models" / "nav2.gguf")
     (first / "report.json").unlink()
     with pytest.raises(SystemExit, match="first/report.json not found"):
         ft.stage_runs(second)
