@@ -112,6 +112,21 @@ def collate(seqs, pad_id: int):
     return ids, lab, att
 
 
+def bf16_native(device: str, cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """Whether bfloat16 autocast is computed natively: a GPU that supports it, or
+    a CPU with AVX512-BF16 or AMX (elsewhere torch emulates it, measured 6x
+    slower than float32 on a 2-core AVX2 EPYC)."""
+    import torch
+
+    if device.startswith("cuda"):
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    try:
+        flags = Path(cpuinfo).read_text().split()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
 def loss_of(model, batch, smoothing: float, bf16: bool = False):
     """Mean cross-entropy (label smoothing) over the answer tokens."""
     import torch
@@ -301,6 +316,9 @@ def train(args) -> int:
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
+    if args.bf16 is None:
+        args.bf16 = bf16_native(args.device)
+        print(f"compute: {'bfloat16 autocast' if args.bf16 else 'float32 (no native bfloat16 here)'}", flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     data = Path(args.data)
@@ -657,8 +675,11 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, default=0, help="use only the first N training scenes")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu", help="cpu, or cuda where a GPU is lent (the same run, faster)")
-    ap.add_argument("--fp32", dest="bf16", action="store_false",
-                    help="compute in float32 (default: bfloat16 autocast, the CPU analogue of the paper's FP16)")
+    ap.add_argument("--fp32", dest="bf16", action="store_false", default=None,
+                    help="compute in float32 (default: bfloat16 autocast, the CPU analogue of the paper's FP16, "
+                         "where the CPU or GPU computes bfloat16 natively, else float32)")
+    ap.add_argument("--bf16", dest="bf16", action="store_true",
+                    help="bfloat16 autocast even where it is emulated (6x slower than float32 on an AVX2 CPU)")
     ap.add_argument("--print-every", type=int, default=5)
     ap.add_argument("--input", choices=["compact", "paper"], default="compact",
                     help="J_k's form in the sequences (llm.input the adapter is then used with)")

@@ -605,3 +605,19 @@ def test_rule_led_scenes_carry_the_policys_state_and_its_decisions(config, house
         assert pol.memory() == json.loads(r["input"])["memory"]
         d = pol.decide(llm_eval.adjusted_from_input(r["input"]), objects_from_record(r["objects"]), config)
         assert r["label"]["vx"] == round(d.vx, 1) + 0.0 and r["label"]["yaw"] == round(d.yaw, 2) + 0.0
+
+
+def test_bfloat16_only_where_the_cpu_computes_it(tmp_path, monkeypatch):
+    """finetune_llm's default compute: bfloat16 autocast on a CPU with AVX512-BF16
+    or AMX, float32 where torch would emulate it (6x slower on AVX2)."""
+    ft = _finetune_script()
+    avx2 = tmp_path / "avx2"
+    avx2.write_text("processor : 0\nflags : fpu sse2 avx avx2 fma\n")
+    bf = tmp_path / "bf"
+    bf.write_text("processor : 0\nflags : fpu avx2 avx512f avx512_bf16\n")
+    assert ft.bf16_native("cpu", str(avx2)) is False
+    assert ft.bf16_native("cpu", str(bf)) is True
+    assert ft.bf16_native("cpu", str(tmp_path / "none")) is False
+    # Neither flag: decided when training starts; --fp32 and --bf16 force it.
+    monkeypatch.setattr(ft, "train", lambda args: args.bf16)
+    assert ft.main([]) is None and ft.main(["--fp32"]) is False and ft.main(["--bf16"]) is True
