@@ -541,11 +541,10 @@ def stage_runs(run: Path) -> list[Path]:
     return chain[::-1]
 
 
-def gguf_stages(run: Path) -> dict:
-    """The report of the committed adapter the first stage of ``run`` started
-    from (``--init X.gguf``: X.json as it was then, kept in that run's folder,
-    with its stages and joined log), or {}."""
-    first = stage_runs(run)[0]
+def gguf_stages(first: Path) -> dict:
+    """The report of the committed adapter a chain's first stage ``first``
+    started from (``--init X.gguf``: X.json as it was then, kept in that run's
+    folder, with its stages and joined log), or {}."""
     init = json.loads((first / "report.json").read_text()).get("init") or ""
     if not init.endswith(".gguf"):
         return {}
@@ -570,10 +569,12 @@ def adapter_report(run: Path, gguf: Path, note: str = "") -> dict:
     """The report of an exported adapter, every stage of it in order (their
     commands, recipes and losses), and the stages' logs joined into one with
     the steps counted on from stage to stage (each row keeps its ``stage``)."""
-    prior = gguf_stages(run)
+    runs = stage_runs(run)
+    prior = gguf_stages(runs[0])
     stages, log = list(prior.get("stages", [])), list(prior.get("log", []))
     offset = int(prior.get("steps") or 0)
-    for k, r in enumerate(stage_runs(run), len(stages) + 1):
+    n_prior = len(stages)
+    for k, r in enumerate(runs, n_prior + 1):
         rep = json.loads((r / "report.json").read_text())
         stages.append({"run": shown_path(r), **rep})
         rows = read_log(r / "log.jsonl") if (r / "log.jsonl").is_file() else []
@@ -584,7 +585,7 @@ def adapter_report(run: Path, gguf: Path, note: str = "") -> dict:
         "adapter": shown_path(gguf),
         "what": f"llama.cpp LoRA adapter (f16) for {last['base']}, trained for llm.prompt short",
         # A committed adapter's own commands (its export included) come first.
-        "commands": prior.get("commands", []) + [st["command"] for st in stages[len(prior.get("stages", [])):]]
+        "commands": prior.get("commands", []) + [st["command"] for st in stages[n_prior:]]
         + [f"python scripts/finetune_llm.py --export {shown_path(run)} --gguf {shown_path(gguf)}"],
         "note": note,
         "dataset": last.get("data"),

@@ -190,8 +190,9 @@ def is_adapter(path: Path) -> bool:
     try:
         from gguf import GGUFReader
 
-        f = GGUFReader(str(path)).fields.get("general.type")
-        return f is not None and bytes(f.parts[f.data[0]]).decode() == "adapter"
+        from .lora_gguf import gguf_field
+
+        return gguf_field(GGUFReader(str(path)), "general.type") == "adapter"
     except Exception:
         return False
 

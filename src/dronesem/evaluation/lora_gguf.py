@@ -24,8 +24,9 @@ class AdapterError(ValueError):
     """The file is not a LoRA adapter for this base."""
 
 
-def read_lora_gguf(path: str | Path) -> tuple[dict[str, np.ndarray], float]:
-    """``({"blk.N.attn_q.lora_a": array, ...}, alpha)`` in float32; A is (r, in), B (out, r)."""
+def read_lora_gguf(path: str | Path) -> tuple[dict[str, np.ndarray], float | None]:
+    """``({"blk.N.attn_q.lora_a": array, ...}, alpha)`` in float32; A is (r, in), B (out, r);
+    alpha None when the file does not say (llama.cpp then scales by 1: alpha = r)."""
     import gguf
 
     path = Path(path)
@@ -33,17 +34,10 @@ def read_lora_gguf(path: str | Path) -> tuple[dict[str, np.ndarray], float]:
         reader = gguf.GGUFReader(str(path))
     except Exception as e:  # noqa: BLE001 - any unreadable file is the same one-line error
         raise AdapterError(f"{path}: not a readable GGUF ({type(e).__name__}: {e})") from e
-
-    def field(name):
-        f = reader.fields.get(name)
-        if f is None:
-            return None
-        v = f.parts[f.data[0]]
-        return bytes(v).decode() if f.types and f.types[0] == gguf.GGUFValueType.STRING else v[0]
-
-    if field("general.type") != "adapter" or field("adapter.type") != "lora":
-        raise AdapterError(f"{path}: not a llama.cpp LoRA adapter (general.type {field('general.type')!r})")
-    alpha = field("adapter.lora.alpha")
+    kind = gguf_field(reader, "general.type")
+    if kind != "adapter" or gguf_field(reader, "adapter.type") != "lora":
+        raise AdapterError(f"{path}: not a llama.cpp LoRA adapter (general.type {kind!r})")
+    alpha = gguf_field(reader, "adapter.lora.alpha")
     tensors = {}
     for t in reader.tensors:
         m = _NAME.match(t.name)
@@ -53,7 +47,19 @@ def read_lora_gguf(path: str | Path) -> tuple[dict[str, np.ndarray], float]:
         tensors[f"blk.{m.group(1)}.{m.group(2)}.lora_{m.group(3)}"] = np.asarray(t.data, np.float32).reshape(shape)
     if not tensors:
         raise AdapterError(f"{path}: holds no LoRA tensors")
-    return tensors, float(alpha) if alpha is not None else float(next(iter(tensors.values())).shape[0])
+    return tensors, None if alpha is None else float(alpha)
+
+
+def gguf_field(reader, name: str):
+    """A GGUF metadata value of a ``gguf.GGUFReader``: a string decoded, a number
+    as it is; None when the file has no such key."""
+    import gguf
+
+    f = reader.fields.get(name)
+    if f is None:
+        return None
+    v = f.parts[f.data[0]]
+    return bytes(v).decode("utf-8", "replace") if f.types and f.types[0] == gguf.GGUFValueType.STRING else v[0]
 
 
 def _unpermute(rows: np.ndarray, n_head: int) -> np.ndarray:
@@ -76,6 +82,8 @@ def peft_from_lora_gguf(base, path: str | Path, dropout: float = 0.05):
     if len(ranks) != 1:
         raise AdapterError(f"{path}: its A matrices have different ranks {sorted(ranks)}")
     r = ranks.pop()
+    if alpha is None:
+        alpha = float(r)
     targets = sorted({PROJ[k.split(".")[2]] for k in tensors})
     state = {}
     for key, arr in tensors.items():
