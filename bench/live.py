@@ -105,6 +105,10 @@ def main() -> int:
         return s.get("median_ms"), s.get("p95_ms")
 
     llm_ms, e2e_ms = stage("commands.llm"), stage("commands.e2e")
+    # What the LLM's gain costs perception: how old its outputs are and how many
+    # came in the API's window (api.latency_window_s).
+    perception = {name: {"median": stage(name)[0], "p95": stage(name)[1], "n": (stages.get(name) or {}).get("n")}
+                  for name in ("depth", "detections")}
     e2e_by_source = {k.rsplit(".", 1)[1]: {"median": v.get("median_ms"), "p95": v.get("p95_ms"), "n": v.get("n")}
                      for k, v in sorted(stages.items()) if k.startswith("commands.e2e.")}
     figures = {
@@ -121,6 +125,7 @@ def main() -> int:
         "top_llm_answers": [[list(a), n] for a, n in answers.most_common(5)],
         "llm_ms": {"median": llm_ms[0], "p95": llm_ms[1]}, "e2e_ms": {"median": e2e_ms[0], "p95": e2e_ms[1]},
         "e2e_ms_by_source": e2e_by_source,
+        "perception_ms": perception,
         "cpu_percent": {r["name"]: r.get("cpu_percent") for r in (system or {}).get("processes") or []
                         if isinstance(r, dict) and "name" in r},
         "exit_code": up.returncode,
@@ -138,6 +143,8 @@ def main() -> int:
     ]
     rows += [[f"  of the {src} commands (commands.e2e.{src})", f"{v['median']} / {v['p95']} ms", f"n {v['n']}"]
              for src, v in e2e_by_source.items()]
+    rows += [[f"{name}: capture to output, median / p95", f"{v['median']} / {v['p95']} ms", f"n {v['n']}"]
+             for name, v in perception.items()]
     print_table("the live default system (dronesem up)", ["figure", "value", "target"], rows,
                 inputs={"duration_s": args.duration, "overrides": " ".join(args.overrides) or "none",
                         "load_avg_1m": round(os.getloadavg()[0], 2)})

@@ -23,6 +23,7 @@ supervisor:
   stable_s: 10.0            # a process up this long has its backoff reset
   grace_s: 3.0              # after SIGINT, before SIGTERM (and again before SIGKILL)
   startup_s: 60.0           # time allowed before the first heartbeat (model loading)
+  llm_cores: 1              # CPUs kept for the orchestrator's local LLM: the other processes run on the rest (0: off; only with more CPUs than this)
 
 camera:
   source: sim               # sim | device | video | folder

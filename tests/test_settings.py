@@ -52,6 +52,7 @@ def test_a_wrong_choice_in_a_config_file_fails_at_load(tmp_path):
     ("mission.pad_min_score=1.5", "config key 'mission.pad_min_score' must be within 0 .. 1, got 1.5"),
     ("mavlink.heartbeat_hz=0", "config key 'mavlink.heartbeat_hz' must be above 0, got 0.0"),
     ("mavlink.retries=-1", "config key 'mavlink.retries' must be at least 0, got -1"),
+    ("supervisor.llm_cores=-1", "config key 'supervisor.llm_cores' must be at least 0, got -1"),
     ("mavlink.source_system=0", "config key 'mavlink.source_system' must be within 1 .. 255, got 0"),
     ("mavlink.rc_map=[1,2,3]", "config key 'mavlink.rc_map' must be a list of 4, got [1, 2, 3]"),
     ("mavlink.rc_map=[1,2,3,3]", "config key 'mavlink.rc_map' must be 4 different channels of 1 .. 8 "

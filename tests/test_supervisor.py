@@ -205,3 +205,34 @@ def test_perception_runs_below_the_decision_llm_in_priority():
     import os
 
     assert int(out.stdout.strip()) == min(5, 19 - os.nice(0))  # niceness stops at 19
+
+
+def test_other_processes_leave_the_llm_its_cores():
+    """``supervisor.llm_cores``: where the orchestrator runs a local model, every
+    other process leaves it the first CPUs; the orchestrator keeps them all. Off
+    for the rule policy, a remote model, 0, or a machine with no CPU to spare."""
+    from dronesem.config import load_config
+    from dronesem.processes import by_name
+    from dronesem.runner import cpus_for
+
+    config = load_config(None, [])
+    two, four = {0, 1}, {0, 1, 2, 3}
+    assert config["supervisor"]["llm_cores"] == 1
+    assert cpus_for(by_name("depth"), config, two) == {1}
+    assert cpus_for(by_name("sim"), config, four) == {1, 2, 3}
+    assert cpus_for(by_name("orchestrator"), config, two) is None
+    assert cpus_for(by_name("detector"), config, {3}) is None  # nothing to spare
+    for override in ("supervisor.llm_cores=0", "orchestrator.policy=rule", 'llm.backend="http"'):
+        assert cpus_for(by_name("depth"), load_config(None, [override]), two) is None, override
+    assert cpus_for(by_name("depth"), load_config(None, ["supervisor.llm_cores=2"]), four) == {2, 3}
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs two CPUs to choose between")
+def test_a_started_process_runs_on_the_cpus_it_was_given():
+    probe = ("import os; from dronesem.config import load_config; from dronesem.processes import by_name; "
+             "from dronesem.runner import apply_affinity; "
+             "apply_affinity(by_name('detector'), load_config(None, [])); print(sorted(os.sched_getaffinity(0)))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == str(sorted(os.sched_getaffinity(0))[1:])

@@ -43,6 +43,9 @@ class ProcessSpec:
     # decision LLM goes first, and perception, which runs as fast as it can,
     # takes what is left (README, "LLM backends").
     nice: int = 0
+    # Runs the local LLM: keeps every CPU, where the others leave it
+    # ``supervisor.llm_cores`` of them (runner.cpus_for).
+    runs_llm: bool = False
 
 
 PROCESSES: list[ProcessSpec] = [
@@ -57,7 +60,8 @@ PROCESSES: list[ProcessSpec] = [
                 watchdog_s=30.0, nice=5),
     ProcessSpec("detector", "dronesem.perception.detector_node", watchdog_s=15.0, nice=5),
     # The LLM runs in a worker thread, so heartbeats keep coming during a slow first decision.
-    ProcessSpec("orchestrator", "dronesem.decide.orchestrator", critical=True, watchdog_s=10.0),
+    ProcessSpec("orchestrator", "dronesem.decide.orchestrator", critical=True, watchdog_s=10.0,
+                runs_llm=True),
     # One SmolVLM call on a CPU can take many seconds; the step blocks for it.
     ProcessSpec("vlm", "dronesem.vlm.process", enabled=lambda c: c["vlm"]["enabled"], watchdog_s=60.0,
                 nice=5),

@@ -43,8 +43,34 @@ def apply_priority(spec: ProcessSpec) -> None:
             pass
 
 
+def cpus_for(spec: ProcessSpec, config: dict, available: set[int]) -> set[int] | None:
+    """The CPUs ``spec`` may run on, or None to leave them as they are.
+
+    A lower niceness alone did not keep the decision LLM fed on a 2-core laptop:
+    the perception processes and the simulator still took turns on both cores,
+    and a prompt batch waited for them (README, "LLM backends"). So when the
+    orchestrator runs a local model, every other process leaves it the first
+    ``supervisor.llm_cores`` CPUs; the orchestrator keeps them all, for its
+    own threads beside the model's."""
+    keep = config["supervisor"]["llm_cores"]
+    local_llm = config["orchestrator"]["policy"] == "llm" and config["llm"]["backend"] == "llama"
+    if spec.runs_llm or keep <= 0 or not local_llm or len(available) <= keep:
+        return None
+    return set(sorted(available)[keep:])
+
+
+def apply_affinity(spec: ProcessSpec, config: dict) -> None:
+    try:
+        cpus = cpus_for(spec, config, os.sched_getaffinity(0))
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
+    except (AttributeError, OSError):  # no affinity on this OS, or not allowed: run anywhere
+        pass
+
+
 def run_process(spec: ProcessSpec, config: dict) -> int:
     apply_priority(spec)
+    apply_affinity(spec, config)
     mod = importlib.import_module(spec.module)
     return int(mod.main(config) or 0)
 

@@ -278,6 +278,21 @@ class ShieldSettings(Section):
 
 
 @dataclass(frozen=True)
+class SupervisorSettings(Section):
+    """``supervisor``: restarts and start-up (supervisor.py) and the CPUs the
+    processes run on (runner.py)."""
+
+    SECTION: ClassVar[str] = "supervisor"
+
+    backoff_initial_s: float = above(0)
+    backoff_max_s: float = above(0)
+    stable_s: float = above(0)
+    grace_s: float = above(0)
+    startup_s: float = above(0)
+    llm_cores: int = at_least(0)
+
+
+@dataclass(frozen=True)
 class LimitsSettings(Section):
     """``limits``: the bounds every command is clamped to (decide/output.py)."""
 
@@ -289,7 +304,7 @@ class LimitsSettings(Section):
 
 
 SECTIONS: tuple[type[Section], ...] = (MavlinkSettings, MissionSettings, OrchestratorSettings,
-                                       ShieldSettings, LimitsSettings)
+                                       ShieldSettings, LimitsSettings, SupervisorSettings)
 
 
 @dataclass(frozen=True)
@@ -299,6 +314,7 @@ class Settings:
     orchestrator: OrchestratorSettings
     shield: ShieldSettings
     limits: LimitsSettings
+    supervisor: SupervisorSettings
 
 
 def load(config: dict) -> Settings:
