@@ -23,7 +23,7 @@ supervisor:
   stable_s: 10.0            # a process up this long has its backoff reset
   grace_s: 3.0              # after SIGINT, before SIGTERM (and again before SIGKILL)
   startup_s: 60.0           # time allowed before the first heartbeat (model loading)
-  llm_cores: 1              # CPUs kept for the orchestrator's local LLM: the other processes run on the rest (0: off; only with more CPUs than this)
+  llm_cores: 0              # CPUs kept for the orchestrator's local LLM, the other processes on the rest (0: off, the default: on 2 CPUs the one left starved the detector)
 
 camera:
   source: sim               # sim | device | video | folder

@@ -197,14 +197,14 @@ def test_perception_runs_below_the_decision_llm_in_priority():
     from dronesem.processes import by_name
 
     assert by_name("orchestrator").nice == 0 and by_name("sim").nice == 0
-    assert {by_name(n).nice for n in ("detector", "depth", "vlm")} == {5}
+    assert {by_name(n).nice for n in ("detector", "depth", "vlm")} == {19}
     probe = ("import os; from dronesem.processes import by_name; from dronesem.runner import apply_priority; "
              "before = os.nice(0); apply_priority(by_name('detector')); print(os.nice(0) - before)")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     import os
 
-    assert int(out.stdout.strip()) == min(5, 19 - os.nice(0))  # niceness stops at 19
+    assert int(out.stdout.strip()) == min(19, 19 - os.nice(0))  # niceness stops at 19
 
 
 def test_other_processes_leave_the_llm_its_cores():
@@ -215,15 +215,16 @@ def test_other_processes_leave_the_llm_its_cores():
     from dronesem.processes import by_name
     from dronesem.runner import cpus_for
 
-    config = load_config(None, [])
+    config = load_config(None, ["supervisor.llm_cores=1"])
     two, four = {0, 1}, {0, 1, 2, 3}
-    assert config["supervisor"]["llm_cores"] == 1
+    assert load_config(None, [])["supervisor"]["llm_cores"] == 0  # off by default (README, "LLM backends")
     assert cpus_for(by_name("depth"), config, two) == {1}
     assert cpus_for(by_name("sim"), config, four) == {1, 2, 3}
     assert cpus_for(by_name("orchestrator"), config, two) is None
     assert cpus_for(by_name("detector"), config, {3}) is None  # nothing to spare
     for override in ("supervisor.llm_cores=0", "orchestrator.policy=rule", 'llm.backend="http"'):
-        assert cpus_for(by_name("depth"), load_config(None, [override]), two) is None, override
+        off = load_config(None, ["supervisor.llm_cores=1", override])
+        assert cpus_for(by_name("depth"), off, two) is None, override
     assert cpus_for(by_name("depth"), load_config(None, ["supervisor.llm_cores=2"]), four) == {2, 3}
 
 
@@ -232,7 +233,7 @@ def test_other_processes_leave_the_llm_its_cores():
 def test_a_started_process_runs_on_the_cpus_it_was_given():
     probe = ("import os; from dronesem.config import load_config; from dronesem.processes import by_name; "
              "from dronesem.runner import apply_affinity; "
-             "apply_affinity(by_name('detector'), load_config(None, [])); print(sorted(os.sched_getaffinity(0)))")
+             "apply_affinity(by_name('detector'), load_config(None, ['supervisor.llm_cores=1'])); print(sorted(os.sched_getaffinity(0)))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == str(sorted(os.sched_getaffinity(0))[1:])

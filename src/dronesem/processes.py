@@ -41,7 +41,8 @@ class ProcessSpec:
     restart_on_exit_0: bool = True
     # Added to the process's niceness at start: on a laptop's few cores the
     # decision LLM goes first, and perception, which runs as fast as it can,
-    # takes what is left (README, "LLM backends").
+    # takes what is left (README, "LLM backends": at 19 the LLM's share and
+    # latency were measured better than at 5, and perception kept its rate).
     nice: int = 0
     # Runs the local LLM: keeps every CPU, where the others leave it
     # ``supervisor.llm_cores`` of them (runner.cpus_for).
@@ -57,14 +58,14 @@ PROCESSES: list[ProcessSpec] = [
     ProcessSpec("camera", "dronesem.perception.camera_node", critical=True, watchdog_s=5.0),
     # One model step is one heartbeat gap: Depth Anything takes ~1 s at 518 px on 2 cores.
     ProcessSpec("depth", "dronesem.perception.depth_node", enabled=lambda c: c["depth"]["enabled"],
-                watchdog_s=30.0, nice=5),
-    ProcessSpec("detector", "dronesem.perception.detector_node", watchdog_s=15.0, nice=5),
+                watchdog_s=30.0, nice=19),
+    ProcessSpec("detector", "dronesem.perception.detector_node", watchdog_s=15.0, nice=19),
     # The LLM runs in a worker thread, so heartbeats keep coming during a slow first decision.
     ProcessSpec("orchestrator", "dronesem.decide.orchestrator", critical=True, watchdog_s=10.0,
                 runs_llm=True),
     # One SmolVLM call on a CPU can take many seconds; the step blocks for it.
     ProcessSpec("vlm", "dronesem.vlm.process", enabled=lambda c: c["vlm"]["enabled"], watchdog_s=60.0,
-                nice=5),
+                nice=19),
     ProcessSpec("api", "dronesem.api.node", enabled=lambda c: c["api"]["enabled"]),
     ProcessSpec("gui", "dronesem.gui.app", enabled=gui_wanted, watchdog_s=10.0, restart_on_exit_0=False),
 ]

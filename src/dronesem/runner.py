@@ -46,12 +46,12 @@ def apply_priority(spec: ProcessSpec) -> None:
 def cpus_for(spec: ProcessSpec, config: dict, available: set[int]) -> set[int] | None:
     """The CPUs ``spec`` may run on, or None to leave them as they are.
 
-    A lower niceness alone did not keep the decision LLM fed on a 2-core laptop:
-    the perception processes and the simulator still took turns on both cores,
-    and a prompt batch waited for them (README, "LLM backends"). So when the
-    orchestrator runs a local model, every other process leaves it the first
-    ``supervisor.llm_cores`` CPUs; the orchestrator keeps them all, for its
-    own threads beside the model's."""
+    With ``supervisor.llm_cores`` N > 0 and a local model in the orchestrator,
+    every other process leaves it the first N CPUs; the orchestrator keeps them
+    all, for its own threads beside the model's. Off by default: on a 2-core
+    machine the one CPU left was too little for perception and the simulator
+    (the detector missed its watchdog), where niceness 19 for perception fed
+    the LLM as well (README, "LLM backends")."""
     keep = config["supervisor"]["llm_cores"]
     local_llm = config["orchestrator"]["policy"] == "llm" and config["llm"]["backend"] == "llama"
     if spec.runs_llm or keep <= 0 or not local_llm or len(available) <= keep:
