@@ -117,7 +117,7 @@ orchestrator:
   context_max_chars: 160    # VLM description cut to this many characters in the LLM input
   detections_max_age_s: 1.0 # older detections / scene / depth are left out of a decision
   scene_max_age_s: 10.0
-  scene_refresh_s: 4.0      # J_k takes a newer scene description at most this often (its line comes first: a new text re-evaluates the whole J_k); 0: every new one
+  scene_refresh_s: 10.0     # J_k takes a newer scene description at most this often (its line comes first: a new text re-evaluates the whole J_k; 10 as scene_max_age_s: measured live, README "LLM backends"); 0: every new one
   depth_max_age_s: 1.0
   rule_stop_mm: 400         # rule policy: no motion toward a side closer than this
   rule_slow_mm: 1500        # rule policy: full speed only beyond this clearance
