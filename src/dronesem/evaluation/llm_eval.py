@@ -190,7 +190,7 @@ def is_adapter(path: Path) -> bool:
     try:
         from gguf import GGUFReader
 
-        from .lora_gguf import gguf_field
+        from ..decide.llm.gguf_meta import gguf_field
 
         return gguf_field(GGUFReader(str(path)), "general.type") == "adapter"
     except Exception:

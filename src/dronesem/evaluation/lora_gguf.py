@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..decide.llm.gguf_meta import gguf_field
+
 # llama.cpp tensor name -> the llama module in transformers (self_attn.<proj>).
 PROJ = {"attn_q": "q_proj", "attn_k": "k_proj", "attn_v": "v_proj", "attn_output": "o_proj"}
 _NAME = re.compile(r"^blk\.(\d+)\.(\w+)\.weight\.lora_([ab])$")
@@ -48,18 +50,6 @@ def read_lora_gguf(path: str | Path) -> tuple[dict[str, np.ndarray], float | Non
     if not tensors:
         raise AdapterError(f"{path}: holds no LoRA tensors")
     return tensors, None if alpha is None else float(alpha)
-
-
-def gguf_field(reader, name: str):
-    """A GGUF metadata value of a ``gguf.GGUFReader``: a string decoded, a number
-    as it is; None when the file has no such key."""
-    import gguf
-
-    f = reader.fields.get(name)
-    if f is None:
-        return None
-    v = f.parts[f.data[0]]
-    return bytes(v).decode("utf-8", "replace") if f.types and f.types[0] == gguf.GGUFValueType.STRING else v[0]
 
 
 def _unpermute(rows: np.ndarray, n_head: int) -> np.ndarray:

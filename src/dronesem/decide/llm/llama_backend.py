@@ -193,8 +193,9 @@ class LlamaCppBackend(LlmBackend):
         try:
             from gguf import GGUFReader
 
-            field = GGUFReader(str(p)).fields.get("general.type")
-            kind = bytes(field.parts[field.data[0]]).decode("utf-8", "replace") if field is not None else ""
+            from .gguf_meta import gguf_field
+
+            kind = gguf_field(GGUFReader(str(p)), "general.type")
         except Exception as e:  # truncated, not GGUF at all, ...
             return self._lora_failed(f"not a readable GGUF file ({type(e).__name__}: {str(e)[:80]})")
         if kind != "adapter":
