@@ -104,12 +104,15 @@ def main() -> int:
         s = stages.get(name) or {}
         return s.get("median_ms"), s.get("p95_ms")
 
+    def figures_of(s):
+        s = s or {}
+        return {"median": s.get("median_ms"), "p95": s.get("p95_ms"), "n": s.get("n")}
+
     llm_ms, e2e_ms = stage("commands.llm"), stage("commands.e2e")
     # What the LLM's gain costs perception: how old its outputs are and how many
     # came in the API's window (api.latency_window_s).
-    perception = {name: {"median": stage(name)[0], "p95": stage(name)[1], "n": (stages.get(name) or {}).get("n")}
-                  for name in ("depth", "detections")}
-    e2e_by_source = {k.rsplit(".", 1)[1]: {"median": v.get("median_ms"), "p95": v.get("p95_ms"), "n": v.get("n")}
+    perception = {name: figures_of(stages.get(name)) for name in ("depth", "detections")}
+    e2e_by_source = {k.rsplit(".", 1)[1]: figures_of(v)
                      for k, v in sorted(stages.items()) if k.startswith("commands.e2e.")}
     figures = {
         "duration_s": args.duration, "overrides": args.overrides, "counts": dict(counts),
