@@ -11,7 +11,7 @@
    Prints prompt and output token counts. Target: steady state under 438 ms
    (the paper's fine-tuned SmolLM2-360M on a laptop GPU).
 
-    python bench/decision.py [--n 200] [--decisions 10] [--variant compact:levels] [--json]
+    python bench/decision.py [--n 200] [--decisions 10] [--variant compact:levels] [--set KEY=VALUE] [--json]
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ def bench_llm(config: dict, decisions: int, input_form: str, constrain: str) -> 
     jk_tokens = b.count_tokens(j0.text)
     b.close()
     return {
-        "model": b.model_path.name, "lora": b.describe()["lora"], "prompt": b.prompt, "input": input_form,
+        "model": b.model_path.name, "quant": b.describe()["quant"], "lora": b.describe()["lora"], "prompt": b.prompt, "input": input_form,
         "constrain": b.constrain, "n_threads": b.n_threads,
         "n_threads_batch": b.n_threads_batch, "flash_attn": b.flash_attn, "max_decimals": b.max_decimals,
         "load_ms": round(b.load_ms, 1), "static_cache_ms": round(b.warm_ms, 1),
@@ -203,6 +203,8 @@ def main() -> int:
     p.add_argument("--threads-batch", type=int, default=-1, help="llm.n_threads_batch (-1: the config's)")
     p.add_argument("--max-decimals", default="", help="llm.max_decimals, e.g. 2,2,2,2 (empty: the config's)")
     p.add_argument("--flash-attn", choices=["config", "on", "off"], default="config")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override for the LLM runs, e.g. --set llm.model=models/x.gguf (repeatable)")
     args = p.parse_args()
     # Above the port offsets the tests use (conftest: 1000..50999), so a test run beside
     # this bench never shares its sockets.
@@ -221,7 +223,7 @@ def main() -> int:
              f"{reflex['to_commands_ms']['p95']:.3f} ms", ""],
         ]
     if not args.skip_llm:
-        cfg = load_config()
+        cfg = load_config(overrides=args.overrides)
         if args.threads:
             cfg["llm"]["n_threads"] = args.threads
         if args.threads_batch >= 0:
@@ -242,8 +244,9 @@ def main() -> int:
             f = llm["first"]
             tag = f"[{v}]"
             rows += [
-                [f"{tag} LLM {llm['model']}{' + ' + Path(llm['lora']).name if llm['lora'] else ''}, prompt "
-                 f"{llm['prompt']}, threads {llm['n_threads']}/{llm['n_threads_batch']}",
+                [f"{tag} LLM {llm['model']} as {llm['quant']}"
+                 f"{' + ' + Path(llm['lora']).name if llm['lora'] else ''}, prompt {llm['prompt']}, "
+                 f"threads {llm['n_threads']}/{llm['n_threads_batch']}",
                  "", "", ""],
                 [f"{tag} load + cache {llm['static_tokens']} static tokens (J_k: {llm['jk_tokens']})",
                  f"{llm['load_total_ms']:.0f} ms", "", ""],

@@ -198,3 +198,63 @@ def test_levels_mean_answers_the_expected_value_over_the_levels(tiny):
         b.close()
     with pytest.raises(ValueError, match="llm.levels_value must be argmax or mean"):
         LlamaCppBackend(tiny, levels_value="median")
+
+
+def test_the_model_is_converted_once_into_the_cache_and_answers_the_same_way(tiny, tmp_path):
+    cache = tmp_path / "cache"
+    b = LlamaCppBackend(tiny, n_ctx=4096, example=False, quant="f16", cache_dir=cache)
+    b.load()
+    try:
+        converted = list(cache.glob("*.gguf"))
+        assert len(converted) == 1 and b.run_path == converted[0] and b.model_path == tiny
+        assert b.describe()["quant"] == "f16" and b.describe()["quant_error"] is None
+        assert SHAPE.fullmatch(b.decide(scene()).text)
+    finally:
+        b.close()
+    stamp = converted[0].stat().st_mtime_ns
+    again = LlamaCppBackend(tiny, n_ctx=4096, example=False, quant="f16", cache_dir=cache)
+    again.load()
+    try:  # the second load reuses the file
+        assert again.run_path == converted[0] and converted[0].stat().st_mtime_ns == stamp
+    finally:
+        again.close()
+
+
+def test_a_converted_model_is_made_again_when_its_source_changes(tmp_path):
+    from dronesem.decide.llm.requant import requantized
+
+    src = write_tiny_llama(tmp_path / "m.gguf", seed=1)
+    first = requantized(src, "q8_0", tmp_path / "cache")
+    write_tiny_llama(src, seed=2, n_ff=96)  # another model under the same name
+    second = requantized(src, "q8_0", tmp_path / "cache")
+    assert first != second and second.is_file()
+    assert requantized(src, "as-is", tmp_path / "cache") == src
+
+
+def test_a_conversion_that_cannot_be_made_leaves_the_model_as_it_is(tiny, tmp_path, caplog):
+    blocked = tmp_path / "not-a-folder"
+    blocked.write_text("a file where the cache folder should be")
+    b = LlamaCppBackend(tiny, n_ctx=4096, example=False, quant="f16", cache_dir=blocked / "llm")
+    with caplog.at_level("ERROR", logger="dronesem.llm"):
+        b.load()
+    try:
+        assert b.run_path == tiny and b.describe()["quant"] == "as-is"
+        assert "cache folder" in b.describe()["quant_error"] and "llm.quant: as-is" in b.describe()["quant_error"]
+        assert any("runs as it is" in r.message for r in caplog.records)
+        assert SHAPE.fullmatch(b.decide(scene()).text)
+    finally:
+        b.close()
+    with pytest.raises(ValueError, match="llm.quant must be one of as-is, f16, q8_0"):
+        LlamaCppBackend(tiny, quant="q2")
+
+
+def test_the_config_converts_the_model_into_the_run_folder(tiny, bus_config):
+    import copy
+
+    from dronesem.config import resolve_path
+
+    config = copy.deepcopy(bus_config)
+    config["llm"]["model"] = str(tiny)
+    b = LlamaCppBackend.from_config(config)
+    assert b.quant == config["llm"]["quant"] == "f16"
+    assert b.cache_dir == resolve_path(config["run"]["dir"]) / "cache" / "llm"

@@ -253,3 +253,12 @@ def test_the_shipped_adapter_is_in_use_by_default_and_a_missing_one_falls_back(t
     assert gone.in_use == "standin" and "base model" in gone.standin
     off = models.status(load_config(overrides=["llm.lora="]), "llm_adapter")
     assert off.in_use == "standin" and "not set" in off.note
+
+
+def test_models_says_which_type_the_llm_is_computed_as(tmp_path):
+    model = tmp_path / "m.gguf"
+    model.write_bytes(b"GGUF")
+    st = models.status(load_config(overrides=[f"llm.model={model}"]), "llm")
+    assert "computed as f16 (llm.quant" in st.note
+    st = models.status(load_config(overrides=[f"llm.model={model}", "llm.quant=as-is"]), "llm")
+    assert "computed as" not in st.note

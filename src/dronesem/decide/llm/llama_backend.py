@@ -57,6 +57,13 @@ LITERALS = tuple(f',"{k}":' for k in KEYS[1:]) + ("}}",)
 CONSTRAINS = tuple(prompt_mod.ANSWER_OF_CONSTRAIN)
 
 
+def llm_cache_dir(config: dict) -> Path:
+    """Where re-quantized models are kept: ``<run.dir>/cache/llm``."""
+    from ...config import resolve_path
+
+    return resolve_path(config["run"]["dir"]) / "cache" / "llm"
+
+
 class LlamaCppBackend(LlmBackend):
     name = "llama"
 
@@ -81,7 +88,15 @@ class LlamaCppBackend(LlmBackend):
         levels_value: str = "argmax",
         level_weights: str = "keep",
         memory: str = "none",
+        quant: str = "as-is",
+        cache_dir: str | Path | None = None,
     ):
+        from .requant import QUANTS
+
+        if quant not in QUANTS:
+            raise ValueError(f"llm.quant must be one of {', '.join(QUANTS)}, got {quant!r}")
+        self.quant, self.cache_dir = quant, Path(cache_dir) if cache_dir else None
+        self.quant_error = ""
         self.memory = memory  # llm.memory, checked against the adapter's training data (_format_mismatch)
         if levels_value not in ("argmax", "mean"):
             raise ValueError(f"llm.levels_value must be argmax or mean, got {levels_value!r}")
@@ -96,6 +111,7 @@ class LlamaCppBackend(LlmBackend):
             raise ValueError(f"llm.input must be one of {', '.join(prompt_mod.INPUT_FORMS)}, got {input_form!r}")
         self.input_form = input_form
         self.model_path = Path(model_path)
+        self.run_path = self.model_path  # the file llama.cpp loads: model_path, or it re-quantized (llm.quant)
         self.lora_path = Path(lora) if lora else None
         self.lora_error = ""
         self.lora_warning = ""
@@ -140,6 +156,7 @@ class LlamaCppBackend(LlmBackend):
             max_decimals=c["max_decimals"], limits=config["limits"], lora=lora, prompt=c.get("prompt", "full"),
             input_form=c.get("input", "paper"), levels_value=c.get("levels_value", "argmax"),
             level_weights=c.get("level_weights", "keep"), memory=c.get("memory", "none"),
+            quant=c.get("quant", "as-is"), cache_dir=llm_cache_dir(config),
         )
 
     # --- loading ---------------------------------------------------------------------------------
@@ -152,8 +169,9 @@ class LlamaCppBackend(LlmBackend):
 
         if not self.model_path.is_file():
             raise BackendError(f"LLM weights not found: {self.model_path}; set llm.model to a GGUF file")
+        self.run_path = self._requantized()
         t0 = time.perf_counter()
-        kw = dict(model_path=str(self.model_path), n_ctx=self.n_ctx, n_threads=self.n_threads,
+        kw = dict(model_path=str(self.run_path), n_ctx=self.n_ctx, n_threads=self.n_threads,
                   n_threads_batch=self.n_threads_batch, seed=self.seed, verbose=False, flash_attn=self.flash_attn)
         lora = self._check_lora()
         try:
@@ -179,8 +197,23 @@ class LlamaCppBackend(LlmBackend):
         t0 = time.perf_counter()
         self._sync(self.static_tokens)
         self.warm_ms = (time.perf_counter() - t0) * 1000
-        log.info("LLM %s loaded in %.0f ms; %d static prompt tokens cached in %.0f ms (%s)",
-                 self.model_path.name, self.load_ms, len(self.static_tokens), self.warm_ms, self.constrain)
+        log.info("LLM %s (%s) loaded in %.0f ms; %d static prompt tokens cached in %.0f ms (%s)",
+                 self.model_path.name, self.describe()["quant"], self.load_ms, len(self.static_tokens),
+                 self.warm_ms, self.constrain)
+
+    def _requantized(self) -> Path:
+        """The file to load: the model re-quantized to ``llm.quant`` (made once,
+        requant.py), or the model itself when that fails (one error line)."""
+        from .requant import RequantError, requantized
+
+        if self.quant == "as-is" or self.cache_dir is None:
+            return self.model_path
+        try:
+            return requantized(self.model_path, self.quant, self.cache_dir)
+        except RequantError as e:
+            self.quant_error = str(e)
+            log.error("llm.quant %s: %s; the model runs as it is", self.quant, e)
+            return self.model_path
 
     def _check_lora(self) -> Path | None:
         """The adapter to apply, or None (none set, or it is missing or no
@@ -504,6 +537,8 @@ class LlamaCppBackend(LlmBackend):
     def describe(self) -> dict:
         return {
             "backend": self.name, "path": str(self.model_path), "model": self.model_path.name,
+            "quant": self.quant if self.run_path != self.model_path else "as-is",
+            "quant_error": self.quant_error or None,
             "constrain": self.constrain, "static_tokens": len(self.static_tokens),
             "load_ms": round(self.load_ms), "warm_ms": round(self.warm_ms), "standin": False,
             "prompt": self.prompt, "input": self.input_form,
