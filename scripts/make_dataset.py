@@ -36,11 +36,11 @@ PAPER_WORLD = "configs/world.yaml"
 
 
 def render_generated(out: Path, split: str, seeds: range, frames: int, seed: int, pitch: float,
-                     pad_share: float = 0.2, pad_max_m: float = 3.5) -> int:
+                     pad_share: float = 0.2, pad_max_m: float = 3.5, pad_cover: float = 0.0) -> int:
     wdir = out / "worlds"
     n = 0
     for s in seeds:
-        path = worldgen.write(s, wdir / f"world_{s:06d}.yaml")
+        path = worldgen.write(s, wdir / f"world_{s:06d}.yaml", pad_cover=pad_cover)
         plan = load_floor_plan(path)
         rng = np.random.default_rng([seed, s])
         poses = dataset.sample_poses(plan, rng, frames, pitch, pad_share=pad_share, pad_max_m=pad_max_m)
@@ -80,6 +80,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pad-share", type=float, default=0.2,
                     help="share of the poses that face the landing pad (the rest keep their proportions)")
     ap.add_argument("--pad-max-m", type=float, default=3.5, help="farthest distance of a pad-facing pose")
+    ap.add_argument("--pad-cover", type=float, default=0.0,
+                    help="share of the houses with furniture standing over an edge of the pad (worldgen pad_cover)")
     ap.add_argument("--heldout", action="store_true", help="render the paper's house (evaluation only)")
     ap.add_argument("--sequences", type=int, default=20, help="--heldout: flights through the house")
     ap.add_argument("--length", type=int, default=15, help="--heldout: frames per flight")
@@ -102,7 +104,9 @@ def main(argv=None) -> int:
         dataset.write_data_yaml(args.out, ["val"])
         print(f"{args.out}: {n} held-out frames of the paper's house in {time.time() - t0:.0f} s")
         return 0
-    pad = {"pad_share": args.pad_share, "pad_max_m": args.pad_max_m}
+    if not 0.0 <= args.pad_cover <= 1.0:
+        ap.error(f"--pad-cover {args.pad_cover}: must be a share from 0 to 1")
+    pad = {"pad_share": args.pad_share, "pad_max_m": args.pad_max_m, "pad_cover": args.pad_cover}
     n = render_generated(args.out, "train", range(args.world_seed, args.world_seed + args.worlds), args.frames,
                          args.seed, args.pitch, **pad)
     v0 = args.world_seed + VAL_OFFSET

@@ -107,3 +107,29 @@ def test_plans_build_in_pybullet_and_render(plans):
             p.resetSimulation(physicsClientId=c)
     finally:
         p.disconnect(c)
+
+
+def _footprint(o) -> "worldgen.np.ndarray":
+    return worldgen._Free.rect(o["x"], o["y"], o["dims"][2], o["dims"][1], math.radians(o["yaw"]))
+
+
+def test_pad_cover_puts_furniture_over_an_edge_of_the_pad_and_changes_nothing_else():
+    covered = 0
+    for seed in range(20):
+        plain, cover = worldgen.generate(seed), worldgen.generate(seed, pad_cover=1.0)
+        assert worldgen.dump(worldgen.generate(seed, pad_cover=0.0)) == worldgen.dump(plain)
+        pad = cover["landing_pad"]
+        square = worldgen._Free.rect(pad["x"], pad["y"], pad["size"], pad["size"], math.radians(pad["yaw"]))
+        over = [o for o in cover["objects"] if worldgen._Free._overlap(_footprint(o), square)]
+        assert not [o for o in plain["objects"] if worldgen._Free._overlap(_footprint(o), square)]
+        if not over:
+            continue  # nothing fitted in this pad's room
+        covered += 1
+        (o,) = over
+        assert o["class"] in worldgen.COVER_CLASSES and o["room"] == pad["room"]
+        centre_in = worldgen._Free._overlap(worldgen._Free.rect(pad["x"], pad["y"], 0.1, 0.1, 0.0), _footprint(o))
+        assert not centre_in, "the cover reaches at most 0.4 m over an edge, never the pad's centre"
+        for other in cover["objects"]:  # clear of the rest of the furniture
+            if other is not o:
+                assert not worldgen._Free._overlap(_footprint(o), _footprint(other)), (seed, o, other)
+    assert covered >= 12

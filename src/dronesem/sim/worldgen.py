@@ -327,6 +327,40 @@ def _place(rng, room: _Room, free: _Free, l: float, w: float, against_wall: bool
     return None
 
 
+def _cover_pad(rng: np.random.Generator, share: float, pad: dict, room: _Room, free: _Free) -> dict | None:
+    """With probability ``share``, a piece of furniture squared with the pad and
+    reaching 0.1-0.4 m over one of its edges (short of its centre), inside the room and clear of the
+    rest; None when not drawn or nothing fits."""
+    if rng.random() >= share:
+        return None
+    pad_poly = free.polys[-1]  # the pad's own footprint, added by _place just before
+    others = _Free()
+    others.polys = [q for q in free.polys if q is not pad_poly]
+    half = pad["size"] / 2
+    base = math.radians(pad["yaw"])
+    for _ in range(30):
+        kind = KINDS[COVER_CLASSES[int(rng.integers(len(COVER_CLASSES)))]]
+        h, w, l = _dims(kind, rng)  # noqa: E741
+        side = int(rng.integers(4))  # which pad edge: +x, +y, -x, -y in the pad's frame
+        along_x = bool(rng.integers(2))  # the object's length across or along that edge
+        yaw = base + (0.0 if along_x else math.pi / 2)
+        ext = (l if along_x else w) / 2 if side % 2 == 0 else (w if along_x else l) / 2
+        reach = half + ext - rng.uniform(0.1, min(0.4, half - 0.1))  # never over the pad's centre
+        lateral = rng.uniform(-half, half)
+        dx, dy = (reach, lateral) if side % 2 == 0 else (lateral, reach)
+        if side >= 2:
+            dx, dy = -dx, -dy
+        c, s_ = math.cos(base), math.sin(base)
+        x, y = pad["x"] + c * dx - s_ * dy, pad["y"] + s_ * dx + c * dy
+        poly = _Free.rect(x, y, l, w, yaw)
+        if _inside(poly, room, 0.11) and others.fits(_Free.rect(x, y, l + 0.24, w + 0.24, yaw)):
+            free.add(poly)
+            return {"class": kind.name, "room": room.id, "x": round(x, 3), "y": round(y, 3),
+                    "yaw": round(math.degrees(yaw), 1), "dims": [h, w, l], "shape": kind.shape,
+                    "color": object_color(kind, rng)}
+    return None
+
+
 def _dims(kind: Kind, rng: np.random.Generator) -> list[float]:
     h = rng.uniform(*kind.h)
     w = rng.uniform(*kind.w)
@@ -356,8 +390,17 @@ def _lighting(rng: np.random.Generator) -> dict | None:
     }
 
 
-def generate(seed: int) -> dict:
-    """One random house as a world-file mapping (configs/world.yaml's format)."""
+# Furniture that may stand over the pad's edge (pad_cover): low and wide, as the
+# paper's house has its bed over a corner of the pad.
+COVER_CLASSES = ("bed", "sofa", "table", "chair")
+
+
+def generate(seed: int, pad_cover: float = 0.0) -> dict:
+    """One random house as a world-file mapping (configs/world.yaml's format).
+
+    ``pad_cover``: the share of houses with a piece of furniture standing over one
+    edge of the pad, so the camera sees the pad cut by it (drawn from a random
+    stream of its own: a house with ``pad_cover`` 0 is the same as before)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x57A7]))
     rooms = _layout(rng)
     doors = _doors(rooms, rng)
@@ -383,6 +426,12 @@ def generate(seed: int) -> dict:
                    "yaw": round(math.degrees(spot[2]) % 90.0, 1)}
             break
         size = 0.8  # a smaller pad on the second round
+    cover = None
+    if pad is not None and pad_cover > 0:
+        cover = _cover_pad(np.random.default_rng(np.random.SeedSequence([int(seed), 0xC0BE])), pad_cover,
+                           pad, next(r for r in rooms if r.id == pad["room"]), free)
+    if cover is not None:
+        objects.append(cover)
 
     for r in rooms:
         choices = ROOM_TYPES[r.name]
@@ -485,8 +534,8 @@ def dump(world: dict) -> str:
     return text
 
 
-def write(seed: int, path: str | Path) -> Path:
+def write(seed: int, path: str | Path, pad_cover: float = 0.0) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(dump(generate(seed)))
+    path.write_text(dump(generate(seed, pad_cover=pad_cover)))
     return path
