@@ -1,8 +1,8 @@
 task: detect
 mode: train
 model: models/yolo11n-sim.pt
-data: runs/train/yolo11n-sim-p5/data.yaml
-epochs: 3
+data: runs/train/yolo11n-sim-p6/data.yaml
+epochs: 2
 time: null
 patience: 100
 batch: 16
@@ -13,7 +13,7 @@ cache: false
 device: cpu
 workers: 0
 project: runs/train
-name: yolo11n-sim-p5
+name: yolo11n-sim-p6
 exist_ok: true
 pretrained: true
 cls_remap: true
@@ -70,7 +70,7 @@ dynamic: false
 simplify: true
 opset: null
 workspace: null
-lr0: 0.0002
+lr0: 0.0001
 lrf: 0.1
 momentum: 0.937
 weight_decay: 0.0005
@@ -111,4 +111,4 @@ auto_augment: randaugment
 erasing: 0.4
 cfg: null
 tracker: tracktrack.yaml
-save_dir: runs/train/yolo11n-sim-p5
+save_dir: runs/train/yolo11n-sim-p6
