@@ -580,7 +580,7 @@ def test_rule_led_scenes_carry_the_policys_state_and_its_decisions(config, house
     """--teacher rule: the rule policy flies and labels; each J_k holds the state
     it started that decision from, and the label is what it decided from there."""
     from dronesem.decide.rule_policy import RulePolicy
-    from dronesem.evaluation.scenes import objects_from_record
+    from dronesem.evaluation.scenes import ahead_from_record, objects_from_record
 
     maker = SceneMaker(config, house, seed=5, world_name="configs/world.yaml")
     try:
@@ -603,7 +603,8 @@ def test_rule_led_scenes_carry_the_policys_state_and_its_decisions(config, house
     pol = RulePolicy(config)
     for r in flight:
         assert pol.memory() == json.loads(r["input"])["memory"]
-        d = pol.decide(llm_eval.adjusted_from_input(r["input"]), objects_from_record(r["objects"]), config)
+        d = pol.decide(llm_eval.adjusted_from_input(r["input"]), objects_from_record(r["objects"]), config,
+                       ahead=ahead_from_record(r))
         assert r["label"]["vx"] == round(d.vx, 1) + 0.0 and r["label"]["yaw"] == round(d.yaw, 2) + 0.0
 
 
@@ -621,3 +622,29 @@ def test_bfloat16_only_where_the_cpu_computes_it(tmp_path, monkeypatch):
     # Neither flag: decided when training starts; --fp32 and --bf16 force it.
     monkeypatch.setattr(ft, "train", lambda args: args.bf16)
     assert ft.main([]) is None and ft.main(["--fp32"]) is False and ft.main(["--bf16"]) is True
+
+
+def test_a_rule_label_reads_the_depth_corridor_as_the_orchestrator_does(config, house):
+    """A jamb in the depth map's corridor (nearer than rule_stop_mm) while the ToF
+    beam ahead is clear: the rule-led label is the decision the orchestrator's
+    rule policy makes with that corridor, and the scene line keeps it."""
+    import dataclasses
+
+    from dronesem.decide.rule_policy import RulePolicy
+    from dronesem.evaluation.scenes import ahead_from_record
+
+    maker = SceneMaker(config, house, seed=5, world_name="configs/world.yaml")
+    try:
+        obs = maker.observe(1.5, 1.5, 1.0, 0.0, 0.0)  # the porch, facing along it
+        jamb = dataclasses.replace(obs.j, ahead=(150, 120))  # 150 mm ahead, 120 mm to the right
+        obs = dataclasses.replace(obs, j=jamb)
+        objects = list(obs.detections.objects)
+        with_corridor = RulePolicy(config).decide(obs.j.adjusted, objects, config, ahead=jamb.ahead)
+        without = RulePolicy(config).decide(obs.j.adjusted, objects, config)
+        line, label = maker.record(obs, 1.5, 1.5, 1.0, 0.0, rule=RulePolicy(config))
+    finally:
+        maker.close()
+    assert (with_corridor.vx, with_corridor.vy, with_corridor.yaw) != (without.vx, without.vy, without.yaw)
+    assert (label.vx, label.vy) == (round(with_corridor.vx, 1) + 0.0, round(with_corridor.vy, 1) + 0.0)
+    assert label.yaw == round(with_corridor.yaw, 2) + 0.0
+    assert ahead_from_record(line) == (150, 120) and ahead_from_record({"input": "{}"}) is None

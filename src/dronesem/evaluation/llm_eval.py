@@ -165,14 +165,14 @@ def adjusted_from_input(j_text: str) -> dict[str, int | None]:
 
 def run_rule(scenes: list[dict], config: dict) -> Answers:
     from ..decide.rule_policy import RulePolicy
-    from .scenes import objects_from_record
+    from .scenes import ahead_from_record, objects_from_record
 
     out = Answers("rule policy", info={"policy": "rule"})
     for s in scenes:
         adjusted = adjusted_from_input(s["input"])
         objects = objects_from_record(s.get("objects") or [])
         t0 = time.perf_counter()
-        d = RulePolicy(config).decide(adjusted, objects, config)
+        d = RulePolicy(config).decide(adjusted, objects, config, ahead=ahead_from_record(s))
         out.ms.append((time.perf_counter() - t0) * 1000)
         out.values.append(_clamped((d.vx, d.vy, d.vz, d.yaw), config))
         out.texts.append(d.reason)

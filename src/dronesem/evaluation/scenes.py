@@ -80,10 +80,13 @@ def rule_label(d, decimals: tuple, mode: str) -> Label:
 
 def scene_line(j: StructuredInput, label: Label, objects, world: str, plan: FloorPlan, x: float, y: float,
                alt: float, yaw: float) -> dict:
-    """One scene line: J_k, its label and where it was (``yaw``: world, rad)."""
+    """One scene line: J_k, its label and where it was (``yaw``: world, rad), and
+    the depth map's corridor ahead (``j.ahead``, null without a depth map), which
+    the rule policy reads beside J_k's clearances."""
     return {
         "input": dumps(j.data), "label": label.as_dict(), "why": label.why,
         "objects": [object_record(o) for o in objects],
+        "ahead": list(j.ahead) if j.ahead is not None else None,
         "world": world, "pose": [round(x, 3), round(y, 3), round(alt, 3), round(math.degrees(yaw), 1)],
         "room": plan.room_at(x, y),
     }
@@ -91,6 +94,12 @@ def scene_line(j: StructuredInput, label: Label, objects, world: str, plan: Floo
 
 def objects_from_record(items: list[dict]) -> list[DetectedObject]:
     return [msgspec.convert(o, DetectedObject) for o in items]
+
+
+def ahead_from_record(scene: dict) -> tuple[int, int] | None:
+    """A scene line's corridor ahead; None in files written before it was kept."""
+    a = scene.get("ahead")
+    return (int(a[0]), int(a[1])) if a else None
 
 
 class SceneMaker:
@@ -183,7 +192,8 @@ class SceneMaker:
             lab = self.teacher.label(x, y, yaw, obs.j.adjusted)
         else:
             mode = rule.memory()
-            lab = rule_label(rule.decide(obs.j.adjusted, list(obs.detections.objects), self.config),
+            lab = rule_label(rule.decide(obs.j.adjusted, list(obs.detections.objects), self.config,
+                                         ahead=obs.j.ahead),  # as the orchestrator decides
                              self.teacher.decimals, mode)
         return scene_line(obs.j, lab, obs.detections.objects, self.world_name, self.plan, x, y, alt, yaw), lab
 
