@@ -25,4 +25,5 @@ def bus_config(tmp_path_factory, monkeypatch):
     offset = 1000 + (next(_slot) % _SLOTS) * 100
     run_dir = tmp_path_factory.mktemp("run")
     monkeypatch.setenv("YOLO_CONFIG_DIR", str(run_dir / "ultralytics"))
-    return load_config(overrides=[f"bus.port_offset={offset}", f"run.dir={run_dir}"])
+    return load_config(overrides=[f"bus.port_offset={offset}", f"run.dir={run_dir}",
+                                  f"llm.cache_dir={run_dir / 'cache' / 'llm'}"])

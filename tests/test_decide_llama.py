@@ -3,6 +3,7 @@
 
 import json
 import re
+from pathlib import Path
 
 import pytest
 
@@ -248,7 +249,7 @@ def test_a_conversion_that_cannot_be_made_leaves_the_model_as_it_is(tiny, tmp_pa
         LlamaCppBackend(tiny, quant="q2")
 
 
-def test_the_config_converts_the_model_into_the_run_folder(tiny, bus_config):
+def test_the_config_converts_the_model_into_one_folder_for_every_run(tiny, bus_config):
     import copy
 
     from dronesem.config import resolve_path
@@ -257,4 +258,6 @@ def test_the_config_converts_the_model_into_the_run_folder(tiny, bus_config):
     config["llm"]["model"] = str(tiny)
     b = LlamaCppBackend.from_config(config)
     assert b.quant == config["llm"]["quant"] == "f16"
-    assert b.cache_dir == resolve_path(config["run"]["dir"]) / "cache" / "llm"
+    assert b.cache_dir == resolve_path(config["llm"]["cache_dir"])
+    config["run"]["dir"] = str(Path(config["run"]["dir"]) / "20261222-010101")  # what `dronesem up` does
+    assert LlamaCppBackend.from_config(config).cache_dir == b.cache_dir

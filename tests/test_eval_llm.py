@@ -190,7 +190,7 @@ def test_eval_llm_scores_the_rule_led_set_and_refuses_a_mixed_one(capsys, tmp_pa
 def test_eval_llm_runs_a_model_through_the_backend(tmp_path, capsys):
     tiny = write_tiny_llama(tmp_path / "tiny.gguf")
     assert cli_main(["eval", "llm", "--model", str(tiny), "--limit", "3", "--json", "--set", "llm.example=false",
-                     "--set", "llm.n_ctx=4096"]) == 0
+                     "--set", "llm.n_ctx=4096", "--set", f"llm.cache_dir={tmp_path / 'cache'}"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["policies"]["tiny.gguf"]
     assert row["scenes"] == 3 and row["median_ms"] > 0 and row["invalid"] == 0.0
 
@@ -229,14 +229,15 @@ def test_an_adapter_is_applied_to_the_model(tmp_path, capsys):
         b.close()
     # eval llm puts an adapter on the base model (here: the tiny one) with the short prompt.
     assert cli_main(["eval", "llm", "--model", str(adapter), "--limit", "2", "--json", "--set",
-                     f"llm.model={tiny}", "--set", "llm.n_ctx=4096"]) == 0
+                     f"llm.model={tiny}", "--set", "llm.n_ctx=4096", "--set", f"llm.cache_dir={tmp_path / 'cache'}"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["policies"]["fine-tuned (tiny-lora.gguf)"]
     assert row["info"]["lora"] == str(adapter) and row["info"]["prompt"] == "short"
     # Two adapters of one file name (two training runs) get a row each, told apart by their path.
     (tmp_path / "run2").mkdir()
     other = write_tiny_lora(tmp_path / "run2" / "tiny-lora.gguf", seed=1)
     assert cli_main(["eval", "llm", "--model", str(adapter), "--model", str(other), "--limit", "1", "--json",
-                     "--set", f"llm.model={tiny}", "--set", "llm.n_ctx=4096"]) == 0
+                     "--set", f"llm.model={tiny}", "--set", "llm.n_ctx=4096",
+                     "--set", f"llm.cache_dir={tmp_path / 'cache'}"]) == 0
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["policies"]
     assert {rows[f"fine-tuned (tiny-lora.gguf) [{p}]"]["info"]["lora"] for p in (adapter, other)} == {
         str(adapter), str(other)}

@@ -275,7 +275,7 @@ def status(config: dict, role: str) -> ModelStatus:
     quant = config.get("llm", {}).get("quant", "as-is")
     if r.name == "llm" and present and quant != "as-is":
         note = f"{note}; " if note else ""
-        note += f"computed as {quant} (llm.quant: converted once into <run.dir>/cache/llm)"
+        note += f"computed as {quant} (llm.quant: converted once into llm.cache_dir)"
     if sim and standin and r.ground_truth_key and _get(config, r.ground_truth_key) is True:
         in_use = "standin"  # asked for: the simulator's ground truth, whatever weights are there
         note = f"{r.ground_truth_key}: true"

@@ -58,10 +58,10 @@ CONSTRAINS = tuple(prompt_mod.ANSWER_OF_CONSTRAIN)
 
 
 def llm_cache_dir(config: dict) -> Path:
-    """Where re-quantized models are kept: ``<run.dir>/cache/llm``."""
+    """Where re-quantized models are kept: ``llm.cache_dir``."""
     from ...config import resolve_path
 
-    return resolve_path(config["run"]["dir"]) / "cache" / "llm"
+    return resolve_path(config["llm"]["cache_dir"])
 
 
 class LlamaCppBackend(LlmBackend):

@@ -9,8 +9,9 @@ times a scale plus an offset), so a LoRA adapter trained on the dequantized
 weights answers as it did (README "LLM backends": the measurements, and
 Q4_0, which is faster still but loses the adapter's accuracy).
 
-A re-quantized file is written next to the run folders
-(``<run.dir>/cache/llm``) under a name that carries the source's size and
+A re-quantized file is written into ``llm.cache_dir`` (``runs/cache/llm``,
+one folder for every run: ``dronesem up`` gives each run a folder of its own,
+and a copy per run would be converted again at each start) under a name that carries the source's size and
 modification time, so it is made once, by whichever process needs it first,
 and made again when the source changes. It goes through a temporary name
 and ``os.replace``, so two processes making it at once never read half a
@@ -56,7 +57,7 @@ def requantized(src: str | Path, quant: str, cache_dir: str | Path) -> Path:
         cache_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise RequantError(f"cannot create the cache folder {cache_dir} ({e.strerror}); "
-                           "set run.dir to a writable folder or llm.quant: as-is") from None
+                           "set llm.cache_dir to a writable folder or llm.quant: as-is") from None
     tmp = out.with_name(f".{out.name}.{os.getpid()}.part")
     import llama_cpp
     from llama_cpp._utils import suppress_stdout_stderr
