@@ -91,11 +91,9 @@ class LlamaCppBackend(LlmBackend):
         quant: str = "as-is",
         cache_dir: str | Path | None = None,
     ):
-        from .requant import QUANTS
+        from .requant import check_quant
 
-        if quant not in QUANTS:
-            raise ValueError(f"llm.quant must be one of {', '.join(QUANTS)}, got {quant!r}")
-        self.quant, self.cache_dir = quant, Path(cache_dir) if cache_dir else None
+        self.quant, self.cache_dir = check_quant(quant), Path(cache_dir) if cache_dir else None
         self.quant_error = ""
         self.memory = memory  # llm.memory, checked against the adapter's training data (_format_mismatch)
         if levels_value not in ("argmax", "mean"):

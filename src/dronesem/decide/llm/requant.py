@@ -36,6 +36,12 @@ class RequantError(RuntimeError):
     pass
 
 
+def check_quant(quant: str) -> str:
+    if quant not in QUANTS:
+        raise ValueError(f"llm.quant must be one of {', '.join(QUANTS)}, got {quant!r}")
+    return quant
+
+
 def cached_name(src: Path, quant: str) -> str:
     st = src.stat()
     return f"{src.stem}.{quant}.{st.st_size}-{st.st_mtime_ns}.gguf"
@@ -45,9 +51,7 @@ def requantized(src: str | Path, quant: str, cache_dir: str | Path) -> Path:
     """``src`` as ``quant`` (a path in ``cache_dir``, made if missing), or ``src``
     itself for ``as-is``. Raises RequantError with the reason in one line."""
     src = Path(src)
-    if quant not in QUANTS:
-        raise ValueError(f"llm.quant must be one of {', '.join(QUANTS)}, got {quant!r}")
-    if QUANTS[quant] is None:
+    if QUANTS[check_quant(quant)] is None:
         return src
     cache_dir = Path(cache_dir)
     out = cache_dir / cached_name(src, quant)
