@@ -169,7 +169,8 @@ def bench_llm(config: dict, decisions: int, input_form: str, constrain: str) -> 
     jk_tokens = b.count_tokens(j0.text)
     b.close()
     return {
-        "model": b.model_path.name, "quant": b.describe()["quant"], "lora": b.describe()["lora"], "prompt": b.prompt, "input": input_form,
+        "model": b.model_path.name, "quant": b.quant_in_use, "lora": b.describe()["lora"], "prompt": b.prompt,
+        "input": input_form,
         "constrain": b.constrain, "n_threads": b.n_threads,
         "n_threads_batch": b.n_threads_batch, "flash_attn": b.flash_attn, "max_decimals": b.max_decimals,
         "load_ms": round(b.load_ms, 1), "static_cache_ms": round(b.warm_ms, 1),

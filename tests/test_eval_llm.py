@@ -229,7 +229,8 @@ def test_an_adapter_is_applied_to_the_model(tmp_path, capsys):
         b.close()
     # eval llm puts an adapter on the base model (here: the tiny one) with the short prompt.
     assert cli_main(["eval", "llm", "--model", str(adapter), "--limit", "2", "--json", "--set",
-                     f"llm.model={tiny}", "--set", "llm.n_ctx=4096", "--set", f"llm.cache_dir={tmp_path / 'cache'}"]) == 0
+                     f"llm.model={tiny}", "--set", "llm.n_ctx=4096",
+                     "--set", f"llm.cache_dir={tmp_path / 'cache'}"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["policies"]["fine-tuned (tiny-lora.gguf)"]
     assert row["info"]["lora"] == str(adapter) and row["info"]["prompt"] == "short"
     # Two adapters of one file name (two training runs) get a row each, told apart by their path.

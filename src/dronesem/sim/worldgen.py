@@ -329,8 +329,8 @@ def _place(rng, room: _Room, free: _Free, l: float, w: float, against_wall: bool
 
 def _cover_pad(rng: np.random.Generator, share: float, pad: dict, room: _Room, free: _Free) -> dict | None:
     """With probability ``share``, a piece of furniture squared with the pad and
-    reaching 0.1-0.4 m over one of its edges (short of its centre), inside the room and clear of the
-    rest; None when not drawn or nothing fits."""
+    reaching 0.1-0.4 m over one of its edges (short of its centre), inside the
+    room and clear of the rest; None when not drawn or nothing fits."""
     if rng.random() >= share:
         return None
     pad_poly = free.polys[-1]  # the pad's own footprint, added by _place just before

@@ -196,8 +196,13 @@ class LlamaCppBackend(LlmBackend):
         self._sync(self.static_tokens)
         self.warm_ms = (time.perf_counter() - t0) * 1000
         log.info("LLM %s (%s) loaded in %.0f ms; %d static prompt tokens cached in %.0f ms (%s)",
-                 self.model_path.name, self.describe()["quant"], self.load_ms, len(self.static_tokens),
+                 self.model_path.name, self.quant_in_use, self.load_ms, len(self.static_tokens),
                  self.warm_ms, self.constrain)
+
+    @property
+    def quant_in_use(self) -> str:
+        """llm.quant, or "as-is" when the model runs unconverted (as-is asked, or the conversion failed)."""
+        return self.quant if self.run_path != self.model_path else "as-is"
 
     def _requantized(self) -> Path:
         """The file to load: the model re-quantized to ``llm.quant`` (made once,
@@ -535,7 +540,7 @@ class LlamaCppBackend(LlmBackend):
     def describe(self) -> dict:
         return {
             "backend": self.name, "path": str(self.model_path), "model": self.model_path.name,
-            "quant": self.quant if self.run_path != self.model_path else "as-is",
+            "quant": self.quant_in_use,
             "quant_error": self.quant_error or None,
             "constrain": self.constrain, "static_tokens": len(self.static_tokens),
             "load_ms": round(self.load_ms), "warm_ms": round(self.warm_ms), "standin": False,
