@@ -159,28 +159,40 @@ def ssi_loss(pred, disp, mask):
     return diff.sum() / mask.sum().clamp_min(1)
 
 
-def silog_loss(pred_m, disp, mask, lam: float = 0.5):
+def silog_loss(pred_m, disp, mask, lam: float = 0.5, abs_weight: float = 0.0):
     """The scale-invariant log loss on metres: sqrt(mean g^2 - lam (mean g)^2), g the
-    log ratio of predicted to true depth over the valid pixels (disp = 1 / depth)."""
+    log ratio of predicted to true depth over the valid pixels (disp = 1 / depth),
+    plus ``abs_weight`` times mean |g|: SiLog forgives half of a frame's common scale
+    error, which the metres the depth process uses as they are do not."""
     import torch
 
     g = (torch.log(pred_m.clamp_min(1e-3)) + torch.log(disp.clamp_min(1e-6)))[mask]
     if g.numel() == 0:
         return pred_m.sum() * 0.0
-    return torch.sqrt((g * g).mean() - lam * g.mean() ** 2 + 1e-8)
+    loss = torch.sqrt((g * g).mean() - lam * g.mean() ** 2 + 1e-8)
+    if abs_weight:
+        loss = loss + abs_weight * g.abs().mean()
+    return loss
 
 
-def loss_for(head: str):
-    return silog_loss if head == "metric" else ssi_loss
+def loss_for(head: str, abs_weight: float = 0.0):
+    if head == "metric":
+        return lambda pred, disp, mask: silog_loss(pred, disp, mask, abs_weight=abs_weight)
+    return ssi_loss
 
 
 class Frames:
-    """The checked frames of a split: image (RGB uint8) and depth (m) pairs."""
+    """The checked frames of a split of one or more datasets: image (RGB uint8) and depth (m) pairs."""
 
-    def __init__(self, root: Path, split: str):
-        self.items, self.bad = dataset.check_split(root, split, need_depth=True)
+    def __init__(self, roots: Path | list[Path], split: str):
+        roots = [roots] if isinstance(roots, (str, Path)) else list(roots)
+        self.items, self.bad = [], []
+        for root in roots:
+            items, bad = dataset.check_split(root, split, need_depth=True)
+            self.items += items
+            self.bad += bad
         if not self.items:
-            raise SystemExit(f"{root}: no readable frames with depth in split {split!r}")
+            raise SystemExit(f"{', '.join(map(str, roots))}: no readable frames with depth in split {split!r}")
 
     def __len__(self) -> int:
         return len(self.items)
@@ -224,15 +236,16 @@ def batch(frames: Frames, idx, proc, short: int, rng: np.random.Generator | None
 
 
 def evaluate(model, frames: Frames, proc, short: int, n: int, bs: int) -> tuple[float, float | None]:
-    """The loss on the first ``n`` val frames, and for a metric head the mean
-    absolute error (cm) at the pixels 0.5-4 m away (the issue's range)."""
+    """The loss on ``n`` val frames spread over the split (every dataset's houses), and
+    for a metric head the mean absolute error (cm) at the pixels 0.5-4 m away (the
+    issue's range). The val loss is always plain SiLog, so runs with other losses compare."""
     import torch
 
     head = model.config.depth_estimation_type
     lossf = loss_for(head)
     model.eval()
     losses, err, npx = [], 0.0, 0
-    idx = np.arange(min(n, len(frames)))
+    idx = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
     with torch.inference_mode():
         for i in range(0, len(idx), bs):
             px, disp, mask = batch(frames, idx[i:i + bs], proc, short, None)
@@ -245,6 +258,19 @@ def evaluate(model, frames: Frames, proc, short: int, n: int, bs: int) -> tuple[
                 npx += int(sel.sum())
     model.train()
     return sum(losses) / len(idx), (100.0 * err / npx if npx else None)
+
+
+def load_init(path: Path, head: str):
+    """A saved Depth Anything folder (save_pretrained) to start from, with this script's processor."""
+    from transformers import DepthAnythingForDepthEstimation
+
+    if not (path / "config.json").is_file():
+        raise SystemExit(f"{path}: not a Depth Anything folder (no config.json); --init takes a "
+                         f"save_pretrained folder such as models/depth-anything-v2-sim")
+    model = DepthAnythingForDepthEstimation.from_pretrained(str(path))
+    if model.config.depth_estimation_type != head:
+        raise SystemExit(f"{path} has a {model.config.depth_estimation_type} head, not --head {head}")
+    return model, _processor()
 
 
 def plot_log(log: Path, out: Path) -> None:
@@ -312,7 +338,12 @@ def install(run: Path, out: Path, summary: dict | None = None) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, default=ROOT / "runs" / "data" / "sim")
+    ap.add_argument("--data", type=Path, nargs="+", default=[ROOT / "runs" / "data" / "sim"],
+                    help="one or more datasets (scripts/make_dataset.py); their splits are joined")
+    ap.add_argument("--init", type=Path, metavar="FOLDER",
+                    help="start from a saved model (e.g. models/depth-anything-v2-sim) with a fresh optimiser")
+    ap.add_argument("--abs-weight", type=float, default=0.0,
+                    help="metric head: add this times mean |log ratio| to SiLog (the frame's common scale)")
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--sizes", default="182,266", help="short sides (px) drawn per step")
@@ -342,11 +373,15 @@ def main(argv=None) -> int:
     run.mkdir(parents=True, exist_ok=True)
     sizes = [int(s) for s in args.sizes.split(",")]
     train, val = Frames(args.data, "train"), Frames(args.data, "val")
-    print(f"{args.data}: {len(train)} train, {len(val)} val frames "
+    print(f"{' '.join(map(str, args.data))}: {len(train)} train, {len(val)} val frames "
           f"({len(train.bad) + len(val.bad)} corrupt files skipped)", flush=True)
-    model, proc = build_model(args.seed, args.head, args.max_depth)
-    lossf = loss_for(args.head)
-    if args.head == "metric" and not args.resume:
+    if args.init:
+        model, proc = load_init(args.init, args.head)
+        print(f"started from {args.init}", flush=True)
+    else:
+        model, proc = build_model(args.seed, args.head, args.max_depth)
+    lossf = loss_for(args.head, args.abs_weight)
+    if args.head == "metric" and not args.resume and not args.init:
         px, _, _ = batch(train, np.arange(min(16, len(train))), proc, sizes[0], None)
         print(f"metric head calibrated on 16 frames: {calibrate_init(model, px)}", flush=True)
     nparams = sum(p.numel() for p in model.parameters())
@@ -421,7 +456,9 @@ def main(argv=None) -> int:
     took = took_before + time.time() - t0
     summary = {
         "command": "python " + " ".join([os.path.relpath(Path(sys.argv[0]).resolve(), ROOT)] + sys.argv[1:]),
-        "seed": args.seed, "head": args.head, "steps": args.steps, "batch": args.batch, "sizes": sizes, "lr": args.lr,
+        "seed": args.seed, "head": args.head, "init": str(args.init) if args.init else None,
+        "abs_weight": args.abs_weight, "data": [os.path.relpath(Path(d).resolve(), ROOT) for d in args.data],
+        "steps": args.steps, "batch": args.batch, "sizes": sizes, "lr": args.lr,
         "params_m": round(nparams / 1e6, 3), "took_s": round(took, 1), "best_val_loss": round(best, 5),
         "train_frames": len(train), "val_frames": len(val),
     }
