@@ -184,3 +184,37 @@ def test_object_distances_are_scored_and_the_floor_contact_places_boxes(heldout)
     text = perception.format_table({"data": "x", "frames": 1, "skipped": 0, "sizes": {
         **perception.eval_sizes(*args, short), "boxes": "true boxes", "depth": "network"}, "latency": {}})
     assert "object distances" in text and "by floor" in text
+
+
+def test_what_the_shield_reads_is_scored_and_a_map_too_far_misses_surfaces(heldout):
+    """The corridor ahead and the level scan the near memory keeps are read from the
+    network's map as the depth process reads them and scored against the same reads
+    of the true map: the truth scores 0; a map 30 % too far puts near surfaces out of
+    place (the collisions), and one 30 % too near misses none."""
+    from dronesem.config import load_config
+
+    items, _ = dataset.check_split(heldout, "val", need_depth=True, log=lambda m: None)
+    meta = dataset.read_meta(heldout, "val")
+    truth = {cv2.imread(str(i.image)).tobytes(): dataset.read_depth_mm(i.depth) for i in items}
+
+    class Scaled:
+        metric = True
+
+        def __init__(self, gain):
+            self.gain = gain
+
+        def __call__(self, bgr):
+            return truth[bgr.tobytes()] * self.gain
+
+    cfg = load_config(overrides=["depth.conversion=model", "depth.floor_clamp=false"])
+    exact, _ = perception.eval_depth(Scaled(1.0), items, meta, cfg)
+    far, _ = perception.eval_depth(Scaled(1.3), items, meta, cfg)
+    near, _ = perception.eval_depth(Scaled(0.7), items, meta, cfg)
+    for key in ("corridor_ahead", "near_scan"):
+        assert exact[key]["n"] > 0 and exact[key]["mae_cm"] == pytest.approx(0.0, abs=0.5)
+        assert exact[key]["over_far_share"] == 0.0
+        assert far[key]["bias_cm"] > 5.0 and near[key]["bias_cm"] < -5.0
+        assert near[key]["over_far_share"] == 0.0
+    assert far["near_scan"]["over_far_share"] > 0.5
+    assert "level scan" in perception.format_table({"data": "d", "frames": 1, "skipped": 0,
+                                                     "depth": dict(far, model="m", input_size=1)})

@@ -19,7 +19,13 @@ simulator on renders of the paper's house, which no training ever sees
   network could give with a perfect per-frame scale and shift. J_k's depth
   line (the medians of the middle band's thirds, ``thirds_ahead_m``): its
   error, and how far its change from one frame to the next is off the true
-  change (what makes the LLM's input move when nothing did).
+  change (what makes the LLM's input move when nothing did). What the shield
+  reads from the map, against the same read from the true map: the corridor
+  ahead (``corridor.nearest_in``, ``Depth.ahead_mm``) where the truth is within
+  2 m, and the level scan (``corridor.scan_in``, the near memory's points)
+  where the truth is within the memory's reach (1.5 m): the |error|, and the
+  share the map puts ``OVER_FAR_M`` or more too far (or misses): the surfaces
+  the drone would fly into.
 - **sizes**: each detection (at the run-time ``detector.conf``) matched to a
   labelled object is sized as the detector process sizes it (the region depth
   of the metric map, then the paper's priors and rules), against the object's
@@ -51,6 +57,8 @@ DEFAULT_DATA = "runs/data/paper"
 DEPTH_RANGE = (0.5, 4.0)
 IOUV = np.linspace(0.5, 0.95, 10)
 FRAME_DT_S = 0.25  # the held-out flights are rendered at the depth process's 4 Hz
+AHEAD_WITHIN_M = 2.0  # the corridor ahead is scored where the true one is this near
+OVER_FAR_M = 0.15  # a read this much farther than the truth (or none) is a surface missed
 
 
 def register(subparsers) -> None:
@@ -241,6 +249,55 @@ def _aligned(raw: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return depth_metric.disparity_to_metres(raw, s, t)
 
 
+class _Reads:
+    """Errors of one thing the shield reads from the map (pred - truth, m; None: not seen)."""
+
+    def __init__(self):
+        self.err: list[float] = []
+        self.missed = 0
+
+    def add(self, pred: float | None, true: float) -> None:
+        if pred is None:
+            self.missed += 1
+        else:
+            self.err.append(pred - true)
+
+    def result(self) -> dict:
+        n = len(self.err) + self.missed
+        if n == 0:
+            return {"n": 0}
+        e = np.array(self.err)
+        over = int((e >= OVER_FAR_M).sum()) + self.missed
+        return {"n": n, "mae_cm": round(100 * float(np.abs(e).mean()), 2) if e.size else None,
+                "bias_cm": round(100 * float(e.mean()), 2) if e.size else None,
+                "over_far_share": round(over / n, 4), "missed": self.missed}
+
+
+def shield_reads(metres: np.ndarray, gt: np.ndarray, K: np.ndarray, pitch_deg: float, cfg: dict,
+                 ahead: _Reads, scan: _Reads) -> None:
+    """The corridor ahead and the level scan of the map and of the true map, as the
+    depth process computes them (perception/corridor.py), added to ``ahead`` / ``scan``."""
+    from ..decide.near_memory import REACH_M
+    from ..perception import corridor
+
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    width_mm, height_mm = corridor.corridor_mm(cfg)
+    pts = corridor.level_points(metres, fx, fy, cx, cy, pitch_deg)
+    true_pts = corridor.level_points(gt.astype(np.float32), fx, fy, cx, cy, pitch_deg)
+    if width_mm > 0:
+        t = corridor.nearest_in(true_pts, width_mm / 1000.0, height_mm / 1000.0)
+        if t is not None and t[0] <= AHEAD_WITHIN_M:
+            p = corridor.nearest_in(pts, width_mm / 1000.0, height_mm / 1000.0)
+            ahead.add(None if p is None else p[0], t[0])
+    step = float(cfg["shield"]["scan_step_deg"])
+    if step > 0:
+        half = corridor.half_view_deg(metres.shape[1], fx, cx)
+        h = height_mm / 1000.0
+        for p, t in zip(corridor.scan_in(pts, half, h, step), corridor.scan_in(true_pts, half, h, step)):
+            if t is not None and t <= REACH_M:
+                scan.add(p, t)
+
+
 def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
     """The depth network through the depth process's conversion, flight by flight."""
     import cv2
@@ -253,6 +310,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     acc, acc_aligned, acc_tof, acc_tof_truth = _Acc(), _Acc(), _Acc(), _Acc()
     fallbacks, frames, ms = 0, 0, []
     ahead_err, ahead_jitter = [], []  # J_k's depth line: |error|, and |change - true change| per frame
+    corridor_ahead, near_scan = _Reads(), _Reads()  # what the shield reads from the map
     maps: dict[str, np.ndarray] = {}
     metric = bool(getattr(model, "metric", False))
     conv = depth_metric.Converter(dcfg, metric=metric)
@@ -300,6 +358,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
                     if None not in (p1, g1, p0, g0):
                         ahead_jitter.append(abs((p1 - p0) - (g1 - g0)))
             prev = now
+            shield_reads(metres, gt, K, pitch, cfg, corridor_ahead, near_scan)
             if valid.sum() < 10:
                 continue
             acc.add(metres[valid], gt[valid])
@@ -322,6 +381,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
         "ahead_line": {"mae_cm": round(100 * float(np.mean(ahead_err)), 2) if ahead_err else None,
                        "jitter_cm": round(100 * float(np.mean(ahead_jitter)), 2) if ahead_jitter else None,
                        "n": len(ahead_err)},
+        "corridor_ahead": corridor_ahead.result(), "near_scan": near_scan.result(),
     }, maps
 
 
@@ -551,6 +611,15 @@ def format_table(r: dict) -> str:
         if al.get("n"):
             lines.append(f"  J_k's depth line (medians of the middle band's thirds): |error| {al['mae_cm']:.1f} cm, "
                          f"frame-to-frame change off the true change by {al['jitter_cm']:.1f} cm")
+        for key, label in ((
+                "corridor_ahead", f"corridor ahead (truth within {AHEAD_WITHIN_M:g} m)"),
+                ("near_scan", "level scan (truth within the near memory's reach)")):
+            v = dp.get(key) or {}
+            if v.get("n"):
+                mae = "-" if v["mae_cm"] is None else f"{v['mae_cm']:.1f}"
+                bias = "-" if v["bias_cm"] is None else f"{v['bias_cm']:+.1f}"
+                lines.append(f"  {label}: |error| {mae} cm, mean {bias} cm, {100 * v['over_far_share']:.1f} % "
+                             f"{100 * OVER_FAR_M:.0f} cm or more too far or missed (n {v['n']})")
         lines.append(f"  (paper: MAE {PAPER['depth_mae_cm']} cm, ToF {PAPER['tof_mae_cm']} cm, r {PAPER['depth_r']})")
     s = r.get("sizes")
     if s and s["per_class"]:
