@@ -49,7 +49,7 @@ depth:
   ground_truth: false       # mode sim: the simulator's depth buffer instead of the network
   input_size: 154           # the short side the network sees (the shipped one was trained at 126-154 px)
   rate_hz: 4.0
-  conversion: auto          # auto (model for a metric network, tof-fit for a relative one) | tof-fit (disparity scale and shift fitted to the front ToF) | affine | model (a metric network's own metres)
+  conversion: auto          # auto (tof-local for a metric network, tof-fit for a relative one) | tof-local (a metric network's metres rescaled by the front ToF near the beam's depth) | tof-fit (disparity scale and shift fitted to the front ToF) | affine | model (a metric network's own metres)
   floor_clamp: true         # cut the network's depth to the floor's where it says farther: nothing below the horizon lies beyond the floor (camera height from the down ToF)
   affine_scale: 3.0         # metres = affine_scale * (1 - normalised) + affine_offset
   affine_offset: 0.3
@@ -62,7 +62,8 @@ depth:
   tof_max_age_s: 0.5        # a front ToF reading further than this from the frame's capture time is not used
   tof_window: 1             # tof-fit: scale and shift fitted over the (beam disparity, 1/ToF) pairs of this many frames (1: each frame its own scale, shift 0; measured best with the shipped network, README "Evaluation: perception")
   tof_window_s: 5.0         # tof-fit: older pairs are dropped; an older fit is not used (affine map instead)
-  tof_percentile: 90.0      # tof-fit: the beam's disparity is this percentile of the map in the beam (the nearest surface)
+  tof_percentile: 90.0      # tof-fit, tof-local: the beam's disparity is this percentile of the map in the beam (the nearest surface)
+  tof_local_span: 2.5       # tof-local: the ToF's rescale fades to none at this many times nearer or farther than the beam's surface (chosen on the generated val houses, README "Evaluation: perception")
   tof_offset_fwd_m: 0.12    # camera ahead of the front ToF (the simulator's camera offset)
   tof_offset_up_m: 0.04     # camera above the front ToF
 

@@ -21,6 +21,7 @@ from dronesem.perception.depth_metric import (
     scale_bbox,
     tof_beam_box,
     tof_camera_z,
+    tof_local,
 )
 
 
@@ -246,7 +247,7 @@ def test_a_one_frame_window_gives_each_frame_its_own_scale():
 
 def _dcfg(**kw) -> dict:
     d = {"conversion": "tof-fit", "affine_scale": 3.0, "affine_offset": 0.3, "tof_window": 1,
-         "tof_window_s": 5.0, "tof_percentile": 90.0}
+         "tof_window_s": 5.0, "tof_percentile": 90.0, "tof_local_span": 2.5}
     d.update(kw)
     return d
 
@@ -274,8 +275,50 @@ def test_converter_on_a_relative_model_falls_back_to_the_affine_map():
     assert md.metres.min() == pytest.approx(0.3) and md.metres.max() == pytest.approx(3.3)
 
 
+def test_tof_local_corrects_the_surfaces_at_the_beams_depth_and_leaves_far_ones():
+    """A network that reads what is near too far (regression to the mean, as the
+    shipped one does): the ToF fixes the beam's surface and those about as far, and
+    leaves what is span times farther as the network has it."""
+    z = np.tile(np.linspace(0.5, 4.0, 64, dtype=np.float32), (48, 1))
+    box = [11, 20, 12, 28]  # the beam on the column at ~0.9 m
+    beam_true = float(z[0, 11])
+    net = z.copy()
+    net[:, :24] *= 1.3  # everything under ~1.8 m read 30 % too far
+    md, note = tof_local(net, box, beam_true, span=2.5)
+    assert not note and md.conversion == "tof-local" and md.scale == pytest.approx(1 / 1.3, rel=0.02)
+    near = slice(8, 16)  # within 1.2x of the beam's depth: mostly corrected
+    assert np.abs(md.metres[:, near] - z[:, near]).mean() < 0.3 * np.abs(net[:, near] - z[:, near]).mean()
+    assert md.metres[:, 11] == pytest.approx(z[:, 11], rel=0.02)
+    far = net >= 2.5 * net[0, 11]  # span times the beam's reading or farther: untouched
+    assert far.any() and md.metres[far] == pytest.approx(net[far])
+    # The correction never moves a pixel by more than the ratio, and keeps the network's order
+    # of depths (with every ratio inside TOF_LOCAL_RATIO and a span wider than it).
+    assert (md.metres >= net / 1.3 - 1e-5).all() and (md.metres <= net + 1e-5).all()
+    for ratio in (0.5, 0.8, 1.6, 2.0):
+        ramp, _ = tof_local(z, box, ratio * float(z[0, 11]), span=2.5)
+        assert (np.diff(ramp.metres[0]) > 0).all()
+
+
+def test_tof_local_without_a_reading_or_with_a_wild_one():
+    z = np.full((48, 64), 2.0, np.float32)
+    box = [30, 20, 31, 28]
+    md, note = tof_local(z, box, None, 2.5)
+    assert md.conversion == "model" and note == "no valid front ToF reading" and md.metres == pytest.approx(z)
+    md, note = tof_local(z, [70, 50, 80, 60], 1.0, 2.5)  # the beam box outside the map
+    assert md.conversion == "model" and note == "no beam in the image"
+    md, _ = tof_local(z, box, 0.2, 2.5)  # the ToF on something the map does not show: ratio capped at 0.5
+    assert md.scale == 0.5 and md.metres == pytest.approx(z * 0.5)
+    conv = Converter(_dcfg(conversion="tof-local"), metric=True)
+    got = conv.convert(z * 1.25, box, 2.0, 0.0)
+    assert got.conversion == "tof-local" and got.metres == pytest.approx(z, rel=1e-3)
+    fallback = conv.convert(z * 1.25, box, None, 1.0)
+    assert fallback.conversion == "model" and fallback.note == "no valid front ToF reading"
+    with pytest.raises(ValueError, match="tof-local needs a metric depth model"):
+        Converter(_dcfg(conversion="tof-local"), metric=False)
+
+
 def test_auto_conversion_follows_the_head():
-    assert Converter(_dcfg(conversion="auto"), metric=True).conversion == "model"
+    assert Converter(_dcfg(conversion="auto"), metric=True).conversion == "tof-local"
     assert Converter(_dcfg(conversion="auto"), metric=False).conversion == "tof-fit"
     assert Converter(_dcfg(conversion="auto")).conversion == "tof-fit"  # before the model is known
 

@@ -287,8 +287,9 @@ def metric_depth_model(tmp_path_factory) -> Path:
 
 
 def test_a_metric_model_gives_metres_itself(bus_config, metric_depth_model):
-    """depth.conversion: auto (the default) with a metric head is ``model``: its output
-    is published as it is, in metres, and the wrapper says which head it loaded."""
+    """depth.conversion: auto (the default) with a metric head is ``tof-local``; with no
+    ToF reading (no sensors here) its output is published as it is, in metres, no
+    fallback is counted, and the wrapper says which head it loaded."""
     cfg = _with(bus_config, "mode=hardware", f"depth.model={metric_depth_model}", "depth.rate_hz=20.0",
                 "depth.dtype=float32")
     frames, sub = Publisher("frames", cfg), Subscriber("depth", cfg)
@@ -304,6 +305,35 @@ def test_a_metric_model_gives_metres_itself(bus_config, metric_depth_model):
     assert 0.0 < metres.min() and metres.max() <= 20.0
     assert node.info["model"]["head"] == "metric"
     assert "tof_fallback" not in node.errors
+
+
+def test_a_metric_model_is_rescaled_by_the_tof_near_the_beam(bus_config, metric_depth_model):
+    """tof-local (the default for a metric head): with a front ToF reading the map's
+    near end in the beam comes out at the ToF's depth, surfaces far from it in depth
+    keep the network's metres, and health says the ratio."""
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={metric_depth_model}", "depth.rate_hz=20.0")
+    node = DepthNode(cfg)
+    try:
+        node.model = DepthAnything(metric_depth_model, input_size=266)
+        node.conv.set_metric(node.model.metric)
+        assert node.conv.conversion == "tof-local"
+        K = [300.0, 300.0, 160.0, 120.0]
+        # A map of metres as the network gives them (the tiny random one saturates at 0 and 20 m).
+        raw = np.tile(np.linspace(0.5, 6.0, 320, dtype=np.float32), (240, 1))
+        box = node.beam_box(_frame(1, intrinsics=K), 320, 240)
+        beam_net = -depth_metric.beam_disparity(-raw, box, 90.0)
+        tof_m = 0.12 + 0.8 * beam_net  # the ToF says the beam's surface is nearer than the map
+        node.tof_history.append((1001.0, int(round(tof_m * 1000))))
+        md = node.to_metres(raw, _frame(1, stamp=1001.0, intrinsics=K))
+        assert md.conversion == "tof-local" and md.scale == pytest.approx(
+            depth_metric.tof_camera_z(tof_m, 0.12, 0.04, 10.0) / beam_net, rel=0.01)
+        near = -depth_metric.beam_disparity(-md.metres, box, 90.0)
+        assert near == pytest.approx(depth_metric.tof_camera_z(tof_m, 0.12, 0.04, 10.0), rel=0.02)
+        far = raw > beam_net * 2.5
+        assert far.any() and md.metres[far] == pytest.approx(raw[far], rel=1e-4)
+        assert "tof_fallback" not in node.errors
+    finally:
+        node._health.close()
 
 
 def test_a_metric_model_with_the_tof_fit_is_rescaled_to_the_tof(bus_config, metric_depth_model):

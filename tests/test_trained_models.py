@@ -102,8 +102,8 @@ def test_the_trained_depth_network_gives_metres(pad_views):
     r = perception.evaluate(load_config(overrides=["mode=sim"]), pad_views, do_detector=False, log=lambda m: None)
     dp = r["depth"]
     assert Path(dp["model"]).resolve() == DEPTH
-    # A metric head: depth.conversion auto takes its own metres as they are.
-    assert dp["head"] == "metric" and dp["conversion"] == "model"
+    # A metric head: depth.conversion auto takes its own metres, rescaled by the ToF near the beam.
+    assert dp["head"] == "metric" and dp["conversion"] == "tof-local"
     assert dp["vs_truth"]["mae_cm"] <= 60.0, dp["vs_truth"]
     assert dp["vs_truth_aligned_per_frame"]["pearson_r"] >= 0.6, dp["vs_truth_aligned_per_frame"]
     assert dp["vs_truth"]["pearson_r_30_bins"] >= 0.6, dp["vs_truth"]
@@ -133,5 +133,6 @@ def test_a_synchronous_flight_runs_the_trained_networks():
     assert det["model"]["standin"] is False and det["detector"]["frames"] > 50
     assert dep["model"]["standin"] is False and dep["depth"]["kind"] == "metric"
     assert fallbacks == 0  # a metric network needs no ToF reading to give metres
-    assert dep["depth"]["conversion"] == "model" and dep["model"]["head"] == "metric"
+    # tof-local, or its own metres on a frame whose front ToF saw nothing in range
+    assert dep["depth"]["conversion"] in ("tof-local", "model") and dep["model"]["head"] == "metric"
     assert report["collisions"] == 0

@@ -42,7 +42,7 @@ class Depth(Message):
     dtype: str  # numpy dtype string of the map, e.g. "float32" or "uint16"
     scale: float  # metres = value * scale (kind "metric"); 1.0 for "relative"
     kind: str  # "relative" (min-max normalised, 1 = nearest) or "metric"
-    conversion: str = ""  # how metres were obtained: "tof-fit", "affine", "ground-truth"
+    conversion: str = ""  # how metres were obtained: "tof-local", "tof-fit", "affine", "model", "ground-truth"
     standin: bool = False
     # The nearest surface in the drone's corridor ahead, mm level from the camera, in a
     # metric map (perception/corridor.py); None: off, not metric, or nothing in view there.

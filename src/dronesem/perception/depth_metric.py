@@ -25,6 +25,16 @@ optical axis (``tof_camera_z``: the sensor sits behind and below the camera).
 The sensor reports the nearest surface in its cone, so the beam's disparity is
 a high percentile (the near end) of the map inside the beam box.
 
+``tof-local`` is for a metric network: its own metres, rescaled by the front
+ToF where they are about as far as the beam's surface (``tof_local``). A
+network's error is not one scale for the whole map: it reads near surfaces
+too far and far ones too near, so a whole-map rescale to the beam (tof-fit
+with a window of 1) moved far walls as much as the beam's and made the map
+worse. The ratio of the ToF to the map's own reading at the beam is applied in
+full at the beam's depth and fades, in log depth, to none at ``span`` times
+nearer or farther; the surfaces the frame is about to meet, the beam's and
+those beside it, are the ones it corrects.
+
 Other conversions: ``affine`` (a configured map on the normalised map,
 ``metres = scale (1 - n) + offset``, for a camera calibrated against a ruler,
 and the fallback with no ToF fit), ``model`` (a metric Depth Anything, whose
@@ -48,7 +58,8 @@ from dataclasses import dataclass
 import numpy as np
 
 METHODS = ("point", "median", "mean", "min")
-CONVERSIONS = ("auto", "tof-fit", "affine", "model")  # auto: model for a metric head, else tof-fit
+CONVERSIONS = ("auto", "tof-fit", "tof-local", "affine", "model")  # auto: tof-local for a metric head, else tof-fit
+TOF_LOCAL_RATIO = (0.5, 2.0)  # tof-local: a ToF to map ratio beyond these is a beam on something else
 
 
 @dataclass
@@ -323,6 +334,30 @@ class TofFit:
         self.scale, self.shift, self.inliers, self.fit_t = None, 0.0, 0, None
 
 
+def tof_local(metres: np.ndarray, box: Sequence[float] | None, tof_z: float | None, span: float,
+              percentile: float = 90.0) -> tuple[MetricDepth, str]:
+    """A metric map rescaled by the front ToF near the beam's depth (the module's
+    ``tof-local``): ratio ``r`` = ToF depth / the map's near end in the beam box,
+    clipped to ``TOF_LOCAL_RATIO``, applied as ``r ** w`` with ``w`` 1 at the beam's
+    depth falling linearly in log depth to 0 at ``span`` times nearer or farther.
+    ``MetricDepth.scale`` is ``r``. Returns the map and a note: "" when rescaled,
+    else why not (the map is then the network's own)."""
+    m = np.asarray(metres, dtype=np.float32)
+    if tof_z is None or not math.isfinite(tof_z) or tof_z <= 0:
+        return MetricDepth(m, "metric", "model", 1.0, 0.0), "no valid front ToF reading"
+    if box is None or span <= 1.0:
+        return MetricDepth(m, "metric", "model", 1.0, 0.0), "no beam in the image"
+    near = beam_disparity(-m, box, percentile)  # the nearest surface in the beam, as the sensor reports
+    if near is None or -near <= 0:
+        return MetricDepth(m, "metric", "model", 1.0, 0.0), "no beam in the image"
+    beam_m = -near
+    r = float(min(max(tof_z / beam_m, TOF_LOCAL_RATIO[0]), TOF_LOCAL_RATIO[1]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.clip(1.0 - np.abs(np.log(np.maximum(m, 1e-3) / beam_m)) / math.log(span), 0.0, 1.0)
+    out = (m * np.exp(w * math.log(r))).astype(np.float32, copy=False)
+    return MetricDepth(out, "metric", "tof-local", r, 0.0), ""
+
+
 def affine(normalised: np.ndarray, scale: float, offset: float) -> MetricDepth:
     """metres = scale (1 - n) + offset: n = 1 (nearest) is offset metres away."""
     n = np.asarray(normalised, dtype=np.float32)
@@ -353,6 +388,7 @@ class Converter:
             raise ValueError(f"depth.conversion {dcfg['conversion']!r}: use one of {', '.join(CONVERSIONS)}")
         self.configured = str(dcfg["conversion"])
         self.conversion = "tof-fit" if self.configured == "auto" else self.configured
+        self.local_span = float(dcfg["tof_local_span"])
         self.affine_scale, self.affine_offset = float(dcfg["affine_scale"]), float(dcfg["affine_offset"])
         self.fit = TofFit(int(dcfg["tof_window"]), float(dcfg["tof_window_s"]), float(dcfg["tof_percentile"]))
         self.metric = False
@@ -361,10 +397,10 @@ class Converter:
 
     def set_metric(self, metric: bool) -> None:
         if self.configured == "auto":
-            self.conversion = "model" if metric else "tof-fit"
-        if self.conversion == "model" and not metric:
-            raise ValueError("depth.conversion model needs a metric depth model (depth_estimation_type: metric "
-                             "in its config.json); use tof-fit or affine for a relative one")
+            self.conversion = "tof-local" if metric else "tof-fit"
+        if self.conversion in ("model", "tof-local") and not metric:
+            raise ValueError(f"depth.conversion {self.conversion} needs a metric depth model (depth_estimation_type: "
+                             "metric in its config.json); use tof-fit or affine for a relative one")
         self.metric = bool(metric)
         self.fit.reset()
 
@@ -379,6 +415,11 @@ class Converter:
                 disp: np.ndarray | None = None) -> MetricDepth:
         if self.conversion == "model":
             return from_model(raw, self.fit.min_m, self.fit.max_m)
+        if self.conversion == "tof-local":
+            md, note = tof_local(from_model(raw, self.fit.min_m, self.fit.max_m).metres, box, tof_z,
+                                 self.local_span, self.fit.percentile)
+            md.note = note
+            return md
         disp = self.disparity(raw) if disp is None else disp
         if self.conversion == "affine":
             return affine(normalise(disp), self.affine_scale, self.affine_offset)

@@ -140,6 +140,7 @@ class DepthNode(Node):
         self.processed = 0
         self.last_ms = 0.0
         self.last_conversion = ""
+        self.last_scale = 1.0  # tof-local: the last frame's ToF to map ratio at the beam
         self._cams = FrameCameras(config, keep=1)
         self.conv = depth_metric.Converter(d)  # set_metric once the model is loaded
         self.pitch_deg = camera_pitch_deg(config)  # the camera's tilt against the ToF beam
@@ -212,20 +213,23 @@ class DepthNode(Node):
         tof-fit this frame's (beam disparity, 1/ToF depth) pair joins the window and
         the window's scale and shift convert the raw disparity (never the min-max
         normalised one, which is for display); with no fit yet (no recent ToF
-        reading) the affine map, or a metric model's own metres."""
+        reading) the affine map, or a metric model's own metres. With tof-local a
+        metric model's metres are rescaled by the ToF near the beam's depth, or
+        kept as they are without a reading."""
         disp = self.conv.disparity(raw)
         finite = disp[np.isfinite(disp)]
         self.last_range = (float(finite.min()), float(finite.max())) if finite.size else None
         h, w = raw.shape
         t = frame.src_stamp if frame.src_stamp is not None else time.time()
         z = None
-        if self.conv.conversion == "tof-fit":
+        if self.conv.conversion in ("tof-fit", "tof-local"):
             tof = self.front_tof_m(frame.src_stamp)
             if tof is not None:
                 z = depth_metric.tof_camera_z(tof, float(self.cfg["tof_offset_fwd_m"]),
                                               float(self.cfg["tof_offset_up_m"]), self.pitch_deg)
         md = self.conv.convert(raw, self.beam_box(frame, w, h), z, t, disp=disp)
-        if md.note:
+        if md.note and self.conv.conversion == "tof-fit":
+            # tof-local without a reading near the beam is the network's own map, as it should be
             self.count_error("tof_fallback", f"depth scale not fitted ({md.note}): {md.conversion} map used")
         md.metres = self.floor_clamped(md.metres, frame)
         return md
@@ -318,6 +322,8 @@ class DepthNode(Node):
             "note": self.last_conversion if self.last_conversion != msg.conversion else "",
             "floor_cut": None if self.floor_cut is None else round(self.floor_cut, 3),
         }
+        if msg.conversion == "tof-local":
+            self.info["depth"]["tof_ratio"] = round(float(self.last_scale), 4)
         if msg.conversion == "tof-fit":
             fit = self.conv.fit
             self.info["depth"]["fit"] = {"scale": round(fit.scale, 6), "shift": round(fit.shift, 6),
@@ -366,6 +372,7 @@ class DepthNode(Node):
         raw = self.model(img)
         md = self.to_metres(raw, frame)
         self.last_conversion = md.note or md.conversion
+        self.last_scale = md.scale
         return self._message(frame, md.metres, md.kind, md.conversion, False)
 
     def standin_depth(self, frame: Frame) -> Depth | None:
