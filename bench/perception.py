@@ -4,6 +4,10 @@ weights: the time does not depend on them):
 - JPEG decode (cv2.imdecode) of a 320x240 and a 640x480 frame at quality 80;
 - YOLO11n (ultralytics, built from yolo11n.yaml) predict at imgsz 320 and 640;
 - Depth Anything V2-Small (transformers, DINOv2-small backbone) at 266 and 518 px;
+- the conversion to metres of a 320x240 metric map (perception/depth_metric.py
+  ``Converter``): the network's own metres (``model``), rescaled by the front
+  ToF near the beam (``tof-local``, the default for a metric network) and a
+  per-frame ToF fit (``tof-fit``);
 - 3D boxes + Kalman tracking as the detector process runs them
   (dronesem.perception.detector_node.Lifter: median depth of each box in a
   metric depth map, back-projection, size and yaw rules, one filter per track,
@@ -11,7 +15,7 @@ weights: the time does not depend on them):
   beside the same work with filterpy's generic predict/update per track for
   reference. Target: under 0.5 ms per frame for 10 objects.
 
-Run: .venv/bin/python bench/perception.py [--quick] [--only decode,yolo,depth,3d] [--json]
+Run: .venv/bin/python bench/perception.py [--quick] [--only decode,yolo,depth,convert,3d] [--json]
 Times are the median over repeated runs (and the 90th percentile); the machine
 runs other work too, so the median is the figure to compare.
 """
@@ -158,6 +162,23 @@ def bench_depth(quick: bool) -> list[dict]:
     return rows
 
 
+def bench_convert(quick: bool) -> list[dict]:
+    from dronesem.config import defaults
+    from dronesem.perception import depth_metric
+
+    dcfg = dict(defaults()["depth"])
+    w, h = SIZES[320]
+    metres = np.tile(np.linspace(0.5, 4.0, w, dtype=np.float32), (h, 1))
+    K = np.array([[207.8, 0, w / 2], [0, 207.8, h / 2], [0, 0, 1.0]])
+    box = depth_metric.tof_beam_box(K, w, h, float(dcfg["tof_fov_deg"]), 10.0, float(dcfg["tof_vfov_deg"]))
+    rows = []
+    for conversion in ("model", "tof-local", "tof-fit"):
+        conv = depth_metric.Converter(dict(dcfg, conversion=conversion), metric=True)
+        ms = timeit(lambda conv=conv: conv.convert(metres, box, 1.8, 0.0), 50 if quick else 300, warmup=5)
+        rows.append({"stage": f"metres ({conversion})", "input": f"{w}x{h} metric map, ToF 1.8 m", **stats(ms)})
+    return rows
+
+
 def _frames(n: int, width: int, height: int, count: int, seed: int = 0):
     """count frames of n tracked objects (Box2D lists) moving about in a width x
     height image, and a metric depth map of that size (0.5 to 5 m, noisy)."""
@@ -268,8 +289,8 @@ def main() -> int:
     )
     p.add_argument(
         "--only",
-        default="decode,yolo,depth,3d",
-        help="comma-separated stages: decode, yolo, depth, 3d (default all)",
+        default="decode,yolo,depth,convert,3d",
+        help="comma-separated stages: decode, yolo, depth, convert, 3d (default all)",
     )
     args = p.parse_args()
     import torch
@@ -278,7 +299,8 @@ def main() -> int:
     torch.set_num_threads(THREADS)
     load_start = os.getloadavg()[0]
 
-    stages = {"decode": bench_decode, "yolo": bench_yolo, "depth": bench_depth, "3d": bench_3d}
+    stages = {"decode": bench_decode, "yolo": bench_yolo, "depth": bench_depth, "convert": bench_convert,
+              "3d": bench_3d}
     chosen = [s.strip() for s in args.only.split(",") if s.strip()]
     bad = [s for s in chosen if s not in stages]
     if bad:
