@@ -342,6 +342,8 @@ def main(argv=None) -> int:
                     help="one or more datasets (scripts/make_dataset.py); their splits are joined")
     ap.add_argument("--init", type=Path, metavar="FOLDER",
                     help="start from a saved model (e.g. models/depth-anything-v2-sim) with a fresh optimiser")
+    ap.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
+                    help="evaluate and keep an exponential moving average of the weights (e.g. 0.998; 0: off)")
     ap.add_argument("--abs-weight", type=float, default=0.0,
                     help="metric head: add this times mean |log ratio| to SiLog (the frame's common scale)")
     ap.add_argument("--steps", type=int, default=3000)
@@ -387,6 +389,11 @@ def main(argv=None) -> int:
     nparams = sum(p.numel() for p in model.parameters())
     print(f"Depth Anything V2, {nparams / 1e6:.2f} M parameters", flush=True)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=0.01)
+    # With Adam the frame's common scale, which SiLog weighs lightly, wanders from step to step:
+    # the val MAE of the first runs jumped by 20 cm between evaluations. The average of the
+    # weights over the last ~1 / (1 - decay) steps does not (torch's AveragedModel).
+    ema = (torch.optim.swa_utils.AveragedModel(
+        model, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(args.ema)) if args.ema else None)
 
     def lr_at(step: int) -> float:
         if step < args.warmup:
@@ -402,6 +409,8 @@ def main(argv=None) -> int:
         state = torch.load(ckpt, weights_only=False)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
+        if ema is not None and state.get("ema") is not None:
+            ema.load_state_dict(state["ema"])
         step, best, took_before = state["step"], state["best"], state["took_s"]
         rng = np.random.default_rng(args.seed)
         rng.bit_generator.state = state["rng"]
@@ -430,19 +439,23 @@ def main(argv=None) -> int:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
+        if ema is not None:
+            ema.update_parameters(model)
         step += 1
         running += float(loss.detach())
         n_run += 1
         dt = time.time() - ts
         val_loss, val_mae = "", ""
         if step % args.eval_every == 0 or step == args.steps:
-            v, mae = evaluate(model, val, proc, sizes[-1], args.eval_frames, args.batch)
+            kept = model if ema is None else ema.module  # what is evaluated and installed
+            v, mae = evaluate(kept, val, proc, sizes[-1], args.eval_frames, args.batch)
             val_loss, val_mae = f"{v:.5f}", ("" if mae is None else f"{mae:.2f}")
             if v < best:
                 best = v
-                model.save_pretrained(str(run / "best"))
+                kept.save_pretrained(str(run / "best"))
                 proc.save_pretrained(str(run / "best"))
             torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "best": best,
+                        "ema": None if ema is None else ema.state_dict(),
                         "took_s": took_before + time.time() - t0, "rng": rng.bit_generator.state}, ckpt)
         if step % 25 == 0 or val_loss:
             elapsed = took_before + time.time() - t0
@@ -457,7 +470,7 @@ def main(argv=None) -> int:
     summary = {
         "command": "python " + " ".join([os.path.relpath(Path(sys.argv[0]).resolve(), ROOT)] + sys.argv[1:]),
         "seed": args.seed, "head": args.head, "init": str(args.init) if args.init else None,
-        "abs_weight": args.abs_weight, "data": [os.path.relpath(Path(d).resolve(), ROOT) for d in args.data],
+        "abs_weight": args.abs_weight, "ema": args.ema, "data": [os.path.relpath(Path(d).resolve(), ROOT) for d in args.data],
         "steps": args.steps, "batch": args.batch, "sizes": sizes, "lr": args.lr,
         "params_m": round(nparams / 1e6, 3), "took_s": round(took, 1), "best_val_loss": round(best, 5),
         "train_frames": len(train), "val_frames": len(val),

@@ -44,11 +44,13 @@ def test_training_joins_the_datasets_and_starts_from_a_saved_model(two_datasets,
     out = tmp_path / "installed"
     rc = td.main(["--data", *map(str, two_datasets), "--init", str(init), "--steps", "2", "--batch", "2",
                   "--sizes", "70", "--eval-every", "1", "--eval-frames", "4", "--threads", "1",
-                  "--abs-weight", "0.5", "--project", str(tmp_path / "train"), "--name", "t", "--out", str(out)])
+                  "--abs-weight", "0.5", "--ema", "0.9", "--project", str(tmp_path / "train"), "--name", "t",
+                  "--out", str(out)])
     assert rc == 0
     summary = json.loads((out / "train_summary.json").read_text())
     assert summary["train_frames"] == 6 and summary["val_frames"] == 4
     assert summary["init"] == str(init) and summary["abs_weight"] == 0.5 and len(summary["data"]) == 2
+    assert summary["ema"] == 0.9
     # The start was the saved model's weights, not a fresh draw: the installed model has its shapes
     # and its config (a tiny 32-wide backbone, which build_model never makes).
     cfg = json.loads((out / "config.json").read_text())
