@@ -327,15 +327,16 @@ def _place(rng, room: _Room, free: _Free, l: float, w: float, against_wall: bool
     return None
 
 
-def _cover_pad(rng: np.random.Generator, share: float, pad: dict, room: _Room, free: _Free) -> dict | None:
+def _cover_pad(rng: np.random.Generator, share: float, pad: dict, pad_poly: np.ndarray, room: _Room,
+               free: _Free) -> dict | None:
     """With probability ``share``, a piece of furniture squared with the pad and
     reaching 0.1-0.4 m over one of its edges (short of its centre), inside the
-    room and clear of the rest; None when not drawn or nothing fits."""
+    room and clear of the rest (``free`` less ``pad_poly``, the pad's footprint);
+    None when not drawn or nothing fits."""
     if rng.random() >= share:
         return None
-    pad_poly = free.polys[-1]  # the pad's own footprint, added by _place just before
     others = _Free()
-    others.polys = [q for q in free.polys if q is not pad_poly]
+    others.polys = [q for q in free.polys if not (q.shape == pad_poly.shape and np.allclose(q, pad_poly))]
     half = pad["size"] / 2
     base = math.radians(pad["yaw"])
     for _ in range(30):
@@ -415,13 +416,14 @@ def generate(seed: int, pad_cover: float = 0.0) -> dict:
     objects: list[dict] = []
 
     # The pad first, with a clear margin, in any room big enough for it.
-    pad = None
+    pad = pad_poly = None
     pad_rooms = [r for r in rooms if min(r.x1 - r.x0, r.y1 - r.y0) >= 2.4] or rooms
     size = float(rng.uniform(0.8, 1.2))
     for k in rng.permutation(len(pad_rooms)).tolist() * 2:
         pr = pad_rooms[k]
         spot = _place(rng, pr, free, size + 0.4, size + 0.4, False, size / 2 + 0.3, tries=80, any_yaw=True)
         if spot is not None:
+            pad_poly = _Free.rect(spot[0], spot[1], size + 0.4, size + 0.4, spot[2])  # as _place added it
             pad = {"room": pr.id, "x": round(spot[0], 3), "y": round(spot[1], 3), "size": round(size, 3),
                    "yaw": round(math.degrees(spot[2]) % 90.0, 1)}
             break
@@ -429,7 +431,7 @@ def generate(seed: int, pad_cover: float = 0.0) -> dict:
     cover = None
     if pad is not None and pad_cover > 0:
         cover = _cover_pad(np.random.default_rng(np.random.SeedSequence([int(seed), 0xC0BE])), pad_cover,
-                           pad, next(r for r in rooms if r.id == pad["room"]), free)
+                           pad, pad_poly, next(r for r in rooms if r.id == pad["room"]), free)
     if cover is not None:
         objects.append(cover)
 
