@@ -284,7 +284,8 @@ def test_tof_local_corrects_the_surfaces_at_the_beams_depth_and_leaves_far_ones(
     beam_true = float(z[0, 11])
     net = z.copy()
     net[:, :24] *= 1.3  # everything under ~1.8 m read 30 % too far
-    md, note = tof_local(net, box, beam_true, span=2.5)
+    md = tof_local(net, box, beam_true, span=2.5)
+    note = md.note
     assert not note and md.conversion == "tof-local" and md.scale == pytest.approx(1 / 1.3, rel=0.02)
     near = slice(8, 16)  # within 1.2x of the beam's depth: mostly corrected
     assert np.abs(md.metres[:, near] - z[:, near]).mean() < 0.3 * np.abs(net[:, near] - z[:, near]).mean()
@@ -295,24 +296,28 @@ def test_tof_local_corrects_the_surfaces_at_the_beams_depth_and_leaves_far_ones(
     # of depths (with every ratio inside TOF_LOCAL_RATIO and a span wider than it).
     assert (md.metres >= net / 1.3 - 1e-5).all() and (md.metres <= net + 1e-5).all()
     for ratio in (0.5, 0.8, 1.6, 2.0):
-        ramp, _ = tof_local(z, box, ratio * float(z[0, 11]), span=2.5)
+        ramp = tof_local(z, box, ratio * float(z[0, 11]), span=2.5)
         assert (np.diff(ramp.metres[0]) > 0).all()
 
 
 def test_tof_local_without_a_reading_or_with_a_wild_one():
     z = np.full((48, 64), 2.0, np.float32)
     box = [30, 20, 31, 28]
-    md, note = tof_local(z, box, None, 2.5)
+    md = tof_local(z, box, None, 2.5)
+    note = md.note
     assert md.conversion == "model" and note == "no valid front ToF reading" and md.metres == pytest.approx(z)
-    md, note = tof_local(z, [70, 50, 80, 60], 1.0, 2.5)  # the beam box outside the map
+    md = tof_local(z, [70, 50, 80, 60], 1.0, 2.5)  # the beam box outside the map
+    note = md.note
     assert md.conversion == "model" and note == "no beam in the image"
-    md, _ = tof_local(z, box, 0.2, 2.5)  # the ToF on something the map does not show: ratio capped at 0.5
+    md = tof_local(z, box, 0.2, 2.5)  # the ToF on something the map does not show: ratio capped at 0.5
     assert md.scale == 0.5 and md.metres == pytest.approx(z * 0.5)
     conv = Converter(_dcfg(conversion="tof-local"), metric=True)
     got = conv.convert(z * 1.25, box, 2.0, 0.0)
     assert got.conversion == "tof-local" and got.metres == pytest.approx(z, rel=1e-3)
     fallback = conv.convert(z * 1.25, box, None, 1.0)
     assert fallback.conversion == "model" and fallback.note == "no valid front ToF reading"
+    with pytest.raises(ValueError, match="tof_local_span 1.0: must be above 1"):
+        Converter(_dcfg(conversion="tof-local", tof_local_span=1.0), metric=True)
     with pytest.raises(ValueError, match="tof-local needs a metric depth model"):
         Converter(_dcfg(conversion="tof-local"), metric=False)
 

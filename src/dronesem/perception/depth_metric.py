@@ -335,27 +335,28 @@ class TofFit:
 
 
 def tof_local(metres: np.ndarray, box: Sequence[float] | None, tof_z: float | None, span: float,
-              percentile: float = 90.0) -> tuple[MetricDepth, str]:
+              percentile: float = 90.0) -> MetricDepth:
     """A metric map rescaled by the front ToF near the beam's depth (the module's
     ``tof-local``): ratio ``r`` = ToF depth / the map's near end in the beam box,
     clipped to ``TOF_LOCAL_RATIO``, applied as ``r ** w`` with ``w`` 1 at the beam's
-    depth falling linearly in log depth to 0 at ``span`` times nearer or farther.
-    ``MetricDepth.scale`` is ``r``. Returns the map and a note: "" when rescaled,
-    else why not (the map is then the network's own)."""
+    depth falling linearly in log depth to 0 at ``span`` (> 1) times nearer or
+    farther. ``MetricDepth.scale`` is ``r``. Without a reading or a beam in the map
+    it is the network's own map (conversion ``model``), and ``note`` says why."""
+    if span <= 1.0:
+        raise ValueError(f"depth.tof_local_span {span}: must be above 1 (2.5 by default)")
     m = np.asarray(metres, dtype=np.float32)
-    if tof_z is None or not math.isfinite(tof_z) or tof_z <= 0:
-        return MetricDepth(m, "metric", "model", 1.0, 0.0), "no valid front ToF reading"
-    if box is None or span <= 1.0:
-        return MetricDepth(m, "metric", "model", 1.0, 0.0), "no beam in the image"
-    near = beam_disparity(-m, box, percentile)  # the nearest surface in the beam, as the sensor reports
+    reading = tof_z is not None and math.isfinite(tof_z) and tof_z > 0
+    # the nearest surface in the beam, as the sensor reports
+    near = beam_disparity(-m, box, percentile) if reading and box is not None else None
     if near is None or -near <= 0:
-        return MetricDepth(m, "metric", "model", 1.0, 0.0), "no beam in the image"
+        note = "no valid front ToF reading" if not reading else "no beam in the image"
+        return MetricDepth(m, "metric", "model", 1.0, 0.0, note)
     beam_m = -near
     r = float(min(max(tof_z / beam_m, TOF_LOCAL_RATIO[0]), TOF_LOCAL_RATIO[1]))
     with np.errstate(divide="ignore", invalid="ignore"):
         w = np.clip(1.0 - np.abs(np.log(np.maximum(m, 1e-3) / beam_m)) / math.log(span), 0.0, 1.0)
     out = (m * np.exp(w * math.log(r))).astype(np.float32, copy=False)
-    return MetricDepth(out, "metric", "tof-local", r, 0.0), ""
+    return MetricDepth(out, "metric", "tof-local", r, 0.0)
 
 
 def affine(normalised: np.ndarray, scale: float, offset: float) -> MetricDepth:
@@ -389,6 +390,8 @@ class Converter:
         self.configured = str(dcfg["conversion"])
         self.conversion = "tof-fit" if self.configured == "auto" else self.configured
         self.local_span = float(dcfg["tof_local_span"])
+        if self.local_span <= 1.0:
+            raise ValueError(f"depth.tof_local_span {self.local_span}: must be above 1 (2.5 by default)")
         self.affine_scale, self.affine_offset = float(dcfg["affine_scale"]), float(dcfg["affine_offset"])
         self.fit = TofFit(int(dcfg["tof_window"]), float(dcfg["tof_window_s"]), float(dcfg["tof_percentile"]))
         self.metric = False
@@ -416,10 +419,8 @@ class Converter:
         if self.conversion == "model":
             return from_model(raw, self.fit.min_m, self.fit.max_m)
         if self.conversion == "tof-local":
-            md, note = tof_local(from_model(raw, self.fit.min_m, self.fit.max_m).metres, box, tof_z,
-                                 self.local_span, self.fit.percentile)
-            md.note = note
-            return md
+            return tof_local(from_model(raw, self.fit.min_m, self.fit.max_m).metres, box, tof_z,
+                             self.local_span, self.fit.percentile)
         disp = self.disparity(raw) if disp is None else disp
         if self.conversion == "affine":
             return affine(normalise(disp), self.affine_scale, self.affine_offset)
