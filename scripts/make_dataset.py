@@ -13,7 +13,8 @@ Generated houses use world seeds from --world-seed (train) and --world-seed +
 100000 (val), so train and val never share a house; the paper's house
 (configs/world.yaml) is only ever rendered with --heldout. The layout is
 ultralytics' (images/<split>, labels/<split>, data.yaml) plus depth/<split>
-(16-bit PNG, mm) and meta/<split>.jsonl (pose, intrinsics, ToF readings).
+(16-bit PNG, mm), surface/<split> (8-bit PNG: floor, ceiling, wall, object or
+pad per pixel) and meta/<split>.jsonl (pose, intrinsics, ToF readings).
 """
 
 from __future__ import annotations

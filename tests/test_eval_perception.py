@@ -218,3 +218,40 @@ def test_what_the_shield_reads_is_scored_and_a_map_too_far_misses_surfaces(heldo
     assert far["near_scan"]["over_far_share"] > 0.5
     assert "level scan" in perception.format_table({"data": "d", "frames": 1, "skipped": 0,
                                                      "depth": dict(far, model="m", input_size=1)})
+
+
+def test_the_depth_error_is_split_by_surface_and_by_distance(heldout):
+    """Where the MAE comes from: every surface's and every distance band's share of
+    the pixels and part of the MAE, the parts adding up to the whole; a map 30 %
+    too far is too far on every surface and in every band."""
+    from dronesem.config import load_config
+
+    items, _ = dataset.check_split(heldout, "val", need_depth=True, log=lambda m: None)
+    meta = dataset.read_meta(heldout, "val")
+    truth = {cv2.imread(str(i.image)).tobytes(): dataset.read_depth_mm(i.depth) for i in items}
+
+    class Far:
+        metric = True
+
+        def __call__(self, bgr):
+            return truth[bgr.tobytes()] * 1.3
+
+    cfg = load_config(overrides=["depth.conversion=model", "depth.floor_clamp=false"])
+    r, _ = perception.eval_depth(Far(), items, meta, cfg)
+    mae = r["vs_truth"]["mae_cm"]
+    for key in ("by_surface", "by_range"):
+        parts = r[key]
+        assert sum(v["part_cm"] for v in parts.values()) == pytest.approx(mae, abs=0.05)
+        assert sum(v["share"] for v in parts.values()) == pytest.approx(1.0, abs=0.01)
+        assert all(v["bias_cm"] > 0 and v["mae_cm"] == pytest.approx(v["bias_cm"], abs=0.01) for v in parts.values())
+    assert {"floor", "wall"} <= set(r["by_surface"]) and r["frames_without_surface"] == 0
+    assert list(r["by_range"]) == [n for n in perception.RANGE_NAMES if n in r["by_range"]]
+    assert r["by_range"]["0.5-1 m"]["bias_cm"] < r["by_range"]["2-3 m"]["bias_cm"]  # 30 % of more
+    text = perception.format_table({"data": "d", "frames": 1, "skipped": 0, "depth": dict(r, model="m", input_size=1)})
+    assert "by surface" in text and "wall" in text and "by true distance" in text
+    for it in items:
+        it.surface = None
+    old, _ = perception.eval_depth(Far(), items, meta, cfg)
+    assert old["by_surface"] == {} and old["frames_without_surface"] == len(items)
+    assert "no surface map" in perception.format_table(
+        {"data": "d", "frames": 1, "skipped": 0, "depth": dict(old, model="m", input_size=1)})

@@ -89,6 +89,33 @@ def test_layout_ultralytics_and_depth_trainer_read(rendered):
     assert len(seqs) == 1 and [meta[it.name]["frame"] for it in seqs[0]] == [0, 1, 2, 3, 4]
 
 
+def test_each_pixel_is_labelled_by_the_surface_it_shows(rendered):
+    """The surface map marks the floor where the depth is the floor plane's at the
+    pose's camera height, walls and furniture above it; a map that does not fit its
+    frame is refused."""
+    root, _, _ = rendered
+    good, _ = dataset.check_split(root, "val", need_depth=True)
+    meta = dataset.read_meta(root, "val")
+    seen = set()
+    for it in good:
+        d = dataset.read_depth_mm(it.depth)
+        surf = dataset.read_surface(it.surface, d.shape)
+        assert surf is not None and surf.shape == d.shape
+        seen |= {dataset.SURFACES[k] for k in np.unique(surf)}
+        m = meta[it.name]
+        fx, fy, cx, cy = m["K"]
+        phi = math.radians(m["pitch_deg"])
+        h = m["pose"][2] + m["offset_up_m"]
+        rows, cols = np.nonzero(surf == dataset.SURFACES.index("floor"))
+        yn = (rows + 0.5 - cy) / fy
+        plane = h / (yn * math.cos(phi) + math.sin(phi))
+        near = plane < 4.0
+        assert near.sum() > 20
+        assert np.median(np.abs(d[rows, cols][near] - plane[near]) / plane[near]) < 0.03
+    assert {"floor", "wall"} <= seen
+    assert dataset.read_surface(good[0].surface, (10, 10)) is None
+
+
 def test_corrupt_files_are_reported_by_name_and_skipped(rendered, tmp_path):
     import shutil
 

@@ -239,6 +239,37 @@ class _Acc:
         return out
 
 
+class _Parts:
+    """The error split by a label per pixel: each label's share of the pixels, |error|,
+    mean error, and its part of the whole MAE (the parts add up to it)."""
+
+    def __init__(self):
+        self.sums: dict[str, list[float]] = {}
+        self.order: list[str] = []
+
+    def add(self, labels: np.ndarray, names, err: np.ndarray) -> None:
+        self.order = self.order or list(names)
+        for k, name in enumerate(names):
+            sel = labels == k
+            n = int(sel.sum())
+            if n:
+                s = self.sums.setdefault(name, [0, 0.0, 0.0])
+                s[0] += n
+                s[1] += float(np.abs(err[sel]).sum())
+                s[2] += float(err[sel].sum())
+
+    def result(self) -> dict:
+        total = sum(v[0] for v in self.sums.values())
+        return {name: {"share": round(n / total, 4), "mae_cm": round(100 * a / n, 2), "bias_cm": round(100 * e / n, 2),
+                       "part_cm": round(100 * a / total, 2)}
+                for name, (n, a, e) in sorted(self.sums.items(), key=lambda kv: self.order.index(kv[0]))} if total else {}
+
+
+# The true distance bands of the depth error by range.
+RANGE_EDGES_M = (0.5, 1.0, 2.0, 3.0, 4.0)
+RANGE_NAMES = tuple(f"{a:g}-{b:g} m" for a, b in zip(RANGE_EDGES_M, RANGE_EDGES_M[1:]))
+
+
 def _aligned(raw: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """The raw disparity with the least-squares scale and shift to 1 / truth of this frame."""
     from ..perception import depth_metric
@@ -311,6 +342,8 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     fallbacks, frames, ms = 0, 0, []
     ahead_err, ahead_jitter = [], []  # J_k's depth line: |error|, and |change - true change| per frame
     corridor_ahead, near_scan = _Reads(), _Reads()  # what the shield reads from the map
+    by_surface, by_range = _Parts(), _Parts()
+    no_surface = 0  # frames without a readable surface map (rendered before they were kept)
     maps: dict[str, np.ndarray] = {}
     metric = bool(getattr(model, "metric", False))
     conv = depth_metric.Converter(dcfg, metric=metric)
@@ -362,6 +395,13 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             if valid.sum() < 10:
                 continue
             acc.add(metres[valid], gt[valid])
+            err = metres[valid] - gt[valid]
+            by_range.add(np.digitize(gt[valid], RANGE_EDGES_M[1:-1]), RANGE_NAMES, err)
+            surf = dataset.read_surface(it.surface, gt.shape) if it.surface is not None else None
+            if surf is None:
+                no_surface += 1
+            else:
+                by_surface.add(surf[valid], dataset.SURFACES, err)
             acc_aligned.add(_aligned(disp, gt, valid)[valid], gt[valid])
             if z_tof is not None:
                 near = depth_metric.beam_disparity(-metres, box, float(dcfg["tof_percentile"]))
@@ -382,6 +422,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
                        "jitter_cm": round(100 * float(np.mean(ahead_jitter)), 2) if ahead_jitter else None,
                        "n": len(ahead_err)},
         "corridor_ahead": corridor_ahead.result(), "near_scan": near_scan.result(),
+        "by_range": by_range.result(), "by_surface": by_surface.result(), "frames_without_surface": no_surface,
     }, maps
 
 
@@ -620,6 +661,15 @@ def format_table(r: dict) -> str:
                 bias = "-" if v["bias_cm"] is None else f"{v['bias_cm']:+.1f}"
                 lines.append(f"  {label}: |error| {mae} cm, mean {bias} cm, {100 * v['over_far_share']:.1f} % "
                              f"{100 * OVER_FAR_M:.0f} cm or more too far or missed (n {v['n']})")
+        for key, label in (("by_range", "true distance"), ("by_surface", "surface")):
+            parts = dp.get(key) or {}
+            if parts:
+                lines.append(f"  by {label} (share of pixels, |error|, mean error, part of the MAE):")
+                lines += [f"    {name:<10} {100 * v['share']:5.1f} %  {v['mae_cm']:6.1f} cm  {v['bias_cm']:+6.1f} cm  "
+                          f"{v['part_cm']:5.1f} cm" for name, v in parts.items()]
+        if dp.get("frames_without_surface"):
+            lines.append(f"  {dp['frames_without_surface']} frames have no surface map (rendered before they were "
+                         "kept): delete the folder to render it again")
         lines.append(f"  (paper: MAE {PAPER['depth_mae_cm']} cm, ToF {PAPER['tof_mae_cm']} cm, r {PAPER['depth_r']})")
     s = r.get("sizes")
     if s and s["per_class"]:

@@ -10,6 +10,7 @@ written in the layouts the trainers read:
     <root>/images/<split>/<name>.jpg    JPEG at the camera node's quality (80)
     <root>/labels/<split>/<name>.txt    YOLO: class cx cy w h (normalised), from the mask
     <root>/depth/<split>/<name>.png     16-bit PNG, millimetres (0: no surface)
+    <root>/surface/<split>/<name>.png   8-bit PNG, what each pixel shows (SURFACES: floor, wall, ...)
     <root>/meta/<split>.jsonl           one line per frame: world, pose, K, front/down ToF,
                                         the true [h, w, l] of each labelled object
     <root>/data.yaml                    class names for ultralytics
@@ -41,6 +42,10 @@ MIN_SIDE_PX = 5
 # A box whose visible extent covers less than this share of the object's whole
 # projected extent (clipped to the image) is a sliver behind an occluder: no label.
 MIN_VISIBLE = 0.2
+# What each pixel of a frame shows, by the world body's kind (sim/world.py ``Body.kind``):
+# surface/<split>/<name>.png holds the index, for the depth error per surface of
+# ``eval perception``. 0: nothing (beyond the far plane).
+SURFACES = ("none", "floor", "ceiling", "wall", "object", "pad")
 DRONE_CLEARANCE_M = 0.3  # how close to walls and furniture a pose may be
 
 
@@ -69,6 +74,7 @@ class Item:
     label: Path | None
     depth: Path | None
     boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))  # class cx cy w h
+    surface: Path | None = None  # the SURFACES index per pixel (8-bit PNG), where rendered
 
 
 # --- poses -----------------------------------------------------------------------------------------
@@ -307,17 +313,39 @@ def write_data_yaml(root: Path, splits: Iterable[str]) -> Path:
     return path
 
 
-def write_frame(root: Path, split: str, name: str, rgb: np.ndarray, depth_m: np.ndarray, boxes: np.ndarray,
-                meta: dict) -> None:
+def surface_map(seg: np.ndarray, kinds: dict[int, str]) -> np.ndarray:
+    """The SURFACES index of each pixel of a segmentation mask, from each body's kind."""
+    out = np.zeros(seg.shape, np.uint8)
+    for uid in np.unique(seg):
+        kind = kinds.get(int(uid))
+        if kind in SURFACES:
+            out[seg == uid] = SURFACES.index(kind)
+    return out
+
+
+def read_surface(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
+    """A frame's surface map, or None where it does not decode or does not fit the frame."""
     import cv2
 
-    for sub in ("images", "labels", "depth"):
+    s = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if s is None or s.dtype != np.uint8 or s.shape[:2] != tuple(shape) or int(s.max()) >= len(SURFACES):
+        return None
+    return s
+
+
+def write_frame(root: Path, split: str, name: str, rgb: np.ndarray, depth_m: np.ndarray, boxes: np.ndarray,
+                meta: dict, surface: np.ndarray | None = None) -> None:
+    import cv2
+
+    for sub in ("images", "labels", "depth") + (("surface",) if surface is not None else ()):
         (root / sub / split).mkdir(parents=True, exist_ok=True)
     (root / "meta").mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(root / "images" / split / f"{name}.jpg"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
                 [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     mm = np.where(np.isfinite(depth_m), np.clip(np.round(depth_m * 1000.0), 0, 65535), 0).astype(np.uint16)
     cv2.imwrite(str(root / "depth" / split / f"{name}.png"), mm)
+    if surface is not None:
+        cv2.imwrite(str(root / "surface" / split / f"{name}.png"), surface)
     (root / "labels" / split / f"{name}.txt").write_text(
         "".join(f"{int(b[0])} {b[1]:.6f} {b[2]:.6f} {b[3]:.6f} {b[4]:.6f}\n" for b in boxes))
     with open(root / "meta" / f"{split}.jsonl", "a") as f:
@@ -335,6 +363,7 @@ def render_plan(plan, root: Path, split: str, prefix: str, poses: list[Pose], se
     from ..link import codec
 
     r = Renderer(plan, width, height, fov_deg, seed)
+    kinds = {uid: b.kind for uid, b in r.world.bodies.items()}
     try:
         for i, pose in enumerate(poses):
             rgb, depth, seg, raw, truth = r.render(pose)
@@ -358,7 +387,7 @@ def render_plan(plan, root: Path, split: str, prefix: str, poses: list[Pose], se
                                 "z_m": _visible_depth_m(depth, seg, u)} for u in uids]
             if sequence is not None:
                 meta["sequence"] = sequence
-            write_frame(root, split, f"{prefix}_{i:04d}", rgb, depth, boxes, meta)
+            write_frame(root, split, f"{prefix}_{i:04d}", rgb, depth, boxes, meta, surface_map(seg, kinds))
         return len(poses)
     finally:
         r.close()
@@ -435,7 +464,9 @@ def check_split(root: str | Path, split: str, nc: int | None = None, need_depth:
             bad.append((depth, "no depth map"))
             log(f"skipped {img}: no depth map {depth}")
             continue
-        good.append(Item(name, img, label if label.exists() else None, depth if depth.exists() else None, boxes))
+        surface = root / "surface" / split / f"{name}.png"
+        good.append(Item(name, img, label if label.exists() else None, depth if depth.exists() else None, boxes,
+                         surface if surface.exists() else None))
     return good, bad
 
 
