@@ -273,8 +273,10 @@ def load_init(path: Path, head: str):
     return model, _processor()
 
 
-def plot_log(log: Path, out: Path) -> None:
-    """The training loss (mean over each 25 steps) and the val loss over the steps."""
+def plot_log(log: Path, out: Path, abs_weight: float = 0.0) -> None:
+    """The training loss (mean over each 25 steps) and the val loss over the steps. The
+    train curve is what was minimised, on augmented frames: with ``abs_weight`` it
+    includes that scale term, which the val loss (plain SiLog) does not."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -284,9 +286,12 @@ def plot_log(log: Path, out: Path) -> None:
     if not rows:
         return
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot([int(r["step"]) for r in rows], [float(r["loss"]) for r in rows], label="train (mean of 25 steps)")
+    what = f"SiLog + {abs_weight:g} mean |log ratio|" if abs_weight else "the loss"
+    ax.plot([int(r["step"]) for r in rows], [float(r["loss"]) for r in rows],
+            label=f"train: {what}, augmented (mean of 25 steps)")
     val = [r for r in rows if r["val_loss"]]
-    ax.plot([int(r["step"]) for r in val], [float(r["val_loss"]) for r in val], "o-", label="val (generated houses)")
+    ax.plot([int(r["step"]) for r in val], [float(r["val_loss"]) for r in val], "o-",
+            label="val: the loss without the scale term (generated houses)")
     metric = "val_mae_cm" in rows[0]
     ax.set(xlabel="step", ylabel="SiLog loss (metric head)" if metric else "scale- and shift-invariant loss",
            title="Depth Anything V2 (4.7 M) on the simulator")
@@ -315,8 +320,10 @@ def install(run: Path, out: Path, summary: dict | None = None) -> None:
     for f in ("log.csv", "train_summary.json"):
         if (run / f).is_file():
             shutil.copyfile(run / f, out / f)
+    known = summary if summary is not None else (
+        json.loads((run / "train_summary.json").read_text()) if (run / "train_summary.json").is_file() else {})
     if (run / "log.csv").is_file():
-        plot_log(run / "log.csv", out / "loss.png")
+        plot_log(run / "log.csv", out / "loss.png", float(known.get("abs_weight") or 0.0))
     if summary is None and not (run / "train_summary.json").is_file() and (run / "checkpoint.pt").is_file():
         # A run stopped before its end: what its checkpoint and log say.
         import torch
