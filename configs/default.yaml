@@ -229,6 +229,7 @@ mission:
   approach_stall_s: 15.0    # no 0.2 m of progress this long: give the approach up, explore this long before another (0: never)
   approach_lag_s: 0.35      # the vehicle's velocity response (first order; the simulator's sim.vehicle.tau_s): the dead reckoning lags the set-points by it, and the approach lands where the drone will stop (0: an instant response)
   connect_timeout_s: 30.0   # no heartbeat this long: the mission fails (0: wait for ever)
+  preflight_timeout_s: 180.0  # arm only once depth, detections, sensors and the LLM are up; still missing after this long: fail on the ground (0: arm at once)
   takeoff: auto             # auto: MAV_CMD_NAV_TAKEOFF in GUIDED, else climb | command | climb
   takeoff_tolerance: 0.9    # take-off is done at this fraction of takeoff_m
   takeoff_timeout_s: 20.0

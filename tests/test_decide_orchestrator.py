@@ -785,3 +785,31 @@ def test_llm_memory_none_keeps_the_papers_j_k_and_a_wrong_value_is_refused(bus_c
     bus_config["llm"]["memory"] = "planner"
     with pytest.raises(ValueError, match=r"llm.memory must be one of none, rule, got 'planner'"):
         Orchestrator(bus_config, connect_vehicle=False, backend=backend)
+
+
+def test_the_mission_is_told_what_it_still_waits_for_before_arming(bus_config, io):
+    """The mission's preflight asks the orchestrator what is not up: every input the
+    drone flies by until a fresh message of it arrived, then nothing."""
+    import numpy as np
+
+    from dronesem.messages import Depth
+
+    bus_config["orchestrator"].update(policy="rule", decision_hz=20.0)
+    pub, _ = io
+    det, dep = Publisher("detections", bus_config), Publisher("depth", bus_config)
+    mission = FakeMission(exploring=False, phase="preflight")
+    try:
+        with running(bus_config, vehicle=FakeVehicle(), mission=mission):
+            assert mission.ready_check() == "the sensors, the depth map, the detections"
+            deadline = time.monotonic() + 5.0
+            while mission.ready_check() is not None and time.monotonic() < deadline:
+                pub.send(sensors())
+                if "the sensors" not in mission.ready_check():
+                    dep.send(Depth(frame_id=1, width=2, height=2, dtype="float32", scale=1.0, kind="metric",
+                                   data=np.full((2, 2), 2.0, np.float32).tobytes(), src_stamp=time.time()))
+                    det.send(Detections(frame_id=1, objects=[]))
+                time.sleep(0.02)
+            assert mission.ready_check() is None
+    finally:
+        det.close()
+        dep.close()

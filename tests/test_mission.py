@@ -222,3 +222,39 @@ def test_bad_mission_settings_are_refused_on_the_ground(bus_config):
         Mission(v, cfg_for(bus_config, land_on="sometimes"))
     with pytest.raises(ValueError, match="mission.takeoff_m"):
         Mission(v, cfg_for(bus_config, takeoff_m=0.0))
+
+
+def test_the_drone_stays_on_the_ground_until_perception_is_up(bus_config, fake):
+    """Preflight: the mission arms only once its ready check has nothing missing,
+    saying meanwhile what it waits for."""
+    cfg = cfg_for(bus_config, preflight_timeout_s=5.0)
+    v = Vehicle(cfg, url=fake.link.url)
+    v.connect(timeout_s=3.0)
+    m = Mission(v, cfg)
+    answers = iter(["the depth map, the detections"] * 3 + ["the detections"] * 3)
+    m.ready_check = lambda: next(answers, None)
+    try:
+        m.start()
+        wait_phase(m, "sync")
+    finally:
+        m.stop()
+        v.close()
+    phases = [p for _, p in m.history]
+    assert phases[:4] == ["connecting", "preflight", "arming", "takeoff"]
+
+
+def test_perception_never_up_fails_on_the_ground_naming_what_is_missing(bus_config, fake):
+    cfg = cfg_for(bus_config, preflight_timeout_s=0.5)
+    v = Vehicle(cfg, url=fake.link.url)
+    v.connect(timeout_s=3.0)
+    m = Mission(v, cfg)
+    m.ready_check = lambda: "the depth map"
+    try:
+        m.start()
+        wait_phase(m, "failed")
+    finally:
+        m.stop()
+        v.close()
+    assert "the depth map not up within mission.preflight_timeout_s (0.5 s)" in m.error
+    assert "arming" not in [p for _, p in m.history]
+    assert not fake.of_type("COMMAND_LONG") and not v.state.armed  # never armed, nothing sent

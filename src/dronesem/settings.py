@@ -211,6 +211,7 @@ class MissionSettings(Section):
     approach_stall_s: float = at_least(0)
     approach_lag_s: float = at_least(0)
     connect_timeout_s: float = at_least(0)
+    preflight_timeout_s: float = at_least(0)
     takeoff: TakeoffHow
     takeoff_tolerance: float = within(0.1, 1.0)
     takeoff_timeout_s: float = above(0)

@@ -57,6 +57,10 @@ GOVERN_STEP_MPS = 0.03  # ... and only when the shield changes it by this much
 GOVERN_TURN_RAD = 0.02  # ... or starts or stops cutting its turn
 NEAR_SLIDE_ASIDE_M = 0.1  # a kept point this far beside the axis is a jamb to slide from, not a wall ahead
 INPUT_TOPICS = ("detections", "scene", "sensors", "depth", "telemetry", "control")
+# What the drone flies by, which must be up before it arms (Mission.ready_check),
+# and how old its newest message may be to count as up.
+NEEDED_TO_FLY = (("sensors", "the sensors"), ("depth", "the depth map"), ("detections", "the detections"))
+UP_WITHIN_S = 1.0
 
 
 class Mode(str, Enum):
@@ -234,6 +238,8 @@ class Orchestrator(Node):
         self._connect_vehicle = connect_vehicle and vehicle is None
         self.backend = backend
         self.worker: _LlmWorker | None = None
+        if mission is not None:
+            mission.ready_check = self.missing_for_flight
 
         self.latest: dict[str, Any] = {}
         self.arrived: dict[str, float] = {}  # topic -> clock.monotonic() of the newest message
@@ -267,8 +273,6 @@ class Orchestrator(Node):
 
     # --- set-up ------------------------------------------------------------------------------------
     def setup(self) -> None:
-        if self._connect_vehicle:
-            self._open_vehicle()
         if self.policy == "llm":
             if self.backend is None:
                 from .llm import make_backend
@@ -286,6 +290,8 @@ class Orchestrator(Node):
             self.info["llm"] = {"policy": "rule", "standin": False, "why": "orchestrator.policy: rule"}
         self.info["policy"] = self.policy
         self.last_valid_decision = clock.monotonic()
+        if self._connect_vehicle:  # after the LLM's worker exists: the preflight waits for it
+            self._open_vehicle()
 
     def _on_loaded(self) -> None:
         if self.worker and self.worker.load_error:
@@ -307,6 +313,7 @@ class Orchestrator(Node):
             return
         if self.mission is None and self.config["mission"]["enabled"]:
             self.mission = Mission(self.vehicle, self.config)
+            self.mission.ready_check = self.missing_for_flight
             self.mission.start()
 
     def teardown(self) -> None:
@@ -385,6 +392,17 @@ class Orchestrator(Node):
             self._to_vehicle(cmd, reflex=True)
             self._reflex_last_cmd, self._reflex_last_send = key, now
         self.pub.send(cmd)
+
+    def missing_for_flight(self) -> str | None:
+        """What the mission still waits for before arming (its preflight): each of
+        NEEDED_TO_FLY with no message within UP_WITHIN_S, and the LLM while it loads;
+        None once all is up. Called from the mission's thread: it only reads."""
+        now = clock.monotonic()
+        missing = [what for topic, what in NEEDED_TO_FLY
+                   if (t := self.arrived.get(topic)) is None or now - t > UP_WITHIN_S]
+        if self.worker is not None and not self.worker.loaded.is_set():
+            missing.append("the LLM (loading)")
+        return ", ".join(missing) or None
 
     # --- decisions -------------------------------------------------------------------------------------
     def _fresh(self, topic: str, max_age_s: float, now: float):

@@ -328,6 +328,10 @@ class SyncTrial:
             self.orch = node = Orchestrator(c, sm=bus.submaster(topics), commands=bus.pub("commands"),
                                             health=health, vehicle=self.vehicle, mission=self.mission,
                                             backend=self.backend, connect_vehicle=False)
+            # No preflight: the trial steps every process from its first tick (depth and
+            # detections are there within a frame) and waits for the LLM itself
+            # (_wait_llm_loaded), and the flight tables stay comparable across versions.
+            self.mission.ready_check = None
         else:
             raise ValueError(f"no process {name!r} in a synchronous trial; one of {', '.join(self.PROCESSES)}")
         node.setup()

@@ -9,9 +9,16 @@ synchronise, explore under the orchestrator, land on the "H" pad.
     if mission.exploring():
         vehicle.send_velocity(vx, vy, vz, yaw)
 
-Phases: connecting -> arming -> takeoff -> sync -> explore -> landing ->
-landed; any step that fails (a refused command, a take-off that never
-reaches height) ends in "failed", after a LAND attempt when airborne.
+Phases: connecting -> preflight -> arming -> takeoff -> sync -> explore ->
+landing -> landed; any step that fails (a refused command, a take-off that
+never reaches height) ends in "failed", after a LAND attempt when airborne.
+
+Preflight keeps the drone on the ground until what it will fly by is up: the
+orchestrator's ``ready_check`` names what is still missing (the depth map, the
+detections, the sensors, the LLM loading), for ``mission.preflight_timeout_s``
+at most; then the mission fails on the ground, naming it. The networks take
+tens of seconds to load on a laptop, and a drone exploring before them flies
+on its ToF sensors alone.
 
 The mode is set before arming: ArduCopter's GUIDED arming checks need the
 mode, and MAV_CMD_NAV_TAKEOFF is only taken in GUIDED once armed. With
@@ -26,6 +33,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -42,7 +50,7 @@ log = logging.getLogger("dronesem.vehicle")
 PAD_FLOOR_SLACK = 2.0
 MIN_CHECK_HEIGHT_M = 0.2  # below this (on the ground, taking off) the height says too little
 
-PHASES = ("idle", "connecting", "arming", "takeoff", "sync", "explore", "landing", "landed", "failed")
+PHASES = ("idle", "connecting", "preflight", "arming", "takeoff", "sync", "explore", "landing", "landed", "failed")
 
 
 class _Stopped(Exception):
@@ -81,6 +89,9 @@ class Mission:
         self.history: list[tuple[float, str]] = []  # (clock.monotonic(), phase)
         self.reflex_active = False  # set by the orchestrator: the shield flies, the hold hover waits
         self.resumed = False  # started with the vehicle already flying (an orchestrator restart)
+        # What the flight still waits for before arming ("depth, detections"), or None once
+        # all is up; set by the orchestrator. None: nothing to wait for.
+        self.ready_check: Callable[[], str | None] | None = None
 
     # --- public ----------------------------------------------------------------------
     @property
@@ -238,6 +249,24 @@ class Mission:
         with self._lock:
             return self._land_reason is not None
 
+    def _preflight(self) -> None:
+        """On the ground until ``ready_check`` has nothing missing, or fail naming what is."""
+        timeout = self.settings.preflight_timeout_s
+        if self.ready_check is None or timeout <= 0:
+            return
+        missing = self.ready_check()
+        if missing is None:
+            return
+        self._set("preflight", f"waiting for {missing} before arming")
+        deadline = clock.monotonic() + timeout
+        while missing is not None and not self._land_wanted():
+            if clock.monotonic() > deadline:
+                raise TimeoutError(f"{missing} not up within mission.preflight_timeout_s ({timeout:g} s); the "
+                                   "drone stays on the ground: `dronesem status` shows each process")
+            self._sleep(0.2)
+            missing = self.ready_check()
+        log.info("preflight: perception up after %.1f s", timeout - (deadline - clock.monotonic()))
+
     def _sleep(self, s: float) -> None:
         clock.wait_event(self._wake, max(s, 0.0))
         self._wake.clear()
@@ -265,6 +294,11 @@ class Mission:
                 self._explore()
                 self._land()
                 return
+            if self._land_wanted():
+                self._set("landed", "land requested before take-off")
+                return
+
+            self._preflight()
             if self._land_wanted():
                 self._set("landed", "land requested before take-off")
                 return
