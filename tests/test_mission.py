@@ -232,7 +232,13 @@ def test_the_drone_stays_on_the_ground_until_perception_is_up(bus_config, fake):
     v.connect(timeout_s=3.0)
     m = Mission(v, cfg)
     answers = iter(["the depth map, the detections"] * 3 + ["the detections"] * 3)
-    m.ready_check = lambda: next(answers, None)
+    said = []
+
+    def check():
+        said.append(m.info()["reason"])
+        return next(answers, None)
+
+    m.ready_check = check
     try:
         m.start()
         wait_phase(m, "sync")
@@ -241,6 +247,9 @@ def test_the_drone_stays_on_the_ground_until_perception_is_up(bus_config, fake):
         v.close()
     phases = [p for _, p in m.history]
     assert phases[:4] == ["connecting", "preflight", "arming", "takeoff"]
+    assert said[1] == "waiting for the depth map, the detections before arming"  # [0]: asked before it waits
+    assert "waiting for the detections before arming" in said
+    assert m.info()["reason"] == ""  # not left over from the wait
 
 
 def test_perception_never_up_fails_on_the_ground_naming_what_is_missing(bus_config, fake):

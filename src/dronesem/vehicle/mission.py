@@ -264,8 +264,15 @@ class Mission:
                 raise TimeoutError(f"{missing} not up within mission.preflight_timeout_s ({timeout:g} s); the "
                                    "drone stays on the ground: `dronesem status` shows each process")
             self._sleep(0.2)
-            missing = self.ready_check()
-        log.info("preflight: perception up after %.1f s", timeout - (deadline - clock.monotonic()))
+            now_missing = self.ready_check()
+            if now_missing is not None and now_missing != missing:
+                with self._lock:
+                    self.reason = f"waiting for {now_missing} before arming"
+                log.info("preflight: %s", self.reason)
+            missing = now_missing
+        with self._lock:
+            self.reason = ""  # the wait is over: it says nothing of the phases after it
+        log.info("preflight: all up after %.1f s", timeout - (deadline - clock.monotonic()))
 
     def _sleep(self, s: float) -> None:
         clock.wait_event(self._wake, max(s, 0.0))
