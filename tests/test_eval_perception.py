@@ -186,11 +186,9 @@ def test_object_distances_are_scored_and_the_floor_contact_places_boxes(heldout)
     assert "object distances" in text and "by floor" in text
 
 
-def test_what_the_shield_reads_is_scored_and_a_map_too_far_misses_surfaces(heldout):
-    """The corridor ahead and the level scan the near memory keeps are read from the
-    network's map as the depth process reads them and scored against the same reads
-    of the true map: the truth scores 0; a map 30 % too far puts near surfaces out of
-    place (the collisions), and one 30 % too near misses none."""
+def scaled_truth(heldout):
+    """The held-out frames, a metric "network" that gives each frame's true map times
+    a gain, and a config that takes its metres as they are."""
     from dronesem.config import load_config
 
     items, _ = dataset.check_split(heldout, "val", need_depth=True, log=lambda m: None)
@@ -206,7 +204,15 @@ def test_what_the_shield_reads_is_scored_and_a_map_too_far_misses_surfaces(heldo
         def __call__(self, bgr):
             return truth[bgr.tobytes()] * self.gain
 
-    cfg = load_config(overrides=["depth.conversion=model", "depth.floor_clamp=false"])
+    return items, meta, Scaled, load_config(overrides=["depth.conversion=model", "depth.floor_clamp=false"])
+
+
+def test_what_the_shield_reads_is_scored_and_a_map_too_far_misses_surfaces(heldout):
+    """The corridor ahead and the level scan the near memory keeps are read from the
+    network's map as the depth process reads them and scored against the same reads
+    of the true map: the truth scores 0; a map 30 % too far puts near surfaces out of
+    place (the collisions), and one 30 % too near misses none."""
+    items, meta, Scaled, cfg = scaled_truth(heldout)
     exact, _ = perception.eval_depth(Scaled(1.0), items, meta, cfg)
     far, _ = perception.eval_depth(Scaled(1.3), items, meta, cfg)
     near, _ = perception.eval_depth(Scaled(0.7), items, meta, cfg)
@@ -224,20 +230,8 @@ def test_the_depth_error_is_split_by_surface_and_by_distance(heldout):
     """Where the MAE comes from: every surface's and every distance band's share of
     the pixels and part of the MAE, the parts adding up to the whole; a map 30 %
     too far is too far on every surface and in every band."""
-    from dronesem.config import load_config
-
-    items, _ = dataset.check_split(heldout, "val", need_depth=True, log=lambda m: None)
-    meta = dataset.read_meta(heldout, "val")
-    truth = {cv2.imread(str(i.image)).tobytes(): dataset.read_depth_mm(i.depth) for i in items}
-
-    class Far:
-        metric = True
-
-        def __call__(self, bgr):
-            return truth[bgr.tobytes()] * 1.3
-
-    cfg = load_config(overrides=["depth.conversion=model", "depth.floor_clamp=false"])
-    r, _ = perception.eval_depth(Far(), items, meta, cfg)
+    items, meta, Scaled, cfg = scaled_truth(heldout)
+    r, _ = perception.eval_depth(Scaled(1.3), items, meta, cfg)
     mae = r["vs_truth"]["mae_cm"]
     for key in ("by_surface", "by_range"):
         parts = r[key]
@@ -251,7 +245,7 @@ def test_the_depth_error_is_split_by_surface_and_by_distance(heldout):
     assert "by surface" in text and "wall" in text and "by true distance" in text
     for it in items:
         it.surface = None
-    old, _ = perception.eval_depth(Far(), items, meta, cfg)
+    old, _ = perception.eval_depth(Scaled(1.3), items, meta, cfg)
     assert old["by_surface"] == {} and old["frames_without_surface"] == len(items)
     assert "no surface map" in perception.format_table(
         {"data": "d", "frames": 1, "skipped": 0, "depth": dict(old, model="m", input_size=1)})
