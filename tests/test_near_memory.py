@@ -155,7 +155,7 @@ def test_a_turn_that_would_sweep_a_corner_into_a_point_is_cut():
     assert not free.turn_cut and free.yaw == 0.4
 
 
-def _fly_past_a_jamb(bus_config, jamb, decision):
+def _fly_past_a_jamb(bus_config, jamb, decision, yaw=0.0):
     """Over real sockets: the depth process's scan sees a jamb at ``jamb`` (forward,
     right from the centre); the vehicle then jumps 0.8 m north, which puts the jamb
     beside the front corner, out of the view. Returns the first command whose reason
@@ -183,7 +183,7 @@ def _fly_past_a_jamb(bus_config, jamb, decision):
 
     bus_config["orchestrator"]["decision_hz"] = 10.0
     vx, vy = decision
-    backend = ScriptedBackend(f'{{"output":{{"vx":{vx},"vy":{vy},"vz":0.0,"yaw":0.0}}}}')
+    backend = ScriptedBackend(f'{{"output":{{"vx":{vx},"vy":{vy},"vz":0.0,"yaw":{yaw}}}}}')
     vehicle = FlyingVehicle()
     pub, depth_pub, sub = Publisher("sensors", bus_config), Publisher("depth", bus_config), Subscriber(
         "commands", bus_config)
@@ -230,3 +230,30 @@ def test_a_forward_decision_slides_off_a_jamb_at_the_front_corner(bus_config):
     c = _fly_past_a_jamb(bus_config, (0.25, 0.32), (0.5, 0.0))
     assert 0.3 < c.vx < 0.5 and c.vy == pytest.approx(-0.15)
     assert "slid left from it" in c.reason
+
+
+def test_a_turn_in_place_refused_by_a_jamb_steps_away_to_make_room(bus_config):
+    """The LLM turns right in place with a jamb beside the front-right corner: the turn
+    is refused, and instead of standing still (the same answer comes again) the drone
+    steps left, away from the jamb, until the turn clears."""
+    c = _fly_past_a_jamb(bus_config, (0.12, 0.26), (0.0, 0.0), yaw=0.4)
+    assert c.yaw == pytest.approx(0.0) and "a corner would meet a point" in c.reason
+    assert c.vy < -0.05 and c.vx <= 1e-6 and "to make room for the turn" in c.reason
+
+
+def test_without_room_to_turn_the_refused_turn_stands_still(bus_config):
+    bus_config["shield"]["room_to_turn_mps"] = 0.0
+    c = _fly_past_a_jamb(bus_config, (0.12, 0.26), (0.0, 0.0), yaw=0.4)
+    assert c.yaw == pytest.approx(0.0) and (c.vx, c.vy) == (0.0, 0.0) and "make room" not in c.reason
+
+
+def test_a_turn_refused_whole_gives_the_way_away_from_the_point():
+    """A jamb beside the front half of the right side refuses a right turn in place;
+    the result says which way is away from it (to the left), so the drone can make
+    room. A turn only shortened, or one that is free, has no such way."""
+    blocked = shield.slow_near_points(0.0, 0.0, 0.4, [(0.12, 0.26)], HALF, MARGIN, 30, 300)
+    assert blocked.turn_cut and blocked.yaw == 0.0
+    fwd, right = blocked.away
+    assert fwd <= 0 and right < 0 and math.hypot(fwd, right) == pytest.approx(1.0)
+    assert shield.slow_near_points(0.0, 0.0, -0.4, [(0.12, 0.26)], HALF, MARGIN, 30, 300).away is None
+    assert shield.slow_near_points(0.0, 0.0, 0.4, [(0.12, 0.31)], HALF, MARGIN, 30, 300).away is None

@@ -205,6 +205,9 @@ class NearSlowing:
     nearest_mm: int | None  # the nearest point's adjusted gap that slowed the velocity, or None
     turn_cut: bool  # the turn was shortened, so that no corner sweeps into a point
     nearest_right_m: float = 0.0  # ... and how far right of the axis it lies (the side to slide from)
+    # The turn refused whole: the unit direction (forward, right) away from the point
+    # its corner would sweep into, the way to make room for it. None otherwise.
+    away: tuple[float, float] | None = None
 
 
 SWEEP_RAD = 0.5  # the part of a turn checked: the next decision comes before more is flown
@@ -246,24 +249,28 @@ def slow_near_points(vx: float, vy: float, yaw: float, points: list[tuple[float,
         vy -= (toward - allowed) * nr
         if slowed_by is None:
             slowed_by, slowed_right = int(round(d)), r
-    cut = False
+    cut, away = False, None
     if yaw and near:
         sweep = max(-SWEEP_RAD, min(SWEEP_RAD, yaw))
-        for share in (1.0, 0.5, 0.25, 0.0):
-            if share == 0.0 or _turn_clear(sweep * share, near, half_m, margin_mm, reflex_mm):
+        for share in (1.0, 0.5, 0.25):
+            blocker = _turn_blocker(sweep * share, near, half_m, margin_mm, reflex_mm)
+            if blocker is None:
                 break
+        else:  # not even a quarter of it: none, and the way from what blocks it
+            share, away = 0.0, (-blocker[1], -blocker[2])
         if share < 1.0:
             yaw, cut = sweep * share, True
-    return NearSlowing(vx, vy, yaw, slowed_by, cut, slowed_right)
+    return NearSlowing(vx, vy, yaw, slowed_by, cut, slowed_right, away)
 
 
-def _turn_clear(yaw: float, near, half_m: float, margin_mm: float, reflex_mm: float) -> bool:
-    """Whether turning by ``yaw`` keeps every point out of the reflex distance, or at
-    least no nearer than it is now."""
-    for d0, _, _, f, r in near:
+def _turn_blocker(yaw: float, near, half_m: float, margin_mm: float, reflex_mm: float):
+    """The first of the ``near`` points that turning by ``yaw`` would bring within the
+    reflex distance of a corner, and nearer than it is now; None when none would."""
+    for point in near:
+        d0, _, _, f, r = point
         for i in range(1, SWEEP_STEPS + 1):
             tf, tr = turned(f, r, yaw * i / SWEEP_STEPS)
             d = box_gap(tf, tr, half_m)[0] * 1000.0 - margin_mm
             if d < reflex_mm and d < d0 - 1.0:
-                return False
-    return True
+                return point
+    return None
