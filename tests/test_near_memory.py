@@ -85,14 +85,35 @@ def test_points_expire_and_nothing_is_kept_without_a_position():
     mem.observe(_scan_of([(1.0, 0.3)]), 2.5, 0.0, 0.0)
     mem.track(1.0, (0.0, 0.0, math.pi))  # facing away: it is out of view, kept
     assert len(mem.near(1.0)) == 1
-    mem.track(2.5, (0.0, 0.0, math.pi))
-    assert mem.near(2.5) == []  # 2 s after it was last seen
+    for i in range(1, 16):  # flying south at 0.2 m/s
+        mem.track(1.0 + 0.1 * i, (-0.02 * i, 0.0, math.pi))
+    assert mem.near(2.5) == []  # 2 s of moving after it was last seen
     mem.track(3.0, (0.0, 0.0, 0.0))
     mem.observe(_scan_of([(1.0, 0.3)]), 2.5, 3.0, 3.0)
     mem.track(3.1, None)  # the position lost: a point placed by a guess would stop the drone at nothing
     assert mem.near(3.1) == [] and len(mem) == 0
     assert mem.observe(_scan_of([(1.0, 0.3)]), 2.5, 3.1, 3.1) == 0
     assert not NearMemory(keep_s=0.0, camera_offset_fwd_m=0.12).enabled
+
+
+def test_a_point_is_kept_while_the_drone_holds_still_beside_it():
+    # seed 8: the LLM held the frame beside a jamb for 8 s, slowed by its points; once they
+    # expired, its next sideways answer met the jamb
+    mem = NearMemory(keep_s=2.0, camera_offset_fwd_m=0.12)
+    mem.track(0.0, (0.0, 0.0, 0.0))
+    mem.observe(_scan_of([(1.0, 0.3)]), 2.5, 0.0, 0.0)
+    mem.track(0.8, (0.8, 0.0, 0.0))  # flown up to it: 0.2 m ahead, out of the view
+    mem.observe(_scan_of([]), 2.5, 0.8, 0.8)
+    t = 0.8
+    while t < 5.7:  # hovering, the position trembling by a few millimetres
+        t += 0.05
+        mem.track(t, (0.8 + 0.003 * math.sin(40 * t), 0.002 * math.cos(33 * t), 0.01 * math.sin(7 * t)))
+    assert len(mem.near(t)) == 1  # 4.9 s still: the moving clock ran for well under 2 s
+    assert mem.moving_s < 1.5
+    while t < 6.2:
+        t += 0.05
+        mem.track(t, (0.8, 0.0, 0.0))
+    assert mem.near(t) == []  # still for 3 x keep_s: dropped all the same (a person may have left)
 
 
 def test_a_scan_is_placed_where_its_frame_was_captured():
@@ -126,6 +147,20 @@ def test_a_jamb_at_the_front_corner_slows_the_drone_toward_it_and_lets_it_slide_
     beside = shield.slow_near_points(0.5, 0.0, 0.0, [(0.0, 0.3)], HALF, MARGIN, 30, 300)
     assert (beside.vx, beside.vy) == (0.5, 0.0)
     assert shield.slow_near_points(0.5, 0.0, 0.0, [(2.0, 0.0)], HALF, MARGIN, 30, 300).vx == 0.5  # out of the zone
+
+
+def test_a_jamb_just_behind_the_centre_slows_a_sideways_answer_but_no_turn():
+    # seed 8's collision: the LLM flew right at 0.1 m/s into the living room's jamb,
+    # 5 cm behind the frame's centre, past the side beam's narrow cone
+    jamb = [(-0.05, HALF + 0.03)]
+    side = shield.slow_near_points(0.0, 0.1, 0.0, jamb, HALF, MARGIN, 30, 300)
+    assert side.nearest_mm is not None and side.vy < 0.1 * 0.2
+    back = shield.slow_near_points(-0.3, 0.0, 0.0, [(-(HALF + 0.05), 0.0)], HALF, MARGIN, 30, 300)
+    assert -0.3 < back.vx <= 0.0
+    ahead = shield.slow_near_points(0.5, 0.0, 0.0, jamb, HALF, MARGIN, 30, 300)
+    assert (ahead.vx, ahead.vy, ahead.nearest_mm) == (0.5, 0.0, None)  # forward runs along it
+    turn = shield.slow_near_points(0.0, 0.0, 0.4, [(-0.12, 0.26)], HALF, MARGIN, 30, 300)
+    assert not turn.turn_cut and turn.yaw == 0.4
 
 
 def test_a_wall_of_many_points_slows_the_drone_as_one_point_does():

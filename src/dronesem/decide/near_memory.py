@@ -14,8 +14,14 @@ zone measures the frame's edges against them (decide/shield.py
 - A point in the camera's view is not kept from before: each scan replaces what
   it covers, so a person who walked off or a wrong pixel of the network lasts
   one frame, and the memory holds only what left the view.
-- A point is dropped ``shield.memory_s`` after it was last seen, or once it is
-  farther than ``REACH_M`` from the drone.
+- A point is dropped ``shield.memory_s`` of moving after it was last seen, or
+  once it is farther than ``REACH_M`` from the drone. The clock stops while the
+  drone holds still (under ``STILL_MPS`` and ``STILL_RAD_S`` over the last
+  second): a placed point goes wrong as the drone flies, not as it waits, and
+  the LLM held the frame beside the living room's jamb for 8 s, slowed by
+  its points, until they expired and its next sideways answer met the jamb
+  (seed 8). Held still for ``STILL_HOLD`` times ``memory_s``, a point is
+  dropped all the same: a person who stood there may have walked off.
 - With no local position (a board with no optical flow or other position
   source sends no LOCAL_POSITION_NED) nothing is kept: points placed by a
   guess would stop the drone at walls that are not there.
@@ -33,6 +39,9 @@ REACH_M = 1.5  # points farther than this from the drone are dropped
 CELL_M = 0.03  # one point per cell this wide: a wall seen in 30 frames is not 30 copies
 POSE_HISTORY_S = 1.0  # the poses kept to place a scan at its frame's capture
 NEAREST_M = 0.05  # scan ranges under this are the camera's own housing, not the world
+STILL_MPS = 0.05  # slower than this over the last second, the drone holds still ...
+STILL_RAD_S = math.radians(5.0)  # ... if it also turns slower than this
+STILL_HOLD = 3.0  # a point is dropped after memory_s times this, moving or not
 
 Pose = tuple[float, float, float]  # north m, east m, heading rad (clockwise from north)
 
@@ -42,7 +51,9 @@ class NearMemory:
         self.keep_s = float(keep_s)
         self.camera_offset_fwd_m = float(camera_offset_fwd_m)
         self._poses: deque[tuple[float, Pose]] = deque()
-        self._cells: dict[tuple[int, int], tuple[float, float, float]] = {}  # cell -> north, east, seen
+        # cell -> north, east, seen (time), seen (moving clock)
+        self._cells: dict[tuple[int, int], tuple[float, float, float, float]] = {}
+        self.moving_s = 0.0  # a clock that runs only while the drone moves or turns
 
     @property
     def enabled(self) -> bool:
@@ -57,9 +68,22 @@ class NearMemory:
             self._poses.clear()
             self._cells.clear()
             return
+        if self._poses:
+            dt = now - self._poses[-1][0]
+            if dt > 0 and self._moving(now, pose):
+                self.moving_s += dt
         self._poses.append((now, pose))
         while self._poses and now - self._poses[0][0] > POSE_HISTORY_S:
             self._poses.popleft()
+
+    def _moving(self, now: float, pose: Pose) -> bool:
+        """Whether the drone moved or turned since the oldest pose kept (up to a
+        second ago): a rate over the window, not between two samples, so the
+        position's noise does not read as motion."""
+        t0, (n0, e0, h0) = self._poses[0]
+        span = max(now - t0, 0.1)
+        turned = abs(math.atan2(math.sin(pose[2] - h0), math.cos(pose[2] - h0)))
+        return math.hypot(pose[0] - n0, pose[1] - e0) / span > STILL_MPS or turned / span > STILL_RAD_S
 
     def pose_at(self, at: float) -> Pose | None:
         """The tracked pose nearest in time to ``at``; None when none is tracked."""
@@ -80,7 +104,7 @@ class NearMemory:
         half = math.radians(abs(bearings[0]) + step_deg / 2)
         cam_n, cam_e = to_ground(self.camera_offset_fwd_m, 0.0, heading)
         cam_n, cam_e = north0 + cam_n, east0 + cam_e
-        for key, (n, e, seen) in list(self._cells.items()):
+        for key, (n, e, _, _) in list(self._cells.items()):
             f, r = to_body(n - cam_n, e - cam_e, heading)
             if f > 0 and abs(math.atan2(r, f)) <= half:
                 del self._cells[key]  # in view: the scan says what is there now
@@ -91,16 +115,16 @@ class NearMemory:
             br = math.radians(b)
             dn, de = to_ground(rng / 1000.0 * math.cos(br), rng / 1000.0 * math.sin(br), heading)
             n, e = cam_n + dn, cam_e + de
-            self._cells[(round(n / CELL_M), round(e / CELL_M))] = (n, e, now)
+            self._cells[(round(n / CELL_M), round(e / CELL_M))] = (n, e, now, self.moving_s)
             added += 1
         self._prune(now)
         return added
 
     def _prune(self, now: float) -> None:
         pose = self._poses[-1][1] if self._poses else None
-        for key, (n, e, seen) in list(self._cells.items()):
-            if now - seen > self.keep_s or (
-                    pose is not None and math.hypot(n - pose[0], e - pose[1]) > REACH_M):
+        for key, (n, e, seen, seen_moving) in list(self._cells.items()):
+            if (self.moving_s - seen_moving > self.keep_s or now - seen > STILL_HOLD * self.keep_s
+                    or (pose is not None and math.hypot(n - pose[0], e - pose[1]) > REACH_M)):
                 del self._cells[key]
 
     def near(self, now: float) -> list[tuple[float, float]]:
@@ -109,4 +133,4 @@ class NearMemory:
             return []
         self._prune(now)
         north0, east0, heading = self._poses[-1][1]
-        return [to_body(n - north0, e - east0, heading) for n, e, _ in self._cells.values()]
+        return [to_body(n - north0, e - east0, heading) for n, e, _, _ in self._cells.values()]

@@ -221,21 +221,27 @@ def slow_near_points(vx: float, vy: float, yaw: float, points: list[tuple[float,
     (``margin_mm`` less, so it reads as an adjusted ToF reading: the sides'
     offset less half the frame) in the direction of that point, so a jamb at
     the front corner slows the velocity toward the corner and leaves the rest:
-    the frame slides past it. A turn that would sweep a corner of the frame
-    within ``reflex_mm`` of a point, nearer than it is, is shortened to what
-    keeps it out (halving, down to none)."""
+    the frame slides past it; points behind the centre count too, for a
+    sideways or backward velocity. A turn that would sweep a corner of the frame
+    within ``reflex_mm`` of a point ahead of the centre, nearer than it is, is
+    shortened to what keeps it out (halving, down to none)."""
     if slow_mm <= reflex_mm or not points:
         return NearSlowing(vx, vy, yaw, None, False)
     reach = half_m * math.sqrt(2.0) + (slow_mm + margin_mm) / 1000.0
     near = []
     for f, r in points:
-        if abs(f) > reach or abs(r) > reach or f < 0:
-            continue  # behind the centre: the policies fly forward, and the back beam watches
+        if abs(f) > reach or abs(r) > reach:
+            continue
         gap, nf, nr = box_gap(f, r, half_m)
         d = gap * 1000.0 - margin_mm
         if d < slow_mm:
             near.append((d, nf, nr, f, r))
     near.sort()
+    # Behind the centre a point still slows the velocity toward it: a sideways answer
+    # carried the frame into a jamb just behind the side beam's narrow cone (seed 8, the
+    # living room's door). Only the points ahead cut a turn: those behind are the oldest,
+    # placed by dead reckoning the longest, and a stale one would pin the drone in a doorway.
+    ahead = [p for p in near if p[3] >= 0]
     slowed_by, slowed_right = None, 0.0
     vx0, vy0 = vx, vy
     for d, nf, nr, _, r in near:
@@ -250,10 +256,10 @@ def slow_near_points(vx: float, vy: float, yaw: float, points: list[tuple[float,
         if slowed_by is None:
             slowed_by, slowed_right = int(round(d)), r
     cut, away = False, None
-    if yaw and near:
+    if yaw and ahead:
         sweep = max(-SWEEP_RAD, min(SWEEP_RAD, yaw))
         for share in (1.0, 0.5, 0.25):
-            blocker = _turn_blocker(sweep * share, near, half_m, margin_mm, reflex_mm)
+            blocker = _turn_blocker(sweep * share, ahead, half_m, margin_mm, reflex_mm)
             if blocker is None:
                 break
         else:  # not even a quarter of it: none, and the way from what blocks it
