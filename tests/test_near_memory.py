@@ -276,6 +276,15 @@ def test_a_turn_in_place_refused_by_a_jamb_steps_away_to_make_room(bus_config):
     assert c.vy < -0.05 and c.vx <= 1e-6 and "to make room for the turn" in c.reason
 
 
+def test_a_turn_whose_velocity_the_shield_stops_also_steps_away(bus_config):
+    """Seed 5: the LLM asked to slide toward a jamb and turn the same way; the slide was
+    slowed to nothing and the turn refused, and the drone stood 20 s. Stopped whole like
+    a turn in place, it steps away from the jamb too."""
+    c = _fly_past_a_jamb(bus_config, (0.12, 0.26), (0.0, 0.1), yaw=0.4)
+    assert c.yaw == pytest.approx(0.0) and "a corner would meet a point" in c.reason
+    assert c.vy < -0.05 and "to make room for the turn" in c.reason
+
+
 def test_without_room_to_turn_the_refused_turn_stands_still(bus_config):
     bus_config["shield"]["room_to_turn_mps"] = 0.0
     c = _fly_past_a_jamb(bus_config, (0.12, 0.26), (0.0, 0.0), yaw=0.4)

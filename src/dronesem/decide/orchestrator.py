@@ -816,11 +816,13 @@ class Orchestrator(Node):
                 notes.append(f"turn {yaw:+.2f} -> {m.yaw:+.2f} rad: a corner would meet a point (near memory)")
             step_mps = self.scfg.room_to_turn_mps
             if (m.away is not None and step_mps > 0 and cmd.source in DECISION_SOURCES
-                    and math.hypot(m.vx, m.vy) < STILL_MPS and math.hypot(cmd.vx, cmd.vy) < STILL_MPS):
-                # Room to turn (shield.room_to_turn_mps): refused whole, a turn in place would
-                # stand the drone still while the same answer comes again (traced: 14 s
-                # motionless at the porch's door jamb). The step away goes through the ToF's
-                # slow zone and past the other kept points like any velocity.
+                    and math.hypot(m.vx, m.vy) < STILL_MPS):
+                # Room to turn (shield.room_to_turn_mps): refused whole, a turn that is left
+                # standing still (in place, or its velocity slowed to nothing) would hold the
+                # drone while the same answer comes again (traced: 14 s motionless at the
+                # porch's door jamb; 20 s on seed 5, asking left and turning left beside a
+                # wall). The step away goes through the ToF's slow zone and past the other
+                # kept points like any velocity.
                 bx, by, _, _ = shield.slow_near(step_mps * m.away[0], step_mps * m.away[1], 0.0,
                                                 near_by, self.scfg.reflex_mm, self.scfg.slow_mm)
                 step = shield.slow_near_points(bx, by, 0.0, points, self._half_frame_m, self._frame_margin_mm,
