@@ -248,15 +248,16 @@ class _Parts:
         self.order: list[str] = []
 
     def add(self, labels: np.ndarray, names, err: np.ndarray) -> None:
+        """``labels``: each pixel's index into ``names`` (all below ``len(names)``)."""
         self.order = self.order or list(names)
-        for k, name in enumerate(names):
-            sel = labels == k
-            n = int(sel.sum())
-            if n:
-                s = self.sums.setdefault(name, [0, 0.0, 0.0])
-                s[0] += n
-                s[1] += float(np.abs(err[sel]).sum())
-                s[2] += float(err[sel].sum())
+        counts = np.bincount(labels, minlength=len(names))
+        abs_sums = np.bincount(labels, weights=np.abs(err), minlength=len(names))
+        sums = np.bincount(labels, weights=err, minlength=len(names))
+        for k in np.flatnonzero(counts):
+            s = self.sums.setdefault(names[k], [0, 0.0, 0.0])
+            s[0] += int(counts[k])
+            s[1] += float(abs_sums[k])
+            s[2] += float(sums[k])
 
     def result(self) -> dict:
         total = sum(v[0] for v in self.sums.values())
@@ -394,15 +395,16 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
             shield_reads(metres, gt, K, pitch, cfg, corridor_ahead, near_scan)
             if valid.sum() < 10:
                 continue
-            acc.add(metres[valid], gt[valid])
-            err = metres[valid] - gt[valid]
-            by_range.add(np.digitize(gt[valid], RANGE_EDGES_M[1:-1]), RANGE_NAMES, err)
+            got, true = metres[valid], gt[valid]
+            acc.add(got, true)
+            err = got - true
+            by_range.add(np.digitize(true, RANGE_EDGES_M[1:-1]), RANGE_NAMES, err)
             surf = dataset.read_surface(it.surface, gt.shape) if it.surface is not None else None
             if surf is None:
                 no_surface += 1
             else:
                 by_surface.add(surf[valid], dataset.SURFACES, err)
-            acc_aligned.add(_aligned(disp, gt, valid)[valid], gt[valid])
+            acc_aligned.add(_aligned(disp, gt, valid)[valid], true)
             if z_tof is not None:
                 near = depth_metric.beam_disparity(-metres, box, float(dcfg["tof_percentile"]))
                 if near is not None:
