@@ -54,7 +54,7 @@ def memory_with(points: int) -> NearMemory:
     for i in range(points):
         a = rng.uniform(math.radians(60), math.radians(300))  # beside and behind: out of the view
         r = rng.uniform(0.3, 1.4)
-        mem._cells[(i, 0)] = (r * math.cos(a), r * math.sin(a), 0.0)
+        mem._cells[(i, 0)] = (r * math.cos(a), r * math.sin(a), 0.0, mem.moving_s)  # north, east, seen, seen moving
     return mem
 
 
