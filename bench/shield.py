@@ -83,11 +83,10 @@ def main() -> int:
         near = mem.near(0.0)
         row(f"slow zone over {n} points, with a turn",
             timeit(lambda: shield.slow_near_points(0.5, 0.1, 0.3, near, 0.16, 90, 30, 150), 200))
+    print_table("shield: depth-map corridor, profile, scan; near memory", ["stage", "median ms", "p90 ms"],
+                rows, {"map": f"{W}x{H} (wall 3 m, floor 1.2 m below, a jamb 0.6 m ahead)"})
     if args.json:
         emit_json({"inputs": {"map": f"{W}x{H}", "scan_step_deg": 2.5}, "figures": figures})
-    else:
-        print_table("shield: depth-map corridor, profile, scan; near memory", ["stage", "median ms", "p90 ms"],
-                    rows, {"map": f"{W}x{H} (wall 3 m, floor 1.2 m below, a jamb 0.6 m ahead)"})
     return 0
 
 

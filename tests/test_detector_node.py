@@ -311,6 +311,13 @@ def test_yolo_tracker_boxes_are_the_detections_with_lasting_track_ids(yolo_confi
     ids = [b.track_id for b in first]
     assert None not in ids and len(set(ids)) == len(ids)
     assert {b.track_id: key(b.bbox) for b in second} == {b.track_id: key(b.bbox) for b in first}
+    warm = YoloTracker(yolo_confident, 0.25, 0.45, 320, "bytetrack.yaml", "cpu")
+    warm.warm_up(w, h)
+    assert warm.model.predictor is not None, "the warm-up built ultralytics' predictor in setup"
+    trackers = warm.model.predictor.trackers
+    assert trackers and all(t.frame_id == 0 and not t.tracked_stracks for t in trackers)
+    # The camera's first frame after the warm-up is the tracker's first: the same boxes and ids at once.
+    assert {b.track_id: key(b.bbox) for b in warm(img)} == {b.track_id: key(b.bbox) for b in first}
 
 
 def _collect(sub, n, timeout_s=30.0, feed=None):

@@ -16,7 +16,7 @@ zone measures the frame's edges against them (decide/shield.py
   one frame, and the memory holds only what left the view.
 - A point is dropped ``shield.memory_s`` of moving after it was last seen, or
   once it is farther than ``REACH_M`` from the drone. The clock stops while the
-  drone holds still (under ``STILL_MPS`` and ``STILL_RAD_S`` over the last
+  drone holds still (under ``MOVING_MPS`` and ``MOVING_RAD_S`` over the last
   second): a placed point goes wrong as the drone flies, not as it waits, and
   the LLM held the frame beside the living room's jamb for 8 s, slowed by
   its points, until they expired and its next sideways answer met the jamb
@@ -39,8 +39,8 @@ REACH_M = 1.5  # points farther than this from the drone are dropped
 CELL_M = 0.03  # one point per cell this wide: a wall seen in 30 frames is not 30 copies
 POSE_HISTORY_S = 1.0  # the poses kept to place a scan at its frame's capture
 NEAREST_M = 0.05  # scan ranges under this are the camera's own housing, not the world
-STILL_MPS = 0.05  # slower than this over the last second, the drone holds still ...
-STILL_RAD_S = math.radians(5.0)  # ... if it also turns slower than this
+MOVING_MPS = 0.05  # measured slower than this over the last second, the drone holds still ...
+MOVING_RAD_S = math.radians(5.0)  # ... if it also turns slower than this
 STILL_HOLD = 3.0  # a point is dropped after memory_s times this, moving or not
 
 Pose = tuple[float, float, float]  # north m, east m, heading rad (clockwise from north)
@@ -83,7 +83,7 @@ class NearMemory:
         t0, (n0, e0, h0) = self._poses[0]
         span = max(now - t0, 0.1)
         turned = abs(math.atan2(math.sin(pose[2] - h0), math.cos(pose[2] - h0)))
-        return math.hypot(pose[0] - n0, pose[1] - e0) / span > STILL_MPS or turned / span > STILL_RAD_S
+        return math.hypot(pose[0] - n0, pose[1] - e0) / span > MOVING_MPS or turned / span > MOVING_RAD_S
 
     def pose_at(self, at: float) -> Pose | None:
         """The tracked pose nearest in time to ``at``; None when none is tracked."""

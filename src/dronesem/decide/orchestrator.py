@@ -56,7 +56,7 @@ GOVERN_PERIOD_S = 0.1  # the decision flying is sent again at most this often ..
 GOVERN_STEP_MPS = 0.03  # ... and only when the shield changes it by this much
 GOVERN_TURN_RAD = 0.02  # ... or starts or stops cutting its turn
 NEAR_SLIDE_ASIDE_M = 0.1  # a kept point this far beside the axis is a jamb to slide from, not a wall ahead
-STILL_MPS = 0.02  # a velocity below this is standing still
+COMMAND_STILL_MPS = 0.02  # a commanded velocity below this asks the drone to stand still
 INPUT_TOPICS = ("detections", "scene", "sensors", "depth", "telemetry", "control")
 # What the drone flies by, which must be up before it arms (Mission.ready_check),
 # and how old its newest message may be to count as up.
@@ -816,7 +816,7 @@ class Orchestrator(Node):
                 notes.append(f"turn {yaw:+.2f} -> {m.yaw:+.2f} rad: a corner would meet a point (near memory)")
             step_mps = self.scfg.room_to_turn_mps
             if (m.away is not None and step_mps > 0 and cmd.source in DECISION_SOURCES
-                    and math.hypot(m.vx, m.vy) < STILL_MPS):
+                    and math.hypot(m.vx, m.vy) < COMMAND_STILL_MPS):
                 # Room to turn (shield.room_to_turn_mps): refused whole, a turn that is left
                 # standing still (in place, or its velocity slowed to nothing) would hold the
                 # drone while the same answer comes again (traced: 14 s motionless at the
@@ -828,7 +828,7 @@ class Orchestrator(Node):
                 step = shield.slow_near_points(bx, by, 0.0, points, self._half_frame_m, self._frame_margin_mm,
                                                self.scfg.reflex_mm, self.scfg.memory_slow_mm)
                 bx, by = step.vx, step.vy
-                if math.hypot(bx, by) >= STILL_MPS:
+                if math.hypot(bx, by) >= COMMAND_STILL_MPS:
                     m.vx, m.vy = bx, by
                     notes.append(f"stepping away ({bx:+.2f}, {by:+.2f}) m/s to make room for the turn")
             vx, vy, yaw = m.vx, m.vy, m.yaw

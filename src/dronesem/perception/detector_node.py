@@ -183,6 +183,17 @@ class YoloTracker:
         self.tracker = str(t) if t.is_file() else tracker
         self.names: dict[int, str] = dict(self.model.names)
 
+    def warm_up(self, width: int, height: int) -> None:
+        """One blank frame through the tracker: ultralytics builds its predictor,
+        fuses the layers and imports the tracker on the first call (2.4 s here
+        against 0.04 s a frame after it; beyond the detector's watchdog on a
+        loaded laptop), so that happens in setup, where startup_s allows for it.
+        The tracker is reset after it: ByteTrack confirms a new track at once only
+        on its first frame, which must be the camera's."""
+        self(np.zeros((int(height), int(width), 3), np.uint8))
+        for tracker in getattr(self.model.predictor, "trackers", None) or ():
+            tracker.reset()
+
     def __call__(self, bgr: np.ndarray) -> list[Box2D]:
         r = self.model.track(
             bgr,
@@ -317,6 +328,7 @@ class DetectorNode(Node):
                 device,
                 int(self.cfg["threads"]),
             )
+            self.detector.warm_up(self.config["camera"]["width"], self.config["camera"]["height"])
             self.info["model"] = {
                 "role": "detector",
                 "path": st.path,
