@@ -173,6 +173,7 @@ shield:
   memory_s: 8.0             # the near memory keeps a point this long after the camera last saw it (decide/near_memory.py; 0: off)
   memory_slow_mm: 150       # ... and a decision's speed toward a kept point shrinks from this (adjusted, as slow_mm) to 0 at reflex_mm
   room_to_turn_mps: 0.1     # a turn in place that a kept point refuses whole: step away from the point this fast instead of standing still (0: stand still)
+  memory_tof: true          # the near memory keeps the horizontal ToF beams' hits too (an arc across depth.tof_fov_deg), which the camera's scans do not erase
 
 limits:
   vxy: 0.5                  # |vx|, |vy| m/s

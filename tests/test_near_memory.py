@@ -124,6 +124,75 @@ def test_a_scan_is_placed_where_its_frame_was_captured():
     assert mem.near(0.4)[0] == pytest.approx((0.7, 0.0), abs=0.01)  # 1.1 m north, the drone at 0.4 m
 
 
+def _beams(front=None, right=None, back=None, left=None):
+    return {"front": front, "right": right, "back": back, "left": left}
+
+
+def test_a_beams_reading_is_kept_as_an_arc_across_its_cone_that_no_scan_erases():
+    mem = NearMemory(keep_s=8.0, camera_offset_fwd_m=0.12, beam_fov_deg=25.0)
+    assert mem.keeps_beams and not NearMemory(8.0, 0.12).keeps_beams
+    mem.track(0.0, (0.0, 0.0, 0.0))
+    assert mem.observe_beams(_beams(front=300), 0.0) == 5
+    pts = sorted(mem.near(0.0), key=lambda p: p[1])
+    assert [math.hypot(*p) for p in pts] == pytest.approx([0.3] * 5, abs=0.02)  # from the centre
+    assert math.degrees(math.atan2(pts[0][1], pts[0][0])) == pytest.approx(-12.5, abs=3)
+    assert math.degrees(math.atan2(pts[-1][1], pts[-1][0])) == pytest.approx(12.5, abs=3)
+    # the network's scan reads the same bearings 1.5 m off (a jamb against the room behind):
+    # the camera's scan replaces its own points, never the beam's
+    mem.observe(_scan_of([(1.5, 0.0)]), 2.5, 0.0, 0.0)
+    assert sum(1 for f, r in mem.near(0.0) if math.hypot(f, r) < 0.35) == 5
+    # the sides: right 90 deg, left -90, back 180; nothing beyond the memory's reach
+    mem.observe_beams(_beams(right=400, left=2000), 0.1)
+    right = [p for p in mem.near(0.1) if p[1] > 0.3]
+    assert len(right) == 5 and all(abs(f) < 0.1 for f, _ in right)
+    assert not [p for p in mem.near(0.1) if p[1] < -0.2]
+
+
+def test_a_reading_that_reaches_past_the_kept_hits_clears_its_cone_only():
+    mem = NearMemory(keep_s=8.0, camera_offset_fwd_m=0.12, beam_fov_deg=25.0)
+    mem.track(0.0, (0.0, 0.0, 0.0))
+    mem.observe_beams(_beams(front=300, right=400), 0.0)
+    mem.observe_beams(_beams(front=None), 0.1)  # no reading: clears nothing
+    assert len(mem.near(0.1)) == 10
+    mem.observe_beams(_beams(front=320), 0.2)  # within the noise of the hits: kept
+    assert sum(1 for f, r in mem.near(0.2) if f > 0.2) >= 5
+    mem.observe_beams(_beams(front=2500), 0.3)  # the beam reaches past them: nothing there now
+    assert [p for p in mem.near(0.3) if p[0] > 0.2] == []
+    assert len([p for p in mem.near(0.3) if p[1] > 0.3]) == 5  # the right beam's hits are not in that cone
+    mem.observe_beams(_beams(front=20), 0.4)  # under the sensor's minimum: at its minimum range
+    assert min(math.hypot(*p) for p in mem.near(0.4)) == pytest.approx(0.03, abs=0.02)
+
+
+def test_the_beams_are_taken_at_most_every_period():
+    mem = NearMemory(keep_s=8.0, camera_offset_fwd_m=0.12, beam_fov_deg=25.0)
+    mem.track(0.0, (0.0, 0.0, 0.0))
+    assert mem.observe_beams(_beams(front=300), 0.0) == 5
+    assert mem.observe_beams(_beams(front=600), 0.01) == 0  # 100 Hz sensors: every 5th is taken
+    assert mem.observe_beams(_beams(front=600), 0.06) == 5
+
+
+def test_a_jamb_the_front_beam_met_stops_the_corner_after_a_turn_the_network_misreads():
+    """Traced with the trained network (seed 0, 79 s): the front beam met the door jamb
+    46 mm off, the drone turned 12 degrees left and the beam looked through the doorway,
+    the network read the jamb at the right edge 1.1 m off (0.2 m true), and a forward
+    answer put the front-right corner on it. Kept from the beam, the jamb stops it."""
+    mem = NearMemory(keep_s=8.0, camera_offset_fwd_m=0.12, beam_fov_deg=25.0)
+    mem.track(0.0, (0.0, 0.0, 0.0))
+    mem.observe_beams(_beams(front=296), 0.0)  # 46 mm beyond the offset
+    heading = math.radians(-12.0)  # turned left (clockwise from north is positive)
+    mem.track(0.5, (0.0, 0.0, heading))
+    mem.observe(_scan_of([(1.1, 0.25)]), 2.5, 0.5, 0.5)  # what the network said at the right edge
+    mem.observe_beams(_beams(front=2500), 0.5)  # through the doorway: its cone is past the jamb
+    kept = [p for p in mem.near(0.5) if math.hypot(*p) < 0.4]
+    assert kept and all(r > 0 for _, r in kept)  # ahead and to the right now
+    s = shield.slow_near_points(0.5, 0.0, 0.0, mem.near(0.5), HALF, MARGIN, 30, 150)
+    assert s.vx < 0.05 and s.nearest_mm is not None  # without the beam's hits it flew on at 0.5
+    without = NearMemory(keep_s=8.0, camera_offset_fwd_m=0.12)
+    without.track(0.5, (0.0, 0.0, heading))
+    without.observe(_scan_of([(1.1, 0.25)]), 2.5, 0.5, 0.5)
+    assert shield.slow_near_points(0.5, 0.0, 0.0, without.near(0.5), HALF, MARGIN, 30, 150).vx == 0.5
+
+
 def test_box_gap_measures_from_the_frames_edge():
     assert shield.box_gap(0.5, 0.0, HALF) == pytest.approx((0.34, 1.0, 0.0))
     gap, nf, nr = shield.box_gap(0.26, 0.26, HALF)
@@ -301,3 +370,64 @@ def test_a_turn_refused_whole_gives_the_way_away_from_the_point():
     assert fwd <= 0 and right < 0 and math.hypot(fwd, right) == pytest.approx(1.0)
     assert shield.slow_near_points(0.0, 0.0, -0.4, [(0.12, 0.26)], HALF, MARGIN, 30, 300).away is None
     assert shield.slow_near_points(0.0, 0.0, 0.4, [(0.12, 0.31)], HALF, MARGIN, 30, 300).away is None
+
+
+def _fly_at_a_jamb_only_the_beam_met(bus_config):
+    """The orchestrator flying the trace of seed 0: the front beam reads the jamb 46 mm
+    beyond its offset, the drone turns 12 degrees left, the beam looks through the
+    doorway (2.5 m) and the map's scan sees nothing near. Returns the first forward
+    command after the turn."""
+    from test_corridor import _sensors
+    from test_decide_orchestrator import FakeVehicle, ScriptedBackend, running, wait_for
+
+    from dronesem.bus import Publisher, Subscriber
+    from dronesem.messages import Depth
+
+    class TurningVehicle(FakeVehicle):
+        head = 0.0
+
+        def heading(self):
+            return self.head
+
+        def position(self):
+            return (0.0, 0.0)
+
+    far = np.full((24, 32), 3.0, np.float32)
+    depth = Depth(frame_id=1, width=32, height=24, dtype="float32", scale=1.0, kind="metric",
+                  conversion="model", scan_mm=_scan_of([]), scan_step_deg=2.5, data=far.tobytes(),
+                  src_stamp=time.time())
+    bus_config["orchestrator"]["decision_hz"] = 10.0
+    vehicle = TurningVehicle()
+    backend = ScriptedBackend('{"output":{"vx":0.5,"vy":0.0,"vz":0.0,"yaw":0.0}}')
+    pub, depth_pub, sub = Publisher("sensors", bus_config), Publisher("depth", bus_config), Subscriber(
+        "commands", bus_config)
+    front = [296]
+    try:
+        with running(bus_config, vehicle=vehicle, backend=backend) as node:
+            def feed():
+                pub.send(_sensors(front=front[0]))
+                depth_pub.send(depth)
+
+            wait_for(sub, lambda c: c.source == "llm", feed=feed)
+            kept = len(node.near)
+            vehicle.head = math.radians(-12.0)
+            front[0] = 2500
+            wait_for(sub, lambda c: node.near.pose_at(time.monotonic()) == (0.0, 0.0, vehicle.head), feed=feed)
+            time.sleep(0.2)
+            return kept, wait_for(sub, lambda c: c.source in ("llm", "shield"), feed=feed)
+    finally:
+        pub.close()
+        depth_pub.close()
+        sub.close()
+
+
+def test_the_orchestrator_keeps_the_front_beams_jamb_after_a_turn(bus_config):
+    kept, c = _fly_at_a_jamb_only_the_beam_met(bus_config)
+    assert kept >= 5
+    assert c.vx < 0.1 and "near memory" in c.reason
+
+
+def test_without_the_beams_kept_the_same_answer_flies_on(bus_config):
+    bus_config["shield"]["memory_tof"] = False
+    kept, c = _fly_at_a_jamb_only_the_beam_met(bus_config)
+    assert kept == 0 and c.vx == pytest.approx(0.5)

@@ -277,6 +277,7 @@ class ShieldSettings(Section):
     memory_s: float = at_least(0)
     memory_slow_mm: float = at_least(0)
     room_to_turn_mps: float = within(0, 0.5)
+    memory_tof: bool = True
 
 
 @dataclass(frozen=True)

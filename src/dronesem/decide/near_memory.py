@@ -25,6 +25,18 @@ zone measures the frame's edges against them (decide/shield.py
 - With no local position (a board with no optical flow or other position
   source sends no LOCAL_POSITION_NED) nothing is kept: points placed by a
   guess would stop the drone at walls that are not there.
+- **The beams' hits** (``shield.memory_tof``) are kept as well, as a layer of
+  their own: Depth Anything reads a near jamb against a far room as far as
+  the room (traced with the trained network, seed 0: a jamb 0.2–0.5 m off
+  the frame's front-right corner read 1.0–2.4 m, twice in one flight, and
+  the corner met it both times), so a scan of the map would erase what the
+  front beam had just measured there. A horizontal beam's reading is the
+  nearest surface somewhere in its cone, so it is kept as an arc of points
+  across the cone at that range (from the drone's centre, as the sides'
+  offsets are), and a later reading clears the kept hits inside its cone
+  nearer than itself: every ray of a cone reaches at least as far as its
+  reading, so the clearing is exact where the arc is only cautious. The
+  camera's scans do not clear them.
 """
 
 from __future__ import annotations
@@ -32,6 +44,7 @@ from __future__ import annotations
 import math
 from collections import deque
 
+from ..link.codec import TOF_MIN_MM
 from ..perception.corridor import profile_bearings_deg
 from .pad_approach import to_body, to_ground
 
@@ -42,31 +55,45 @@ NEAREST_M = 0.05  # scan ranges under this are the camera's own housing, not the
 MOVING_MPS = 0.05  # measured slower than this over the last second, the drone holds still ...
 MOVING_RAD_S = math.radians(5.0)  # ... if it also turns slower than this
 STILL_HOLD = 3.0  # a point is dropped after memory_s times this, moving or not
+# The horizontal beams, by their bearing from the heading (degrees, right positive).
+BEAM_BEARING_DEG = {"front": 0.0, "right": 90.0, "back": 180.0, "left": -90.0}
+BEAM_RAYS = 5  # points across a beam's cone at its reading
+BEAM_CLEAR_M = 0.05  # a reading clears the hits in its cone nearer than itself by more than this (3 sigma at 1.5 m)
+BEAM_PERIOD_S = 0.05  # the beams are taken in at most this often (the sensors come at 100 Hz)
 
 Pose = tuple[float, float, float]  # north m, east m, heading rad (clockwise from north)
 
 
 class NearMemory:
-    def __init__(self, keep_s: float, camera_offset_fwd_m: float):
+    def __init__(self, keep_s: float, camera_offset_fwd_m: float, beam_fov_deg: float = 0.0):
         self.keep_s = float(keep_s)
         self.camera_offset_fwd_m = float(camera_offset_fwd_m)
         self._poses: deque[tuple[float, Pose]] = deque()
-        # cell -> north, east, seen (time), seen (moving clock)
+        # cell -> north, east, seen (time), seen (moving clock): the camera's scans ...
         self._cells: dict[tuple[int, int], tuple[float, float, float, float]] = {}
+        # ... and the ToF beams' hits, which the scans do not replace (0: not kept)
+        self._beam_cells: dict[tuple[int, int], tuple[float, float, float, float]] = {}
+        self.beam_half = math.radians(max(0.0, float(beam_fov_deg))) / 2
+        self._beams_at = -math.inf
         self.moving_s = 0.0  # a clock that runs only while the drone moves or turns
 
     @property
     def enabled(self) -> bool:
         return self.keep_s > 0
 
+    @property
+    def keeps_beams(self) -> bool:
+        return self.enabled and self.beam_half > 0
+
     def __len__(self) -> int:
-        return len(self._cells)
+        return len(self._cells) + len(self._beam_cells)
 
     def track(self, now: float, pose: Pose | None) -> None:
         """The vehicle's pose now (None: not known; the memory is cleared)."""
         if pose is None:
             self._poses.clear()
             self._cells.clear()
+            self._beam_cells.clear()
             return
         if self._poses:
             dt = now - self._poses[-1][0]
@@ -120,17 +147,52 @@ class NearMemory:
         self._prune(now)
         return added
 
+    def observe_beams(self, raw_mm: dict[str, int | None], now: float) -> int:
+        """The horizontal ToF readings (raw mm from the drone's centre; None: no
+        reading, which clears nothing) at the pose now: each clears its cone's kept
+        hits nearer than itself and is kept as an arc across its cone. At most every
+        ``BEAM_PERIOD_S``; returns the points added."""
+        if not self.keeps_beams or not self._poses or now - self._beams_at < BEAM_PERIOD_S:
+            return 0
+        self._beams_at = now
+        north0, east0, heading = self._poses[-1][1]
+        added = 0
+        for side, bearing in BEAM_BEARING_DEG.items():
+            raw = raw_mm.get(side)
+            if raw is None:
+                continue
+            rng = max(float(raw), float(TOF_MIN_MM)) / 1000.0
+            axis = math.radians(bearing)
+            for key, (n, e, _, _) in list(self._beam_cells.items()):
+                f, r = to_body(n - north0, e - east0, heading)
+                off = math.atan2(math.sin(math.atan2(r, f) - axis), math.cos(math.atan2(r, f) - axis))
+                if abs(off) <= self.beam_half and math.hypot(f, r) < rng - BEAM_CLEAR_M:
+                    del self._beam_cells[key]  # the beam reaches past it: nothing there now
+            if rng > REACH_M:
+                continue
+            for i in range(BEAM_RAYS):
+                a = axis + self.beam_half * (2.0 * i / (BEAM_RAYS - 1) - 1.0)
+                dn, de = to_ground(rng * math.cos(a), rng * math.sin(a), heading)
+                n, e = north0 + dn, east0 + de
+                self._beam_cells[(round(n / CELL_M), round(e / CELL_M))] = (n, e, now, self.moving_s)
+                added += 1
+        self._prune(now)
+        return added
+
     def _prune(self, now: float) -> None:
         pose = self._poses[-1][1] if self._poses else None
-        for key, (n, e, seen, seen_moving) in list(self._cells.items()):
-            if (self.moving_s - seen_moving > self.keep_s or now - seen > STILL_HOLD * self.keep_s
-                    or (pose is not None and math.hypot(n - pose[0], e - pose[1]) > REACH_M)):
-                del self._cells[key]
+        for cells in (self._cells, self._beam_cells):
+            for key, (n, e, seen, seen_moving) in list(cells.items()):
+                if (self.moving_s - seen_moving > self.keep_s or now - seen > STILL_HOLD * self.keep_s
+                        or (pose is not None and math.hypot(n - pose[0], e - pose[1]) > REACH_M)):
+                    del cells[key]
 
     def near(self, now: float) -> list[tuple[float, float]]:
-        """The kept points (forward, right) in m from the drone's centre at its newest pose."""
-        if not self._poses or not self._cells:
+        """The kept points (forward, right) in m from the drone's centre at its newest pose:
+        the scans' and the beams'."""
+        if not self._poses or not (self._cells or self._beam_cells):
             return []
         self._prune(now)
         north0, east0, heading = self._poses[-1][1]
-        return [to_body(n - north0, e - east0, heading) for n, e, _, _ in self._cells.values()]
+        return [to_body(n - north0, e - east0, heading)
+                for cells in (self._cells, self._beam_cells) for n, e, _, _ in cells.values()]

@@ -45,7 +45,7 @@ from ..perception import corridor
 from ..settings import LimitsSettings, OrchestratorSettings, ShieldSettings
 from . import output, rule_policy, shield
 from ..perception.calibration import camera_offset_fwd_m
-from .near_memory import NearMemory
+from .near_memory import BEAM_BEARING_DEG, NearMemory
 from .pad_approach import PROGRESS_M, PadApproach, Sighting
 from .structured_input import MEMORY_FORMS, StructuredInput, build
 
@@ -232,7 +232,8 @@ class Orchestrator(Node):
         self.approach = PadApproach(config)
         # What the camera saw beside the frame a moment ago (decide/near_memory.py), and the
         # frame it is measured from: half its side, and the sides' offset beyond its edge.
-        self.near = NearMemory(self.scfg.memory_s, camera_offset_fwd_m(config))
+        self.near = NearMemory(self.scfg.memory_s, camera_offset_fwd_m(config),
+                               float(config["depth"]["tof_fov_deg"]) if self.scfg.memory_tof else 0.0)
         self._half_frame_m = self.scfg.frame_mm / 2000.0
         self._frame_margin_mm = min(self.scfg.offsets_mm[s] for s in shield.HORIZONTAL) - self.scfg.frame_mm / 2
         self._next_vehicle_info = 0.0
@@ -719,8 +720,12 @@ class Orchestrator(Node):
         return None if pos is None else (pos[0], pos[1], heading)
 
     def _remember(self, now: float) -> None:
-        """The near memory: the pose now, and a new depth message's scan placed at its capture."""
+        """The near memory: the pose now, the newest ToF readings, and a new depth
+        message's scan placed at its capture."""
         self.near.track(now, self._pose())
+        s = self.latest.get("sensors") if self.sm.updated["sensors"] else None
+        if s is not None and self.near.keeps_beams:
+            self.near.observe_beams({side: getattr(s.tof_mm, side) for side in BEAM_BEARING_DEG}, now)
         d = self.latest.get("depth") if self.sm.updated["depth"] else None
         if d is not None and d.scan_mm:
             age = max(0.0, clock.time() - d.src_stamp) if d.src_stamp else 0.0
