@@ -4,7 +4,8 @@
   level points (perception/corridor.py ``level_points``), the corridor ahead,
   the free profile (5° steps) and the level range scan (2.5° bins);
 - in the orchestrator: the near memory taking in one scan (decide/near_memory.py
-  ``observe``, with N points already kept), handing out its points (``near``),
+  ``observe``, with N points already kept), the four horizontal ToF readings
+  (``observe_beams``, with N beam hits kept), handing out its points (``near``),
   and the slow zone over them (decide/shield.py ``slow_near_points``, a decision
   with a turn).
 
@@ -46,16 +47,23 @@ def room() -> np.ndarray:
     return np.where((right >= 0.12) & (right <= 0.5) & (zj < z), zj, z).astype(np.float32)
 
 
-def memory_with(points: int) -> NearMemory:
-    """A memory holding ``points`` kept points around the drone (out of the view)."""
-    mem = NearMemory(keep_s=8.0, camera_offset_fwd_m=0.12)
+def memory_with(points: int, beams: bool = False) -> NearMemory:
+    """A memory holding ``points`` kept points around the drone (out of the view):
+    the camera's, or with ``beams`` the ToF beams' (a 27° cone)."""
+    mem = NearMemory(keep_s=8.0, camera_offset_fwd_m=0.12, beam_fov_deg=27.0 if beams else 0.0)
     mem.track(0.0, (0.0, 0.0, 0.0))
+    cells = mem._beam_cells if beams else mem._cells
     rng = np.random.default_rng(0)
     for i in range(points):
         a = rng.uniform(math.radians(60), math.radians(300))  # beside and behind: out of the view
         r = rng.uniform(0.3, 1.4)
-        mem._cells[(i, 0)] = (r * math.cos(a), r * math.sin(a), 0.0, mem.moving_s)  # north, east, seen, seen moving
+        cells[(i, 0)] = (r * math.cos(a), r * math.sin(a), 0.0, mem.moving_s)  # north, east, seen, seen moving
     return mem
+
+
+def take_beams(mem: NearMemory) -> None:
+    mem._beams_at = -math.inf  # every call is taken (the orchestrator takes one per 50 ms)
+    mem.observe_beams({"front": 600, "right": 400, "back": None, "left": 1200}, 0.0)
 
 
 def main() -> int:
@@ -83,6 +91,8 @@ def main() -> int:
         near = mem.near(0.0)
         row(f"slow zone over {n} points, with a turn",
             timeit(lambda: shield.slow_near_points(0.5, 0.1, 0.3, near, 0.16, 90, 30, 150), 200))
+        mem = memory_with(n, beams=True)
+        row(f"memory: take in the four beams, {n} beam hits kept", timeit(lambda: take_beams(mem), 50))
     print_table("shield: depth-map corridor, profile, scan; near memory", ["stage", "median ms", "p90 ms"],
                 rows, {"map": f"{W}x{H} (wall 3 m, floor 1.2 m below, a jamb 0.6 m ahead)"})
     if args.json:

@@ -54,6 +54,8 @@ def test_sensor_round_trip():
     assert s.gyro_rps == tuple(f32(v) for v in (0.01, -0.02, -0.09))
     # 29 mm is below the 30 mm minimum range: too close (0), not unknown.
     assert s.tof_mm() == {"front": 1243, "back": 1911, "right": None, "left": None, "up": 0, "down": 4000}
+    # Both nulls are unknown to the shield; only the left one saw nothing within its reach.
+    assert s.tof_far() == ["left"]
     assert c.encode_decoded(d) == frame
 
 

@@ -132,6 +132,7 @@ def test_sensors_over_pty(bus_config, pty_link):
         # 0xFFFF and 8190 become None; 29 (below the 30 mm minimum range) is too close: 0;
         # 4000 is the last valid value.
         assert first.tof_mm.right is None and first.tof_mm.left is None
+        assert first.tof_far == ["left"]  # 8190: out of range (nothing within 4 m); 0xFFFF: no reading
         assert first.tof_mm.up == 0
         assert first.tof_mm.down == 4000
         assert first.accel_mps2 == [-0.11, 0.07, 9.81]  # float32 shown as the decimals sent

@@ -161,6 +161,8 @@ def test_a_reading_that_reaches_past_the_kept_hits_clears_its_cone_only():
     assert len([p for p in mem.near(0.3) if p[1] > 0.3]) == 5  # the right beam's hits are not in that cone
     mem.observe_beams(_beams(front=20), 0.4)  # under the sensor's minimum: at its minimum range
     assert min(math.hypot(*p) for p in mem.near(0.4)) == pytest.approx(0.03, abs=0.02)
+    mem.observe_beams(_beams(), 0.5, far=["front"])  # out of range: nothing within its reach
+    assert [p for p in mem.near(0.5) if abs(p[1]) < 0.2] == [] and len(mem.near(0.5)) == 5
 
 
 def test_the_beams_are_taken_at_most_every_period():

@@ -118,6 +118,9 @@ class Sensors(Message, gc=False):
     gyro_rps: list[float]
     sender_seq: int = 0
     sender_ms: int = 0
+    # The sides whose sensor reported out of range (nothing within its 4 m; None in
+    # tof_mm as a missing reading is): the near memory clears that beam's cone by it.
+    tof_far: list[str] = []
 
 
 # --- commands ---------------------------------------------------------------------

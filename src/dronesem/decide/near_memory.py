@@ -35,8 +35,9 @@ zone measures the frame's edges against them (decide/shield.py
   across the cone at that range (from the drone's centre, as the sides'
   offsets are), and a later reading clears the kept hits inside its cone
   nearer than itself: every ray of a cone reaches at least as far as its
-  reading, so the clearing is exact where the arc is only cautious. The
-  camera's scans do not clear them.
+  reading, so the clearing is exact where the arc is only cautious; a beam
+  out of range (``Sensors.tof_far``: nothing within its 4 m, not a missing
+  reading) clears its whole cone. The camera's scans do not clear them.
 """
 
 from __future__ import annotations
@@ -147,27 +148,30 @@ class NearMemory:
         self._prune(now)
         return added
 
-    def observe_beams(self, raw_mm: dict[str, int | None], now: float) -> int:
+    def observe_beams(self, raw_mm: dict[str, int | None], now: float, far: tuple[str, ...] | list[str] = ()) -> int:
         """The horizontal ToF readings (raw mm from the drone's centre; None: no
-        reading, which clears nothing) at the pose now: each clears its cone's kept
+        reading, which clears nothing, unless its side is in ``far``: out of range,
+        which clears the whole cone) at the pose now: each clears its cone's kept
         hits nearer than itself and is kept as an arc across its cone. At most every
         ``BEAM_PERIOD_S``; returns the points added."""
         if not self.keeps_beams or not self._poses or now - self._beams_at < BEAM_PERIOD_S:
             return 0
         self._beams_at = now
         north0, east0, heading = self._poses[-1][1]
+        kept = []  # each kept hit's key, range and bearing from the centre, once for the four beams
+        for key, (n, e, _, _) in self._beam_cells.items():
+            f, r = to_body(n - north0, e - east0, heading)
+            kept.append((key, math.hypot(f, r), math.atan2(r, f)))
         added = 0
         for side, bearing in BEAM_BEARING_DEG.items():
             raw = raw_mm.get(side)
-            if raw is None:
+            if raw is None and side not in far:
                 continue
-            rng = max(float(raw), float(TOF_MIN_MM)) / 1000.0
+            rng = math.inf if raw is None else max(float(raw), float(TOF_MIN_MM)) / 1000.0
             axis = math.radians(bearing)
-            for key, (n, e, _, _) in list(self._beam_cells.items()):
-                f, r = to_body(n - north0, e - east0, heading)
-                off = math.atan2(math.sin(math.atan2(r, f) - axis), math.cos(math.atan2(r, f) - axis))
-                if abs(off) <= self.beam_half and math.hypot(f, r) < rng - BEAM_CLEAR_M:
-                    del self._beam_cells[key]  # the beam reaches past it: nothing there now
+            for key, dist, b in kept:
+                if dist < rng - BEAM_CLEAR_M and abs(math.remainder(b - axis, math.tau)) <= self.beam_half:
+                    self._beam_cells.pop(key, None)  # the beam reaches past it: nothing there now
             if rng > REACH_M:
                 continue
             for i in range(BEAM_RAYS):

@@ -88,6 +88,12 @@ class SensorSample:
         0 for "too close" (below the minimum range), else mm."""
         return {side: tof_valid(v) for side, v in zip(TOF_ORDER, self.tof_raw)}
 
+    def tof_far(self) -> list[str]:
+        """The sides out of range: the sensor saw nothing within its reach (8190, or
+        beyond 4000 mm), which is not the same as no reading (0xFFFF)."""
+        return [side for side, v in zip(TOF_ORDER, self.tof_raw)
+                if v != TOF_NO_READING and (v == TOF_OUT_OF_RANGE or v > TOF_MAX_MM)]
+
 
 @dataclass(slots=True)
 class LinkStatus:

@@ -287,6 +287,7 @@ def sensors_message(s: codec.SensorSample, t_rx: float) -> Sensors:
     """The ``sensors`` message of one parsed sample, received at ``t_rx``."""
     return Sensors(
         tof_mm=Tof(**s.tof_mm()),
+        tof_far=s.tof_far(),
         accel_mps2=_imu(s.accel_mps2),
         gyro_rps=_imu(s.gyro_rps),
         sender_seq=s.sender_seq,
