@@ -143,6 +143,12 @@ def test_doorway_on_the_right_is_passed_then_entered(bus_config):
     assert modes[-1][0] == "enter"
     d = pol.decide({**door, "front": 3500, "left": 300, "right": 300}, [], bus_config)
     assert d.vx > 0 and "through the opening" in d.reason
+    # Off the centre it slides back toward it, but no faster than it flies through: the
+    # beams see past the jambs, and the corner on the slide's side is in no beam.
+    d = pol.decide({**door, "front": 3500, "left": 1200, "right": 240}, [], bus_config)
+    assert d.vy == -bus_config["orchestrator"]["rule_door_speed"] and "through the opening" in d.reason
+    d = pol.decide({**door, "front": 3500, "left": 200, "right": 300}, [], bus_config)
+    assert d.vy == 0.05  # near the centre: the gentle correction as before
 
 
 def test_missing_reading_after_a_far_one_is_far(bus_config):

@@ -361,7 +361,11 @@ class RulePolicy:
         st.travelled_mm += vx * x.period * 1000
         vy = 0.0
         if left is not None and right is not None and left < x.slow and right < x.slow:
-            vy = max(-x.vmax, min(x.vmax, 0.001 * (right - left) / 2))  # centre in the doorway
+            # Centre in the doorway, no faster across than along it: the side beams see past
+            # the jambs into the rooms (left 1.2 m, right 0.24 m gave 0.48 m/s, and the
+            # front-left corner met the jamb no sensor covered: rule seed 2, ground truth).
+            door = float(oc["rule_door_speed"])
+            vy = max(-door, min(door, 0.001 * (right - left) / 2))
         nxt = Mode.ENTER
         if st.travelled_mm >= float(oc["rule_enter_mm"]) or st.steps > 4 * int(oc["rule_turn_in_steps"]):
             nxt = self._wall_to_follow(x)
