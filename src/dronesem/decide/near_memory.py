@@ -47,6 +47,7 @@ from collections import deque
 
 from ..link.codec import TOF_MIN_MM
 from ..perception.corridor import profile_bearings_deg
+from .shield import HORIZONTAL, SIDE_DIRECTION
 from .pad_approach import to_body, to_ground
 
 REACH_M = 1.5  # points farther than this from the drone are dropped
@@ -56,8 +57,8 @@ NEAREST_M = 0.05  # scan ranges under this are the camera's own housing, not the
 MOVING_MPS = 0.05  # measured slower than this over the last second, the drone holds still ...
 MOVING_RAD_S = math.radians(5.0)  # ... if it also turns slower than this
 STILL_HOLD = 3.0  # a point is dropped after memory_s times this, moving or not
-# The horizontal beams, by their bearing from the heading (degrees, right positive).
-BEAM_BEARING_DEG = {"front": 0.0, "right": 90.0, "back": 180.0, "left": -90.0}
+# The horizontal beams, by their bearing from the heading (rad, right positive).
+BEAM_BEARING_RAD = {side: math.atan2(SIDE_DIRECTION[side][1], SIDE_DIRECTION[side][0]) for side in HORIZONTAL}
 BEAM_RAYS = 5  # points across a beam's cone at its reading
 BEAM_CLEAR_M = 0.05  # a reading clears the hits in its cone nearer than itself by more than this (3 sigma at 1.5 m)
 BEAM_PERIOD_S = 0.05  # the beams are taken in at most this often (the sensors come at 100 Hz)
@@ -163,12 +164,11 @@ class NearMemory:
             f, r = to_body(n - north0, e - east0, heading)
             kept.append((key, math.hypot(f, r), math.atan2(r, f)))
         added = 0
-        for side, bearing in BEAM_BEARING_DEG.items():
+        for side, axis in BEAM_BEARING_RAD.items():
             raw = raw_mm.get(side)
             if raw is None and side not in far:
                 continue
             rng = math.inf if raw is None else max(float(raw), float(TOF_MIN_MM)) / 1000.0
-            axis = math.radians(bearing)
             for key, dist, b in kept:
                 if dist < rng - BEAM_CLEAR_M and abs(math.remainder(b - axis, math.tau)) <= self.beam_half:
                     self._beam_cells.pop(key, None)  # the beam reaches past it: nothing there now

@@ -45,7 +45,7 @@ from ..perception import corridor
 from ..settings import LimitsSettings, OrchestratorSettings, ShieldSettings
 from . import output, rule_policy, shield
 from ..perception.calibration import camera_offset_fwd_m
-from .near_memory import BEAM_BEARING_DEG, NearMemory
+from .near_memory import NearMemory
 from .pad_approach import PROGRESS_M, PadApproach, Sighting
 from .structured_input import MEMORY_FORMS, StructuredInput, build
 
@@ -725,7 +725,7 @@ class Orchestrator(Node):
         self.near.track(now, self._pose())
         s = self.latest.get("sensors") if self.sm.updated["sensors"] else None
         if s is not None and self.near.keeps_beams:
-            self.near.observe_beams({side: getattr(s.tof_mm, side) for side in BEAM_BEARING_DEG}, now, s.tof_far)
+            self.near.observe_beams({side: getattr(s.tof_mm, side) for side in shield.HORIZONTAL}, now, s.tof_far)
         d = self.latest.get("depth") if self.sm.updated["depth"] else None
         if d is not None and d.scan_mm:
             age = max(0.0, clock.time() - d.src_stamp) if d.src_stamp else 0.0

@@ -91,8 +91,7 @@ class SensorSample:
     def tof_far(self) -> list[str]:
         """The sides out of range: the sensor saw nothing within its reach (8190, or
         beyond 4000 mm), which is not the same as no reading (0xFFFF)."""
-        return [side for side, v in zip(TOF_ORDER, self.tof_raw)
-                if v != TOF_NO_READING and (v == TOF_OUT_OF_RANGE or v > TOF_MAX_MM)]
+        return [side for side, v in zip(TOF_ORDER, self.tof_raw) if tof_out_of_range(v)]
 
 
 @dataclass(slots=True)
@@ -112,6 +111,12 @@ class Decoded(NamedTuple):
     value: Value
 
 
+def tof_out_of_range(raw: int) -> bool:
+    """The sensor saw nothing within its reach: 8190, or anything beyond 4000 mm
+    but 0xFFFF (no reading)."""
+    return raw != TOF_NO_READING and (raw == TOF_OUT_OF_RANGE or raw > TOF_MAX_MM)
+
+
 def tof_valid(raw: int) -> int | None:
     """What a raw ToF reading means, in mm.
 
@@ -124,7 +129,7 @@ def tof_valid(raw: int) -> int | None:
 
     ``df_tof_host_mm`` in ``firmware/common/dronesem_frame.h`` is the same.
     """
-    if raw == TOF_NO_READING or raw == TOF_OUT_OF_RANGE or raw > TOF_MAX_MM:
+    if raw == TOF_NO_READING or tof_out_of_range(raw):
         return None
     if raw < TOF_MIN_MM:
         return TOF_TOO_CLOSE_MM
