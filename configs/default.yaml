@@ -124,6 +124,7 @@ orchestrator:
   rule_slow_mm: 1500        # rule policy: full speed only beyond this clearance
   rule_turn_rad: 0.3        # rule policy: yaw toward the side it moves to
   rule_corridor_deg: 25.0   # rule policy: objects within this bearing block the way ahead
+  rule_fly_over_mm: 300     # rule policy: ...but not one whose top lies this far below the camera's level: the drone flies over it (0: every object blocks)
   rule_wall_mm: 600         # rule policy: keep a wall on the right this far (wall following)
   rule_block_mm: 700        # rule policy: front closer than this -> turn toward the roomier side
   rule_door_speed: 0.2      # rule policy: m/s past and through a doorway (its frame is unseen)

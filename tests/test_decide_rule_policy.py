@@ -248,3 +248,37 @@ def test_memory_names_the_state_the_next_decision_starts_from(bus_config):
     assert {"turn in right", "enter"} <= seen
     pol.decide({"front": 300, "back": 800, "left": 1800, "right": 600, "up": 900, "down": 900}, [], bus_config)
     assert pol.memory() == "turn left"  # blocked ahead: toward the roomier side
+
+
+def test_an_object_below_the_flight_level_does_not_block_the_way(bus_config):
+    """A bed (0.6 m tall) seen 1.2 m ahead through a doorway from 1.3 m up lies well below
+    the camera: the drone flies over it and the way stays open; a chair's back at the
+    camera's level, or the same bed with rule_fly_over_mm 0, still blocks."""
+    import copy
+
+    pitch = math.radians(10.0)  # the simulator's camera tilt (sim.camera_pitch_deg)
+
+    def at(name, forward_m, top_below_m, dims):
+        # the camera-frame centre of a box whose top lies top_below_m under the camera's level
+        down = top_below_m + dims[0] / 2
+        y = down * math.cos(pitch) - forward_m * math.sin(pitch)
+        z = down * math.sin(pitch) + forward_m * math.cos(pitch)
+        return DetectedObject(bbox=[0, 0, 1, 1], score=0.9, class_id=0, class_name=name, center_m=[0.0, y, z],
+                              dims_m=dims, distance_m=z)
+
+    bed = at("bed", 1.2, 0.7, [0.6, 1.5, 2.0])
+    chair = at("chair", 1.2, 0.0, [0.83, 0.55, 0.59])
+    assert rule_policy.below_flight_level(bed, pitch, 0.3)
+    assert not rule_policy.below_flight_level(chair, pitch, 0.3)
+    assert not rule_policy.below_flight_level(bed, pitch, 0.0)  # 0: every object blocks
+    clear = {"left": 1500, "right": 1500, "front": 3000, "back": 1500, "up": 1200, "down": 1000}
+    cfg = copy.deepcopy(bus_config)
+    cfg["mode"] = "sim"
+    cfg["sim"]["camera_pitch_deg"] = 10.0
+    d = rule_policy.decide(clear, [bed], cfg)
+    assert d.vx > 0.0 and "bed" not in d.reason, d
+    d = rule_policy.decide(clear, [chair], cfg)
+    assert d.vx == 0.0 and "limited to" in d.reason and "chair" in d.reason, d
+    cfg["orchestrator"]["rule_fly_over_mm"] = 0
+    d = rule_policy.decide(clear, [bed], cfg)
+    assert d.vx == 0.0 and "bed" in d.reason, d

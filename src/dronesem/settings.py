@@ -247,6 +247,7 @@ class OrchestratorSettings(Section):
     rule_slow_mm: int = at_least(0)
     rule_turn_rad: float = at_least(0)
     rule_corridor_deg: float = within(0, 180)
+    rule_fly_over_mm: int = at_least(0)
     rule_wall_mm: int = at_least(0)
     rule_block_mm: int = at_least(0)
     rule_door_speed: float = at_least(0)

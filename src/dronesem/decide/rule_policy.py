@@ -6,7 +6,9 @@ gave its LLM: head for the greatest clearance (yawing toward it so the camera
 looks where the drone goes), keep vertical centring (up ≈ bottom), and slow
 down near objects. Detections count as obstacles: an object in the corridor
 ahead shortens the front clearance to the distance of its near face, so a clear
-ToF beam past a table does not mean the way is free.
+ToF beam past a table does not mean the way is free; but not one whose top lies
+``rule_fly_over_mm`` below the camera's level, which the drone flies over (a bed
+seen through a doorway had blocked the door, and the drone circled the room).
 
 Greatest clearance alone circles in the first room (the front ToF only sees
 ahead, and a doorway shows up as no reading at all: beyond range). To explore a
@@ -43,6 +45,7 @@ from dataclasses import dataclass, field
 from ..link import codec
 from ..messages import DetectedObject
 from ..perception import corridor
+from ..perception.calibration import camera_pitch_deg
 from . import shield
 from .structured_input import bearing_deg, object_distance_m
 
@@ -57,15 +60,32 @@ class RuleDecision:
     target: str | None = None
 
 
+def below_flight_level(obj: DetectedObject, pitch_rad: float, margin_m: float) -> bool:
+    """Whether the object's top lies more than ``margin_m`` below the camera's level: the
+    drone flies over it (a bed or a table beyond a doorway, at the drone's 1-1.3 m). Its
+    3D box is in the camera's frame (y down), tilted down by ``pitch_rad``; the height
+    below the camera of the box's centre is y cos + z sin of the tilt, less half the
+    box's height. An object without a box is not below."""
+    if margin_m <= 0 or len(obj.center_m) != 3 or len(obj.dims_m) != 3:
+        return False
+    _, y, z = obj.center_m
+    h = obj.dims_m[0]
+    if not all(math.isfinite(v) for v in (y, z, h)) or z <= 0 or h <= 0:
+        return False
+    return y * math.cos(pitch_rad) + z * math.sin(pitch_rad) - h / 2.0 > margin_m
+
+
 def front_clearance_with_objects(
-    front_mm: int | None, objects: list[DetectedObject], offset_mm: float, corridor_deg: float
+    front_mm: int | None, objects: list[DetectedObject], offset_mm: float, corridor_deg: float,
+    pitch_rad: float = 0.0, fly_over_m: float = 0.0,
 ) -> tuple[int | None, DetectedObject | None]:
-    """Front clearance limited by the nearest object in the corridor ahead."""
+    """Front clearance limited by the nearest object in the corridor ahead, objects the
+    drone flies over (``below_flight_level`` with ``fly_over_m``; 0: none) left out."""
     best, blocker = front_mm, None
     for o in objects:
         d = object_distance_m(o)
         b = bearing_deg(o)
-        if d is None or b is None or abs(b) > corridor_deg:
+        if d is None or b is None or abs(b) > corridor_deg or below_flight_level(o, pitch_rad, fly_over_m):
             continue
         # A box placed by its floor contact is at its near face already; one placed at the
         # region depth has its centre there, so half its length comes off.
@@ -212,7 +232,8 @@ class RulePolicy:
         offsets = cfg["shield"]["offsets_mm"]
         clear = self._clearances(adjusted, offsets)
         front_eff, blocker = front_clearance_with_objects(
-            clear["front"], objects, float(offsets["front"]), float(oc["rule_corridor_deg"]))
+            clear["front"], objects, float(offsets["front"]), float(oc["rule_corridor_deg"]),
+            math.radians(camera_pitch_deg(cfg)), float(oc["rule_fly_over_mm"]) / 1000.0)
         stop = float(oc["rule_stop_mm"])
         # The depth map's corridor sees what the front beam misses: a jamb beside the
         # heading, when the frame is about to meet it (rule_stop_mm) while the beam sees
