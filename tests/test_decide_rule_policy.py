@@ -282,3 +282,21 @@ def test_an_object_below_the_flight_level_does_not_block_the_way(bus_config):
     cfg["orchestrator"]["rule_fly_over_mm"] = 0
     d = rule_policy.decide(clear, [bed], cfg)
     assert d.vx == 0.0 and "bed" in d.reason, d
+
+
+def test_a_doorway_with_both_jambs_near_is_crept_through_not_held_in(bus_config):
+    """In a 0.9 m door both side clearances can sit under rule_stop_mm / 2, where the
+    speed is 0; with the way on open and neither side inside its offset the drone creeps
+    on, centring, instead of edging from one jamb to the other forever. A blocked way on
+    or a side inside its offset still holds it."""
+    clear = {"left": 190, "right": 115, "front": 3000, "back": 2000, "up": 1200, "down": 1000}
+    d = rule_policy.decide(clear, [], bus_config)
+    assert d.vx == rule_policy.NARROW_CREEP_SPEED and "creeping on" in d.reason, d
+    assert d.vy < 0.0  # toward the roomier left
+    d = rule_policy.decide(dict(clear, right=0), [], bus_config)
+    assert d.vx == 0.0, d
+    d = rule_policy.decide(dict(clear, front=1000), [], bus_config)
+    assert d.vx == 0.0, d
+    # One jamb near and room on the other side: it edges away first, as before.
+    d = rule_policy.decide(dict(clear, right=338, left=151), [], bus_config)
+    assert d.vx == 0.0 and "creeping" not in d.reason and "edging away from the left" in d.reason, d

@@ -165,6 +165,7 @@ _SIGN_OF = {"right": 1.0, "left": -1.0}
 OPPOSITE_SIDE = {"right": "left", "left": "right"}
 SLIDE_SPEED = shield.JAMB_SLIDE_SPEED  # m/s across, away from a jamb beside the beam
 SLIDE_STEPS = 6  # decisions of sliding before it turns instead (the corridor is 400 mm wide)
+NARROW_CREEP_SPEED = 0.1  # m/s on through a narrow passage whose jambs are both within rule_stop_mm / 2
 
 
 class RulePolicy:
@@ -421,6 +422,13 @@ class RulePolicy:
             vy = max(-vmax / 2, min(vmax / 2, 0.001 * (right - left) / 2))
             vx = min(vx, float(oc["rule_door_speed"]))
             reason = f"rule: through a narrow passage (left {left}, right {right} mm), centring"
+            if (vx == 0.0 and front is not None and front >= x.slow and min(left, right) > 0
+                    and max(left, right) < x.stop / 2):
+                # Both jambs within stop/2 stop speed_for, and edging away from each in turn
+                # held the drone in a 0.9 m door for 150 s (rule seed 1). Neither side is
+                # inside its offset and the way on is open: creep through, centring.
+                vx = NARROW_CREEP_SPEED
+                reason += f", creeping on (front {front} mm)"
         elif mode is Mode.FOLLOW and wall_c is not None:
             k = _SIGN_OF[st.side]
             err = wall_c - x.wall
