@@ -254,3 +254,18 @@ def test_the_depth_process_publishes_the_free_profile_by_default():
     finally:
         node._health.close()
         off._health.close()
+
+
+def test_one_point_is_levelled_as_the_map_is():
+    """level_point (a detection's box centre) and level_points (the depth map) are one
+    geometry: a pixel's point comes out at the same forward, right and down."""
+    z = np.full((H, W), 2.5, dtype=np.float32)
+    fwd, right, down = corridor.level_points(z, F, F, CX, CY, PITCH, stride=1)
+    row, col = 37, 251
+    i = row * W + col
+    x, y = (col - CX) / F * 2.5, (row - CY) / F * 2.5
+    got = corridor.level_point(x, y, 2.5, math.radians(PITCH))
+    assert got == pytest.approx((fwd[i], right[i], down[i]), abs=1e-4)
+    # a point 2 m ahead on the optical axis of a camera tilted 10° lies below its level
+    f, r, d = corridor.level_point(0.0, 0.0, 2.0, math.radians(10))
+    assert (f, r) == pytest.approx((2 * math.cos(math.radians(10)), 0.0)) and d == pytest.approx(2 * math.sin(math.radians(10)))

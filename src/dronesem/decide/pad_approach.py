@@ -66,7 +66,7 @@ from dataclasses import dataclass
 
 from ..conventions import wrap_pi
 from ..perception.calibration import camera_offset_fwd_m, camera_pitch_deg
-from ..perception.corridor import free_along_mm, profile_bearings_deg
+from ..perception.corridor import free_along_mm, level_point, profile_bearings_deg
 
 BORDER_PX = 2.0  # a box edge this near the image border is cut by it
 PROGRESS_M = 0.2  # the progress a stall check asks for within approach_stall_s
@@ -123,8 +123,8 @@ def to_body(north_m: float, east_m: float, heading: float) -> tuple[float, float
 def body_position(center_m: list[float], pitch_rad: float) -> tuple[float, float]:
     """(forward, right) in metres, from the camera and level, of a point given in
     the camera frame of a camera pitched down by ``pitch_rad``."""
-    x, y, z = (float(v) for v in center_m[:3])
-    return z * math.cos(pitch_rad) - y * math.sin(pitch_rad), x
+    forward, right, _ = level_point(*(float(v) for v in center_m[:3]), pitch_rad)
+    return forward, right
 
 
 def cut_by_border(bbox: list[float], detections) -> bool:

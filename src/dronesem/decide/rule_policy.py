@@ -64,15 +64,16 @@ def below_flight_level(obj: DetectedObject, pitch_rad: float, margin_m: float) -
     """Whether the object's top lies more than ``margin_m`` below the camera's level: the
     drone flies over it (a bed or a table beyond a doorway, at the drone's 1-1.3 m). Its
     3D box is in the camera's frame (y down), tilted down by ``pitch_rad``; the height
-    below the camera of the box's centre is y cos + z sin of the tilt, less half the
+    below the camera of the box's centre (``corridor.level_point``), less half the
     box's height. An object without a box is not below."""
     if margin_m <= 0 or len(obj.center_m) != 3 or len(obj.dims_m) != 3:
         return False
-    _, y, z = obj.center_m
+    x, y, z = obj.center_m
     h = obj.dims_m[0]
-    if not all(math.isfinite(v) for v in (y, z, h)) or z <= 0 or h <= 0:
+    if not all(math.isfinite(v) for v in (x, y, z, h)) or z <= 0 or h <= 0:
         return False
-    return y * math.cos(pitch_rad) + z * math.sin(pitch_rad) - h / 2.0 > margin_m
+    _, _, down = corridor.level_point(x, y, z, pitch_rad)
+    return down - h / 2.0 > margin_m
 
 
 def front_clearance_with_objects(

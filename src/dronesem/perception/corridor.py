@@ -39,6 +39,14 @@ def level_points(metres: np.ndarray, fx: float, fy: float, cx: float, cy: float,
         return zv * (math.cos(p) - vv * math.sin(p)), uv * zv, zv * (math.sin(p) + vv * math.cos(p))
 
 
+def level_point(x: float, y: float, z: float, pitch_rad: float) -> tuple[float, float, float]:
+    """(forward, right, down) in m of one camera-frame point (x right, y down, z
+    ahead), level from a camera tilted down by ``pitch_rad``: the scalar of
+    :func:`level_points`, for a detection's 3D box centre."""
+    c, s = math.cos(pitch_rad), math.sin(pitch_rad)
+    return z * c - y * s, x, z * s + y * c
+
+
 def nearest_in(points: tuple[np.ndarray, np.ndarray, np.ndarray], width_m: float, height_m: float,
                bearing_deg: float = 0.0, share: float = 0.02,
                min_points: int = 6) -> tuple[float, float] | None:
