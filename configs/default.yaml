@@ -106,7 +106,7 @@ sensors:
   rate_hz: 100.0
 
 orchestrator:
-  policy: llm               # llm (rule policy when late or invalid) | rule
+  policy: llm               # llm (rule policy when late or invalid) | rule | frontier (the nearest unexplored place on a map; README "Frontier exploration")
   decision_hz: 2.0
   llm_timeout_s: 1.5
   llm_wait_s: 0.6           # a decision tick waits this long for a busy LLM (its answer is the decision, and the next starts at once); longer: the fallback answers
@@ -133,6 +133,8 @@ orchestrator:
   rule_enter_mm: 1200       # rule policy: fly this far into an opening before following walls again
   rule_align_gain: 0.0      # rule policy: yaw per rad of the followed wall's slant (0: off; objects are no walls)
   rule_see_through_mm: 3000 # rule policy: front this far (or beyond range): an opening ahead, fly straight at it
+  frontier_clearance_mm: 300 # frontier policy: its path keeps this far from every mapped surface (the frame's half side and a margin)
+  frontier_give_up_s: 20.0  # frontier policy: a frontier whose path has not shortened in this long is given up
   centre_deadband_mm: 300   # vertical centring acts when |up - bottom| exceeds this
 
 llm:

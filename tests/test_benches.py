@@ -27,6 +27,7 @@ QUICK = {
     "bus.py": ["--rounds", "1", "--messages", "20", "--throughput-rounds", "1", "--throughput-s", "0.05"],
     "gui_api.py": ["-n", "2", "--seconds", "0.5"],
     "decision.py": ["--n", "5", "--skip-llm"],
+    "frontier.py": ["--poses", "10"],
 }
 # over a few seconds each: the simulator, the networks, the LLM
 SLOW = {

@@ -124,7 +124,7 @@ def test_decode_jpeg():
 
 
 def test_command_source_is_validated():
-    assert set(messages.COMMAND_SOURCES) == {"llm", "reflex", "fallback", "hover", "land", "rule", "mission", "shield"}
+    assert set(messages.COMMAND_SOURCES) == {"llm", "reflex", "fallback", "hover", "land", "rule", "mission", "shield", "frontier"}
     for s in messages.COMMAND_SOURCES:
         messages.Command(vx=0, vy=0, vz=0, yaw=0, source=s)
     with pytest.raises(ValueError, match="Command.source 'autopilot'"):

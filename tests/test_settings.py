@@ -152,7 +152,7 @@ DECIDE_DIR = Path(settings.__file__).parent / "decide"
 
 
 @pytest.mark.parametrize("override,message", [
-    ("orchestrator.policy=foo", "config key 'orchestrator.policy' must be one of llm, rule, got 'foo'"),
+    ("orchestrator.policy=foo", "config key 'orchestrator.policy' must be one of llm, rule, frontier, got 'foo'"),
     ("orchestrator.fallback=maybe", "config key 'orchestrator.fallback' must be one of rule, none, got 'maybe'"),
     ("limits.vxy=-0.5", "config key 'limits.vxy' must be at least 0, got -0.5"),
     ("limits.vz=-1", "config key 'limits.vz' must be at least 0, got -1.0"),

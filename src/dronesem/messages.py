@@ -125,11 +125,11 @@ class Sensors(Message, gc=False):
 
 # --- commands ---------------------------------------------------------------------
 # Who made a command: the LLM, the rule policy on its own ("rule") or standing
-# in for the LLM ("fallback"), the shield's reflex, a failsafe or operator hover,
+# in for the LLM ("fallback"), the frontier policy ("frontier"), the shield's reflex, a failsafe or operator hover,
 # a landing, the mission, or the shield sending the decision in flight again
 # slowed or sliding (decide/orchestrator.py _govern). An unknown source is refused when a Command is built
 # and when one is decoded.
-CommandSource = Literal["llm", "reflex", "fallback", "hover", "land", "rule", "mission", "shield"]
+CommandSource = Literal["llm", "reflex", "fallback", "hover", "land", "rule", "mission", "shield", "frontier"]
 COMMAND_SOURCES: tuple[str, ...] = get_args(CommandSource)
 
 

@@ -37,7 +37,7 @@ YawMode = Literal["relative", "rate"]
 LandOn = Literal["pad", "never"]
 PadDetect = Literal["either", "class", "marker"]
 TakeoffHow = Literal["auto", "command", "climb"]
-Policy = Literal["llm", "rule"]
+Policy = Literal["llm", "rule", "frontier"]
 Fallback = Literal["rule", "none"]
 
 
@@ -256,6 +256,8 @@ class OrchestratorSettings(Section):
     rule_enter_mm: int = at_least(0)
     rule_align_gain: float = at_least(0)
     rule_see_through_mm: int = at_least(0)
+    frontier_clearance_mm: int = at_least(0)
+    frontier_give_up_s: float = at_least(0)
     centre_deadband_mm: float = at_least(0)
 
 

@@ -45,13 +45,14 @@ from ..perception import corridor
 from ..settings import LimitsSettings, OrchestratorSettings, ShieldSettings
 from . import output, rule_policy, shield
 from ..perception.calibration import camera_offset_fwd_m
+from .frontier_policy import FrontierPolicy
 from .near_memory import NearMemory
 from .pad_approach import PROGRESS_M, PadApproach, Sighting
 from .structured_input import MEMORY_FORMS, StructuredInput, build
 
 log = logging.getLogger("dronesem.orchestrator")
 
-DECISION_SOURCES = ("llm", "rule", "fallback")  # what decides while exploring (the shield re-sends these)
+DECISION_SOURCES = ("llm", "rule", "fallback", "frontier")  # what decides while exploring (the shield re-sends these)
 GOVERN_PERIOD_S = 0.1  # the decision flying is sent again at most this often ...
 GOVERN_STEP_MPS = 0.03  # ... and only when the shield changes it by this much
 GOVERN_TURN_RAD = 0.02  # ... or starts or stops cutting its turn
@@ -220,6 +221,8 @@ class Orchestrator(Node):
         self.vehicle = vehicle
         self.mission = mission
         self.rule = rule_policy.RulePolicy(config)  # holds the exploration state
+        # orchestrator.policy: frontier keeps a map of what it has seen (decide/frontier_map.py).
+        self.frontier = FrontierPolicy(config) if self.policy == "frontier" else None
         self._rule_steps = 0  # rule decisions made (llm.memory: rule undoes one that never flew)
         # A tap on every rule decision, called with (J_k, objects, decision): the
         # DAgger data of the student's own flights (evaluation/dagger.py).
@@ -258,7 +261,7 @@ class Orchestrator(Node):
         self.last_valid_decision = clock.monotonic()
         self.next_decision = clock.monotonic()
         self._job_seq = 0
-        self.counts = {"reflex": 0, "llm": 0, "fallback": 0, "rule": 0, "hover": 0, "land": 0,
+        self.counts = {"reflex": 0, "llm": 0, "fallback": 0, "rule": 0, "frontier": 0, "hover": 0, "land": 0,
                        "not_exploring": 0}
         self.last_llm_ms: float | None = None
         # Synchronous simulation: an answer reaches the vehicle only once its
@@ -289,7 +292,7 @@ class Orchestrator(Node):
                 self.info["llm"] = {**self.backend.describe(), "loading": True}
                 self.worker = _LlmWorker(self.backend, on_loaded=self._on_loaded)
         else:
-            self.info["llm"] = {"policy": "rule", "standin": False, "why": "orchestrator.policy: rule"}
+            self.info["llm"] = {"policy": self.policy, "standin": False, "why": f"orchestrator.policy: {self.policy}"}
         self.info["policy"] = self.policy
         self.last_valid_decision = clock.monotonic()
         if self._connect_vehicle:  # after the LLM's worker exists: the preflight waits for it
@@ -479,6 +482,13 @@ class Orchestrator(Node):
         j, objects = self._inputs(now)
         if self.policy == "rule":
             self._publish_rule(j, objects, "rule", "")
+            return
+        if self.frontier is not None:
+            d, why = self.frontier.decide(now, self._pose(), j.adjusted, self.config)
+            if d is None:
+                self._publish_rule(j, objects, "rule", why)
+                return
+            self._accept(self._command(d.vx, d.vy, d.vz, d.yaw, "frontier", d.reason, src=j.src_stamps))
             return
         w = self.worker
         if w is None or (w.loaded.is_set() and w.load_error):
@@ -722,14 +732,24 @@ class Orchestrator(Node):
     def _remember(self, now: float) -> None:
         """The near memory: the pose now, the newest ToF readings, and a new depth
         message's scan placed at its capture."""
-        self.near.track(now, self._pose())
+        pose = self._pose()
+        self.near.track(now, pose)
+        mapping = self.frontier is not None and pose is not None and self._exploring()
         s = self.latest.get("sensors") if self.sm.updated["sensors"] else None
         if s is not None and self.near.keeps_beams:
             self.near.observe_beams({side: getattr(s.tof_mm, side) for side in shield.HORIZONTAL}, now, s.tof_far)
+        if s is not None and mapping:
+            self.frontier.observe_beams(now, pose, {side: getattr(s.tof_mm, side) for side in shield.HORIZONTAL},
+                                        s.tof_far)
         d = self.latest.get("depth") if self.sm.updated["depth"] else None
         if d is not None and d.scan_mm:
             age = max(0.0, clock.time() - d.src_stamp) if d.src_stamp else 0.0
             self.near.observe(d.scan_mm, d.scan_step_deg, now - age, now)
+            if mapping:
+                # The map wants the pose at the frame's capture, as the near memory places its scan.
+                self.frontier.observe_scan(self.near.pose_at(now - age) or pose, d.scan_mm,
+                                           corridor.profile_bearings_deg(len(d.scan_mm), d.scan_step_deg),
+                                           camera_offset_fwd_m(self.config))
 
     def _nearest_mm(self, depth) -> float | None:
         """The nearest adjusted horizontal clearance, the depth corridor's ahead included."""

@@ -42,7 +42,7 @@ import numpy as np
 
 from ..stats import percentile
 
-POLICIES = ("rule", "llm")
+POLICIES = ("rule", "llm", "frontier")
 OUTCOMES = ("direct", "other_route", "wandering", "repetitive", "failure")
 OUTCOME_LABELS = {"direct": "direct route 1→2→4→6", "other_route": "other route to the pad",
                   "wandering": "random wandering", "repetitive": "repetitive navigation",
