@@ -133,7 +133,7 @@ orchestrator:
   rule_enter_mm: 1200       # rule policy: fly this far into an opening before following walls again
   rule_align_gain: 0.0      # rule policy: yaw per rad of the followed wall's slant (0: off; objects are no walls)
   rule_see_through_mm: 3000 # rule policy: front this far (or beyond range): an opening ahead, fly straight at it
-  frontier_clearance_mm: 300 # frontier policy: its path keeps this far from every mapped surface (the frame's half side and a margin)
+  frontier_clearance_mm: 250 # frontier policy: its path keeps this far from every mapped surface (the frame's half side and 9 cm; a 0.9 m door leaves it 0.4 m)
   frontier_give_up_s: 20.0  # frontier policy: a frontier whose path has not shortened in this long is given up
   centre_deadband_mm: 300   # vertical centring acts when |up - bottom| exceeds this
 

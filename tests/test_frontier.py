@@ -155,7 +155,17 @@ def test_the_policy_slows_when_the_front_is_near(config):
     look_around(p.map, ROOM + BEYOND, 1.5, 2.0)
     far, _ = p.decide(0.0, (1.5, 2.0, 0.0), CLEAR, config)
     near, _ = p.decide(0.5, (1.5, 2.0, 0.0), {**CLEAR, "front": 150}, config)
-    assert far.vx > 0.2 and near.vx == 0.0
+    # Slower, but not stopped by the front alone: the shield's slow zone takes its last
+    # 300 mm to 0 (a doorway's jamb in the beam's cone while the way through is open).
+    assert far.vx > 0.2 and 0.0 < near.vx <= 0.2 * float(config["limits"]["vxy"]) + 1e-9
+
+
+def test_given_up_frontiers_are_tried_again_when_none_is_left(config):
+    p = FrontierPolicy(config)
+    look_around(p.map, ROOM + BEYOND, 1.5, 2.0)
+    p.map.given_up[:] = True  # every frontier masked, as after a long flight
+    d, _ = p.decide(0.0, (1.5, 2.0, 0.0), CLEAR, config)
+    assert d is not None and p.rounds == 1 and not p.map.given_up.all()
 
 
 def test_a_frontier_without_progress_is_given_up(config):

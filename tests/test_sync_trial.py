@@ -138,3 +138,17 @@ def test_flight_finds_the_pad_and_lands_on_it():
     assert report["rooms_visited"][-1] == 6
     assert report["landed_on_pad"], report["final_position"]
     assert report["commands_by_source"].get("land", 0) > 5  # the approach's set-points
+
+
+def test_frontier_policy_maps_the_porch_and_leaves_it():
+    """``orchestrator.policy: frontier`` through the whole loop: the map fills from the
+    depth scan and the beams as the drone explores, and the nearest frontier leads it
+    out of the porch within a minute, touching nothing."""
+    report, trial = fly(trial_config("orchestrator.policy=frontier", "sim.seed=0"), 60.0)
+    fr = trial.orch.frontier
+    assert report["commands_by_source"].get("frontier", 0) > 40
+    assert report["collisions"] == 0
+    assert len(set(report["rooms_visited"])) >= 2, report["rooms_visited"]
+    assert fr.map.explored_m2() > 16.0  # more than the porch alone
+    info = trial.orch.info["frontier"]  # what GET /api/status shows of it
+    assert info["explored_m2"] == pytest.approx(fr.map.explored_m2(), abs=0.1)

@@ -11,11 +11,15 @@ policy's; the pad approach takes over when the pad is seen, as with any policy.
   that a straight line reaches through cells the frame fits in, so the drone
   cuts across a room instead of stepping cell by cell.
 - **Speed** falls with the front clearance as the rule policy's does
-  (``rule_stop_mm`` to ``rule_slow_mm``), and is ``rule_door_speed`` at most
-  when a side is nearer than ``rule_stop_mm`` (a doorway: its frame is unseen).
+  (``rule_stop_mm`` to ``rule_slow_mm``) down to ``CREEP`` of the limit, and is
+  ``rule_door_speed`` at most when a side is nearer than ``rule_stop_mm`` (a
+  doorway: its frame is unseen); the shield's slow zone does the rest.
 - **Giving up.** When the path to the frontier has not shortened by
-  ``PROGRESS_M`` in ``frontier_give_up_s`` of flight, the frontier is masked and
-  the next one chosen.
+  ``PROGRESS_M`` in ``frontier_give_up_s`` of flight, or the frontier is still
+  unseen once the drone is there and faces it, it is masked and the next one
+  chosen. When only masked ones are left, they are all tried again (up to
+  ``MAX_ROUNDS`` times a flight). With none reachable at
+  ``frontier_clearance_mm``, the plan is made again at ``TIGHT_M``.
 - **No position, or nothing left to explore:** ``decide`` returns None and the
   orchestrator asks the rule policy (its reason says why).
 """
@@ -42,6 +46,9 @@ GIVE_UP_RADIUS_M = 0.6  # ... or the frontier cells this close to its end are ma
 SOFT_M = 0.7  # a path step nearer a surface than this costs more (the middle of a doorway is cheapest)
 SIDE_GAIN = 0.4  # m/s of sideways correction per m the aim point is off the heading, ...
 SIDE_MAX = 0.15  # ... at most
+CREEP = 0.2  # the least share of the speed limit the front leaves
+TIGHT_M = 0.2  # the clearance a plan falls back to (the frame's half side and 4 cm)
+MAX_ROUNDS = 3  # times a flight the given-up frontiers are all tried again
 BEAM_PERIOD_S = 0.1  # the beams go into the map at most this often
 
 
@@ -56,7 +63,15 @@ class FrontierPolicy:
         self._flight_s = 0.0  # time spent deciding (the give-up clock does not run while others fly)
         self._last_now: float | None = None
         self.given_up = 0
+        self.rounds = 0  # times the given-up frontiers were tried again
         self._beams_at = -math.inf
+
+    def info(self) -> dict:
+        """For the status API: how much is mapped, what the plan is, what was given up."""
+        plan = self.plan
+        return {"explored_m2": round(self.map.explored_m2(), 1), "given_up": self.given_up,
+                "plan_m": None if plan is None else round(plan.length_m, 2),
+                "frontier": None if plan is None else [round(v, 2) for v in plan.frontier]}
 
     # --- what the map is filled with -------------------------------------------------------------
     def observe_scan(self, pose, scan_mm: list, bearings_deg: list[float], camera_fwd_m: float) -> None:
@@ -84,8 +99,14 @@ class FrontierPolicy:
         north, east, heading = pose
         self.map.mark_body(north, east)
         clearance = float(oc["frontier_clearance_mm"]) / 1000.0
-        plan = self.map.plan(north, east, clearance, max(SOFT_M, clearance + 0.1))
+        plan = self._plan(north, east, clearance)
         plan = self._check_progress(plan, north, east, clearance, float(oc["frontier_give_up_s"]))
+        if plan is None and self.map.given_up.any() and self.rounds < MAX_ROUNDS:
+            # All that is left was given up: from where the drone is now, some of it may be
+            # reachable or visible after all. Try them all again, a few times a flight.
+            self.map.given_up[:] = False
+            self.rounds += 1
+            plan = self._plan(north, east, clearance)
         self.plan = plan
         if plan is None:
             return None, f"frontier: nothing left to explore ({self.map.explored_m2():.0f} m² seen)"
@@ -120,18 +141,26 @@ class FrontierPolicy:
         yaw = max(-STEER_RAD, min(STEER_RAD, bearing))
         return RuleDecision(vx, vy, vz, yaw, f"frontier: flying to the unexplored ({where})", target="front"), ""
 
+    def _plan(self, north: float, east: float, clearance: float) -> Plan | None:
+        """The plan at the clearance asked for, else at TIGHT_M: a doorway the map draws
+        a cell narrower than it is (a jamb's edge seen from the side) is still a way on."""
+        plan = self.map.plan(north, east, clearance, max(SOFT_M, clearance + 0.1))
+        if plan is None and clearance > TIGHT_M:
+            plan = self.map.plan(north, east, TIGHT_M, max(SOFT_M, clearance + 0.1))
+        return plan
+
     def _speed(self, adjusted: dict[str, int | None], oc: dict, lim: dict) -> float:
         stop, slow = float(oc["rule_stop_mm"]), float(oc["rule_slow_mm"])
         vmax = float(lim["vxy"])
         front = adjusted.get("front")
-        f = 1.0 if front is None else max(0.0, min(1.0, (front - stop) / max(slow - stop, 1.0)))
-        v = vmax * max(f, 0.0)
-        if front is not None and front < stop / 2:
-            return 0.0
-        sides = [adjusted.get(s) for s in ("left", "right")]
-        if any(c is not None and c < stop for c in sides):
+        # Never 0 by the front alone: the path is clear on the map, and the shield's slow
+        # zone takes the last shield.slow_mm to 0 (the front beam's cone meets a doorway's
+        # jamb while the way through is open: stopping there held the drone 16 s).
+        f = 1.0 if front is None else max(CREEP, min(1.0, (front - stop) / max(slow - stop, 1.0)))
+        v = vmax * f
+        if any(c is not None and c < stop for c in (adjusted.get("left"), adjusted.get("right"))):
             v = min(v, float(oc["rule_door_speed"]))
-        return max(v, 0.1) if front is None or front >= stop else v
+        return v
 
     def _aim(self, plan: Plan, here: tuple[float, float]) -> tuple[float, float]:
         """The farthest path point within LOOKAHEAD_M that a straight line reaches."""

@@ -365,6 +365,8 @@ class Orchestrator(Node):
             except Exception:
                 pass
         self.info["counts"] = dict(self.counts)
+        if self.frontier is not None:
+            self.info["frontier"] = self.frontier.info()
 
     # --- layer 2: the reflex ---------------------------------------------------------------------------
     def on_sensors(self, s) -> None:
