@@ -73,7 +73,7 @@ def test_the_plan_leads_to_the_doorway_through_its_middle():
     # Past the doorway's own edges, the way to the end of that view crosses the door in its middle.
     m.observe_scan((3.2, 2.0, 0.0), scan(ROOM + BEYOND, 3.2, 2.0, 0.0), BEARINGS, 0.0)  # nearer the door
     rows = np.arange(m.n)
-    m.given_up[m.centre(0, 0)[0] + rows * m.cell < 5.0, :] = True
+    m.given_up[m.centre(0, 0)[0] + rows * m.cell < 5.0, :] = np.inf
     plan = m.plan(1.5, 2.0, clearance_m=0.3, soft_m=0.7)
     assert plan is not None and plan.target[0] > 4.2
     crossing = [p for p in plan.path if 3.9 <= p[0] <= 4.1]
@@ -160,12 +160,19 @@ def test_the_policy_slows_when_the_front_is_near(config):
     assert far.vx > 0.2 and 0.0 < near.vx <= 0.2 * float(config["limits"]["vxy"]) + 1e-9
 
 
-def test_given_up_frontiers_are_tried_again_when_none_is_left(config):
+def test_a_given_up_frontier_is_tried_again_later(config):
+    from dronesem.decide.frontier_policy import GIVE_UP_FOR_S
+
     p = FrontierPolicy(config)
     look_around(p.map, ROOM + BEYOND, 1.5, 2.0)
-    p.map.given_up[:] = True  # every frontier masked, as after a long flight
-    d, _ = p.decide(0.0, (1.5, 2.0, 0.0), CLEAR, config)
-    assert d is not None and p.rounds == 1 and not p.map.given_up.all()
+    p.map.given_up[:] = GIVE_UP_FOR_S  # every frontier masked for the first GIVE_UP_FOR_S
+    d, why = p.decide(0.0, (1.5, 2.0, 0.0), CLEAR, config)
+    assert d is None and "nothing left" in why  # the orchestrator asks the rule policy then
+    t = 0.0
+    while t <= GIVE_UP_FOR_S:
+        t += 0.5
+        d, _ = p.decide(t, (1.5, 2.0, 0.0), CLEAR, config)
+    assert d is not None and "frontier" in d.reason
 
 
 def test_a_frontier_without_progress_is_given_up(config):

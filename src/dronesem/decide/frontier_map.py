@@ -25,8 +25,9 @@ measures and kept for the whole flight.
   surfaces (``soft_m``), so the path keeps to the middle of a doorway.
 
 A frontier that was given up (the policy made no progress toward it) is
-masked from then on: a corner behind furniture that no view can reach would
-otherwise hold the drone for the rest of the flight.
+masked for a while: a corner behind furniture that no view can reach would
+otherwise hold the drone for the rest of the flight, while one the drone
+could not see from where it stood may be seen from elsewhere later.
 """
 
 from __future__ import annotations
@@ -79,9 +80,9 @@ class FrontierMap:
         self.n = int(round(size_m / cell_m))
         self.logodds = np.zeros((self.n, self.n), np.float32)
         self.seen = np.zeros((self.n, self.n), bool)
-        self.given_up = np.zeros((self.n, self.n), bool)
+        self.given_up = np.full((self.n, self.n), -np.inf)  # a frontier cell is masked until this time
         self.origin: tuple[float, float] | None = None  # (north, east) of cell (0, 0)'s corner
-        self._passable = None  # the last plan's window and the cells the frame fits in there
+        self._clear = None  # the last plan's window and its free cells' distance to a surface
 
     # --- cells ------------------------------------------------------------------------------------
     def _anchor(self, north: float, east: float) -> None:
@@ -194,13 +195,15 @@ class FrontierMap:
         lo[flat] = np.minimum(lo[flat], FREE_STEP)
         self.seen.reshape(-1)[flat] = True
 
-    def give_up(self, north: float, east: float, radius_m: float) -> None:
-        """Mask the frontier cells within ``radius_m`` of (north, east) from now on."""
+    def give_up(self, north: float, east: float, radius_m: float, until: float = np.inf) -> None:
+        """Mask the frontier cells within ``radius_m`` of (north, east) until ``until``
+        (the clock ``plan`` is given)."""
         i, j = self.index(north, east)
         if i < 0:
             return
         k = int(math.ceil(radius_m / self.cell))
-        self.given_up[max(0, i - k):i + k + 1, max(0, j - k):j + k + 1] = True
+        box = self.given_up[max(0, i - k):i + k + 1, max(0, j - k):j + k + 1]
+        np.maximum(box, until, out=box)
 
     # --- reading ----------------------------------------------------------------------------------
     def occupied(self) -> np.ndarray:
@@ -219,7 +222,7 @@ class FrontierMap:
         c0, c1 = min(cols[0], j) - margin, max(cols[-1], j) + margin + 1
         return slice(max(0, r0), min(self.n, r1)), slice(max(0, c0), min(self.n, c1))
 
-    def plan(self, north: float, east: float, clearance_m: float, soft_m: float) -> Plan | None:
+    def plan(self, north: float, east: float, clearance_m: float, soft_m: float, now: float = 0.0) -> Plan | None:
         """The cheapest path from (north, east) to the nearest frontier the frame fits
         through; None when no frontier is reachable (the house is explored, or the
         drone is walled in by what it measured)."""
@@ -251,7 +254,7 @@ class FrontierMap:
                                     borderValue=1).astype(bool)
         # Not beside a surface: a wall's cell that no ray happened to end in is unknown, and
         # the free cell before it is no way on.
-        frontier = free & beside_unknown & (clear > FRONTIER_OFF_SURFACE_M) & ~self.given_up[rs, cs]
+        frontier = free & beside_unknown & (clear > FRONTIER_OFF_SURFACE_M) & (self.given_up[rs, cs] <= now)
         if not frontier.any():
             return None
         count, labels, stats, _ = cv2.connectedComponentsWithStats(frontier.astype(np.uint8), connectivity=8)
@@ -284,29 +287,27 @@ class FrontierMap:
             cells.append(divmod(int(cell_of[node]), width))
         path = [self.centre(rs.start + ci, cs.start + cj) for ci, cj in reversed(cells)]
         length = sum(math.dist(a, b) for a, b in zip(path, path[1:]))
-        # Kept for line_passable: which cells the frame fits in, by the same measure.
-        self._passable = (rs, cs, free & (clear >= clearance_m))
+        # Kept for line_passable: the window and each free cell's distance to a surface.
+        self._clear = (rs, cs, np.where(free, clear, 0.0))
         return Plan(path=path, length_m=length, target=path[-1],
                     frontier=self.centre(rs.start + fi, cs.start + fj),
                     frontier_cells=int(stats[labels[fi, fj], cv2.CC_STAT_AREA]))
 
-    def line_passable(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
-        """Whether the straight line a -> b (north, east) crosses only cells the frame fits
-        in, as the last plan measured them (the drone's own surroundings excepted)."""
-        if self._passable is None:
+    def line_passable(self, a: tuple[float, float], b: tuple[float, float], clearance_m: float) -> bool:
+        """Whether the straight line a -> b (north, east) crosses only free cells at least
+        ``clearance_m`` from every surface, as the last plan measured them (the drone's
+        own surroundings, within NEAR_START_M of a, excepted)."""
+        if self._clear is None:
             return False
-        rs, cs, ok = self._passable
+        rs, cs, clear = self._clear
         d = math.dist(a, b)
         t = np.linspace(0.0, 1.0, max(2, int(d / (self.cell / 2)) + 1))
         i, j = self.index(a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]))
         i, j = i - rs.start, j - cs.start
-        inside = (i >= 0) & (i < ok.shape[0]) & (j >= 0) & (j < ok.shape[1])
-        if not inside.all():
+        if not ((i >= 0) & (i < clear.shape[0]) & (j >= 0) & (j < clear.shape[1])).all():
             return False
-        far = np.hypot(t * (b[0] - a[0]), t * (b[1] - a[1])) > NEAR_START_M
-        return bool(ok[i[far], j[far]].all())
-
-
+        far = t * d > NEAR_START_M
+        return bool((clear[i[far], j[far]] >= clearance_m).all())
 
 
 def _dijkstra(passable: np.ndarray, cost: np.ndarray, si: int, sj: int):

@@ -8,8 +8,9 @@ shield, the reflex and the near memory act on its commands as on the rule
 policy's; the pad approach takes over when the pad is seen, as with any policy.
 
 - **The aim point** is the farthest point of the path within ``LOOKAHEAD_M``
-  that a straight line reaches through cells the frame fits in, so the drone
-  cuts across a room instead of stepping cell by cell.
+  that a straight line reaches keeping ``AIM_CLEAR_M`` from every surface, so
+  the drone cuts across a room instead of stepping cell by cell, but not
+  past a doorway's jamb.
 - **Speed** falls with the front clearance as the rule policy's does
   (``rule_stop_mm`` to ``rule_slow_mm``) down to ``CREEP`` of the limit, and is
   ``rule_door_speed`` at most when a side is nearer than ``rule_stop_mm`` (a
@@ -17,8 +18,7 @@ policy's; the pad approach takes over when the pad is seen, as with any policy.
 - **Giving up.** When the path to the frontier has not shortened by
   ``PROGRESS_M`` in ``frontier_give_up_s`` of flight, or the frontier is still
   unseen once the drone is there and faces it, it is masked and the next one
-  chosen. When only masked ones are left, they are all tried again (up to
-  ``MAX_ROUNDS`` times a flight). With none reachable at
+  chosen; it is masked for ``GIVE_UP_FOR_S``. With none reachable at
   ``frontier_clearance_mm``, the plan is made again at ``TIGHT_M``.
 - **No position, or nothing left to explore:** ``decide`` returns None and the
   orchestrator asks the rule policy (its reason says why).
@@ -34,7 +34,9 @@ from .near_memory import BEAM_BEARING_RAD
 from .pad_approach import to_body
 from .rule_policy import RuleDecision
 
-LOOKAHEAD_M = 1.2  # the aim point is at most this far along the path
+LOOKAHEAD_M = 1.2  # the aim point is at most this far along the path ...
+AIM_CLEAR_M = 0.4  # ... on a straight line this far from every surface: a shortcut past a jamb at the
+# path's 250 mm had the side beam inside its offset (seed 17); a 0.9 m door's middle is 0.45 m from each jamb
 FACE_RAD = math.radians(35.0)  # an aim point farther off the heading than this: turn in place first
 TURN_STEP_RAD = 0.6  # at most this much heading change per decision while turning in place
 STEER_RAD = 0.3  # ... and while flying on
@@ -48,7 +50,7 @@ SIDE_GAIN = 0.4  # m/s of sideways correction per m the aim point is off the hea
 SIDE_MAX = 0.15  # ... at most
 CREEP = 0.2  # the least share of the speed limit the front leaves
 TIGHT_M = 0.2  # the clearance a plan falls back to (the frame's half side and 4 cm)
-MAX_ROUNDS = 3  # times a flight the given-up frontiers are all tried again
+GIVE_UP_FOR_S = 60.0  # a given-up frontier is masked this long (of deciding): seen from elsewhere, it may open
 BEAM_PERIOD_S = 0.1  # the beams go into the map at most this often
 
 
@@ -63,7 +65,6 @@ class FrontierPolicy:
         self._flight_s = 0.0  # time spent deciding (the give-up clock does not run while others fly)
         self._last_now: float | None = None
         self.given_up = 0
-        self.rounds = 0  # times the given-up frontiers were tried again
         self._beams_at = -math.inf
 
     def info(self) -> dict:
@@ -101,12 +102,6 @@ class FrontierPolicy:
         clearance = float(oc["frontier_clearance_mm"]) / 1000.0
         plan = self._plan(north, east, clearance)
         plan = self._check_progress(plan, north, east, clearance, float(oc["frontier_give_up_s"]))
-        if plan is None and self.map.given_up.any() and self.rounds < MAX_ROUNDS:
-            # All that is left was given up: from where the drone is now, some of it may be
-            # reachable or visible after all. Try them all again, a few times a flight.
-            self.map.given_up[:] = False
-            self.rounds += 1
-            plan = self._plan(north, east, clearance)
         self.plan = plan
         if plan is None:
             return None, f"frontier: nothing left to explore ({self.map.explored_m2():.0f} m² seen)"
@@ -116,7 +111,7 @@ class FrontierPolicy:
             fwd, right = to_body(plan.frontier[0] - north, plan.frontier[1] - east, heading)
             bearing = math.atan2(right, fwd)
             if abs(bearing) <= LOOKED_RAD and _looked < MAX_LOOKED:
-                self.map.give_up(plan.frontier[0], plan.frontier[1], GIVE_UP_RADIUS_M)
+                self.map.give_up(plan.frontier[0], plan.frontier[1], GIVE_UP_RADIUS_M, self._flight_s + GIVE_UP_FOR_S)
                 self.given_up += 1
                 self._target = None
                 return self.decide(now, pose, adjusted, cfg, _looked + 1)
@@ -144,9 +139,10 @@ class FrontierPolicy:
     def _plan(self, north: float, east: float, clearance: float) -> Plan | None:
         """The plan at the clearance asked for, else at TIGHT_M: a doorway the map draws
         a cell narrower than it is (a jamb's edge seen from the side) is still a way on."""
-        plan = self.map.plan(north, east, clearance, max(SOFT_M, clearance + 0.1))
+        soft = max(SOFT_M, clearance + 0.1)
+        plan = self.map.plan(north, east, clearance, soft, self._flight_s)
         if plan is None and clearance > TIGHT_M:
-            plan = self.map.plan(north, east, TIGHT_M, max(SOFT_M, clearance + 0.1))
+            plan = self.map.plan(north, east, TIGHT_M, soft, self._flight_s)
         return plan
 
     def _speed(self, adjusted: dict[str, int | None], oc: dict, lim: dict) -> float:
@@ -163,12 +159,13 @@ class FrontierPolicy:
         return v
 
     def _aim(self, plan: Plan, here: tuple[float, float]) -> tuple[float, float]:
-        """The farthest path point within LOOKAHEAD_M that a straight line reaches."""
+        """The farthest path point within LOOKAHEAD_M that a straight line reaches keeping
+        AIM_CLEAR_M from every surface; else the path's next point."""
         best = plan.path[min(1, len(plan.path) - 1)]
         for p in plan.path[1:]:
             if math.dist(p, here) > LOOKAHEAD_M:
                 break
-            if self.map.line_passable(here, p):
+            if self.map.line_passable(here, p, AIM_CLEAR_M):
                 best = p
         return best
 
@@ -187,8 +184,8 @@ class FrontierPolicy:
                 return plan
             if give_up_s <= 0 or self._flight_s - self._best_at < give_up_s:
                 return plan
-            self.map.give_up(plan.target[0], plan.target[1], GIVE_UP_RADIUS_M)
+            self.map.give_up(plan.target[0], plan.target[1], GIVE_UP_RADIUS_M, self._flight_s + GIVE_UP_FOR_S)
             self.given_up += 1
             self._target = None
-            plan = self.map.plan(north, east, clearance, max(SOFT_M, clearance + 0.1))
+            plan = self._plan(north, east, clearance)
         return plan
