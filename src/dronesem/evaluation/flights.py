@@ -461,7 +461,7 @@ def register(sub) -> None:
     p.add_argument("--trials", type=int, default=20, help="trials per policy (default 20)")
     p.add_argument("--seed", type=int, default=0, help="first seed; trial i uses seed S+i (default 0)")
     p.add_argument("--policy", action="append", default=None,
-                   help="rule or llm (repeat, or rule,llm, for both side by side; default rule)")
+                   help="rule, llm or frontier (repeat, or rule,frontier, for several side by side; default rule)")
     p.add_argument("--world", help="floor plan YAML (default sim.world)")
     p.add_argument("--max-s", type=float, default=300.0, help="simulated seconds per trial at most (default 300)")
     p.add_argument("--jobs", type=int, default=1, help="trials run in parallel (default 1)")
@@ -481,7 +481,7 @@ def parse_policies(values: list[str] | None) -> list[str]:
         for x in v.split(","):
             x = x.strip()
             if x not in POLICIES:
-                raise EvalError(f"unknown policy {x!r}; use rule or llm")
+                raise EvalError(f"unknown policy {x!r}; use one of {', '.join(POLICIES)}")
             if x not in pols:
                 pols.append(x)
     return pols
