@@ -112,8 +112,10 @@ def test_one_wrong_range_is_outvoted_by_the_next_views():
     wrong[15] = 1500  # a phantom surface 1.5 m straight ahead
     m.observe_scan(pose, wrong, BEARINGS, 0.0)
     i, j = m.index(2.5, 2.0)
-    assert m.occupied()[i, j]
-    for _ in range(4):  # a second and a bit at the depth process's 3-4 Hz
+    assert not m.free()[i, j] and not m.occupied()[i, j]  # unsure after one hit: not flown through
+    m.observe_scan(pose, wrong, BEARINGS, 0.0)
+    assert m.occupied()[i, j]  # a surface after two
+    for _ in range(7):  # two seconds at the depth process's 3-4 Hz
         m.observe_scan(pose, scan(CLOSED, *pose), BEARINGS, 0.0)
     assert m.free()[i, j]
 

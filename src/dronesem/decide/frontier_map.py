@@ -46,9 +46,12 @@ CELL_M = 0.1  # a cell's side: a 0.9 m door is nine cells
 SIZE_M = 40.0  # the map's side, centred on the first pose (a house, not a campus)
 FREE_STEP = -0.4  # log-odds per ray through a cell ...
 HIT_STEP = 1.2  # ... and per ray ending in it: a wall seen once outweighs the next rays grazing it
+BEAM_HIT_STEP = 2.0  # a ToF beam's end (its range good to a centimetre or two) is a surface at once
 LOGODDS_MIN, LOGODDS_MAX = -2.0, 3.5  # bounded, so a person who walked off is free again in a few frames
-OCCUPIED_ABOVE = 0.0  # log-odds above this: occupied
-FREE_BELOW = 0.0  # ... below this: free (a cell seen is one or the other)
+OCCUPIED_ABOVE = 1.5  # log-odds above this: occupied (two hits more than the rays through it) ...
+FREE_BELOW = 0.0  # ... below this: free; between the two, unsure: not flown through, and no surface
+# to keep clear of either. With the depth network a single wrong range (its far walls read 15-40 cm
+# near) put a cell in a doorway that closed it at one hit (README "Frontier exploration").
 TRUST_M = 3.0  # a scan range beyond this marks free space up to here only
 BEAM_RANGE_M = 3.5  # a beam out of range (nothing within its 4 m): free this far along its axis
 LOOK_M = 0.6  # the drone flies to within this of a frontier: from there it sees past it
@@ -104,7 +107,7 @@ class FrontierMap:
 
     # --- filling ----------------------------------------------------------------------------------
     def add_rays(self, north0: float, east0: float, headings: np.ndarray, ranges_m: np.ndarray,
-                 hits: np.ndarray, width_rad: float = 0.0) -> None:
+                 hits: np.ndarray, width_rad: float = 0.0, hit_step: float = HIT_STEP) -> None:
         """Rays from (north0, east0) along ``headings`` (rad, clockwise from north),
         ``ranges_m`` long; a ray with ``hits`` ends on a surface (its last cell occupied).
         A ray ``width_rad`` wide (a scan's bin: its range is the nearest surface across
@@ -137,7 +140,7 @@ class FrontierMap:
             flat = np.unique(np.concatenate(free_i) * self.n + np.concatenate(free_j))
             flat = np.setdiff1d(flat, hit_flat, assume_unique=True)  # a wall grazed by the next ray stays
             self._update(flat, FREE_STEP)
-        self._update(hit_flat, HIT_STEP)
+        self._update(hit_flat, hit_step)
 
     def _update(self, flat: np.ndarray, delta: float) -> None:
         if flat.size == 0:
@@ -177,7 +180,7 @@ class FrontierMap:
             heads.append(heading + b)
             ranges.append(BEAM_RANGE_M if mm is None else float(mm) / 1000.0)
             hits.append(mm is not None)
-        self.add_rays(north, east, np.array(heads), np.array(ranges), np.array(hits, bool))
+        self.add_rays(north, east, np.array(heads), np.array(ranges), np.array(hits, bool), hit_step=BEAM_HIT_STEP)
         return len(ranges)
 
     def mark_body(self, north: float, east: float, radius_m: float = BODY_FREE_M) -> None:
