@@ -225,10 +225,12 @@ class FrontierMap:
         c0, c1 = min(cols[0], j) - margin, max(cols[-1], j) + margin + 1
         return slice(max(0, r0), min(self.n, r1)), slice(max(0, c0), min(self.n, c1))
 
-    def plan(self, north: float, east: float, clearance_m: float, soft_m: float, now: float = 0.0) -> Plan | None:
+    def plan(self, north: float, east: float, clearance_m: float, soft_m: float, now: float = 0.0,
+             wary: bool = False) -> Plan | None:
         """The cheapest path from (north, east) to the nearest frontier the frame fits
         through; None when no frontier is reachable (the house is explored, or the
-        drone is walled in by what it measured)."""
+        drone is walled in by what it measured). ``wary``: keep the clearance from the
+        unsure cells too (any net hit), not only from the surfaces."""
         if self.origin is None:
             return None
         i0, j0 = self.index(north, east)
@@ -236,7 +238,7 @@ class FrontierMap:
             return None
         rs, cs = self._window(int(i0), int(j0))
         seen = self.seen[rs, cs]
-        occ = seen & (self.logodds[rs, cs] > OCCUPIED_ABOVE)
+        occ = seen & (self.logodds[rs, cs] > (FREE_BELOW if wary else OCCUPIED_ABOVE))
         free = seen & (self.logodds[rs, cs] < FREE_BELOW)
         # Distance of every cell to the nearest occupied one (m); cells beyond the window's
         # edge are unknown, not occupied.

@@ -137,13 +137,16 @@ class FrontierPolicy:
         return RuleDecision(vx, vy, vz, yaw, f"frontier: flying to the unexplored ({where})", target="front"), ""
 
     def _plan(self, north: float, east: float, clearance: float) -> Plan | None:
-        """The plan at the clearance asked for, else at TIGHT_M: a doorway the map draws
-        a cell narrower than it is (a jamb's edge seen from the side) is still a way on."""
+        """The plan keeping the clearance from every cell any range ended in; else from the
+        surfaces only (a doorway one wrong range of the depth network narrowed); else at
+        TIGHT_M (a doorway the map draws a cell narrower than it is). Wary first: with the
+        network, a jamb seen once was only unsure, and a path past it met it (seed 2)."""
         soft = max(SOFT_M, clearance + 0.1)
-        plan = self.map.plan(north, east, clearance, soft, self._flight_s)
-        if plan is None and clearance > TIGHT_M:
-            plan = self.map.plan(north, east, TIGHT_M, soft, self._flight_s)
-        return plan
+        for c, wary in ((clearance, True), (clearance, False), (min(clearance, TIGHT_M), False)):
+            plan = self.map.plan(north, east, c, soft, self._flight_s, wary=wary)
+            if plan is not None:
+                return plan
+        return None
 
     def _speed(self, adjusted: dict[str, int | None], oc: dict, lim: dict) -> float:
         stop, slow = float(oc["rule_stop_mm"]), float(oc["rule_slow_mm"])
