@@ -205,3 +205,20 @@ def test_a_room_seen_whole_hands_back_to_the_rule_policy(config):
         look_around(p.map, CLOSED, n, e, turns=16)
     d, why = p.decide(0.0, (2.0, 2.0, 0.0), CLEAR, config)
     assert d is None and "nothing left to explore" in why
+
+
+def test_the_status_it_reports_goes_over_the_bus(config):
+    """The orchestrator's heartbeat carries ``info()`` as msgpack: plain numbers only
+    (numpy's floats crashed the orchestrator in ``dronesem up``)."""
+    import msgspec
+
+    from dronesem import messages
+
+    p = FrontierPolicy(config)
+    look_around(p.map, ROOM + BEYOND, 1.5, 2.0)
+    p.decide(0.0, (1.5, 2.0, 0.0), CLEAR, config)
+    info = p.info()
+    assert info["plan_m"] is not None and info["explored_m2"] > 10
+    wire = msgspec.msgpack.encode(messages.Health(process="orchestrator", pid=1, info={"frontier": info}))
+    back = msgspec.msgpack.decode(wire, type=messages.Health)
+    assert back.info["frontier"] == info

@@ -103,7 +103,7 @@ class FrontierMap:
 
     def centre(self, i: int, j: int) -> tuple[float, float]:
         n0, e0 = self.origin
-        return n0 + (i + 0.5) * self.cell, e0 + (j + 0.5) * self.cell
+        return float(n0 + (i + 0.5) * self.cell), float(e0 + (j + 0.5) * self.cell)
 
     # --- filling ----------------------------------------------------------------------------------
     def add_rays(self, north0: float, east0: float, headings: np.ndarray, ranges_m: np.ndarray,
@@ -291,7 +291,7 @@ class FrontierMap:
             node = int(pred[node])
             cells.append(divmod(int(cell_of[node]), width))
         path = [self.centre(rs.start + ci, cs.start + cj) for ci, cj in reversed(cells)]
-        length = sum(math.dist(a, b) for a, b in zip(path, path[1:]))
+        length = float(sum(math.dist(a, b) for a, b in zip(path, path[1:])))
         # Kept for line_passable: the window and each free cell's distance to a surface.
         self._clear = (rs, cs, np.where(free, clear, 0.0))
         return Plan(path=path, length_m=length, target=path[-1],

@@ -70,9 +70,10 @@ class FrontierPolicy:
     def info(self) -> dict:
         """For the status API: how much is mapped, what the plan is, what was given up."""
         plan = self.plan
-        return {"explored_m2": round(self.map.explored_m2(), 1), "given_up": self.given_up,
-                "plan_m": None if plan is None else round(plan.length_m, 2),
-                "frontier": None if plan is None else [round(v, 2) for v in plan.frontier]}
+        # Plain floats: the heartbeat carries it as msgpack, which takes no numpy scalars.
+        return {"explored_m2": round(float(self.map.explored_m2()), 1), "given_up": int(self.given_up),
+                "plan_m": None if plan is None else round(float(plan.length_m), 2),
+                "frontier": None if plan is None else [round(float(v), 2) for v in plan.frontier]}
 
     # --- what the map is filled with -------------------------------------------------------------
     def observe_scan(self, pose, scan_mm: list, bearings_deg: list[float], camera_fwd_m: float) -> None:
