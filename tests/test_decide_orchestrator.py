@@ -813,3 +813,25 @@ def test_the_mission_is_told_what_it_still_waits_for_before_arming(bus_config, i
     finally:
         det.close()
         dep.close()
+
+
+class PositionedVehicle(FakeVehicle):
+    """A vehicle whose flight controller reports a local position and a heading."""
+
+    def heading(self):
+        return 0.0
+
+    def position(self):
+        return (1.0, 2.0, -1.0)
+
+
+def test_frontier_policy_decides_with_a_position_and_hands_over_without_one(bus_config, io):
+    bus_config["orchestrator"].update(policy="frontier", decision_hz=10.0)
+    pub, sub = io
+    with running(bus_config, vehicle=PositionedVehicle(), mission=FakeMission()) as node:
+        c = wait_for(sub, lambda c: c.source == "frontier", feed=lambda: pub.send(sensors()))
+        assert c.reason.startswith("frontier:")
+        assert node.frontier.map.explored_m2() > 0  # the beams went into the map
+    with running(bus_config, vehicle=FakeVehicle(), mission=FakeMission()):
+        c = wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
+        assert c.reason.startswith("frontier: no local position from the flight controller; rule:")
