@@ -3,8 +3,8 @@
 - taking in one depth scan (31 bins of 2.5°, each freeing its width) and the four
   horizontal ToF beams;
 - planning to the nearest frontier (Dijkstra over the free cells) with the house
-  mapped from N poses: the orchestrator plans once a decision (2 Hz), in the thread
-  that also runs the reflex.
+  mapped from N poses: the orchestrator plans once a decision (2 Hz; up to three
+  tries, wary first), in the thread that also runs the reflex.
 
 The scans are cast in the simulator's world (pybullet rays against the walls and
 furniture of configs/world.yaml) at the camera's level, 1 m up. Run:
@@ -87,6 +87,8 @@ def main() -> int:
     plan = m.plan(2.0, 2.0, 0.3, 0.7)
     row(f"plan from the porch, house mapped from {args.poses} poses",
         timeit(lambda: m.plan(2.0, 2.0, 0.3, 0.7), 20))
+    row("... wary (clearance from every cell a range ended in: the policy's first try)",
+        timeit(lambda: m.plan(2.0, 2.0, 0.3, 0.7, wary=True), 20))
     print_table("frontier map: scans in, plan out", ["stage", "median ms", "p90 ms"], rows,
                 {"world": Path(world).name, "poses": args.poses, "cell": f"{m.cell} m",
                  "explored": f"{m.explored_m2():.0f} m²",
