@@ -100,6 +100,7 @@ class FrontierPolicy:
         self._last_now = now
         north, east, heading = pose
         self.map.mark_body(north, east)
+        vz = shield.centring_vz(adjusted, float(oc["centre_deadband_mm"]), float(lim["vz"]))
         clearance = float(oc["frontier_clearance_mm"]) / 1000.0
         plan = self._plan(north, east, clearance)
         plan = self._check_progress(plan, north, east, clearance, float(oc["frontier_give_up_s"]))
@@ -117,14 +118,12 @@ class FrontierPolicy:
                 self._target = None
                 return self.decide(now, pose, adjusted, cfg, _looked + 1)
             yaw = max(-TURN_STEP_RAD, min(TURN_STEP_RAD, bearing))
-            vz = shield.centring_vz(adjusted, float(oc["centre_deadband_mm"]), float(lim["vz"]))
             return RuleDecision(0.0, 0.0, vz, yaw, f"frontier: looking at the unexplored edge "
                                 f"{math.degrees(bearing):+.0f}° ({plan.frontier_cells} cells)", target="front"), ""
         aim = self._aim(plan, (north, east))
         fwd, right = to_body(aim[0] - north, aim[1] - east, heading)
         bearing = math.atan2(right, fwd)
         dist = math.hypot(fwd, right)
-        vz = shield.centring_vz(adjusted, float(oc["centre_deadband_mm"]), float(lim["vz"]))
         yaw_max = float(lim["yaw"])
         where = (f"frontier {plan.length_m:.1f} m away ({plan.frontier_cells} cells), aim {dist:.1f} m "
                  f"at {math.degrees(bearing):+.0f}°")
