@@ -187,7 +187,7 @@ class FrontierPolicy:
                 return plan
             if give_up_s <= 0 or self._flight_s - self._best_at < give_up_s:
                 return plan
-            self.map.give_up(plan.target[0], plan.target[1], GIVE_UP_RADIUS_M, self._flight_s + GIVE_UP_FOR_S)
+            self.map.give_up(plan.frontier[0], plan.frontier[1], GIVE_UP_RADIUS_M, self._flight_s + GIVE_UP_FOR_S)
             self.given_up += 1
             self._target = None
             plan = self._plan(north, east, clearance)
