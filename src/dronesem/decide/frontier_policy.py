@@ -113,9 +113,7 @@ class FrontierPolicy:
             fwd, right = to_body(plan.frontier[0] - north, plan.frontier[1] - east, heading)
             bearing = math.atan2(right, fwd)
             if abs(bearing) <= LOOKED_RAD and _looked < MAX_LOOKED:
-                self.map.give_up(plan.frontier[0], plan.frontier[1], GIVE_UP_RADIUS_M, self._flight_s + GIVE_UP_FOR_S)
-                self.given_up += 1
-                self._target = None
+                self._give_up(plan)
                 return self.decide(now, pose, adjusted, cfg, _looked + 1)
             yaw = max(-TURN_STEP_RAD, min(TURN_STEP_RAD, bearing))
             return RuleDecision(0.0, 0.0, vz, yaw, f"frontier: looking at the unexplored edge "
@@ -172,6 +170,12 @@ class FrontierPolicy:
                 best = p
         return best
 
+    def _give_up(self, plan: Plan) -> None:
+        """Mask the plan's frontier for GIVE_UP_FOR_S; the next plan picks another."""
+        self.map.give_up(plan.frontier[0], plan.frontier[1], GIVE_UP_RADIUS_M, self._flight_s + GIVE_UP_FOR_S)
+        self.given_up += 1
+        self._target = None
+
     def _check_progress(self, plan: Plan | None, north: float, east: float, clearance: float,
                         give_up_s: float) -> Plan | None:
         """Give the frontier up after ``give_up_s`` without PROGRESS_M of progress; plan again."""
@@ -187,8 +191,6 @@ class FrontierPolicy:
                 return plan
             if give_up_s <= 0 or self._flight_s - self._best_at < give_up_s:
                 return plan
-            self.map.give_up(plan.frontier[0], plan.frontier[1], GIVE_UP_RADIUS_M, self._flight_s + GIVE_UP_FOR_S)
-            self.given_up += 1
-            self._target = None
+            self._give_up(plan)
             plan = self._plan(north, east, clearance)
         return plan

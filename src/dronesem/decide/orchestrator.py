@@ -738,11 +738,12 @@ class Orchestrator(Node):
         self.near.track(now, pose)
         mapping = self.frontier is not None and pose is not None and self._exploring()
         s = self.latest.get("sensors") if self.sm.updated["sensors"] else None
-        if s is not None and self.near.keeps_beams:
-            self.near.observe_beams({side: getattr(s.tof_mm, side) for side in shield.HORIZONTAL}, now, s.tof_far)
-        if s is not None and mapping:
-            self.frontier.observe_beams(now, pose, {side: getattr(s.tof_mm, side) for side in shield.HORIZONTAL},
-                                        s.tof_far)
+        if s is not None and (self.near.keeps_beams or mapping):
+            beams = {side: getattr(s.tof_mm, side) for side in shield.HORIZONTAL}
+            if self.near.keeps_beams:
+                self.near.observe_beams(beams, now, s.tof_far)
+            if mapping:
+                self.frontier.observe_beams(now, pose, beams, s.tof_far)
         d = self.latest.get("depth") if self.sm.updated["depth"] else None
         if d is not None and d.scan_mm:
             age = max(0.0, clock.time() - d.src_stamp) if d.src_stamp else 0.0
