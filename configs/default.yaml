@@ -152,7 +152,7 @@ llm:
   constrain: levels         # levels (one digit token per value, decide/output.py LEVELS) | forced (keys written for the model, numbers decoded) | grammar (GBNF)
   levels_value: argmax      # constrain levels: argmax (the most likely level) | mean (the expected value over the levels)
   level_weights: keep       # constrain levels with an adapter trained with class weights: keep | undo (divide them out of its scores; the weights are in the adapter's report)
-  memory: rule              # rule (J_k carries the rule policy's exploration state as its mode line, the policy following every decision; what the shipped adapter was trained with) | none (the paper's J_k; for models/smollm2-135m-nav-lora.gguf)
+  memory: rule              # rule (J_k carries the rule policy's exploration state as its mode line, the policy following every decision; what the shipped adapter was trained with) | none (the paper's J_k; for models/smollm2-135m-nav-lora.gguf) | frontier (J_k carries the frontier map's way to the nearest unexplored place as its way line, the map following the flight; for an adapter trained on scripts/dagger_llm.py --memory frontier)
   input: compact            # J_k as the model reads it: compact (few tokens, decimetres) | paper (the paper's JSON keys)
   example: true             # put the paper's worked example in the cached static prompt
   prompt: short             # full (instructions and llm.example) | short (one line: what a fine-tuned adapter was trained with)

@@ -15,6 +15,16 @@ earlier run's ``dagger.jsonl`` again (other ``--repeat``, ``--val-worlds``)
 without flying. Then:
 
     python scripts/finetune_llm.py --data runs/llm_dagger --init runs/finetune-rule3/best ...
+
+``--memory frontier``: the frontier policy labels instead, and J_k carries
+the way it leads (``llm.memory: frontier``); ``--teacher-flies`` lets the
+frontier policy fly itself (the first round's data, with no student yet).
+Without ``--base``, ``--val-worlds`` still puts the last flights into
+``val.jsonl`` and the rest into ``train.jsonl``:
+
+    python scripts/dagger_llm.py --out runs/llm_frontier --memory frontier --teacher-flies --worlds 16 \
+        --world-seed 50000 --max-s 200 --jobs 2 --val-worlds 2 --set detector.ground_truth=true \
+        --set depth.ground_truth=true
 """
 
 from __future__ import annotations
@@ -34,8 +44,8 @@ from dronesem.evaluation.dagger import fly_generated  # noqa: E402
 from dronesem.evaluation.scenes import read_jsonl, write_jsonl  # noqa: E402
 
 
-def _one(config: dict, seed: int, max_s: float):
-    return fly_generated(config, seed, max_s)
+def _one(config: dict, seed: int, max_s: float, memory: str = "rule", policy: str = "llm"):
+    return fly_generated(config, seed, max_s, memory=memory, policy=policy)
 
 
 def main(argv=None) -> int:
@@ -51,12 +61,19 @@ def main(argv=None) -> int:
                          "the base's many)")
     ap.add_argument("--val-worlds", type=int, default=0,
                     help="with --base: the last N worlds' scenes go to val.jsonl (after the base's), not train")
+    ap.add_argument("--memory", choices=("rule", "frontier"), default="rule",
+                    help="the teacher and J_k's state: the rule policy's mode, or the frontier map's way")
+    ap.add_argument("--teacher-flies", action="store_true",
+                    help="with --memory frontier: the frontier policy flies, not the LLM")
     ap.add_argument("--merge-only", action="store_true",
                     help="fly nothing: merge OUT/dagger.jsonl of an earlier run with --base")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     args = ap.parse_args(argv)
     if args.worlds < 1 or args.jobs < 1 or args.repeat < 1 or args.max_s <= 0 or args.val_worlds < 0:
         ap.error("--worlds, --jobs and --repeat must be at least 1, --val-worlds 0 or more, --max-s above 0")
+    if args.teacher_flies and args.memory != "frontier":
+        ap.error("--teacher-flies needs --memory frontier (the rule policy's own flights: make_llm_dataset.py "
+                 "--teacher rule)")
     config = load_config(overrides=args.set)
     out = resolve_path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -71,12 +88,13 @@ def main(argv=None) -> int:
         scenes = read_jsonl(out / "dagger.jsonl", _bad(out / "dagger.jsonl"))
         msg = f"{len(scenes)} DAgger scenes read from {out / 'dagger.jsonl'}"
     else:
-        scenes, flown = fly_all(config, seeds, args.max_s, args.jobs, out)
+        scenes, flown = fly_all(config, seeds, args.max_s, args.jobs, out, args.memory,
+                                "frontier" if args.teacher_flies else "llm")
         msg = f"{len(scenes)} DAgger scenes from {flown} of {len(seeds)} flights -> {out / 'dagger.jsonl'}"
         if not flown:
             print(msg, file=sys.stderr)
             return 1
-    if base is not None:
+    if base is not None or args.val_worlds:
         msg += "; " + merge(base, scenes, out, args.repeat, args.val_worlds)
     print(f"{msg} in {time.monotonic() - t0:.0f} s")
     return 0
@@ -86,13 +104,14 @@ def _bad(where):
     return lambda line, why: print(f"{where}:{line}: {why}; skipped", file=sys.stderr)
 
 
-def fly_all(config: dict, seeds: list[int], max_s: float, jobs: int, out: Path) -> tuple[list[dict], int]:
-    """One student flight per seed; writes ``dagger.jsonl`` (in seed order) and
+def fly_all(config: dict, seeds: list[int], max_s: float, jobs: int, out: Path, memory: str = "rule",
+            policy: str = "llm") -> tuple[list[dict], int]:
+    """One flight per seed; writes ``dagger.jsonl`` (in seed order) and
     ``flights.json``; returns the scenes and how many flights gave them."""
     records: dict[int, list[dict]] = {}
     flights: dict[int, dict] = {}
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(_one, config, s, max_s): s for s in seeds}
+        futures = {pool.submit(_one, config, s, max_s, memory, policy): s for s in seeds}
         for f in as_completed(futures):
             s = futures[f]
             try:
@@ -108,17 +127,18 @@ def fly_all(config: dict, seeds: list[int], max_s: float, jobs: int, out: Path) 
     return scenes, len(records)
 
 
-def merge(base: Path, scenes: list[dict], out: Path, repeat: int, val_worlds: int) -> str:
-    """``train.jsonl``: the base's training scenes, then the DAgger scenes of all
-    but the last ``val_worlds`` worlds, ``repeat`` times; ``val.jsonl``: the
-    base's, then those last worlds' scenes (once)."""
+def merge(base: Path | None, scenes: list[dict], out: Path, repeat: int, val_worlds: int) -> str:
+    """``train.jsonl``: the base's training scenes (none without a base), then the
+    DAgger scenes of all but the last ``val_worlds`` worlds, ``repeat`` times;
+    ``val.jsonl``: the base's, then those last worlds' scenes (once)."""
     worlds = list(dict.fromkeys(r["world"] for r in scenes))
     held = set(worlds[len(worlds) - val_worlds:]) if val_worlds else set()
     dag_train = [r for r in scenes if r["world"] not in held]
     dag_val = [r for r in scenes if r["world"] in held]
-    nt = write_jsonl(read_jsonl(base / "train.jsonl", _bad(base / "train.jsonl")) + dag_train * repeat,
-                     out / "train.jsonl")
-    val = read_jsonl(base / "val.jsonl", _bad(base / "val.jsonl")) if (base / "val.jsonl").is_file() else []
+    base_train = [] if base is None else read_jsonl(base / "train.jsonl", _bad(base / "train.jsonl"))
+    nt = write_jsonl(base_train + dag_train * repeat, out / "train.jsonl")
+    val = read_jsonl(base / "val.jsonl", _bad(base / "val.jsonl")) \
+        if base is not None and (base / "val.jsonl").is_file() else []
     nv = write_jsonl(val + dag_val, out / "val.jsonl")
     return (f"{nt} training scenes (the base's, then {len(dag_train)} of these x{repeat}) and {nv} validation "
             f"scenes (the base's, then {len(dag_val)} of {len(held)} held-out world(s)) in {out}")

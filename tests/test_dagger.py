@@ -65,6 +65,35 @@ def test_the_student_flies_and_the_rule_policy_labels_its_states(flight):
     assert any("mode: " in t for t in student.inputs)
 
 
+@pytest.fixture(scope="module")
+def teacher_flight():
+    base = load_config(None, ["mission.sync_s=5", "detector.ground_truth=true", "depth.ground_truth=true"])
+    return dagger.fly_generated(base, 40001, 30.0, memory="frontier", policy="frontier")
+
+
+def test_the_frontier_policy_flies_and_labels_its_states_with_the_way(teacher_flight):
+    """The first round with the frontier teacher: it flies itself, and each of its
+    decisions is a scene whose J_k carries the way its map leads (no rule state)."""
+    records, summary = teacher_flight
+    assert summary["frontier_commands"] >= 10 and summary["llm_commands"] == 0
+    assert len(records) >= summary["frontier_commands"] - 1  # every decision that flew, tapped
+    for r in records:
+        check_record(r)
+        j = json.loads(r["input"])
+        assert r["why"] == f"frontier {j['way']}" and "memory" not in j
+    assert any(r["label"]["vx"] > 0 for r in records) and any(r["label"]["yaw"] != 0 for r in records)
+    xs = [r["pose"][:2] for r in records]
+    assert max(math.dist(xs[0], p) for p in xs) > 0.5  # it explored
+    assert sum(json.loads(r["input"])["way"] == "none" for r in records) == 0  # a way behind each label
+
+
+def test_only_the_frontier_policy_flies_as_its_own_teacher():
+    with pytest.raises(ValueError, match="the frontier policy only with memory frontier"):
+        dagger.student_config(load_config(None), "w.yaml", 1, memory="rule", policy="frontier")
+    with pytest.raises(ValueError, match="memory must be one of rule, frontier"):
+        dagger.student_config(load_config(None), "w.yaml", 1, memory="none")
+
+
 def test_dagger_script_adds_the_flights_to_a_base_data_folder(tmp_path, monkeypatch, capsys, flight):
     import importlib.util
 
@@ -77,7 +106,7 @@ def test_dagger_script_adds_the_flights_to_a_base_data_folder(tmp_path, monkeypa
     (base / "train.jsonl").write_text((base / "train.jsonl").read_text() + "{not json\n")
     write_jsonl(records[3:], base / "val.jsonl")
 
-    def one(config, seed, max_s):  # a flight of five scenes per world
+    def one(config, seed, max_s, memory="rule", policy="llm"):  # a flight of five scenes per world
         return [dict(r, world=f"worldgen:{seed}") for r in records], {"world": f"worldgen:{seed}"}
 
     monkeypatch.setattr(mod, "_one", one)
@@ -101,6 +130,18 @@ def test_dagger_script_adds_the_flights_to_a_base_data_folder(tmp_path, monkeypa
     with pytest.raises(SystemExit):  # a base folder without train.jsonl: refused before any flight
         mod.main(["--out", str(out), "--base", str(tmp_path / "none")])
     assert "no train.jsonl there" in capsys.readouterr().err
+    # The teacher's own flights, no base: the last world is the validation set.
+    flown = []
+    monkeypatch.setattr(mod, "_one", lambda c, seed, m, memory, policy: flown.append((memory, policy)) or one(
+        c, seed, m))
+    alone = tmp_path / "alone"
+    assert mod.main(["--out", str(alone), "--worlds", "3", "--val-worlds", "1", "--memory", "frontier",
+                     "--teacher-flies"]) == 0
+    assert flown == [("frontier", "frontier")] * 3
+    assert len(read_jsonl(alone / "train.jsonl")) == 10 and len(read_jsonl(alone / "val.jsonl")) == 5
+    with pytest.raises(SystemExit):
+        mod.main(["--out", str(alone), "--teacher-flies"])
+    assert "--teacher-flies needs --memory frontier" in capsys.readouterr().err
 
 
 class _InlinePool:

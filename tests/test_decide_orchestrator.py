@@ -783,7 +783,7 @@ def test_llm_memory_none_keeps_the_papers_j_k_and_a_wrong_value_is_refused(bus_c
         assert not any("mode:" in j for j in backend.inputs)
         assert node.rule.state.steps == 0  # the rule policy did not decide: nothing fell back
     bus_config["llm"]["memory"] = "planner"
-    with pytest.raises(ValueError, match=r"llm.memory must be one of none, rule, got 'planner'"):
+    with pytest.raises(ValueError, match=r"llm.memory must be one of none, rule, frontier, got 'planner'"):
         Orchestrator(bus_config, connect_vehicle=False, backend=backend)
 
 
@@ -835,3 +835,27 @@ def test_frontier_policy_decides_with_a_position_and_hands_over_without_one(bus_
     with running(bus_config, vehicle=FakeVehicle(), mission=FakeMission()):
         c = wait_for(sub, lambda c: c.source == "rule", feed=lambda: pub.send(sensors()))
         assert c.reason.startswith("frontier: no local position from the flight controller; rule:")
+
+
+def test_llm_memory_frontier_gives_j_k_the_way_and_taps_the_frontier_decisions(bus_config, io):
+    """llm.memory: frontier: the LLM flies and each J_k it reads carries the way the
+    frontier map leads (the map filled from the beams and the vehicle's position);
+    the frontier policy's decision beside each submission is tapped, with that J_k,
+    for DAgger, and it does not fly. Without a position the way is 'none'."""
+    backend = _compact_llm(bus_config, "frontier")
+    pub, sub = io
+    tapped = []
+    with running(bus_config, vehicle=PositionedVehicle(), backend=backend, mission=FakeMission()) as node:
+        node.on_frontier_decision = lambda j, objects, d: tapped.append((j, d))
+        for _ in range(3):
+            wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors()))
+        assert node.counts.get("frontier", 0) == 0 and node.frontier.map.explored_m2() > 0
+    ways = [next(line for line in j.splitlines() if line.startswith("way: ")) for j in backend.inputs]
+    assert all(w != "way: none" for w in ways), ways
+    assert tapped and all(j.data["way"] == j.text.split("way: ")[1].splitlines()[0] for j, _ in tapped)
+    assert all(d.reason.startswith("frontier: ") for _, d in tapped)
+    assert not any("mode: " in j for j in backend.inputs)
+    backend.inputs.clear()
+    with running(bus_config, vehicle=FakeVehicle(), backend=backend, mission=FakeMission()):
+        wait_for(sub, lambda c: c.source == "llm", feed=lambda: pub.send(sensors()))
+    assert "way: none" in backend.inputs[0]

@@ -132,6 +132,20 @@ def test_compact_form_is_the_same_scene_in_few_tokens(bus_config):
     assert len(j.text) < len(paper) / 3
 
 
+def test_the_frontier_way_goes_in_after_depth_and_reads_back(bus_config):
+    """llm.memory: frontier: the way the frontier map leads is J_k's ``way`` key,
+    added once the frontier policy has read J_k's clearances; the compact form
+    shows it just before the clearances, and the scene files' JSON renders the same."""
+    bus_config["llm"]["input"] = "compact"
+    j = si.with_way(si.build(*paper_messages(), None, bus_config), "right 40 12", bus_config)
+    assert j.data["way"] == "right 40 12"
+    assert j.text.splitlines()[-3:] == ["way: right 40 12", "clear: 17 14 10 17 33 13", "mid: 2"]
+    assert si.render_text(si.dumps(j.data), "compact") == j.text
+    bus_config["llm"]["input"] = "paper"
+    assert '"way":"right 40 12"' in si.with_way(si.build(None, None, None, None, bus_config), "right 40 12",
+                                                 bus_config).text
+
+
 def test_compact_form_of_missing_inputs(bus_config):
     bus_config["llm"]["input"] = "compact"
     j = si.build(None, None, None, None, bus_config)

@@ -184,7 +184,7 @@ def test_eval_llm_scores_the_rule_led_set_and_refuses_a_mixed_one(capsys, tmp_pa
     mixed = tmp_path / "mixed.jsonl"
     mixed.write_text(open(rule_set).readline() + open(HELDOUT).readline())
     assert cli_main(["eval", "llm", "--policy", "rule", "--scenes", str(mixed)]) == 2
-    assert "1 of 2 scenes carry the rule policy's state" in capsys.readouterr().err
+    assert "the scenes mix J_k forms (1 none, 1 rule" in capsys.readouterr().err
 
 
 def test_eval_llm_runs_a_model_through_the_backend(tmp_path, capsys):

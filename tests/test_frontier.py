@@ -146,10 +146,14 @@ def test_the_policy_turns_to_the_way_before_it_flies(config):
     # Facing south, the door behind: turn in place.
     d, _ = p.decide(0.0, (1.5, 2.0, math.pi), CLEAR, config)
     assert d is not None and d.vx == 0.0 and abs(d.yaw) > 0.2 and "turning" in d.reason
+    # The way for J_k (llm.memory: frontier): the side it turns to, degrees to 5, decimetres.
+    side, deg, dm = p.way.split()
+    assert side == ("right" if d.yaw > 0 else "left") and int(deg) > 35 and int(deg) % 5 == 0 and int(dm) > 0
     # Facing north, the door ahead: fly at it, no faster than the limit.
     d, _ = p.decide(0.5, (1.5, 2.0, 0.0), CLEAR, config)
     assert d is not None and 0.0 < d.vx <= float(config["limits"]["vxy"]) and abs(d.yaw) < 0.3
     assert "frontier" in d.reason
+    assert int(p.way.split()[1]) <= 35
 
 
 def test_the_policy_slows_when_the_front_is_near(config):
@@ -193,7 +197,7 @@ def test_a_frontier_without_progress_is_given_up(config):
 def test_no_position_no_decision(config):
     p = FrontierPolicy(config)
     d, why = p.decide(0.0, None, CLEAR, config)
-    assert d is None and "no local position" in why
+    assert d is None and "no local position" in why and p.way == "none"
     # Nothing seen yet (just airborne): all around is unknown, so it turns to look.
     d, why = p.decide(0.0, (0.0, 0.0, 0.0), CLEAR, config)
     assert d is not None and d.vx == 0.0 and d.yaw != 0.0
@@ -222,3 +226,10 @@ def test_the_status_it_reports_goes_over_the_bus(config):
     wire = msgspec.msgpack.encode(messages.Health(process="orchestrator", pid=1, info={"frontier": info}))
     back = msgspec.msgpack.decode(wire, type=messages.Health)
     assert back.info["frontier"] == info
+
+
+def test_the_way_says_the_bearing_to_five_degrees():
+    from dronesem.decide.frontier_policy import way_text
+
+    assert way_text(math.radians(2.0)) == "ahead 0"
+    assert way_text(math.radians(42.0)) == "right 40" and way_text(math.radians(-13.0)) == "left 15"

@@ -22,6 +22,11 @@ policy's; the pad approach takes over when the pad is seen, as with any policy.
   ``frontier_clearance_mm``, the plan is made again at ``TIGHT_M``.
 - **No position, or nothing left to explore:** ``decide`` returns None and the
   orchestrator asks the rule policy (its reason says why).
+- **The way, for the LLM** (``llm.memory: frontier``): after each decision
+  ``way`` says in a few words where it leads, J_k's ``way`` line: the side,
+  the degrees off the heading (to 5°) and the decimetres to the aim point
+  (``right 40 12``), ``look right 30`` while it faces a frontier it has
+  reached, ``none`` without a plan.
 """
 
 from __future__ import annotations
@@ -54,6 +59,12 @@ GIVE_UP_FOR_S = 60.0  # a given-up frontier is masked this long (of deciding): s
 BEAM_PERIOD_S = 0.1  # the beams go into the map at most this often
 
 
+def way_text(bearing_rad: float) -> str:
+    """A bearing as J_k's way says it: ``ahead 0``, ``right 40``, ``left 15`` (to 5°)."""
+    deg = 5 * round(math.degrees(bearing_rad) / 5)
+    return "ahead 0" if deg == 0 else f"{'right' if deg > 0 else 'left'} {abs(deg)}"
+
+
 class FrontierPolicy:
     def __init__(self, config: dict):
         self.config = config
@@ -66,6 +77,7 @@ class FrontierPolicy:
         self._last_now: float | None = None
         self.given_up = 0
         self._beams_at = -math.inf
+        self.way = "none"  # where the last decision led, for J_k (llm.memory: frontier)
 
     def info(self) -> dict:
         """For the status API: how much is mapped, what the plan is, what was given up."""
@@ -93,6 +105,7 @@ class FrontierPolicy:
         """A decision toward the nearest frontier, or (None, why) when there is none to fly to."""
         cfg = config or self.config
         oc, lim = cfg["orchestrator"], cfg["limits"]
+        self.way = "none"
         if pose is None:
             return None, "frontier: no local position from the flight controller"
         if self._last_now is not None:
@@ -116,6 +129,7 @@ class FrontierPolicy:
                 self._give_up(plan)
                 return self.decide(now, pose, adjusted, cfg, _looked + 1)
             yaw = max(-TURN_STEP_RAD, min(TURN_STEP_RAD, bearing))
+            self.way = "look " + way_text(bearing)
             return RuleDecision(0.0, 0.0, vz, yaw, f"frontier: looking at the unexplored edge "
                                 f"{math.degrees(bearing):+.0f}° ({plan.frontier_cells} cells)", target="front"), ""
         aim = self._aim(plan, (north, east))
@@ -123,6 +137,7 @@ class FrontierPolicy:
         bearing = math.atan2(right, fwd)
         dist = math.hypot(fwd, right)
         yaw_max = float(lim["yaw"])
+        self.way = f"{way_text(bearing)} {max(0, round(dist * 10))}"
         where = (f"frontier {plan.length_m:.1f} m away ({plan.frontier_cells} cells), aim {dist:.1f} m "
                  f"at {math.degrees(bearing):+.0f}°")
         if abs(bearing) > FACE_RAD or dist < 0.05:

@@ -48,7 +48,7 @@ from ..perception.calibration import camera_offset_fwd_m
 from .frontier_policy import FrontierPolicy
 from .near_memory import NearMemory
 from .pad_approach import PROGRESS_M, PadApproach, Sighting
-from .structured_input import MEMORY_FORMS, StructuredInput, build
+from .structured_input import MEMORY_FORMS, StructuredInput, build, with_way
 
 log = logging.getLogger("dronesem.orchestrator")
 
@@ -221,17 +221,22 @@ class Orchestrator(Node):
         self.vehicle = vehicle
         self.mission = mission
         self.rule = rule_policy.RulePolicy(config)  # holds the exploration state
-        # orchestrator.policy: frontier keeps a map of what it has seen (decide/frontier_map.py).
-        self.frontier = FrontierPolicy(config) if self.policy == "frontier" else None
-        self._rule_steps = 0  # rule decisions made (llm.memory: rule undoes one that never flew)
-        # A tap on every rule decision, called with (J_k, objects, decision): the
-        # DAgger data of the student's own flights (evaluation/dagger.py).
-        self.on_rule_decision: Callable[[StructuredInput, list, rule_policy.RuleDecision], None] | None = None
         # llm.memory: rule puts the rule policy's exploration state into J_k; the
         # policy then follows every decision, the LLM's too (see _decide).
+        # llm.memory: frontier puts the frontier map's way into J_k.
         self.memory = str(config["llm"].get("memory", "none"))
         if self.memory not in MEMORY_FORMS:
             raise ConfigError(f"llm.memory must be one of {', '.join(MEMORY_FORMS)}, got {self.memory!r}")
+        # orchestrator.policy: frontier (and the LLM with llm.memory: frontier) keeps a map of
+        # what it has seen (decide/frontier_map.py).
+        mapping = self.policy == "frontier" or (self.policy == "llm" and self.memory == "frontier")
+        self.frontier = FrontierPolicy(config) if mapping else None
+        self._rule_steps = 0  # rule decisions made (llm.memory: rule undoes one that never flew)
+        # Taps on every rule decision and, with llm.memory: frontier, every frontier decision,
+        # called with (J_k, objects, decision): the DAgger data of the student's own flights
+        # and the teacher's (evaluation/dagger.py).
+        self.on_rule_decision: Callable[[StructuredInput, list, rule_policy.RuleDecision], None] | None = None
+        self.on_frontier_decision: Callable[[StructuredInput, list, rule_policy.RuleDecision], None] | None = None
         self.approach = PadApproach(config)
         # What the camera saw beside the frame a moment ago (decide/near_memory.py), and the
         # frame it is measured from: half its side, and the sides' offset beyond its edge.
@@ -485,8 +490,8 @@ class Orchestrator(Node):
         if self.policy == "rule":
             self._publish_rule(j, objects, "rule", "")
             return
-        if self.frontier is not None:
-            d, why = self.frontier.decide(now, self._pose(), j.adjusted, self.config)
+        if self.policy == "frontier":
+            d, why, j = self._frontier_decide(now, j, objects)
             if d is None:
                 self._publish_rule(j, objects, "rule", why)
                 return
@@ -514,6 +519,9 @@ class Orchestrator(Node):
                 what = "late" if late > self.oc.llm_timeout_s else "busy"
                 self._publish_rule(j, objects, "fallback", f"LLM {what} ({late * 1000:.0f} ms)")
             return
+        if self.frontier is not None:
+            # The way the frontier map leads goes into J_k; its decision does not fly.
+            _, _, j = self._frontier_decide(now, j, objects)
         job = _Job(self._job_seq + 1, j, objects, now)
         if self.memory == "rule":
             # The exploration state moves on with this decision as the rule policy
@@ -524,6 +532,17 @@ class Orchestrator(Node):
         self._job_seq = job.seq
         log.debug("J_k %d:\n%s", self._job_seq, j.text)
         w.submit(job)
+
+    def _frontier_decide(self, now: float, j: StructuredInput, objects: list
+                         ) -> tuple[rule_policy.RuleDecision | None, str, StructuredInput]:
+        """The frontier policy's decision from J_k's clearances, why there is none, and J_k
+        with the way it leads (llm.memory: frontier; else J_k as it was)."""
+        d, why = self.frontier.decide(now, self._pose(), j.adjusted, self.config)
+        if self.memory == "frontier":
+            j = with_way(j, self.frontier.way, self.config)
+            if d is not None and self.on_frontier_decision is not None:
+                self.on_frontier_decision(j, objects, d)
+        return d, why, j
 
     def _rule_decide(self, j: StructuredInput, objects: list) -> rule_policy.RuleDecision:
         self._rule_steps += 1

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -144,13 +145,18 @@ def build(
     depth: Depth | None,
     config: dict,
     memory: str | None = None,
+    way: str | None = None,
 ) -> StructuredInput:
     """J_k from the newest messages (any may be None: the key stays, empty).
 
     ``memory`` (``llm.memory: rule``) is the exploration state the rule policy
     tracks from decision to decision (``RulePolicy.memory``): where in its wall
     following the drone is, which the readings of one moment do not show. It is
-    J_k's ``memory`` key (the compact form's ``mode`` line)."""
+    J_k's ``memory`` key (the compact form's ``mode`` line).
+
+    ``way`` (``llm.memory: frontier``) is the way to the nearest place not yet
+    seen on the frontier map (``FrontierPolicy.way``): J_k's ``way`` key and
+    line, which no reading of one moment holds either."""
     oc = config["orchestrator"]
     offsets = config["shield"]["offsets_mm"]
     stamps: list[float] = []
@@ -193,9 +199,18 @@ def build(
     data = {"detections": [detection_entry(o) for o in objs], "response": response}
     if memory:
         data[MEMORY] = memory
+    if way:
+        data[WAY] = way
     text = render(data, config["llm"].get("input", "paper"))
     return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps,
                            ahead=corridor.adjusted_ahead(depth, config) if ahead is not None else None)
+
+
+def with_way(j: StructuredInput, way: str, config: dict) -> StructuredInput:
+    """``j`` with the frontier map's way (``llm.memory: frontier``): the way is known
+    only once the frontier policy has read ``j``'s clearances."""
+    data = {**j.data, WAY: way}
+    return dataclasses.replace(j, data=data, text=render(data, config["llm"].get("input", "paper")))
 
 
 def dumps(data: dict) -> str:
@@ -210,8 +225,10 @@ INPUT_FORMS = ("compact", "paper")
 
 
 MEMORY = "memory"
+WAY = "way"
 # llm.memory: none (the paper's J_k) | rule (the rule policy's exploration state as J_k's memory)
-MEMORY_FORMS = ("none", "rule")
+# | frontier (the way to the nearest unexplored place on the frontier map, J_k's way)
+MEMORY_FORMS = ("none", "rule", "frontier")
 
 
 def _dm(metres: float | None) -> str:
@@ -229,6 +246,7 @@ def compact(data: dict) -> str:
         mode: follow right
         seen: table 20 ahead, sofa 36 ahead left
         depth: 35 35 33
+        way: right 40 12
         clear: 18 16 12 19 36 15
         mid: 1
 
@@ -237,7 +255,9 @@ def compact(data: dict) -> str:
     ``(up - down) / 2``, signed, ``-`` without both readings: a small model
     reads the one number the height rule needs instead of subtracting two;
     ``mode``, only with a ``memory`` key, is the exploration state: it changes
-    less often than what follows it.)
+    less often than what follows it; ``way``, only with a ``way`` key, is the
+    way to the nearest unexplored place: its side, degrees off the heading and
+    decimetres to the point flown to, ``FrontierPolicy.way``.)
     The IMU is left out: near hover it is gravity and sensor noise, it changes
     every frame (which would re-evaluate the lines after it), and nothing in
     the teacher's labels depends on it (docs/architecture.md §12)."""
@@ -251,6 +271,8 @@ def compact(data: dict) -> str:
     ahead = response.get("depth_ahead_m")
     if ahead:
         lines.append("depth: " + " ".join(_dm(v) for v in ahead))
+    if data.get(WAY):  # it changes with every turn: late, with the readings
+        lines.append(f"way: {data[WAY]}")
     clear = response.get("sensor_data") or {}
     # The sides' names are in the instructions, not here: the line is re-evaluated on every decision.
     lines.append("clear: " + " ".join(_dm(None if clear.get(key) is None else clear[key] / 1000.0)

@@ -17,6 +17,12 @@ is recorded with the J_k it was made from:
 - a fallback (the LLM late or its answer invalid) is a rule decision too and
   is recorded the same way.
 
+With ``llm.memory: frontier`` the frontier policy is the teacher instead: the
+orchestrator runs it beside every LLM submission (its map follows the
+flight) and puts the way it leads into J_k; its decision is the label. The
+teacher's own flights (``policy="frontier"``) are recorded the same way: the
+first round's data, before there is a student.
+
 The lines have the format of :mod:`.scenes` (``input``, ``label``, ``why``,
 ``objects``, ``world``, ``pose``, ``room``), so ``finetune_llm.py`` trains on
 them with the rule-led scenes (``scripts/dagger_llm.py`` writes both into one
@@ -30,19 +36,23 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..decide.structured_input import MEMORY
+from ..decide.structured_input import MEMORY, WAY
 from .scenes import rule_label, scene_line
-from .teacher import decimals_of
+from .teacher import Label, decimals_of, round_label
+
+TEACHER_OF = {"rule": "the rule policy", "frontier": "the frontier policy"}  # llm.memory -> who labels
 
 
 class DecisionTap:
-    """Records the rule policy's decisions of a running :class:`SyncTrial`'s
-    orchestrator as scene lines (``records``)."""
+    """Records the teacher's decisions of a running :class:`SyncTrial`'s
+    orchestrator as scene lines (``records``): the rule policy's, or with
+    ``llm.memory: frontier`` the frontier policy's."""
 
     def __init__(self, trial, world_name: str):
         self.trial = trial
         self.world_name = world_name
         self.decimals = decimals_of(trial.config)
+        self.frontier = trial.config["llm"].get("memory") == "frontier"
         self.records: list[dict] = []
         self.attached_to = None
 
@@ -50,26 +60,43 @@ class DecisionTap:
         """Hook the trial's current orchestrator (again after a restart)."""
         orch = self.trial.orch
         if orch is not None and orch is not self.attached_to:
-            orch.on_rule_decision = self._record
+            if self.frontier:
+                orch.on_frontier_decision = self._record_frontier
+            else:
+                orch.on_rule_decision = self._record
             self.attached_to = orch
 
     def _record(self, j, objects, d) -> None:
         if not j.data.get(MEMORY):
             raise ValueError("J_k carries no rule state: DAgger data needs llm.memory: rule and policy llm")
+        self._add(j, objects, rule_label(d, self.decimals, j.data[MEMORY]))
+
+    def _record_frontier(self, j, objects, d) -> None:
+        vx, vy, vz, yaw = round_label(d.vx, d.vy, d.vz, d.yaw, self.decimals)
+        self._add(j, objects, Label(vx, vy, vz, yaw, f"frontier {j.data[WAY]}"))
+
+    def _add(self, j, objects, label: Label) -> None:
         v = self.trial.sim.vehicle
         x, y = float(v.state.pos[0]), float(v.state.pos[1])
-        self.records.append(scene_line(j, rule_label(d, self.decimals, j.data[MEMORY]), objects, self.world_name,
-                                       self.trial.sim.plan, x, y, v.altitude, float(v.state.yaw)))
+        self.records.append(scene_line(j, label, objects, self.world_name, self.trial.sim.plan, x, y, v.altitude,
+                                       float(v.state.yaw)))
 
 
-def student_config(base: dict, world_path: str, seed: int) -> dict:
-    """The trial config of one DAgger flight: the LLM flies with the rule
-    policy's state in J_k, from the world's start (jittered by the seed)."""
+def student_config(base: dict, world_path: str, seed: int, memory: str = "rule", policy: str = "llm") -> dict:
+    """The trial config of one DAgger flight: the LLM flies with the teacher's
+    state in J_k (``memory``: ``rule`` or ``frontier``), from the world's start
+    (jittered by the seed); ``policy="frontier"``: the frontier policy itself
+    flies (the teacher's flights, ``memory`` frontier)."""
+    if memory not in TEACHER_OF:
+        raise ValueError(f"memory must be one of {', '.join(TEACHER_OF)}, got {memory!r}")
+    if policy not in ("llm", "frontier") or (policy == "frontier" and memory != "frontier"):
+        raise ValueError(f"policy {policy!r} with memory {memory!r}: the LLM flies with either memory, "
+                         "the frontier policy only with memory frontier")
     c = copy.deepcopy(base)
     c["sim"]["world"] = str(world_path)
     c["sim"]["seed"] = int(seed)
-    c["orchestrator"]["policy"] = "llm"
-    c["llm"]["memory"] = "rule"
+    c["orchestrator"]["policy"] = policy
+    c["llm"]["memory"] = memory
     return c
 
 
@@ -96,15 +123,19 @@ def fly(config: dict, max_s: float, world_name: str, backend=None) -> tuple[list
             rooms.append(r["room"])
     return tap.records, {"world": world_name, "scenes": len(tap.records), "landed": bool(rep.get("landed_on_pad")),
                          "rooms": rooms, "collisions": rep.get("collisions"),
-                         "llm_commands": int(counts.get("llm", 0)), "simulated_s": round(s.t, 1),
+                         "llm_commands": int(counts.get("llm", 0)),
+                         "frontier_commands": int(counts.get("frontier", 0)), "simulated_s": round(s.t, 1),
                          "wall_s": round(time.monotonic() - t0, 1)}
 
 
-def fly_generated(base: dict, world_seed: int, max_s: float, backend=None) -> tuple[list[dict], dict]:
-    """A student flight through the generated floor plan ``world_seed``
-    (``backend``: the LLM backend; default the config's, loaded by the trial)."""
+def fly_generated(base: dict, world_seed: int, max_s: float, backend=None, memory: str = "rule",
+                  policy: str = "llm") -> tuple[list[dict], dict]:
+    """A flight through the generated floor plan ``world_seed``, the student's or
+    (``policy="frontier"``) the teacher's (``backend``: the LLM backend; default
+    the config's, loaded by the trial)."""
     from ..sim import worldgen
 
     with tempfile.TemporaryDirectory(prefix="dronesem-dagger-") as tmp:
         path = worldgen.write(world_seed, Path(tmp) / f"world-{world_seed}.yaml")
-        return fly(student_config(base, str(path), world_seed), max_s, f"worldgen:{world_seed}", backend)
+        return fly(student_config(base, str(path), world_seed, memory, policy), max_s, f"worldgen:{world_seed}",
+                   backend)

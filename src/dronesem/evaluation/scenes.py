@@ -317,15 +317,21 @@ def read_jsonl(path: str | Path, on_bad=None) -> list[dict]:
 
 def memory_of(records: list[dict]) -> str:
     """The ``llm.memory`` a set of scenes was made for: ``rule`` when their J_k
-    carries the rule policy's state (``make_llm_dataset.py --teacher rule``), else
-    ``none``; ValueError for a set that mixes the two."""
-    from ..decide.structured_input import MEMORY
+    carries the rule policy's state (``make_llm_dataset.py --teacher rule``),
+    ``frontier`` when it carries the frontier map's way (``dagger_llm.py --memory
+    frontier``), else ``none``; ValueError for a set that mixes them."""
+    from ..decide.structured_input import MEMORY, WAY
 
-    with_memory = sum(bool(json.loads(r["input"]).get(MEMORY)) for r in records)
-    if with_memory and with_memory != len(records):
-        raise ValueError(f"{with_memory} of {len(records)} scenes carry the rule policy's state (a memory key): "
-                         "make the set with one --teacher")
-    return "rule" if with_memory else "none"
+    kinds: dict[str, int] = {}
+    for r in records:
+        j = json.loads(r["input"])
+        kind = "frontier" if j.get(WAY) else "rule" if j.get(MEMORY) else "none"
+        kinds[kind] = kinds.get(kind, 0) + 1
+    if len(kinds) > 1:
+        mix = ", ".join(f"{n} {k}" for k, n in sorted(kinds.items()))
+        raise ValueError(f"the scenes mix J_k forms ({mix}; rule: the rule policy's state, frontier: the "
+                         "frontier map's way): make the set with one teacher")
+    return next(iter(kinds), "none")
 
 
 # --- the paper's worked example -----------------------------------------------------------------

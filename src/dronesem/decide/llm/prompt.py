@@ -20,6 +20,7 @@ _INPUT = {
 - mode (when given): what the drone has been doing (following a wall, passing or turning into an opening, turning, seeking).
 - seen: objects the camera sees: name, distance, direction.
 - depth: free distance ahead on the left, centre and right of the image.
+- way (when given): the way to the nearest place not yet seen: left, right or ahead, degrees off the heading, distance to fly.
 - clear: free space around the drone, after the safety margin: up, down, left, right, front, back.
 - mid: how far the middle between floor and ceiling is above the drone (negative: below).""",
 }
