@@ -40,11 +40,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from dronesem.config import load_config, resolve_path  # noqa: E402
-from dronesem.evaluation.dagger import fly_generated  # noqa: E402
+from dronesem.evaluation.dagger import fly_generated, fly_world  # noqa: E402
 from dronesem.evaluation.scenes import read_jsonl, write_jsonl  # noqa: E402
 
 
-def _one(config: dict, seed: int, max_s: float, memory: str = "rule", policy: str = "llm"):
+def _one(config: dict, seed: int, max_s: float, memory: str = "rule", policy: str = "llm", world: str = ""):
+    if world:
+        return fly_world(config, world, seed, max_s, memory=memory, policy=policy)
     return fly_generated(config, seed, max_s, memory=memory, policy=policy)
 
 
@@ -65,6 +67,8 @@ def main(argv=None) -> int:
                     help="the teacher and J_k's state: the rule policy's mode, or the frontier map's way")
     ap.add_argument("--teacher-flies", action="store_true",
                     help="with --memory frontier: the frontier policy flies, not the LLM")
+    ap.add_argument("--world", default="", metavar="FILE",
+                    help="fly this floor plan --worlds times (the seeds jitter its start), not generated ones")
     ap.add_argument("--merge-only", action="store_true",
                     help="fly nothing: merge OUT/dagger.jsonl of an earlier run with --base")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
@@ -88,8 +92,13 @@ def main(argv=None) -> int:
         scenes = read_jsonl(out / "dagger.jsonl", _bad(out / "dagger.jsonl"))
         msg = f"{len(scenes)} DAgger scenes read from {out / 'dagger.jsonl'}"
     else:
+        world = ""
+        if args.world:
+            if not resolve_path(args.world).is_file():
+                ap.error(f"--world {args.world}: no such floor plan file")
+            world = args.world  # as given: the scenes name it, and the config resolves it
         scenes, flown = fly_all(config, seeds, args.max_s, args.jobs, out, args.memory,
-                                "frontier" if args.teacher_flies else "llm")
+                                "frontier" if args.teacher_flies else "llm", world)
         msg = f"{len(scenes)} DAgger scenes from {flown} of {len(seeds)} flights -> {out / 'dagger.jsonl'}"
         if not flown:
             print(msg, file=sys.stderr)
@@ -105,19 +114,19 @@ def _bad(where):
 
 
 def fly_all(config: dict, seeds: list[int], max_s: float, jobs: int, out: Path, memory: str = "rule",
-            policy: str = "llm") -> tuple[list[dict], int]:
+            policy: str = "llm", world: str = "") -> tuple[list[dict], int]:
     """One flight per seed; writes ``dagger.jsonl`` (in seed order) and
     ``flights.json``; returns the scenes and how many flights gave them."""
     records: dict[int, list[dict]] = {}
     flights: dict[int, dict] = {}
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(_one, config, s, max_s, memory, policy): s for s in seeds}
+        futures = {pool.submit(_one, config, s, max_s, memory, policy, world): s for s in seeds}
         for f in as_completed(futures):
             s = futures[f]
             try:
                 records[s], flights[s] = f.result()
             except Exception as e:  # noqa: BLE001 - one broken flight costs its scenes, not the run
-                flights[s] = {"world": f"worldgen:{s}", "error": f"{type(e).__name__}: {e}"}
+                flights[s] = {"world": world or f"worldgen:{s}", "error": f"{type(e).__name__}: {e}"}
                 print(f"world {s}: failed: {flights[s]['error']}", file=sys.stderr, flush=True)
                 continue
             print(f"world {s}: {json.dumps(flights[s])}", file=sys.stderr, flush=True)

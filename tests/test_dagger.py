@@ -68,13 +68,15 @@ def test_the_student_flies_and_the_rule_policy_labels_its_states(flight):
 @pytest.fixture(scope="module")
 def teacher_flight():
     base = load_config(None, ["mission.sync_s=5", "detector.ground_truth=true", "depth.ground_truth=true"])
-    return dagger.fly_generated(base, 40001, 30.0, memory="frontier", policy="frontier")
+    return dagger.fly_world(base, "configs/world.yaml", 0, 30.0, memory="frontier", policy="frontier")
 
 
 def test_the_frontier_policy_flies_and_labels_its_states_with_the_way(teacher_flight):
-    """The first round with the frontier teacher: it flies itself, and each of its
-    decisions is a scene whose J_k carries the way its map leads (no rule state)."""
+    """The first round with the frontier teacher: it flies itself (here the paper's
+    house, as for a held-out set), and each of its decisions is a scene whose J_k
+    carries the way its map leads (no rule state)."""
     records, summary = teacher_flight
+    assert summary["world"] == "configs/world.yaml" and {r["world"] for r in records} == {"configs/world.yaml"}
     assert summary["frontier_commands"] >= 10 and summary["llm_commands"] == 0
     assert len(records) >= summary["frontier_commands"] - 1  # every decision that flew, tapped
     for r in records:
@@ -106,7 +108,7 @@ def test_dagger_script_adds_the_flights_to_a_base_data_folder(tmp_path, monkeypa
     (base / "train.jsonl").write_text((base / "train.jsonl").read_text() + "{not json\n")
     write_jsonl(records[3:], base / "val.jsonl")
 
-    def one(config, seed, max_s, memory="rule", policy="llm"):  # a flight of five scenes per world
+    def one(config, seed, max_s, memory="rule", policy="llm", world=""):  # a flight of five scenes per world
         return [dict(r, world=f"worldgen:{seed}") for r in records], {"world": f"worldgen:{seed}"}
 
     monkeypatch.setattr(mod, "_one", one)
@@ -132,16 +134,24 @@ def test_dagger_script_adds_the_flights_to_a_base_data_folder(tmp_path, monkeypa
     assert "no train.jsonl there" in capsys.readouterr().err
     # The teacher's own flights, no base: the last world is the validation set.
     flown = []
-    monkeypatch.setattr(mod, "_one", lambda c, seed, m, memory, policy: flown.append((memory, policy)) or one(
-        c, seed, m))
+    monkeypatch.setattr(mod, "_one", lambda c, seed, m, memory, policy, world: flown.append(
+        (memory, policy, world)) or one(c, seed, m))
     alone = tmp_path / "alone"
     assert mod.main(["--out", str(alone), "--worlds", "3", "--val-worlds", "1", "--memory", "frontier",
                      "--teacher-flies"]) == 0
-    assert flown == [("frontier", "frontier")] * 3
+    assert flown == [("frontier", "frontier", "")] * 3
     assert len(read_jsonl(alone / "train.jsonl")) == 10 and len(read_jsonl(alone / "val.jsonl")) == 5
     with pytest.raises(SystemExit):
         mod.main(["--out", str(alone), "--teacher-flies"])
     assert "--teacher-flies needs --memory frontier" in capsys.readouterr().err
+    # A floor plan of one's own (the paper's house: a held-out set), flown as given.
+    flown.clear()
+    assert mod.main(["--out", str(tmp_path / "held"), "--worlds", "2", "--memory", "frontier", "--teacher-flies",
+                     "--world", "configs/world.yaml"]) == 0
+    assert flown == [("frontier", "frontier", "configs/world.yaml")] * 2
+    with pytest.raises(SystemExit):
+        mod.main(["--out", str(tmp_path / "held"), "--world", "configs/nowhere.yaml"])
+    assert "no such floor plan file" in capsys.readouterr().err
 
 
 class _InlinePool:

@@ -128,6 +128,13 @@ def fly(config: dict, max_s: float, world_name: str, backend=None) -> tuple[list
                          "wall_s": round(time.monotonic() - t0, 1)}
 
 
+def fly_world(base: dict, world_path: str, seed: int, max_s: float, backend=None, memory: str = "rule",
+              policy: str = "llm") -> tuple[list[dict], dict]:
+    """A flight through a floor plan file (the paper's house for a held-out set),
+    from its start jittered by ``seed``."""
+    return fly(student_config(base, world_path, seed, memory, policy), max_s, world_path, backend)
+
+
 def fly_generated(base: dict, world_seed: int, max_s: float, backend=None, memory: str = "rule",
                   policy: str = "llm") -> tuple[list[dict], dict]:
     """A flight through the generated floor plan ``world_seed``, the student's or
