@@ -650,3 +650,16 @@ def test_a_rule_label_reads_the_depth_corridor_as_the_orchestrator_does(config, 
     assert (label.vx, label.vy) == (round(with_corridor.vx, 1) + 0.0, round(with_corridor.vy, 1) + 0.0)
     assert label.yaw == round(with_corridor.yaw, 2) + 0.0
     assert ahead_from_record(line) == (150, 120) and ahead_from_record({"input": "{}"}) is None
+
+
+def test_the_frontier_held_out_set_is_the_paper_house_with_the_way():
+    """configs/eval/llm_heldout_frontier.jsonl (dagger_llm.py --memory frontier
+    --teacher-flies --world configs/world.yaml): the frontier policy's own flights
+    through the paper's house, each J_k with the way its map led and its decision
+    as the label; a set for an adapter used with llm.memory: frontier."""
+    from dronesem.evaluation.scenes import memory_of
+
+    scenes = read_jsonl("configs/eval/llm_heldout_frontier.jsonl")
+    assert len(scenes) >= 200 and {s["world"] for s in scenes} == {"configs/world.yaml"}
+    assert all(s["why"] == "frontier " + json.loads(s["input"])["way"] for s in scenes)
+    assert memory_of(scenes) == "frontier"
