@@ -137,12 +137,12 @@ def test_the_frontier_way_goes_in_after_depth_and_reads_back(bus_config):
     added once the frontier policy has read J_k's clearances; the compact form
     shows it just before the clearances, and the scene files' JSON renders the same."""
     bus_config["llm"]["input"] = "compact"
-    j = si.with_way(si.build(*paper_messages(), None, bus_config), "right 40 12", bus_config)
-    assert j.data["way"] == "right 40 12"
-    assert j.text.splitlines()[-3:] == ["way: right 40 12", "clear: 17 14 10 17 33 13", "mid: 2"]
+    j = si.with_way(si.build(*paper_messages(), None, bus_config), "turn right 40 12", bus_config)
+    assert j.data["way"] == "turn right 40 12"
+    assert j.text.splitlines()[-3:] == ["way: turn right 40 12", "clear: 17 14 10 17 33 13", "mid: 2"]
     assert si.render_text(si.dumps(j.data), "compact") == j.text
     bus_config["llm"]["input"] = "paper"
-    assert '"way":"right 40 12"' in si.with_way(si.build(None, None, None, None, bus_config), "right 40 12",
+    assert '"way":"turn right 40 12"' in si.with_way(si.build(None, None, None, None, bus_config), "turn right 40 12",
                                                  bus_config).text
 
 

@@ -147,13 +147,14 @@ def test_the_policy_turns_to_the_way_before_it_flies(config):
     d, _ = p.decide(0.0, (1.5, 2.0, math.pi), CLEAR, config)
     assert d is not None and d.vx == 0.0 and abs(d.yaw) > 0.2 and "turning" in d.reason
     # The way for J_k (llm.memory: frontier): the side it turns to, degrees to 5, decimetres.
-    side, deg, dm = p.way.split()
-    assert side == ("right" if d.yaw > 0 else "left") and int(deg) > 35 and int(deg) % 5 == 0 and int(dm) > 0
+    verb, side, deg, dm = p.way.split()
+    assert verb == "turn" and side == ("right" if d.yaw > 0 else "left") and int(deg) >= 35
+    assert int(deg) % 5 == 0 and int(dm) > 0
     # Facing north, the door ahead: fly at it, no faster than the limit.
     d, _ = p.decide(0.5, (1.5, 2.0, 0.0), CLEAR, config)
     assert d is not None and 0.0 < d.vx <= float(config["limits"]["vxy"]) and abs(d.yaw) < 0.3
     assert "frontier" in d.reason
-    assert int(p.way.split()[1]) <= 35
+    assert p.way.split()[0] == "fly" and int(p.way.split()[2]) <= 35
 
 
 def test_the_policy_slows_when_the_front_is_near(config):

@@ -23,10 +23,12 @@ policy's; the pad approach takes over when the pad is seen, as with any policy.
 - **No position, or nothing left to explore:** ``decide`` returns None and the
   orchestrator asks the rule policy (its reason says why).
 - **The way, for the LLM** (``llm.memory: frontier``): after each decision
-  ``way`` says in a few words where it leads, J_k's ``way`` line: the side,
-  the degrees off the heading (to 5°) and the decimetres to the aim point
-  (``right 40 12``), ``look right 30`` while it faces a frontier it has
-  reached, ``none`` without a plan.
+  ``way`` says in a few words where it leads, J_k's ``way`` line: whether it
+  turns in place first or flies on, the side, the degrees off the heading (to
+  5°) and the decimetres to the aim point (``turn right 40 12``, ``fly left 10
+  9``), ``look right 30`` while it faces a frontier it has reached, ``none``
+  without a plan. The verb is the 35° rule's outcome, which a small model
+  would otherwise have to learn from the rounded degrees.
 """
 
 from __future__ import annotations
@@ -137,10 +139,12 @@ class FrontierPolicy:
         bearing = math.atan2(right, fwd)
         dist = math.hypot(fwd, right)
         yaw_max = float(lim["yaw"])
-        self.way = f"{way_text(bearing)} {max(0, round(dist * 10))}"
+        way = f"{way_text(bearing)} {max(0, round(dist * 10))}"
+        self.way = "fly " + way
         where = (f"frontier {plan.length_m:.1f} m away ({plan.frontier_cells} cells), aim {dist:.1f} m "
                  f"at {math.degrees(bearing):+.0f}°")
         if abs(bearing) > FACE_RAD or dist < 0.05:
+            self.way = "turn " + way
             yaw = max(-TURN_STEP_RAD, min(TURN_STEP_RAD, bearing))
             return RuleDecision(0.0, 0.0, vz, max(-yaw_max, min(yaw_max, yaw)),
                                 f"frontier: turning to face the way ({where})", target="front"), ""

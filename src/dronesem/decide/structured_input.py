@@ -246,7 +246,7 @@ def compact(data: dict) -> str:
         mode: follow right
         seen: table 20 ahead, sofa 36 ahead left
         depth: 35 35 33
-        way: right 40 12
+        way: turn right 40 12
         clear: 18 16 12 19 36 15
         mid: 1
 
