@@ -145,18 +145,14 @@ def build(
     depth: Depth | None,
     config: dict,
     memory: str | None = None,
-    way: str | None = None,
 ) -> StructuredInput:
     """J_k from the newest messages (any may be None: the key stays, empty).
 
     ``memory`` (``llm.memory: rule``) is the exploration state the rule policy
     tracks from decision to decision (``RulePolicy.memory``): where in its wall
     following the drone is, which the readings of one moment do not show. It is
-    J_k's ``memory`` key (the compact form's ``mode`` line).
-
-    ``way`` (``llm.memory: frontier``) is the way to the nearest place not yet
-    seen on the frontier map (``FrontierPolicy.way``): J_k's ``way`` key and
-    line, which no reading of one moment holds either."""
+    J_k's ``memory`` key (the compact form's ``mode`` line). The frontier map's
+    way (``llm.memory: frontier``) is added by ``with_way``."""
     oc = config["orchestrator"]
     offsets = config["shield"]["offsets_mm"]
     stamps: list[float] = []
@@ -199,16 +195,15 @@ def build(
     data = {"detections": [detection_entry(o) for o in objs], "response": response}
     if memory:
         data[MEMORY] = memory
-    if way:
-        data[WAY] = way
     text = render(data, config["llm"].get("input", "paper"))
     return StructuredInput(data=data, text=text, adjusted=adjusted, src_stamps=stamps,
                            ahead=corridor.adjusted_ahead(depth, config) if ahead is not None else None)
 
 
 def with_way(j: StructuredInput, way: str, config: dict) -> StructuredInput:
-    """``j`` with the frontier map's way (``llm.memory: frontier``): the way is known
-    only once the frontier policy has read ``j``'s clearances."""
+    """``j`` with the frontier map's way (``llm.memory: frontier``, ``FrontierPolicy.way``):
+    J_k's ``way`` key and line, which no reading of one moment holds either. It is
+    known only once the frontier policy has read ``j``'s clearances."""
     data = {**j.data, WAY: way}
     return dataclasses.replace(j, data=data, text=render(data, config["llm"].get("input", "paper")))
 
@@ -256,8 +251,8 @@ def compact(data: dict) -> str:
     reads the one number the height rule needs instead of subtracting two;
     ``mode``, only with a ``memory`` key, is the exploration state: it changes
     less often than what follows it; ``way``, only with a ``way`` key, is the
-    way to the nearest unexplored place: its side, degrees off the heading and
-    decimetres to the point flown to, ``FrontierPolicy.way``.)
+    way to the nearest unexplored place: turn or fly, its side, degrees off the
+    heading and decimetres to the point flown to, ``FrontierPolicy.way``.)
     The IMU is left out: near hover it is gravity and sensor noise, it changes
     every frame (which would re-evaluate the lines after it), and nothing in
     the teacher's labels depends on it (docs/architecture.md §12)."""

@@ -38,9 +38,9 @@ from pathlib import Path
 
 from ..decide.structured_input import MEMORY, WAY
 from .scenes import rule_label, scene_line
-from .teacher import Label, decimals_of, round_label
+from .teacher import Label, decimals_of
 
-TEACHER_OF = {"rule": "the rule policy", "frontier": "the frontier policy"}  # llm.memory -> who labels
+MEMORIES = ("rule", "frontier")  # the llm.memory of a DAgger flight: its teacher labels
 
 
 class DecisionTap:
@@ -72,8 +72,7 @@ class DecisionTap:
         self._add(j, objects, rule_label(d, self.decimals, j.data[MEMORY]))
 
     def _record_frontier(self, j, objects, d) -> None:
-        vx, vy, vz, yaw = round_label(d.vx, d.vy, d.vz, d.yaw, self.decimals)
-        self._add(j, objects, Label(vx, vy, vz, yaw, f"frontier {j.data[WAY]}"))
+        self._add(j, objects, rule_label(d, self.decimals, j.data[WAY], "frontier"))
 
     def _add(self, j, objects, label: Label) -> None:
         v = self.trial.sim.vehicle
@@ -87,8 +86,8 @@ def student_config(base: dict, world_path: str, seed: int, memory: str = "rule",
     state in J_k (``memory``: ``rule`` or ``frontier``), from the world's start
     (jittered by the seed); ``policy="frontier"``: the frontier policy itself
     flies (the teacher's flights, ``memory`` frontier)."""
-    if memory not in TEACHER_OF:
-        raise ValueError(f"memory must be one of {', '.join(TEACHER_OF)}, got {memory!r}")
+    if memory not in MEMORIES:
+        raise ValueError(f"memory must be one of {', '.join(MEMORIES)}, got {memory!r}")
     if policy not in ("llm", "frontier") or (policy == "frontier" and memory != "frontier"):
         raise ValueError(f"policy {policy!r} with memory {memory!r}: the LLM flies with either memory, "
                          "the frontier policy only with memory frontier")

@@ -72,10 +72,11 @@ def object_record(o: DetectedObject) -> dict:
     return {k: d[k] for k in OBJECT_FIELDS}
 
 
-def rule_label(d, decimals: tuple, mode: str) -> Label:
-    """The label of a rule-policy decision ``d`` made from the state ``mode``."""
+def rule_label(d, decimals: tuple, mode: str, teacher: str = "rule") -> Label:
+    """The label of a decision ``d`` (a ``RuleDecision``) of the rule policy made from
+    the state ``mode``, or of the frontier policy (``teacher="frontier"``) from the way."""
     vx, vy, vz, yaw = round_label(d.vx, d.vy, d.vz, d.yaw, decimals)
-    return Label(vx, vy, vz, yaw, f"rule {mode}")
+    return Label(vx, vy, vz, yaw, f"{teacher} {mode}")
 
 
 def scene_line(j: StructuredInput, label: Label, objects, world: str, plan: FloorPlan, x: float, y: float,
