@@ -385,6 +385,13 @@ def test_older_depth_is_used_within_the_age_and_recorded(bus_config, yolo_confid
         frames.send(_frame(k + 1, 3000.0 + 0.2 * (k + 1)))  # frames 1, 2, ...: 0.2 s apart
 
     with Running(DetectorNode(cfg)) as node:
+        # A slow-joining depth subscription would leave the first frames without
+        # any depth at all, which is not what this test is about: wait for it.
+        deadline = time.monotonic() + 10.0
+        while not node.depths and time.monotonic() < deadline:
+            depth.send(_depth_msg(0, 3000.0, 1.5))
+            time.sleep(0.05)
+        assert node.depths, "the depth subscription never connected"
         got = [m for m in _collect(sub, 8, feed=feed) if m.objects]
     for s in (frames, depth, sub):
         s.close()
