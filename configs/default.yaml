@@ -51,6 +51,9 @@ depth:
   rate_hz: 4.0
   conversion: auto          # auto (tof-local for a metric network, tof-fit for a relative one) | tof-local (a metric network's metres rescaled by the front ToF near the beam's depth) | tof-fit (disparity scale and shift fitted to the front ToF) | affine | model (a metric network's own metres)
   floor_clamp: true         # cut the network's depth to the floor's where it says farther: nothing below the horizon lies beyond the floor (camera height from the down ToF)
+  geometry: auto            # auto (walls in mode sim with the depth network, none elsewhere) | none | floor (floor pixels on the floor plane) | walls (and walls at their floor contact's range): which pixels are floor and wall from depth.surface_model (perception/surface_geometry.py)
+  surface_model: auto       # the surface network (scripts/train_surface.py); auto: models/surface-unet-sim.pt in mode sim, models/surface-unet.pt otherwise
+  surface_min_prob: 0.5     # a pixel the surface network is less sure of than this keeps the depth network's depth
   affine_scale: 3.0         # metres = affine_scale * (1 - normalised) + affine_offset
   affine_offset: 0.3
   region: median            # point | median | mean | min

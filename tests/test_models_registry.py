@@ -26,10 +26,11 @@ def cfg(tmp_path: Path, *sets: str) -> dict:
 def test_every_role_is_listed_with_its_key():
     c = load_config()
     rows = {s.role: s for s in models.statuses(c)}
-    assert list(rows) == ["llm", "llm_adapter", "detector", "depth", "vlm", "vlm_mmproj"]
+    assert list(rows) == ["llm", "llm_adapter", "detector", "depth", "depth_surface", "vlm", "vlm_mmproj"]
     assert rows["llm_adapter"].config_key == "llm.lora"
     assert rows["detector"].config_key == "detector.model"
     assert rows["depth"].config_key == "depth.model"
+    assert rows["depth_surface"].config_key == "depth.surface_model"
     assert rows["vlm_mmproj"].config_key == "vlm.mmproj"
 
 

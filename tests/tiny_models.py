@@ -245,3 +245,24 @@ def smolvlm(root: Path) -> tuple[Path, Path]:
     _smolvlm_mmproj(mmproj, 32, 1)
     _cache["smolvlm"] = (model, mmproj)
     return model, mmproj
+
+
+def surface_net(root: Path) -> Path:
+    """A tiny surface U-Net (perception/surface_net.py) with random weights, saved in
+    the file format the depth process loads."""
+    if "surface" in _cache and _cache["surface"].is_file():
+        return _cache["surface"]
+    import torch
+
+    from dronesem.perception import surface_net as sn
+
+    torch.manual_seed(0)
+    widths = (4, 8)
+    path = root / "tiny-surface-unet.pt"
+    net = sn.build(widths).eval()
+    with torch.no_grad():  # floor or wall everywhere (which one from the random weights): geometry to do
+        net.head.bias.fill_(-20.0)
+        net.head.bias[1] = net.head.bias[3] = 0.0
+    sn.save(net, path, widths=widths)
+    _cache["surface"] = path
+    return path

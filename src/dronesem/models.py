@@ -106,6 +106,20 @@ ROLES: dict[str, Role] = {
             "python scripts/train_depth.py (models/README.md)",
         ),
         Role(
+            "depth_surface",
+            "depth.surface_model",
+            "file",
+            standin="the depth network's map as it is (no floor or wall geometry)",
+            standin_sim_only=False,
+            how_to_get="train one on your own labelled frames with python scripts/train_surface.py, "
+            "or set depth.geometry: none",
+            description="surface network for depth by geometry (floor and walls; perception/surface_net.py)",
+            sim_default="models/surface-unet-sim.pt",
+            default="models/surface-unet.pt",
+            sim_how_to_get="it ships in models/ (git); to retrain: python scripts/make_dataset.py and "
+            "python scripts/train_surface.py (models/README.md)",
+        ),
+        Role(
             "vlm",
             "vlm.model",
             "file",
@@ -257,6 +271,8 @@ def status(config: dict, role: str) -> ModelStatus:
     if r.name == "llm" and present and quant != "as-is":
         note = f"{note}; " if note else ""
         note += f"computed as {quant} (llm.quant: converted once into llm.cache_dir)"
+    if r.name == "depth_surface":
+        in_use, note = _surface_in_use(config, sim, in_use, note)
     if sim and standin and r.ground_truth_key and _get(config, r.ground_truth_key) is True:
         in_use = "standin"  # asked for: the simulator's ground truth, whatever weights are there
         note = f"{r.ground_truth_key}: true"
@@ -272,6 +288,22 @@ def status(config: dict, role: str) -> ModelStatus:
         r.description,
         note,
     )
+
+
+def _surface_in_use(config: dict, sim: bool, in_use: str, note: str) -> tuple[str, str]:
+    """The surface network is loaded only when depth.geometry asks for it and a depth
+    network (not the simulator's map) makes the depth."""
+    from .perception.surface_geometry import mode_for
+
+    try:
+        geometry = mode_for(str(_get(config, "depth.geometry", "auto")), sim)
+    except ValueError as e:
+        return "standin", str(e)
+    if sim and _get(config, "depth.ground_truth") is True:
+        return "standin", "depth.ground_truth: true (the simulator's map needs no geometry)"
+    if geometry == "none":
+        return "standin", "depth.geometry none"
+    return in_use, note
 
 
 def statuses(config: dict) -> list[ModelStatus]:

@@ -14,7 +14,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "models",
         help="list model roles, where their weights are looked for and what is in use",
-        description="List each model role (llm, llm_adapter, detector, depth, vlm, vlm_mmproj), the config key "
+        description="List each model role (llm, llm_adapter, detector, depth, depth_surface, vlm, vlm_mmproj), the config key "
         "and path it looks at, whether the weights are there, the stand-in used when they are not, "
         "and how to get them.",
     )

@@ -78,6 +78,9 @@ def register(subparsers) -> None:
     p.add_argument("--frames", type=int, default=0, help="only the first N frames (0: all)")
     p.add_argument("--no-detector", action="store_true", help="skip the detector and the sizes")
     p.add_argument("--no-depth", action="store_true", help="skip the depth network (sizes use the true depth)")
+    p.add_argument("--surface", choices=("net", "truth"), default="net",
+                   help="where depth.geometry's floor and wall labels come from: the surface network "
+                        "(depth.surface_model, as the depth process) or the renderer's (the method's bound)")
     p.add_argument("--live", type=float, default=0.0, metavar="S",
                    help="listen S seconds to a running system for the latency table")
     p.add_argument("--record", metavar="LOG", help="read the latency table from a `dronesem record` log")
@@ -330,11 +333,14 @@ def shield_reads(metres: np.ndarray, gt: np.ndarray, K: np.ndarray, pitch_deg: f
                 scan.add(p, t)
 
 
-def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
-    """The depth network through the depth process's conversion, flight by flight."""
+def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False, surface=None,
+               geometry: str = "none") -> tuple[dict, dict[str, np.ndarray]]:
+    """The depth network through the depth process's conversion, flight by flight;
+    then, with ``geometry`` on, its floor and walls put by geometry from the labels of
+    ``surface`` (a SurfaceNet, or "truth": the renderer's)."""
     import cv2
 
-    from ..perception import depth_metric, ground
+    from ..perception import depth_metric, ground, surface_geometry
     from ..perception.calibration import camera_pitch_deg
     from ..sim import dataset
 
@@ -349,6 +355,7 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
     metric = bool(getattr(model, "metric", False))
     conv = depth_metric.Converter(dcfg, metric=metric)
     cuts: list[float] = []  # the share of each map cut to the floor (depth.floor_clamp)
+    placed: dict[str, list[float]] = {}  # the share of each map put by geometry, floor and wall
     for seq in dataset.iter_sequences(items, meta):
         prev = None
         conv.fit.reset()  # each held-out flight starts without a fit, as the depth process does
@@ -379,6 +386,17 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
                 metres, cut = ground.clamp_at_height(metres, fy, cy, floor.height_m(k * FRAME_DT_S), pitch)
                 if cut is not None:
                     cuts.append(cut)
+            if geometry != "none":
+                if surface == "truth":
+                    labels = dataset.read_surface(it.surface, gt.shape) if it.surface is not None else None
+                else:
+                    labels = surface(bgr, metres.shape, float(dcfg["surface_min_prob"]))
+                if labels is not None:
+                    metres, shares = surface_geometry.apply(metres, labels, K, w, h, floor.height_m(k * FRAME_DT_S),
+                                                            pitch, geometry)
+                    if shares:
+                        for key_, v_ in shares.items():
+                            placed.setdefault(key_, []).append(v_)
             if keep_maps:
                 maps[it.name] = metres
             valid = (gt >= DEPTH_RANGE[0]) & (gt <= DEPTH_RANGE[1])
@@ -417,6 +435,9 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False) -> tuple[
         "head": "metric" if metric else "relative", "tof_fit_fallback_frames": fallbacks,
         "floor_clamp": bool(dcfg["floor_clamp"]),
         "floor_cut_share": round(float(np.mean(cuts)), 4) if cuts else None,
+        "geometry": {"mode": geometry, "surface": None if geometry == "none" else
+                     ("truth" if surface == "truth" else getattr(surface, "path", "net")),
+                     **{f"{k_}_share": round(float(np.mean(v_)), 4) for k_, v_ in placed.items()}},
         "ms_per_frame": round(float(np.median(ms)), 1) if ms else None,
         "vs_truth": acc.result(), "vs_truth_aligned_per_frame": acc_aligned.result(),
         "vs_tof": acc_tof.result(), "tof_vs_truth": acc_tof_truth.result(),
@@ -580,9 +601,26 @@ def _ensure_data(root: Path, log) -> None:
     dataset.write_data_yaml(root, ["val"])
 
 
+def _geometry(config: dict, surface_source: str, log) -> tuple[str, object]:
+    """depth.geometry as the depth process resolves it, and the labels' source."""
+    from .. import models
+    from ..perception.surface_geometry import mode_for
+    from ..perception.surface_net import SurfaceNet
+
+    geometry = mode_for(str(config["depth"]["geometry"]), sim=True)
+    if geometry == "none" or surface_source == "truth":
+        return geometry, "truth"
+    st = models.status(config, "depth_surface")
+    if st.in_use != "model":
+        log(f"depth.geometry {geometry}, but no surface network ({st.note or st.path}): the depth network's map")
+        return "none", None
+    log(f"surface network {st.path}")
+    return geometry, SurfaceNet(st.path, int(config["depth"]["threads"]))
+
+
 def evaluate(config: dict, data: str | Path, detector: str | None = None, depth: str | None = None,
              frames: int = 0, do_detector: bool = True, do_depth: bool = True, live_s: float = 0.0,
-             record: str | None = None, log=print) -> dict:
+             record: str | None = None, log=print, surface_source: str = "net") -> dict:
     from .. import models
     from ..config import resolve_path
     from ..perception.priors import Priors
@@ -611,7 +649,8 @@ def evaluate(config: dict, data: str | Path, detector: str | None = None, depth:
 
         log(f"depth {path} on {len(items)} frames")
         model = DepthAnything(path, int(config["depth"]["input_size"]), "cpu", int(config["depth"]["threads"]))
-        res, maps = eval_depth(model, items, meta, config, keep_maps=True)
+        geometry, surface = _geometry(config, surface_source, log)
+        res, maps = eval_depth(model, items, meta, config, keep_maps=True, surface=surface, geometry=geometry)
         out["depth"] = {"model": str(path), "input_size": int(config["depth"]["input_size"]), **res}
     out["sizes"] = {"depth": f"network, {out['depth']['conversion']}" if maps else "simulator truth",
                     "boxes": "detector" if det is not None else "true boxes",
@@ -643,6 +682,10 @@ def format_table(r: dict) -> str:
                       f"{dp['frames']} frames, pixels {dp['range_m'][0]}-{dp['range_m'][1]} m, "
                       f"{dp['tof_fit_fallback_frames']} frames without a ToF fit)",
                   f"  {'against':<34} {'MAE cm':>7} {'RMSE cm':>8} {'d<1.25':>7} {'r':>7} {'r 30 bins':>9}"]
+        g = dp.get("geometry") or {}
+        if g.get("mode", "none") != "none":
+            lines.insert(-1, f"  geometry {g['mode']} (labels: {g['surface']}): floor {g.get('floor_share', 0):.1%} "
+                             f"and wall {g.get('wall_share', 0):.1%} of the pixels put by it")
         for key, label in (("vs_truth", "simulator depth (as run)"),
                            ("vs_truth_aligned_per_frame", "simulator depth (aligned per frame)"),
                            ("vs_tof", "front ToF (map at the beam)"), ("tof_vs_truth", "ToF itself vs truth")):
@@ -717,7 +760,7 @@ def cmd_perception(args) -> int:
     log = (lambda m: print(m, file=sys.stderr)) if args.json else print
     try:
         r = evaluate(config, args.data, args.detector, args.depth, args.frames, not args.no_detector,
-                     not args.no_depth, args.live, args.record, log=log)
+                     not args.no_depth, args.live, args.record, log=log, surface_source=args.surface)
     except (FileNotFoundError, ValueError, RuntimeError) as e:
         print(f"dronesem eval perception: {e}", file=sys.stderr)
         return 2

@@ -29,7 +29,8 @@ from ..blobs import decode_jpeg, sim_depth
 from ..bus import Publisher, SubMaster, Subscriber
 from ..messages import Depth, Frame, SimFrame
 from ..node import Node
-from . import corridor, depth_metric, ground
+from . import corridor, depth_metric, ground, surface_geometry
+from .surface_net import SurfaceLoadError, SurfaceNet
 from .calibration import FrameCameras, camera_pitch_deg
 
 DTYPES = ("float16", "float32")
@@ -147,6 +148,12 @@ class DepthNode(Node):
         self.tof_history: collections.deque[tuple[float, int | None]] = collections.deque(maxlen=256)
         self.floor = ground.FloorWindow.from_config(config)
         self.floor_cut: float | None = None  # the share of the last map cut to the floor (None: not applied)
+        self.geometry = surface_geometry.mode_for(str(d["geometry"]), config.get("mode") == "sim")
+        self.min_prob = float(d["surface_min_prob"])
+        if not 0.0 <= self.min_prob < 1.0:
+            raise ValueError(f"depth.surface_min_prob {self.min_prob}: use a share in [0, 1) (0.5 by default)")
+        self.surface: SurfaceNet | None = None
+        self.last_geometry: dict | None = None  # the shares of the last map put by geometry
         self.last_range: tuple[float, float] | None = None
 
     # --- setup -----------------------------------------------------------------------------
@@ -168,6 +175,7 @@ class DepthNode(Node):
                 "threads": int(self.cfg["threads"]),
                 "head": "metric" if self.model.metric else "relative",
             }
+            self._load_surface()
         elif st.in_use == "standin":
             self.standin = True
             self.log.warning("%s", st.line)
@@ -179,6 +187,24 @@ class DepthNode(Node):
         self.sm = self.submaster(topics, self._sm)
         if self.standin:
             self.sim_sub = self.subscriber("sim_camera", self._sim_sub)
+
+    def _load_surface(self) -> None:
+        """The surface network for depth.geometry; without its file the depth network's
+        map is used as it is (said once, and in info)."""
+        st = models.status(self.config, "depth_surface")
+        if self.geometry == "none":
+            return
+        if st.in_use != "model":
+            self.log.warning("depth.geometry %s but no surface network: %s (%s)", self.geometry, st.note or
+                             f"{st.path} missing", st.how_to_get)
+            self.geometry = "none"
+            self.info["geometry"] = {"mode": "none", "why": f"no surface network at {st.path}"}
+            return
+        try:
+            self.surface = SurfaceNet(st.path, int(self.cfg["threads"]))
+        except SurfaceLoadError as e:
+            raise models.ModelLoadError("depth_surface", str(e)) from e
+        self.info["geometry"] = {"mode": self.geometry, "surface_model": st.path}
 
     # --- metres, in one place -------------------------------------------------------------
     def _take_sensors(self) -> None:
@@ -245,6 +271,18 @@ class DepthNode(Node):
         sy = metres.shape[0] / float(frame.height or metres.shape[0])
         out, self.floor_cut = ground.clamp_at_height(metres, float(K[1][1]) * sy, float(K[1][2]) * sy,
                                                      self.floor.height_m(frame.src_stamp), self.pitch_deg)
+        return out
+
+    def by_geometry(self, bgr: np.ndarray, metres: np.ndarray, frame: Frame) -> np.ndarray:
+        """Floor and wall pixels where geometry puts them (``depth.geometry``,
+        perception/surface_geometry.py), the camera's height from the down ToF."""
+        self.last_geometry = None
+        if self.surface is None:
+            return metres
+        labels = self.surface(bgr, metres.shape, self.min_prob)
+        out, self.last_geometry = surface_geometry.apply(
+            metres, labels, self.camera_for(frame).K, frame.width or bgr.shape[1], frame.height or bgr.shape[0],
+            self.floor.height_m(frame.src_stamp), self.pitch_deg, self.geometry)
         return out
 
     def _level_points(self, metres: np.ndarray, frame: Frame):
@@ -321,6 +359,7 @@ class DepthNode(Node):
             "conversion": msg.conversion,
             "note": self.last_conversion if self.last_conversion != msg.conversion else "",
             "floor_cut": None if self.floor_cut is None else round(self.floor_cut, 3),
+            "geometry": None if self.last_geometry is None else {k: round(v, 3) for k, v in self.last_geometry.items()},
         }
         if msg.conversion == "tof-local":
             self.info["depth"]["tof_ratio"] = round(float(self.last_scale), 4)
@@ -371,6 +410,7 @@ class DepthNode(Node):
         assert self.model is not None
         raw = self.model(img)
         md = self.to_metres(raw, frame)
+        md.metres = self.by_geometry(img, md.metres, frame)
         self.last_conversion = md.note or md.conversion
         self.last_scale = md.scale
         return self._message(frame, md.metres, md.kind, md.conversion, False)

@@ -1,0 +1,129 @@
+"""Depth from what each pixel shows: the floor plane, and walls standing on it.
+
+The simulator's walls are flat colour: a depth network sees nothing on them but
+their edges, and reads them worst (two thirds of its error, README "Where the
+31 cm come from"). Their depth follows from geometry once it is known which
+pixels are floor and which are wall:
+
+- a floor pixel lies on the floor plane: its depth along the camera axis is
+  ``H / (y_n cos(phi) + sin(phi))`` at its row (perception/ground.py), H the
+  camera's height from the down ToF, phi its downward tilt;
+- a wall pixel stands on the floor where the wall meets it. Walls are vertical,
+  so a wall pixel's horizontal range from the camera is that of the floor
+  contact below it. In each image column, a run of wall pixels that begins right
+  above a floor pixel takes the range of that contact; a wall seen above an
+  object (its contact hidden) keeps the network's depth.
+
+The per-pixel labels come from a small segmentation network
+(perception/surface_net.py) or, in ``dronesem eval perception --surface truth``,
+from the renderer (the bound of the method).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .ground import FloorView, floor_depth_rows
+
+# dataset.SURFACES' indices (sim/dataset.py): the labels a surface map holds.
+FLOOR, CEILING, WALL = 1, 2, 3
+
+
+def _to_vertical_lines(h: int, w: int, cx: float, cy: float, fy: float, down_rad: float):
+    """For a camera tilted down, the world's vertical lines meet below the image, at
+    the nadir (cx, cy + fy cot(phi)): the column index j of a "vertical-line" grid
+    whose column j runs from pixel (j, last row) towards it. Returns, per grid cell,
+    the image column it samples (``u_of``), and per image pixel its grid column
+    (``j_of``); None when the camera is level enough for columns to be vertical."""
+    if down_rad < 1e-3:
+        return None
+    vn = cy + fy / math.tan(down_rad)
+    ref = h - 1.0
+    v = np.arange(h, dtype=np.float64)[:, None]
+    cols = np.arange(w, dtype=np.float64)[None, :]
+    u_of = cx + (cols - cx) * (vn - v) / (vn - ref)
+    j_of = cx + (cols - cx) * (vn - ref) / (vn - v)
+    return u_of, j_of
+
+
+def _remap(a: np.ndarray, cols: np.ndarray, nan: bool = False) -> np.ndarray:
+    """``a`` sampled at (row, cols[row, k]) by the nearest pixel; outside: 0 (nan)."""
+    import cv2
+
+    h, w = a.shape
+    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    src = a.astype(np.float32)
+    fill = float("nan") if nan else 0.0
+    return cv2.remap(src, cols.astype(np.float32), rows.astype(np.float32), cv2.INTER_NEAREST,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+
+
+def floor_and_walls(metres: np.ndarray, surface: np.ndarray, fx: float, fy: float, cx: float, cy: float,
+                    view: FloorView, walls: bool = True, max_m: float = 8.0) -> tuple[np.ndarray, dict]:
+    """The map with floor pixels on the floor plane and wall pixels at their floor
+    contact's range; and the share of pixels each replaced. ``surface`` holds the
+    SURFACES index of every pixel of ``metres`` (same shape)."""
+    if surface.shape != metres.shape:
+        raise ValueError(f"surface map {surface.shape} does not match the depth map {metres.shape}")
+    h, w = metres.shape
+    out = metres.astype(np.float32, copy=True)
+    floor_rows = floor_depth_rows(h, fy, cy, view)  # inf at and above the horizon
+    floor = (surface == FLOOR) & np.isfinite(floor_rows)[:, None] & (floor_rows <= max_m)[:, None]
+    out[floor] = np.broadcast_to(floor_rows[:, None], (h, w))[floor]
+    stats = {"floor": float(floor.mean()), "wall": 0.0}
+    if not walls:
+        return out, stats
+    rect = _to_vertical_lines(h, w, cx, cy, fy, view.down_rad)
+    if rect is None:  # a level camera: image columns are vertical lines already
+        u_of = np.broadcast_to(np.arange(w, dtype=np.float64)[None, :], (h, w))
+        wall, fl = surface == WALL, floor
+    else:
+        u_of, j_of = rect
+        wall = _remap(surface == WALL, u_of) > 0
+        fl = _remap(floor, u_of) > 0
+    hz = np.sqrt((math.cos(view.down_rad) - (np.arange(h)[:, None] - cy) / fy * math.sin(view.down_rad)) ** 2
+                 + ((u_of - cx) / fx) ** 2)
+    z = np.full((h, w), np.nan, np.float32)
+    contact = np.full(w, np.nan)  # per column: the horizontal range of the floor under the wall run
+    for v in range(h - 1, -1, -1):  # bottom-up: a wall run inherits the floor pixel just below it
+        contact = np.where(fl[v], floor_rows[v] * hz[v], np.where(wall[v], contact, np.nan))
+        ok = wall[v] & np.isfinite(contact)
+        z[v, ok] = contact[ok] / hz[v, ok]
+    if rect is not None:
+        z = _remap(z, j_of, nan=True)
+    placed = (surface == WALL) & np.isfinite(z)
+    out[placed] = z[placed]
+    stats["wall"] = float(placed.mean())
+    return out, stats
+
+
+# depth.geometry: auto is walls with a depth network in mode sim (the surface
+# network is trained on the simulator's renders), none elsewhere.
+MODES = ("auto", "none", "floor", "walls")
+
+
+def mode_for(configured: str, sim: bool) -> str:
+    """The geometry ``depth.geometry`` asks for, ``auto`` resolved."""
+    if configured not in MODES:
+        raise ValueError(f"depth.geometry {configured!r}: use one of {', '.join(MODES)}")
+    if configured == "auto":
+        return "walls" if sim else "none"
+    return configured
+
+
+def apply(metres: np.ndarray, surface: np.ndarray, K, image_w: float, image_h: float,
+          height_m: float | None, pitch_deg: float, mode: str) -> tuple[np.ndarray, dict | None]:
+    """The depth process's and ``eval perception``'s one way to put a metric map's
+    floor and walls where geometry says: ``K`` the camera at the image's size (the
+    map may be smaller), the camera ``height_m`` over the floor from the down ToF.
+    The map as it is, and no stats, with the mode none or the height unknown."""
+    if mode == "none" or height_m is None:
+        return metres, None
+    h, w = metres.shape
+    sx, sy = w / float(image_w or w), h / float(image_h or h)
+    fx, fy = float(K[0][0]) * sx, float(K[1][1]) * sy
+    cx, cy = float(K[0][2]) * sx, float(K[1][2]) * sy
+    view = FloorView(float(height_m), math.radians(pitch_deg))
+    return floor_and_walls(metres, surface, fx, fy, cx, cy, view, walls=mode == "walls")

@@ -1,0 +1,233 @@
+"""Depth by geometry (perception/surface_geometry.py) on a scene whose true depth is
+known in closed form, the surface network's file format and its errors, and the
+depth process with the geometry on, over real sockets."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from dronesem import models
+from dronesem.blobs import depth_map
+from dronesem.bus import Publisher, Subscriber
+from dronesem.config import load_config
+from dronesem.messages import Frame, Sensors, Tof
+from dronesem.perception import surface_geometry as G
+from dronesem.perception import surface_net
+from dronesem.perception.depth_node import DepthNode
+from dronesem.perception.ground import FloorView
+from dronesem.sim.dataset import SURFACES
+from node_thread import Running
+
+import tiny_models
+
+FRAMES = sorted((Path(__file__).parent / "data" / "frames").glob("*.jpg"))
+H, W, FX, FY, CX, CY = 240, 320, 207.8461, 207.8461, 160.0, 120.0
+CAM_H, PITCH = 0.9, math.radians(10.0)
+
+
+def _room(wall_fwd_m: float = 2.5, box=None):
+    """A camera CAM_H over the floor, tilted down PITCH, facing a wall ``wall_fwd_m``
+    ahead (a plane perpendicular to the heading): the true depth of every pixel and
+    its surface label. ``box`` (u0, u1, v0, v1): pixels of an object 1 m ahead."""
+    v = (np.arange(H)[:, None] - CY) / FY
+    xn = np.broadcast_to((np.arange(W)[None, :] - CX) / FX, (H, W))
+    down = v * math.cos(PITCH) + math.sin(PITCH)
+    fwd = math.cos(PITCH) - v * math.sin(PITCH)
+    z_floor = np.where(down > 1e-6, CAM_H / np.maximum(down, 1e-6), np.inf)
+    z_wall = wall_fwd_m / fwd
+    floor = np.broadcast_to(z_floor < z_wall, (H, W))
+    depth = np.where(floor, np.broadcast_to(z_floor, (H, W)), np.broadcast_to(z_wall, (H, W))).astype(np.float32)
+    surf = np.where(floor, G.FLOOR, G.WALL).astype(np.uint8)
+    if box is not None:
+        u0, u1, v0, v1 = box
+        surf[v0:v1, u0:u1] = SURFACES.index("object")
+        depth[v0:v1, u0:u1] = 1.0
+    assert xn.shape == depth.shape
+    return depth, surf
+
+
+def test_floor_and_walls_come_out_at_their_true_depth():
+    """From a map wrong everywhere (1.7 m), floor pixels land on the floor plane and
+    wall pixels at the wall, to 1 %, across the whole image, its corners included
+    (the world's vertical lines converge under a tilted camera)."""
+    true, surf = _room()
+    wrong = np.full_like(true, 1.7)
+    out, shares = G.floor_and_walls(wrong, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    fl, wl = surf == G.FLOOR, surf == G.WALL
+    assert fl.any() and wl.any()
+    assert np.allclose(out[fl], true[fl], rtol=1e-3)
+    placed = wl & (out != 1.7)
+    assert placed.mean() > 0.97 * wl.mean(), "nearly every wall pixel stands on a visible contact"
+    assert np.allclose(out[placed], true[placed], rtol=0.01)
+    assert shares["floor"] == pytest.approx(fl.mean()) and shares["wall"] == pytest.approx(placed.mean())
+
+
+def test_a_wall_whose_contact_is_hidden_keeps_the_networks_depth():
+    """The wall straight above an object has no floor contact in view: it keeps the
+    map's depth (the network's), and the object is never touched."""
+    true, surf = _room(box=(140, 180, 110, 180))
+    wrong = np.full_like(true, 1.7)
+    out, _ = G.floor_and_walls(wrong, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    assert np.all(out[110:180, 140:180] == 1.7), "the object keeps the map's depth"
+    above = out[60:100, 150:170]  # wall above the object, its contact behind it
+    assert surf[60:100, 150:170].min() == G.WALL and np.all(above == 1.7)
+    beside = (surf == G.WALL) & (np.arange(W)[None, :] < 100)
+    placed = beside & (out != 1.7)
+    assert placed.sum() > 0.95 * beside.sum() and np.allclose(out[placed], true[placed], rtol=0.01)
+
+
+def test_floor_only_and_off_and_unknown_height():
+    true, surf = _room()
+    wrong = np.full_like(true, 1.7)
+    K = [[FX, 0, CX], [0, FY, CY], [0, 0, 1]]
+    out, shares = G.apply(wrong, surf, K, W, H, CAM_H, 10.0, "floor")
+    assert shares["wall"] == 0.0 and np.all(out[surf == G.WALL] == 1.7)
+    assert np.allclose(out[surf == G.FLOOR], true[surf == G.FLOOR], rtol=1e-3)
+    for mode, height in (("none", CAM_H), ("walls", None)):
+        same, none = G.apply(wrong, surf, K, W, H, height, 10.0, mode)
+        assert same is wrong and none is None
+    # a map at half the image's size: K is scaled to it
+    small = cv2.resize(surf, (W // 2, H // 2), interpolation=cv2.INTER_NEAREST)
+    half, _ = G.apply(np.full((H // 2, W // 2), 1.7, np.float32), small, K, W, H, CAM_H, 10.0, "walls")
+    ref = cv2.resize(true, (W // 2, H // 2), interpolation=cv2.INTER_NEAREST)
+    ok = small == G.FLOOR
+    assert np.allclose(half[ok], ref[ok], rtol=0.03)
+
+
+def test_geometry_modes_resolve_and_wrong_ones_are_refused():
+    assert G.mode_for("auto", sim=True) == "walls" and G.mode_for("auto", sim=False) == "none"
+    assert G.mode_for("floor", sim=False) == "floor"
+    with pytest.raises(ValueError, match="depth.geometry 'magic': use one of auto, none, floor, walls"):
+        G.mode_for("magic", sim=True)
+    with pytest.raises(ValueError, match="does not match"):
+        G.floor_and_walls(np.ones((4, 4)), np.ones((5, 4), np.uint8), FX, FY, CX, CY, FloorView(1, 0.1))
+
+
+# --- the surface network's file -------------------------------------------------------------
+def test_a_saved_surface_network_loads_and_labels_every_pixel(tmp_path):
+    path = tiny_models.surface_net(tmp_path)
+    net = surface_net.SurfaceNet(path)
+    img = cv2.imread(str(FRAMES[0]))
+    p = net.probabilities(img)
+    assert p.shape == (len(SURFACES), surface_net.DEFAULT_SIZE[1], surface_net.DEFAULT_SIZE[0])
+    assert np.allclose(p.sum(0), 1.0, atol=1e-4)
+    labels = net(img, (240, 320))
+    assert labels.shape == (240, 320) and labels.dtype == np.uint8 and labels.max() < len(SURFACES)
+    assert set(np.unique(labels)) <= {G.FLOOR, G.WALL}  # the tiny net says floor or wall
+    unsure = net(img, (240, 320), min_prob=0.999)  # ... and is never that sure: "none", left alone
+    assert (unsure == 0).mean() > 0.9
+
+
+def test_a_bad_surface_network_file_is_one_line(tmp_path):
+    with pytest.raises(surface_net.SurfaceLoadError, match="no surface network file.*train_surface.py"):
+        surface_net.SurfaceNet(tmp_path / "absent.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a torch file")
+    with pytest.raises(surface_net.SurfaceLoadError, match="not a surface network file"):
+        surface_net.SurfaceNet(junk)
+    import torch
+
+    other = tmp_path / "other.pt"
+    torch.save({"state_dict": {}}, str(other))
+    with pytest.raises(surface_net.SurfaceLoadError, match="not a dronesem-surface-unet-1 file"):
+        surface_net.SurfaceNet(other)
+    bent = tmp_path / "bent.pt"
+    ck = torch.load(str(tiny_models.surface_net(tmp_path)), weights_only=True)
+    ck["widths"] = [4, 8, 16]
+    torch.save(ck, str(bent))
+    with pytest.raises(surface_net.SurfaceLoadError, match="weights do not fit"):
+        surface_net.SurfaceNet(bent)
+
+
+def test_dronesem_models_says_when_the_surface_network_is_used(tmp_path):
+    path = tiny_models.surface_net(tmp_path)
+    sim = load_config(overrides=["mode=sim", f"depth.surface_model={path}"])
+    assert models.status(sim, "depth_surface").in_use == "model"
+    off = load_config(overrides=["mode=sim", f"depth.surface_model={path}", "depth.geometry=none"])
+    st = models.status(off, "depth_surface")
+    assert st.in_use == "standin" and st.note == "depth.geometry none"
+    hw = load_config(overrides=["mode=hardware", f"depth.surface_model={path}"])
+    assert models.status(hw, "depth_surface").in_use == "standin"  # auto: off outside the simulator
+    gt = load_config(overrides=["mode=sim", f"depth.surface_model={path}", "depth.ground_truth=true"])
+    assert "ground_truth" in models.status(gt, "depth_surface").note
+
+
+# --- the depth process -------------------------------------------------------------------------
+def _with(config: dict, *sets: str) -> dict:
+    return load_config(overrides=[f"bus.port_offset={config['bus']['port_offset']}",
+                                  f"run.dir={config['run']['dir']}", *sets])
+
+
+def test_depth_process_puts_floor_and_walls_by_geometry(bus_config, tmp_path):
+    """With depth.geometry walls, a surface network and the down ToF, the published
+    map is the network's map with the surface network's floor and walls put by
+    geometry (the same function eval perception uses), and health says how much."""
+    net_path = tiny_models.surface_net(tmp_path)
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={tiny_models.depth_anything(tmp_path, head='metric')}",
+                "depth.rate_hz=20.0", "depth.dtype=float32", "depth.geometry=walls",
+                f"depth.surface_model={net_path}", "depth.surface_min_prob=0.0", "depth.conversion=model",
+                "depth.floor_clamp=false")
+    frames, sensors, sub = Publisher("frames", cfg), Publisher("sensors", cfg), Subscriber("depth", cfg)
+    got = []
+    with Running(DepthNode(cfg)) as node:
+        deadline = time.monotonic() + 30
+        k = 0
+        while time.monotonic() < deadline and not (got and node.info.get("depth", {}).get("geometry")):
+            sensors.send(Sensors(tof_mm=Tof(down=800), accel_mps2=[0, 0, 9.8], gyro_rps=[0, 0, 0]))
+            time.sleep(0.02)
+            frames.send(Frame(frame_id=k, width=320, height=240, jpeg=FRAMES[0].read_bytes(),
+                              src_stamp=time.time()))
+            k += 1
+            m = sub.recv(300)
+            if m is not None:
+                got.append(m)
+        info = dict(node.info)
+        model = node.model
+        cam = node.camera_for(Frame(frame_id=0, width=320, height=240, jpeg=b""))
+        height = node.floor.height_m(None)
+    for s in (frames, sensors, sub):
+        s.close()
+    assert got and info["geometry"] == {"mode": "walls", "surface_model": str(net_path)}
+    geo = info["depth"]["geometry"]
+    assert geo is not None and geo["floor"] + geo["wall"] > 0
+    img = cv2.imread(str(FRAMES[0]))
+    raw = np.clip(model(img), 0.05, 20.0)
+    labels = surface_net.SurfaceNet(net_path)(img, raw.shape, 0.0)
+    want, _ = G.apply(raw, labels, cam.K, 320, 240, height, 10.0, "walls")
+    assert np.allclose(depth_map(got[-1]), want, rtol=1e-4, atol=1e-4)
+
+
+def test_without_a_surface_network_the_depth_process_runs_without_geometry(bus_config, tmp_path, caplog):
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={tiny_models.depth_anything(tmp_path, head='metric')}",
+                "depth.geometry=walls", f"depth.surface_model={tmp_path / 'absent.pt'}")
+    node = DepthNode(cfg)
+    try:
+        with caplog.at_level(logging.WARNING):
+            node.setup()
+        assert node.surface is None and node.geometry == "none"
+        assert "no surface network" in node.info["geometry"]["why"]
+        assert any("depth.geometry walls but no surface network" in r.getMessage() for r in caplog.records)
+    finally:
+        node._health.close()
+
+
+def test_a_broken_surface_network_stops_the_depth_process_in_one_line(bus_config, tmp_path):
+    bad = tmp_path / "broken.pt"
+    bad.write_bytes(b"\x00" * 64)
+    cfg = _with(bus_config, "mode=hardware", f"depth.model={tiny_models.depth_anything(tmp_path, head='metric')}",
+                "depth.geometry=walls", f"depth.surface_model={bad}")
+    node = DepthNode(cfg)
+    try:
+        with pytest.raises(models.ModelLoadError, match="not a surface network file"):
+            node.setup()
+    finally:
+        node._health.close()
+    with pytest.raises(ValueError, match="depth.surface_min_prob"):
+        DepthNode(_with(bus_config, "depth.surface_min_prob=1.5"))
