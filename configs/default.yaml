@@ -34,7 +34,7 @@ camera:
   height: 240
   jpeg_quality: 80
   height_over_down_tof_m: 0.04  # the camera's height above the downward ToF: with its reading, the camera's height over the floor
-  floor_window_s: 1.0       # the camera's height over the floor is the longest down ToF reading of this window (a moment over furniture does not raise the floor)
+  floor_window_s: 1.0       # the camera's height over the floor is the newest down ToF reading, or the longest of this window when the newest is 10 cm or more shorter (a moment over furniture does not raise the floor)
   pitch_deg: 10.0           # the camera's downward tilt on the drone: the ToF beam's place in the image (depth), the pad's floor check and approach (mode sim: sim.camera_pitch_deg, the simulated mount)
   offset_fwd_m: 0.12        # how far the camera sits ahead of the drone's centre: the pad approach brings the centre, not the camera, over the pad (mode sim: sim.camera_offset_fwd_m)
   retry_s: 1.0              # a failed source is reopened this often
@@ -51,7 +51,7 @@ depth:
   rate_hz: 4.0
   conversion: auto          # auto (tof-local for a metric network, tof-fit for a relative one) | tof-local (a metric network's metres rescaled by the front ToF near the beam's depth) | tof-fit (disparity scale and shift fitted to the front ToF) | affine | model (a metric network's own metres)
   floor_clamp: true         # cut the network's depth to the floor's where it says farther: nothing below the horizon lies beyond the floor (camera height from the down ToF)
-  geometry: auto            # auto (walls in mode sim with the depth network, none elsewhere) | none | floor (floor pixels on the floor plane) | walls (and walls at their floor contact's range): which pixels are floor and wall from depth.surface_model (perception/surface_geometry.py)
+  geometry: auto            # auto (upright in mode sim with the depth network, none elsewhere) | none | floor (floor pixels on the floor plane) | upright (and walls and furniture at their floor contact's range): which pixels are floor and wall from depth.surface_model (perception/surface_geometry.py)
   surface_model: auto       # the surface network (scripts/train_surface.py); auto: models/surface-unet-sim.pt in mode sim, models/surface-unet.pt otherwise
   surface_min_prob: 0.5     # a pixel the surface network is less sure of than this keeps the depth network's depth
   affine_scale: 3.0         # metres = affine_scale * (1 - normalised) + affine_offset

@@ -198,3 +198,20 @@ def test_the_depth_process_cuts_the_networks_map_at_the_floor(bus_config):
     finally:
         node._health.close()
         off._health.close()
+
+
+def test_the_floor_follows_the_drone_and_ignores_furniture_under_it():
+    """The camera's height is the newest down reading while the drone climbs or
+    descends, and the window's longest while something is under it."""
+    from dronesem.perception.ground import FloorWindow
+
+    fw = FloorWindow(window_s=1.0, max_age_s=0.5, camera_over_tof_m=0.04)
+    for k, mm in enumerate((1000, 980, 960, 940)):  # coming down 2 cm a frame
+        fw.add(10.0 + 0.25 * k, mm)
+    assert fw.height_m(10.75) == pytest.approx(0.94 + 0.04)
+    fw.add(11.0, 400)  # over a bed: 54 cm shorter
+    assert fw.height_m(11.0) == pytest.approx(1.00 + 0.04)  # the longest of the window (10.0 s on)
+    fw.add(11.25, None)
+    fw.add(11.5, 10)  # below the sensor's range: not a reading, the bed is still the newest
+    assert fw.height_m(11.5) == pytest.approx(1.00 + 0.04)  # the window: 1.5 s back with the readings' age
+    assert fw.height_m(100.0) is None  # nothing near that time

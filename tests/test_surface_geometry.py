@@ -32,24 +32,27 @@ H, W, FX, FY, CX, CY = 240, 320, 207.8461, 207.8461, 160.0, 120.0
 CAM_H, PITCH = 0.9, math.radians(10.0)
 
 
-def _room(wall_fwd_m: float = 2.5, box=None):
+def _room(wall_fwd_m: float = 2.5, panel=None):
     """A camera CAM_H over the floor, tilted down PITCH, facing a wall ``wall_fwd_m``
     ahead (a plane perpendicular to the heading): the true depth of every pixel and
-    its surface label. ``box`` (u0, u1, v0, v1): pixels of an object 1 m ahead."""
+    its surface label. ``panel`` (forward m, half width m, height m): an upright
+    object's face standing on the floor, centred ahead."""
     v = (np.arange(H)[:, None] - CY) / FY
     xn = np.broadcast_to((np.arange(W)[None, :] - CX) / FX, (H, W))
-    down = v * math.cos(PITCH) + math.sin(PITCH)
-    fwd = math.cos(PITCH) - v * math.sin(PITCH)
+    down = np.broadcast_to(v * math.cos(PITCH) + math.sin(PITCH), (H, W))
+    fwd = np.broadcast_to(math.cos(PITCH) - v * math.sin(PITCH), (H, W))
     z_floor = np.where(down > 1e-6, CAM_H / np.maximum(down, 1e-6), np.inf)
     z_wall = wall_fwd_m / fwd
-    floor = np.broadcast_to(z_floor < z_wall, (H, W))
-    depth = np.where(floor, np.broadcast_to(z_floor, (H, W)), np.broadcast_to(z_wall, (H, W))).astype(np.float32)
+    floor = z_floor < z_wall
+    depth = np.where(floor, z_floor, z_wall).astype(np.float32)
     surf = np.where(floor, G.FLOOR, G.WALL).astype(np.uint8)
-    if box is not None:
-        u0, u1, v0, v1 = box
-        surf[v0:v1, u0:u1] = SURFACES.index("object")
-        depth[v0:v1, u0:u1] = 1.0
-    assert xn.shape == depth.shape
+    if panel is not None:
+        f0, half, tall = panel
+        z = f0 / fwd  # where each ray meets the panel's plane
+        below_cam = z * down
+        on = (np.abs(xn * z) <= half) & (below_cam <= CAM_H) & (below_cam >= CAM_H - tall) & (z < depth)
+        surf[on] = G.OBJECT
+        depth[on] = z[on]
     return depth, surf
 
 
@@ -69,18 +72,38 @@ def test_floor_and_walls_come_out_at_their_true_depth():
     assert shares["floor"] == pytest.approx(fl.mean()) and shares["wall"] == pytest.approx(placed.mean())
 
 
-def test_a_wall_whose_contact_is_hidden_keeps_the_networks_depth():
-    """The wall straight above an object has no floor contact in view: it keeps the
-    map's depth (the network's), and the object is never touched."""
-    true, surf = _room(box=(140, 180, 110, 180))
+def test_furniture_stands_at_its_contact_and_hides_the_walls_contact():
+    """An upright face standing on the floor is put at its contact's range; the wall
+    straight above it has no contact of its own in view and keeps the map's depth."""
+    true, surf = _room(panel=(1.3, 0.3, 0.5))
+    obj = surf == G.OBJECT
+    assert obj.sum() > 500
     wrong = np.full_like(true, 1.7)
-    out, _ = G.floor_and_walls(wrong, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
-    assert np.all(out[110:180, 140:180] == 1.7), "the object keeps the map's depth"
-    above = out[60:100, 150:170]  # wall above the object, its contact behind it
-    assert surf[60:100, 150:170].min() == G.WALL and np.all(above == 1.7)
-    beside = (surf == G.WALL) & (np.arange(W)[None, :] < 100)
+    out, shares = G.floor_and_walls(wrong, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    right = obj & (np.abs(out - true) <= 0.01 * true)
+    assert right.sum() > 0.98 * obj.sum(), "all but the edge pixels (1 px of the grid's resampling)"
+    put = obj & (out != 1.7)
+    top = np.where(obj[:, 160])[0].min()  # the panel's top edge in the centre column
+    above = out[top - 20:top - 2, 150:170]
+    assert (surf[top - 20:top - 2, 150:170] == G.WALL).all() and np.all(above == 1.7)
+    beside = (surf == G.WALL) & (np.arange(W)[None, :] < 60)
     placed = beside & (out != 1.7)
     assert placed.sum() > 0.95 * beside.sum() and np.allclose(out[placed], true[placed], rtol=0.01)
+    assert shares["object"] == pytest.approx(put.mean())
+
+
+def test_a_wall_into_the_bottom_edge_is_cut_to_the_floor_there_never_pushed_out():
+    """A wall 0.5 m ahead fills the image: no floor in view, no contact. It must be
+    nearer than the floor at the bottom edge would be, so a map that reads it 3 m
+    off is cut to that bound, and a map that reads it nearer is left alone."""
+    true, surf = _room(wall_fwd_m=0.5)
+    assert (surf == G.WALL).all()
+    far, shares = G.floor_and_walls(np.full_like(true, 3.0), surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    bottom = CAM_H / ((H - 1 - CY) / FY * math.cos(PITCH) + math.sin(PITCH))  # the floor's depth there
+    assert shares["bounded"] > 0.97 and np.all(far <= 3.0) and far[H - 1, 160] == pytest.approx(bottom, rel=0.02)
+    assert np.all(far >= true * 0.999), "the bound never puts a wall nearer than it is"
+    near, _ = G.floor_and_walls(np.full_like(true, 0.3), surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    assert np.all(near == 0.3)
 
 
 def test_floor_only_and_off_and_unknown_height():
@@ -90,21 +113,21 @@ def test_floor_only_and_off_and_unknown_height():
     out, shares = G.apply(wrong, surf, K, W, H, CAM_H, 10.0, "floor")
     assert shares["wall"] == 0.0 and np.all(out[surf == G.WALL] == 1.7)
     assert np.allclose(out[surf == G.FLOOR], true[surf == G.FLOOR], rtol=1e-3)
-    for mode, height in (("none", CAM_H), ("walls", None)):
+    for mode, height in (("none", CAM_H), ("upright", None)):  # off, or no down ToF yet
         same, none = G.apply(wrong, surf, K, W, H, height, 10.0, mode)
         assert same is wrong and none is None
     # a map at half the image's size: K is scaled to it
     small = cv2.resize(surf, (W // 2, H // 2), interpolation=cv2.INTER_NEAREST)
-    half, _ = G.apply(np.full((H // 2, W // 2), 1.7, np.float32), small, K, W, H, CAM_H, 10.0, "walls")
+    half, _ = G.apply(np.full((H // 2, W // 2), 1.7, np.float32), small, K, W, H, CAM_H, 10.0, "upright")
     ref = cv2.resize(true, (W // 2, H // 2), interpolation=cv2.INTER_NEAREST)
     ok = small == G.FLOOR
     assert np.allclose(half[ok], ref[ok], rtol=0.03)
 
 
 def test_geometry_modes_resolve_and_wrong_ones_are_refused():
-    assert G.mode_for("auto", sim=True) == "walls" and G.mode_for("auto", sim=False) == "none"
+    assert G.mode_for("auto", sim=True) == "upright" and G.mode_for("auto", sim=False) == "none"
     assert G.mode_for("floor", sim=False) == "floor"
-    with pytest.raises(ValueError, match="depth.geometry 'magic': use one of auto, none, floor, walls"):
+    with pytest.raises(ValueError, match="depth.geometry 'magic': use one of auto, none, floor, upright"):
         G.mode_for("magic", sim=True)
     with pytest.raises(ValueError, match="does not match"):
         G.floor_and_walls(np.ones((4, 4)), np.ones((5, 4), np.uint8), FX, FY, CX, CY, FloorView(1, 0.1))
@@ -171,7 +194,7 @@ def test_depth_process_puts_floor_and_walls_by_geometry(bus_config, tmp_path):
     geometry (the same function eval perception uses), and health says how much."""
     net_path = tiny_models.surface_net(tmp_path)
     cfg = _with(bus_config, "mode=hardware", f"depth.model={tiny_models.depth_anything(tmp_path, head='metric')}",
-                "depth.rate_hz=20.0", "depth.dtype=float32", "depth.geometry=walls",
+                "depth.rate_hz=20.0", "depth.dtype=float32", "depth.geometry=upright",
                 f"depth.surface_model={net_path}", "depth.surface_min_prob=0.0", "depth.conversion=model",
                 "depth.floor_clamp=false")
     frames, sensors, sub = Publisher("frames", cfg), Publisher("sensors", cfg), Subscriber("depth", cfg)
@@ -194,26 +217,26 @@ def test_depth_process_puts_floor_and_walls_by_geometry(bus_config, tmp_path):
         height = node.floor.height_m(None)
     for s in (frames, sensors, sub):
         s.close()
-    assert got and info["geometry"] == {"mode": "walls", "surface_model": str(net_path)}
+    assert got and info["geometry"] == {"mode": "upright", "surface_model": str(net_path)}
     geo = info["depth"]["geometry"]
     assert geo is not None and geo["floor"] + geo["wall"] > 0
     img = cv2.imread(str(FRAMES[0]))
     raw = np.clip(model(img), 0.05, 20.0)
     labels = surface_net.SurfaceNet(net_path)(img, raw.shape, 0.0)
-    want, _ = G.apply(raw, labels, cam.K, 320, 240, height, 10.0, "walls")
+    want, _ = G.apply(raw, labels, cam.K, 320, 240, height, 10.0, "upright")
     assert np.allclose(depth_map(got[-1]), want, rtol=1e-4, atol=1e-4)
 
 
 def test_without_a_surface_network_the_depth_process_runs_without_geometry(bus_config, tmp_path, caplog):
     cfg = _with(bus_config, "mode=hardware", f"depth.model={tiny_models.depth_anything(tmp_path, head='metric')}",
-                "depth.geometry=walls", f"depth.surface_model={tmp_path / 'absent.pt'}")
+                "depth.geometry=upright", f"depth.surface_model={tmp_path / 'absent.pt'}")
     node = DepthNode(cfg)
     try:
         with caplog.at_level(logging.WARNING):
             node.setup()
         assert node.surface is None and node.geometry == "none"
         assert "no surface network" in node.info["geometry"]["why"]
-        assert any("depth.geometry walls but no surface network" in r.getMessage() for r in caplog.records)
+        assert any("depth.geometry upright but no surface network" in r.getMessage() for r in caplog.records)
     finally:
         node._health.close()
 
@@ -222,7 +245,7 @@ def test_a_broken_surface_network_stops_the_depth_process_in_one_line(bus_config
     bad = tmp_path / "broken.pt"
     bad.write_bytes(b"\x00" * 64)
     cfg = _with(bus_config, "mode=hardware", f"depth.model={tiny_models.depth_anything(tmp_path, head='metric')}",
-                "depth.geometry=walls", f"depth.surface_model={bad}")
+                "depth.geometry=upright", f"depth.surface_model={bad}")
     node = DepthNode(cfg)
     try:
         with pytest.raises(models.ModelLoadError, match="not a surface network file"):

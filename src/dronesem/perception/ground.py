@@ -48,6 +48,13 @@ FLAT_CLASSES = frozenset({"landing_pad"})
 DEFAULT_MIN_RATIO = 0.3
 
 
+# A down reading this much shorter than the window's longest is furniture under the
+# drone, not the drone coming down: the longest stands for the floor then. Closer
+# readings are the drone's own climbs and descents, followed at once (the longest
+# of a window put the floor 4 cm too low while the held-out flights climbed and
+# descended 2 cm a frame).
+FURNITURE_DIP_M = 0.1
+
 # detector.ground_contact: auto places by the floor with a depth network's map, not on
 # the simulator's exact map (the paper's region depth is right there).
 MODES = ("auto", "always", "never")
@@ -68,9 +75,10 @@ class FloorView:
 
 class FloorWindow:
     """The down ToF readings of the last moments, for the camera's height over the
-    floor at a frame's capture: the longest reading within ``window_s`` before it
+    floor at a frame's capture (:meth:`height_m`): the newest reading, or the
+    longest within ``window_s`` before it when the newest is furniture
     (``camera.floor_window_s``; the floor is the farthest thing below, so a moment
-    over a chair or a bed does not bring it up) plus the camera's height over the
+    over a chair or a bed does not bring it up), plus the camera's height over the
     sensor (``camera.height_over_down_tof_m``)."""
 
     def __init__(self, window_s: float, max_age_s: float, camera_over_tof_m: float, keep: int = 512):
@@ -93,11 +101,17 @@ class FloorWindow:
 
     def height_m(self, t: float | None) -> float | None:
         """The camera's height (m) over the floor at time ``t`` (None: any time), or
-        None with no reading near it, or only ones too close to mean anything."""
+        None with no reading near it, or only ones too close to mean anything: the
+        newest reading, unless it is FURNITURE_DIP_M or more shorter than the
+        window's longest (something under the drone), then the longest."""
         lo, hi = (None, None) if t is None else (t - self.window_s - self.max_age_s, t + self.max_age_s)
         downs = [d for ts, d in self._downs if d is not None and d >= codec.TOF_MIN_MM
                  and (lo is None or ts is None or lo <= ts <= hi)]
-        return max(downs) / 1000.0 + self.camera_over_tof_m if downs else None
+        if not downs:
+            return None
+        longest, newest = max(downs), downs[-1]
+        mm = newest if newest > longest - FURNITURE_DIP_M * 1000.0 else longest
+        return mm / 1000.0 + self.camera_over_tof_m
 
 
 def floor_depth_rows(height_px: int, fy: float, cy: float, view: FloorView) -> np.ndarray:

@@ -1,18 +1,25 @@
-"""Depth from what each pixel shows: the floor plane, and walls standing on it.
+"""Depth from what each pixel shows: the floor plane, and what stands upright on it.
 
 The simulator's walls are flat colour: a depth network sees nothing on them but
 their edges, and reads them worst (two thirds of its error, README "Where the
 31 cm come from"). Their depth follows from geometry once it is known which
-pixels are floor and which are wall:
+pixels are floor, wall or furniture:
 
 - a floor pixel lies on the floor plane: its depth along the camera axis is
   ``H / (y_n cos(phi) + sin(phi))`` at its row (perception/ground.py), H the
   camera's height from the down ToF, phi its downward tilt;
-- a wall pixel stands on the floor where the wall meets it. Walls are vertical,
-  so a wall pixel's horizontal range from the camera is that of the floor
-  contact below it. In each image column, a run of wall pixels that begins right
-  above a floor pixel takes the range of that contact; a wall seen above an
-  object (its contact hidden) keeps the network's depth.
+- a wall or the face of a piece of furniture stands upright on the floor where
+  it meets it, so its pixels have the horizontal range of that contact. Under a
+  tilted camera the world's vertical lines are not image columns: they meet at
+  the nadir, below the image, so the map is walked along those lines
+  (:func:`_to_vertical_lines`). Along each, a run of wall (or of object) pixels
+  that begins right above a floor pixel takes that contact's range; a wall seen
+  above furniture, its contact hidden, keeps the network's depth;
+- a wall that runs into the image's bottom edge stands nearer than the floor
+  seen at that edge would be: its depth is cut to that bound (never pushed out).
+
+A furniture top seen from above is not upright; it is put at its front's
+contact, nearer than it is (the safe side).
 
 The per-pixel labels come from a small segmentation network
 (perception/surface_net.py) or, in ``dronesem eval perception --surface truth``,
@@ -28,7 +35,7 @@ import numpy as np
 from .ground import FloorView, floor_depth_rows
 
 # dataset.SURFACES' indices (sim/dataset.py): the labels a surface map holds.
-FLOOR, CEILING, WALL = 1, 2, 3
+FLOOR, CEILING, WALL, OBJECT = 1, 2, 3, 4
 
 
 def _to_vertical_lines(h: int, w: int, cx: float, cy: float, fy: float, down_rad: float):
@@ -61,10 +68,10 @@ def _remap(a: np.ndarray, cols: np.ndarray, nan: bool = False) -> np.ndarray:
 
 
 def floor_and_walls(metres: np.ndarray, surface: np.ndarray, fx: float, fy: float, cx: float, cy: float,
-                    view: FloorView, walls: bool = True, max_m: float = 8.0) -> tuple[np.ndarray, dict]:
-    """The map with floor pixels on the floor plane and wall pixels at their floor
-    contact's range; and the share of pixels each replaced. ``surface`` holds the
-    SURFACES index of every pixel of ``metres`` (same shape)."""
+                    view: FloorView, upright: bool = True, max_m: float = 8.0) -> tuple[np.ndarray, dict]:
+    """The map with floor pixels on the floor plane and (``upright``) wall and object
+    pixels at their floor contact's range; and the share of the pixels put each way.
+    ``surface`` holds the SURFACES index of every pixel of ``metres`` (same shape)."""
     if surface.shape != metres.shape:
         raise ValueError(f"surface map {surface.shape} does not match the depth map {metres.shape}")
     h, w = metres.shape
@@ -72,36 +79,50 @@ def floor_and_walls(metres: np.ndarray, surface: np.ndarray, fx: float, fy: floa
     floor_rows = floor_depth_rows(h, fy, cy, view)  # inf at and above the horizon
     floor = (surface == FLOOR) & np.isfinite(floor_rows)[:, None] & (floor_rows <= max_m)[:, None]
     out[floor] = np.broadcast_to(floor_rows[:, None], (h, w))[floor]
-    stats = {"floor": float(floor.mean()), "wall": 0.0}
-    if not walls:
+    stats = {"floor": float(floor.mean()), "wall": 0.0, "object": 0.0, "bounded": 0.0}
+    if not upright:
         return out, stats
+    upright_img = (surface == WALL) | (surface == OBJECT)
+    lab = np.where(floor, FLOOR, np.where(upright_img, surface, 0)).astype(np.uint8)
     rect = _to_vertical_lines(h, w, cx, cy, fy, view.down_rad)
     if rect is None:  # a level camera: image columns are vertical lines already
         u_of = np.broadcast_to(np.arange(w, dtype=np.float64)[None, :], (h, w))
-        wall, fl = surface == WALL, floor
     else:
         u_of, j_of = rect
-        wall = _remap(surface == WALL, u_of) > 0
-        fl = _remap(floor, u_of) > 0
-    hz = np.sqrt((math.cos(view.down_rad) - (np.arange(h)[:, None] - cy) / fy * math.sin(view.down_rad)) ** 2
-                 + ((u_of - cx) / fx) ** 2)
-    z = np.full((h, w), np.nan, np.float32)
-    contact = np.full(w, np.nan)  # per column: the horizontal range of the floor under the wall run
-    for v in range(h - 1, -1, -1):  # bottom-up: a wall run inherits the floor pixel just below it
-        contact = np.where(fl[v], floor_rows[v] * hz[v], np.where(wall[v], contact, np.nan))
-        ok = wall[v] & np.isfinite(contact)
+        lab = _remap(lab, u_of).astype(np.uint8)
+    # The horizontal length of each grid cell's ray per metre of depth along the axis.
+    forward = math.cos(view.down_rad) - (np.arange(h)[:, None] - cy) / fy * math.sin(view.down_rad)
+    hz = np.sqrt(forward**2 + ((u_of - cx) / fx) ** 2)
+    z = np.full((h, w), np.nan, np.float32)  # put at a contact
+    zb = np.full((h, w), np.nan, np.float32)  # a wall's bound at the bottom edge
+    contact = np.full(w, np.nan)  # per grid column: the horizontal range of the floor under the run
+    bound = floor_rows[h - 1] * hz[h - 1] if np.isfinite(floor_rows[h - 1]) else np.full(w, np.nan)
+    below = np.zeros(w, np.uint8)
+    for v in range(h - 1, -1, -1):  # bottom-up: a run inherits the floor pixel just below it
+        row = lab[v]
+        stands = (row == WALL) | (row == OBJECT)
+        keeps = stands & ((below == FLOOR) | (below == row))  # a wall over furniture has no contact of its own
+        contact = np.where(row == FLOOR, floor_rows[v] * hz[v], np.where(keeps, contact, np.nan))
+        bound = np.where(row == WALL, bound, np.nan)  # only a wall run that starts at the bottom edge
+        ok = stands & np.isfinite(contact)
         z[v, ok] = contact[ok] / hz[v, ok]
+        okb = (row == WALL) & np.isfinite(bound) & ~ok
+        zb[v, okb] = bound[okb] / hz[v, okb]
+        below = row
     if rect is not None:
-        z = _remap(z, j_of, nan=True)
-    placed = (surface == WALL) & np.isfinite(z)
+        z, zb = _remap(z, j_of, nan=True), _remap(zb, j_of, nan=True)
+    placed = upright_img & np.isfinite(z)
     out[placed] = z[placed]
-    stats["wall"] = float(placed.mean())
+    bounded = (surface == WALL) & ~placed & np.isfinite(zb) & (out > zb)
+    out[bounded] = zb[bounded]
+    stats.update(wall=float((placed & (surface == WALL)).mean()), object=float((placed & (surface == OBJECT)).mean()),
+                 bounded=float(bounded.mean()))
     return out, stats
 
 
-# depth.geometry: auto is walls with a depth network in mode sim (the surface
+# depth.geometry: auto is upright with a depth network in mode sim (the surface
 # network is trained on the simulator's renders), none elsewhere.
-MODES = ("auto", "none", "floor", "walls")
+MODES = ("auto", "none", "floor", "upright")
 
 
 def mode_for(configured: str, sim: bool) -> str:
@@ -109,14 +130,14 @@ def mode_for(configured: str, sim: bool) -> str:
     if configured not in MODES:
         raise ValueError(f"depth.geometry {configured!r}: use one of {', '.join(MODES)}")
     if configured == "auto":
-        return "walls" if sim else "none"
+        return "upright" if sim else "none"
     return configured
 
 
 def apply(metres: np.ndarray, surface: np.ndarray, K, image_w: float, image_h: float,
           height_m: float | None, pitch_deg: float, mode: str) -> tuple[np.ndarray, dict | None]:
     """The depth process's and ``eval perception``'s one way to put a metric map's
-    floor and walls where geometry says: ``K`` the camera at the image's size (the
+    floor, walls and furniture where geometry says: ``K`` the camera at the image's size (the
     map may be smaller), the camera ``height_m`` over the floor from the down ToF.
     The map as it is, and no stats, with the mode none or the height unknown."""
     if mode == "none" or height_m is None:
@@ -126,4 +147,4 @@ def apply(metres: np.ndarray, surface: np.ndarray, K, image_w: float, image_h: f
     fx, fy = float(K[0][0]) * sx, float(K[1][1]) * sy
     cx, cy = float(K[0][2]) * sx, float(K[1][2]) * sy
     view = FloorView(float(height_m), math.radians(pitch_deg))
-    return floor_and_walls(metres, surface, fx, fy, cx, cy, view, walls=mode == "walls")
+    return floor_and_walls(metres, surface, fx, fy, cx, cy, view, upright=mode == "upright")
