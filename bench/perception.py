@@ -8,6 +8,8 @@ weights: the time does not depend on them):
   ``Converter``): the network's own metres (``model``), rescaled by the front
   ToF near the beam (``tof-local``, the default for a metric network) and a
   per-frame ToF fit (``tof-fit``);
+- depth by geometry (perception/surface_geometry.py): the surface U-Net at 160x120
+  and the floor and upright geometry on a 320x240 map;
 - 3D boxes + Kalman tracking as the detector process runs them
   (dronesem.perception.detector_node.Lifter: median depth of each box in a
   metric depth map, back-projection, size and yaw rules, one filter per track,
@@ -15,7 +17,7 @@ weights: the time does not depend on them):
   beside the same work with filterpy's generic predict/update per track for
   reference. Target: under 0.5 ms per frame for 10 objects.
 
-Run: .venv/bin/python bench/perception.py [--quick] [--only decode,yolo,depth,convert,3d] [--json]
+Run: .venv/bin/python bench/perception.py [--quick] [--only decode,yolo,depth,convert,geometry,3d] [--json]
 Times are the median over repeated runs (and the 90th percentile); the machine
 runs other work too, so the median is the figure to compare.
 """
@@ -179,6 +181,40 @@ def bench_convert(quick: bool) -> list[dict]:
     return rows
 
 
+def bench_geometry(quick: bool) -> list[dict]:
+    """The surface network (its shipped widths at 160 x 120) and the floor and upright
+    geometry on a 320 x 240 map, as the depth process runs them after the network."""
+    import math
+
+    import torch
+
+    from dronesem.perception import surface_geometry, surface_net
+    from dronesem.perception.ground import FloorView
+
+    torch.manual_seed(0)
+    net = surface_net.build().eval()
+    params = sum(p.numel() for p in net.parameters()) / 1e6
+    img = scene(320, 240)
+
+    def run_net():
+        with torch.inference_mode():
+            net(torch.from_numpy(surface_net.to_input(img))[None])
+
+    ms = timeit(run_net, 10 if quick else 50, warmup=3)
+    rows = [{"stage": "surface U-Net", "input": f"160x120 ({params:.2f} M params)",
+             "threads": torch.get_num_threads(), **stats(ms)}]
+    w, h = SIZES[320]
+    labels = np.full((h, w), surface_geometry.WALL, np.uint8)
+    labels[150:] = surface_geometry.FLOOR
+    labels[110:170, 100:160] = surface_geometry.OBJECT
+    metres = np.full((h, w), 2.0, np.float32)
+    view = FloorView(1.0, math.radians(10.0))
+    ms = timeit(lambda: surface_geometry.floor_and_walls(metres, labels, 207.8, 207.8, w / 2, h / 2, view),
+                20 if quick else 100, warmup=3)
+    rows.append({"stage": "geometry (upright)", "input": f"{w}x{h} map, floor, walls and a box", **stats(ms)})
+    return rows
+
+
 def _frames(n: int, width: int, height: int, count: int, seed: int = 0):
     """count frames of n tracked objects (Box2D lists) moving about in a width x
     height image, and a metric depth map of that size (0.5 to 5 m, noisy)."""
@@ -289,8 +325,8 @@ def main() -> int:
     )
     p.add_argument(
         "--only",
-        default="decode,yolo,depth,convert,3d",
-        help="comma-separated stages: decode, yolo, depth, convert, 3d (default all)",
+        default="decode,yolo,depth,convert,geometry,3d",
+        help="comma-separated stages: decode, yolo, depth, convert, geometry, 3d (default all)",
     )
     args = p.parse_args()
     import torch
@@ -300,7 +336,7 @@ def main() -> int:
     load_start = os.getloadavg()[0]
 
     stages = {"decode": bench_decode, "yolo": bench_yolo, "depth": bench_depth, "convert": bench_convert,
-              "3d": bench_3d}
+              "geometry": bench_geometry, "3d": bench_3d}
     chosen = [s.strip() for s in args.only.split(",") if s.strip()]
     bad = [s for s in chosen if s not in stages]
     if bad:

@@ -32,10 +32,11 @@ import math
 
 import numpy as np
 
+from ..sim.dataset import SURFACES
 from .ground import FloorView, floor_depth_rows
 
-# dataset.SURFACES' indices (sim/dataset.py): the labels a surface map holds.
-FLOOR, CEILING, WALL, OBJECT = 1, 2, 3, 4
+# The labels a surface map holds (sim/dataset.py, the one list).
+FLOOR, WALL, OBJECT, PAD = (SURFACES.index(n) for n in ("floor", "wall", "object", "pad"))
 
 
 def _to_vertical_lines(h: int, w: int, cx: float, cy: float, fy: float, down_rad: float):
@@ -77,7 +78,8 @@ def floor_and_walls(metres: np.ndarray, surface: np.ndarray, fx: float, fy: floa
     h, w = metres.shape
     out = metres.astype(np.float32, copy=True)
     floor_rows = floor_depth_rows(h, fy, cy, view)  # inf at and above the horizon
-    floor = (surface == FLOOR) & np.isfinite(floor_rows)[:, None] & (floor_rows <= max_m)[:, None]
+    # the pad is a mat on the floor: the floor plane too
+    floor = ((surface == FLOOR) | (surface == PAD)) & np.isfinite(floor_rows)[:, None] & (floor_rows <= max_m)[:, None]
     out[floor] = np.broadcast_to(floor_rows[:, None], (h, w))[floor]
     stats = {"floor": float(floor.mean()), "wall": 0.0, "object": 0.0, "bounded": 0.0}
     if not upright:
@@ -93,22 +95,25 @@ def floor_and_walls(metres: np.ndarray, surface: np.ndarray, fx: float, fy: floa
     # The horizontal length of each grid cell's ray per metre of depth along the axis.
     forward = math.cos(view.down_rad) - (np.arange(h)[:, None] - cy) / fy * math.sin(view.down_rad)
     hz = np.sqrt(forward**2 + ((u_of - cx) / fx) ** 2)
-    z = np.full((h, w), np.nan, np.float32)  # put at a contact
-    zb = np.full((h, w), np.nan, np.float32)  # a wall's bound at the bottom edge
-    contact = np.full(w, np.nan)  # per grid column: the horizontal range of the floor under the run
-    bound = floor_rows[h - 1] * hz[h - 1] if np.isfinite(floor_rows[h - 1]) else np.full(w, np.nan)
-    below = np.zeros(w, np.uint8)
-    for v in range(h - 1, -1, -1):  # bottom-up: a run inherits the floor pixel just below it
-        row = lab[v]
-        stands = (row == WALL) | (row == OBJECT)
-        keeps = stands & ((below == FLOOR) | (below == row))  # a wall over furniture has no contact of its own
-        contact = np.where(row == FLOOR, floor_rows[v] * hz[v], np.where(keeps, contact, np.nan))
-        bound = np.where(row == WALL, bound, np.nan)  # only a wall run that starts at the bottom edge
-        ok = stands & np.isfinite(contact)
-        z[v, ok] = contact[ok] / hz[v, ok]
-        okb = (row == WALL) & np.isfinite(bound) & ~ok
-        zb[v, okb] = bound[okb] / hz[v, okb]
-        below = row
+    # Walk each grid column up from the bottom (row 0 of the flipped arrays): a pixel's
+    # run of one label starts at ``start``; it stands on a contact when the pixel just
+    # below that start is floor, and takes that floor pixel's horizontal range.
+    up = lab[::-1]
+    rows = np.arange(h)[:, None]
+    changes = np.ones((h, w), bool)
+    changes[1:] = up[1:] != up[:-1]
+    start = np.maximum.accumulate(np.where(changes, rows, 0), axis=0)
+    under = np.maximum(start - 1, 0)
+    cols = np.arange(w)[None, :]
+    floor_range = (floor_rows[:, None] * hz)[::-1]  # flipped too
+    stands = (up == WALL) | (up == OBJECT)
+    on_floor = stands & (start > 0) & (up[under, cols] == FLOOR)
+    hz_up = hz[::-1]
+    with np.errstate(invalid="ignore"):
+        z = np.where(on_floor, floor_range[under, cols] / hz_up, np.nan).astype(np.float32)[::-1]
+        # A wall run that starts at the bottom edge stands nearer than the floor seen there.
+        bottom = (up == WALL) & (start == 0) & np.isfinite(floor_range[0])[None, :]
+        zb = np.where(bottom, floor_range[0][None, :] / hz_up, np.nan).astype(np.float32)[::-1]
     if rect is not None:
         z, zb = _remap(z, j_of, nan=True), _remap(zb, j_of, nan=True)
     placed = upright_img & np.isfinite(z)
