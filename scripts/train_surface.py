@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "src"))
 
 import numpy as np  # noqa: E402
 
-from dronesem.perception import surface_geometry, surface_net  # noqa: E402
+from dronesem.perception import surface_net  # noqa: E402
 from dronesem.sim import dataset  # noqa: E402
 
 OUT_MODEL = ROOT / "models" / "surface-unet-sim.pt"
@@ -190,7 +190,7 @@ def main(argv=None) -> int:
                "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "parameters": params,
                "train_frames": len(xtr), "val_frames": len(xva), "data": [str(d) for d in a.data],
                "size": list(size), "time_s": round(elapsed, 1), "best": best_scores,
-               "labels": {"floor": surface_geometry.FLOOR, "wall": surface_geometry.WALL}}
+               "labels": list(dataset.SURFACES)}
     surface_net.save(net, out, extra={"summary": json.dumps(summary)})
     out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
     (out.parent / (out.stem + "-log.csv")).write_text(log_csv.read_text())
