@@ -23,11 +23,12 @@ ROOT = Path(__file__).resolve().parents[1]
 YOLO = ROOT / "models" / "yolo11n-sim.pt"
 YOLO_REPORT = ROOT / "models" / "yolo11n-sim-report"
 DEPTH = ROOT / "models" / "depth-anything-v2-sim"
+SURFACE = ROOT / "models" / "surface-unet-sim.pt"
 
 
 def test_the_trained_networks_are_the_sim_defaults():
     sim = load_config(overrides=["mode=sim"])
-    for role, path in (("detector", YOLO), ("depth", DEPTH)):
+    for role, path in (("detector", YOLO), ("depth", DEPTH), ("depth_surface", SURFACE)):
         st = models.status(sim, role)
         assert st.in_use == "model" and st.present, st.line
         assert Path(st.path).resolve() == path
@@ -54,9 +55,13 @@ def test_the_committed_files_and_their_training_reports():
         assert p["command"].startswith("python scripts/train_detector.py") and p["seed"] == 0 and p["took_s"] > 0
     dep = json.loads((DEPTH / "train_summary.json").read_text())
     assert dep["command"].startswith("python scripts/train_depth.py") and dep["took_s"] > 0
+    assert SURFACE.stat().st_size < 2e6
+    surf = json.loads(SURFACE.with_suffix(".json").read_text())
+    assert surf["command"].startswith("python scripts/train_surface.py") and surf["seed"] == 0 and surf["time_s"] > 0
+    assert SURFACE.with_suffix(".png").is_file() and (SURFACE.parent / "surface-unet-sim-log.csv").is_file()
     # Nothing names the machine the networks were trained on.
     here = str(ROOT).encode()
-    for f in [YOLO, *YOLO_REPORT.iterdir(), *DEPTH.iterdir()]:
+    for f in [YOLO, *YOLO_REPORT.iterdir(), *DEPTH.iterdir(), SURFACE, SURFACE.with_suffix(".json")]:
         assert here not in f.read_bytes(), f
 
 
@@ -108,11 +113,38 @@ def test_the_trained_depth_network_gives_metres(pad_views):
     assert dp["vs_truth_aligned_per_frame"]["pearson_r"] >= 0.6, dp["vs_truth_aligned_per_frame"]
     assert dp["vs_truth"]["pearson_r_30_bins"] >= 0.6, dp["vs_truth"]
     assert dp["ms_per_frame"] < 2000
+    # Depth by geometry (the default in mode sim) on the shipped surface U-Net: nearer the truth.
+    assert dp["geometry"]["mode"] == "upright" and Path(dp["geometry"]["surface"]).resolve() == SURFACE
+    alone = perception.evaluate(load_config(overrides=["mode=sim", "depth.geometry=none"]), pad_views,
+                                do_detector=False, log=lambda m: None)["depth"]
+    assert dp["vs_truth"]["mae_cm"] < 0.8 * alone["vs_truth"]["mae_cm"], (dp["vs_truth"], alone["vs_truth"])
     # Through the ToF fit instead, the metres come from the fit, not the fallback.
     fitted = perception.evaluate(load_config(overrides=["mode=sim", "depth.conversion=tof-fit"]), pad_views,
                                  do_detector=False, log=lambda m: None)["depth"]
     assert fitted["conversion"] == "tof-fit" and fitted["tof_fit_fallback_frames"] <= 0.2 * fitted["frames"], fitted
     assert fitted["vs_truth"]["mae_cm"] <= 80.0, fitted["vs_truth"]
+
+
+@pytest.mark.model
+def test_the_trained_surface_network_tells_floor_from_wall_in_the_held_out_house(pad_views):
+    import cv2
+
+    from dronesem.perception import surface_geometry as G
+    from dronesem.perception.surface_net import SurfaceNet
+    from dronesem.sim import dataset
+
+    net = SurfaceNet(SURFACE)
+    items, _ = dataset.check_split(pad_views, "val", need_depth=True, log=lambda m: None)
+    inter, union = np.zeros(2), np.zeros(2)
+    for it in items:
+        img = cv2.imread(str(it.image))
+        true = dataset.read_surface(it.surface, img.shape[:2])
+        got = net(img, true.shape, 0.5)
+        for k, c in enumerate((G.FLOOR, G.WALL)):
+            inter[k] += np.sum((got == c) & (true == c))
+            union[k] += np.sum((got == c) | (true == c))
+    floor_iou, wall_iou = inter / union
+    assert floor_iou >= 0.8 and wall_iou >= 0.85, (floor_iou, wall_iou)
 
 
 @pytest.mark.model
@@ -124,6 +156,7 @@ def test_a_synchronous_flight_runs_the_trained_networks():
     try:
         assert trial.detector.detector is not None and not trial.detector.standin
         assert trial.depth.model is not None and not trial.depth.standin
+        assert trial.depth.surface is not None and trial.depth.geometry == "upright"
         trial.run(30.0)
         report = trial.report()
         det, dep = trial.detector.info, trial.depth.info
@@ -132,6 +165,8 @@ def test_a_synchronous_flight_runs_the_trained_networks():
         trial.close()
     assert det["model"]["standin"] is False and det["detector"]["frames"] > 50
     assert dep["model"]["standin"] is False and dep["depth"]["kind"] == "metric"
+    # depth by geometry ran on the last map (the camera's height known from the down ToF)
+    assert dep["geometry"]["mode"] == "upright" and dep["depth"]["geometry"] is not None
     assert fallbacks == 0  # a metric network needs no ToF reading to give metres
     # tof-local, or its own metres on a frame whose front ToF saw nothing in range
     assert dep["depth"]["conversion"] in ("tof-local", "model") and dep["model"]["head"] == "metric"
