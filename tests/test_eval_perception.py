@@ -249,3 +249,31 @@ def test_the_depth_error_is_split_by_surface_and_by_distance(heldout):
     assert old["by_surface"] == {} and old["frames_without_surface"] == len(items)
     assert "no surface map" in perception.format_table(
         {"data": "d", "frames": 1, "skipped": 0, "depth": dict(old, model="m", input_size=1)})
+
+
+def test_depth_by_geometry_is_scored_with_the_renderers_labels(heldout):
+    """``--surface truth``: a map 50 % too far everywhere, its floor and upright
+    surfaces put by geometry from the renderer's labels, comes out far nearer the
+    truth, and the report says how much of each map geometry put."""
+    from dronesem.config import load_config
+
+    items, _ = dataset.check_split(heldout, "val", need_depth=True, log=lambda m: None)
+    meta = dataset.read_meta(heldout, "val")
+    assert all(it.surface is not None for it in items)
+    truth = {str(i.image): dataset.read_depth_mm(i.depth) for i in items}
+
+    class TooFar:
+        metric = True
+
+        def __call__(self, bgr):
+            it = next(i for i in items if np.array_equal(cv2.imread(str(i.image)), bgr))
+            return truth[str(it.image)] * 1.5
+
+    cfg = load_config(overrides=["depth.conversion=model", "depth.floor_clamp=false"])
+    alone, _ = perception.eval_depth(TooFar(), items, meta, cfg)
+    put, _ = perception.eval_depth(TooFar(), items, meta, cfg, surface="truth", geometry="upright")
+    assert alone["geometry"] == {"mode": "none", "surface": None}
+    g = put["geometry"]
+    assert g["mode"] == "upright" and g["surface"] == "truth" and g["floor_share"] > 0.05 and g["wall_share"] > 0.1
+    assert put["vs_truth"]["mae_cm"] < 0.5 * alone["vs_truth"]["mae_cm"], (put["vs_truth"], alone["vs_truth"])
+    assert put["by_surface"]["floor"]["mae_cm"] < 5.0
