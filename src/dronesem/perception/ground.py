@@ -51,8 +51,8 @@ DEFAULT_MIN_RATIO = 0.3
 # A down reading this much shorter than the window's longest is furniture under the
 # drone, not the drone coming down: the longest stands for the floor then. Closer
 # readings are the drone's own climbs and descents, followed at once (the longest
-# of a window put the floor 4 cm too low while the held-out flights climbed and
-# descended 2 cm a frame).
+# of a window read the floor plane 7 cm too far, the newest 2 cm, on the held-out
+# flights, which climb and descend 2 cm a frame).
 FURNITURE_DIP_M = 0.1
 
 # detector.ground_contact: auto places by the floor with a depth network's map, not on
