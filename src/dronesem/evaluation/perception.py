@@ -382,18 +382,18 @@ def eval_depth(model, items, meta, cfg: dict, keep_maps: bool = False, surface=N
             metres = md.metres
             if m.get("tof_down_m"):
                 floor.add(k * FRAME_DT_S, int(round(float(m["tof_down_m"]) * 1000)))
+            height = floor.height_m(k * FRAME_DT_S)  # the camera over the floor, for the clamp and the geometry
             if dcfg["floor_clamp"]:
-                metres, cut = ground.clamp_at_height(metres, fy, cy, floor.height_m(k * FRAME_DT_S), pitch)
+                metres, cut = ground.clamp_at_height(metres, fy, cy, height, pitch)
                 if cut is not None:
                     cuts.append(cut)
-            if geometry != "none":
+            if geometry != "none" and height is not None:
                 if surface == "truth":
                     labels = dataset.read_surface(it.surface, gt.shape) if it.surface is not None else None
                 else:
                     labels = surface(bgr, metres.shape, float(dcfg["surface_min_prob"]))
                 if labels is not None:
-                    metres, shares = surface_geometry.apply(metres, labels, K, w, h, floor.height_m(k * FRAME_DT_S),
-                                                            pitch, geometry)
+                    metres, shares = surface_geometry.apply(metres, labels, K, w, h, height, pitch, geometry)
                     if shares:
                         for key_, v_ in shares.items():
                             placed.setdefault(key_, []).append(v_)

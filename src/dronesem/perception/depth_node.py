@@ -191,9 +191,9 @@ class DepthNode(Node):
     def _load_surface(self) -> None:
         """The surface network for depth.geometry; without its file the depth network's
         map is used as it is (said once, and in info)."""
-        st = models.status(self.config, "depth_surface")
         if self.geometry == "none":
             return
+        st = models.status(self.config, "depth_surface")
         if st.in_use != "model":
             self.log.warning("depth.geometry %s but no surface network: %s (%s)", self.geometry, st.note or
                              f"{st.path} missing", st.how_to_get)
@@ -277,12 +277,13 @@ class DepthNode(Node):
         """Floor and wall pixels where geometry puts them (``depth.geometry``,
         perception/surface_geometry.py), the camera's height from the down ToF."""
         self.last_geometry = None
-        if self.surface is None:
+        height = self.floor.height_m(frame.src_stamp)
+        if self.surface is None or height is None:  # no down reading yet: the U-Net need not run
             return metres
         labels = self.surface(bgr, metres.shape, self.min_prob)
         out, self.last_geometry = surface_geometry.apply(
             metres, labels, self.camera_for(frame).K, frame.width or bgr.shape[1], frame.height or bgr.shape[0],
-            self.floor.height_m(frame.src_stamp), self.pitch_deg, self.geometry)
+            height, self.pitch_deg, self.geometry)
         return out
 
     def _level_points(self, metres: np.ndarray, frame: Frame):
