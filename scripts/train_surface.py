@@ -128,6 +128,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--run", default="runs/train/surface", help="checkpoints and log")
     ap.add_argument("--out", default=str(OUT_MODEL), help="where the best network is installed")
+    ap.add_argument("--init", default=None, help="a surface network (.pt) to start from, of the same widths: "
+                                                 "a second phase; its summary is kept as the parent")
     a = ap.parse_args(argv)
 
     torch.manual_seed(a.seed)
@@ -142,6 +144,15 @@ def main(argv=None) -> int:
     print("train pixels: " + ", ".join(f"{n} {s:.3f}" for n, s in zip(dataset.SURFACES, share)), flush=True)
 
     net = surface_net.build()
+    parent = None
+    if a.init:
+        ck = torch.load(a.init, map_location="cpu", weights_only=True)
+        try:
+            net.load_state_dict(ck["state_dict"])
+        except (KeyError, RuntimeError) as e:
+            raise SystemExit(f"--init {a.init}: not a surface network of widths {surface_net.DEFAULT_WIDTHS} ({e})")
+        parent = json.loads(ck["summary"]) if isinstance(ck.get("summary"), str) else None
+        print(f"starting from {a.init}", flush=True)
     params = sum(p.numel() for p in net.parameters())
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / a.warmup) * 0.5 * (
@@ -190,7 +201,7 @@ def main(argv=None) -> int:
                "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "parameters": params,
                "train_frames": len(xtr), "val_frames": len(xva), "data": [str(d) for d in a.data],
                "size": list(size), "time_s": round(elapsed, 1), "best": best_scores,
-               "labels": list(dataset.SURFACES)}
+               "labels": list(dataset.SURFACES), "init": a.init, "parent": parent}
     surface_net.save(net, out, extra={"summary": json.dumps(summary)})
     out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
     (out.parent / (out.stem + "-log.csv")).write_text(log_csv.read_text())

@@ -32,17 +32,21 @@ H, W, FX, FY, CX, CY = 240, 320, 207.8461, 207.8461, 160.0, 120.0
 CAM_H, PITCH = 0.9, math.radians(10.0)
 
 
-def _room(wall_fwd_m: float = 2.5, panel=None):
+def _room(wall_fwd_m: float = 2.5, panel=None, wall_yaw_deg: float = 0.0):
     """A camera CAM_H over the floor, tilted down PITCH, facing a wall ``wall_fwd_m``
-    ahead (a plane perpendicular to the heading): the true depth of every pixel and
-    its surface label. ``panel`` (forward m, half width m, height m): an upright
-    object's face standing on the floor, centred ahead."""
+    ahead (a plane perpendicular to the heading, or turned ``wall_yaw_deg`` about the
+    vertical through that point): the true depth of every pixel and its surface
+    label. ``panel`` (forward m, half width m, height m): an upright object's face
+    standing on the floor, centred ahead."""
     v = (np.arange(H)[:, None] - CY) / FY
     xn = np.broadcast_to((np.arange(W)[None, :] - CX) / FX, (H, W))
     down = np.broadcast_to(v * math.cos(PITCH) + math.sin(PITCH), (H, W))
     fwd = np.broadcast_to(math.cos(PITCH) - v * math.sin(PITCH), (H, W))
     z_floor = np.where(down > 1e-6, CAM_H / np.maximum(down, 1e-6), np.inf)
-    z_wall = wall_fwd_m / fwd
+    yaw = math.radians(wall_yaw_deg)  # the wall's normal on the floor plan: (sin, cos) of the yaw
+    with np.errstate(divide="ignore"):
+        z_wall = wall_fwd_m * math.cos(yaw) / (xn * math.sin(yaw) + fwd * math.cos(yaw))
+    z_wall = np.where(z_wall > 0, z_wall, np.inf)
     floor = z_floor < z_wall
     depth = np.where(floor, z_floor, z_wall).astype(np.float32)
     surf = np.where(floor, G.FLOOR, G.WALL).astype(np.uint8)
@@ -72,24 +76,60 @@ def test_floor_and_walls_come_out_at_their_true_depth():
     assert shares["floor"] == pytest.approx(fl.mean()) and shares["wall"] == pytest.approx(placed.mean())
 
 
-def test_furniture_stands_at_its_contact_and_hides_the_walls_contact():
-    """An upright face standing on the floor is put at its contact's range; the wall
-    straight above it has no contact of its own in view and keeps the map's depth."""
+def test_furniture_stands_at_its_contact_and_the_wall_behind_on_its_line():
+    """An upright face standing on the floor is put at its contact's range. The wall
+    straight above it has no contact of its own in view: it is put on the line the
+    wall draws beside the furniture (``extend``), or keeps the map's depth without."""
     true, surf = _room(panel=(1.3, 0.3, 0.5))
     obj = surf == G.OBJECT
     assert obj.sum() > 500
     wrong = np.full_like(true, 1.7)
-    out, shares = G.floor_and_walls(wrong, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    out, shares = G.floor_and_walls(wrong, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH), extend=False)
     right = obj & (np.abs(out - true) <= 0.01 * true)
     assert right.sum() > 0.98 * obj.sum(), "all but the edge pixels (1 px of the grid's resampling)"
     put = obj & (out != 1.7)
     top = np.where(obj[:, 160])[0].min()  # the panel's top edge in the centre column
-    above = out[top - 20:top - 2, 150:170]
-    assert (surf[top - 20:top - 2, 150:170] == G.WALL).all() and np.all(above == 1.7)
+    above = (slice(top - 20, top - 2), slice(150, 170))
+    assert (surf[above] == G.WALL).all() and np.all(out[above] == 1.7)
     beside = (surf == G.WALL) & (np.arange(W)[None, :] < 60)
     placed = beside & (out != 1.7)
     assert placed.sum() > 0.95 * beside.sum() and np.allclose(out[placed], true[placed], rtol=0.01)
-    assert shares["object"] == pytest.approx(put.mean())
+    assert shares["object"] == pytest.approx(put.mean()) and shares["extended"] == 0.0
+
+    out, shares = G.floor_and_walls(wrong, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    assert np.allclose(out[above], true[above], rtol=0.01), "the wall's line runs on behind the furniture"
+    wall = surf == G.WALL
+    assert (np.abs(out - true) <= 0.01 * true)[wall].mean() > 0.98 and shares["extended"] > 0
+    assert np.allclose(out[obj & right], true[obj & right], rtol=0.01), "the furniture is not touched"
+
+
+def test_a_slanted_wall_into_the_bottom_edge_is_put_on_its_line():
+    """A wall turned 55 degrees: its near end runs out of the image's bottom edge (no
+    contact in view there), its far end stands on the floor. The near part is put on
+    the line its far part draws, though the map reads it all 40 % too far."""
+    true, surf = _room(wall_fwd_m=1.2, wall_yaw_deg=55.0)
+    wall = (surf == G.WALL) & (true <= 4.0)  # the range the depth is judged on (far off, it runs to the horizon)
+    at_bottom = wall[H - 1]
+    assert 20 < at_bottom.sum() < W - 20, "the wall meets the bottom edge on one side only"
+    wrong = (true * 1.4).astype(np.float32)
+    off, _ = G.floor_and_walls(wrong, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH), extend=False)
+    on, shares = G.floor_and_walls(wrong, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    near = np.zeros_like(wall)
+    near[:, at_bottom] = True
+    near &= wall
+    assert np.median(np.abs(off - true)[near] / true[near]) > 0.1, "without the line: only bounded"
+    good = np.abs(on - true) <= 0.02 * true
+    assert good[near].mean() > 0.95 and good[wall].mean() > 0.97 and shares["extended"] > 0.05
+
+
+def test_a_line_far_from_what_the_network_reads_is_refused():
+    """Behind furniture there may be a corner or a door: a wall's line that puts the
+    hidden wall at more than twice (or under half) the network's depth is not used."""
+    true, surf = _room(panel=(1.3, 0.3, 0.5))
+    near_map = np.full_like(true, 1.0)  # the wall behind is 2.5 m and more: the line says 2.5x
+    out, _ = G.floor_and_walls(near_map, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    top = np.where(surf[:, 160] == G.OBJECT)[0].min()
+    assert np.all(out[top - 20:top - 2, 150:170] == 1.0)
 
 
 def test_a_wall_into_the_bottom_edge_is_cut_to_the_floor_there_never_pushed_out():
