@@ -117,8 +117,9 @@ def test_a_slanted_wall_into_the_bottom_edge_is_put_on_its_line():
     near = np.zeros_like(wall)
     near[:, at_bottom] = True
     near &= wall
-    assert np.median(np.abs(off - true)[near] / true[near]) > 0.1, "without the line: only bounded"
-    good = np.abs(on - true) <= 0.02 * true
+    with np.errstate(invalid="ignore"):  # rays above the horizon that never meet the wall: inf - inf
+        assert np.median(np.abs(off - true)[near] / true[near]) > 0.1, "without the line: only bounded"
+        good = np.abs(on - true) <= 0.02 * true
     assert good[near].mean() > 0.95 and good[wall].mean() > 0.97 and shares["extended"] > 0.05
 
 
@@ -144,6 +145,10 @@ def test_a_wall_into_the_bottom_edge_is_cut_to_the_floor_there_never_pushed_out(
     assert np.all(far >= true * 0.999), "the bound never puts a wall nearer than it is"
     near, _ = G.floor_and_walls(np.full_like(true, 0.3), surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
     assert np.all(near == 0.3)
+    # a piece of furniture right in front of the camera is bounded the same way
+    box = np.full_like(surf, G.OBJECT)
+    far_box, shares = G.floor_and_walls(np.full_like(true, 3.0), box, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    assert shares["bounded"] > 0.97 and far_box[H - 1, 160] == pytest.approx(bottom, rel=0.02)
 
 
 def test_floor_only_and_off_and_unknown_height():

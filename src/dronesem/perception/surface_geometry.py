@@ -13,10 +13,12 @@ pixels are floor, wall or furniture:
   tilted camera the world's vertical lines are not image columns: they meet at
   the nadir, below the image, so the map is walked along those lines
   (:func:`_to_vertical_lines`). Along each, a run of wall (or of object) pixels
-  that begins right above a floor pixel takes that contact's range; a wall seen
-  above furniture, its contact hidden, keeps the network's depth;
-- a wall that runs into the image's bottom edge stands nearer than the floor
-  seen at that edge would be: its depth is cut to that bound (never pushed out).
+  that begins right above a floor pixel takes that contact's range;
+- a wall whose contact is hidden (above furniture, or below the image) is put on
+  the line the wall beside it draws on the floor plan (:func:`_extend_walls`);
+- a wall or a piece of furniture that runs into the image's bottom edge stands
+  nearer than the floor seen at that edge would be: its depth is cut to that
+  bound (never pushed out).
 
 A furniture top seen from above is not upright; it is put at its front's
 contact, nearer than it is (the safe side).
@@ -230,8 +232,8 @@ def floor_and_walls(metres: np.ndarray, surface: np.ndarray, fx: float, fy: floa
     hz_up = hz[::-1]
     with np.errstate(invalid="ignore"):
         z = np.where(on_floor, floor_range[under, cols] / hz_up, np.nan).astype(np.float32)[::-1]
-        # A wall run that starts at the bottom edge stands nearer than the floor seen there.
-        bottom = (up == WALL) & (start == 0) & np.isfinite(floor_range[0])[None, :]
+        # A wall or furniture run that starts at the bottom edge stands nearer than the floor seen there.
+        bottom = stands & (start == 0) & np.isfinite(floor_range[0])[None, :]
         zb = np.where(bottom, floor_range[0][None, :] / hz_up, np.nan).astype(np.float32)[::-1]
     extended = 0
     if extend:
@@ -242,7 +244,7 @@ def floor_and_walls(metres: np.ndarray, surface: np.ndarray, fx: float, fy: floa
         z, zb = _remap(z, j_of, nan=True), _remap(zb, j_of, nan=True)
     placed = upright_img & np.isfinite(z)
     out[placed] = z[placed]
-    bounded = (surface == WALL) & ~placed & np.isfinite(zb) & (out > zb)
+    bounded = upright_img & ~placed & np.isfinite(zb) & (out > zb)
     out[bounded] = zb[bounded]
     stats.update(wall=float((placed & (surface == WALL)).mean()), object=float((placed & (surface == OBJECT)).mean()),
                  bounded=float(bounded.mean()), extended=extended / float(h * w))
