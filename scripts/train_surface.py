@@ -128,6 +128,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--run", default="runs/train/surface", help="checkpoints and log")
     ap.add_argument("--out", default=str(OUT_MODEL), help="where the best network is installed")
+    ap.add_argument("--widths", default=",".join(map(str, surface_net.DEFAULT_WIDTHS)),
+                    help="channels of the U-Net's four levels (comma-separated)")
     ap.add_argument("--init", default=None, help="a surface network (.pt) to start from, of the same widths: "
                                                  "a second phase; its summary is kept as the parent")
     a = ap.parse_args(argv)
@@ -143,14 +145,15 @@ def main(argv=None) -> int:
     share = np.bincount(ytr.ravel(), minlength=len(dataset.SURFACES)) / ytr.size
     print("train pixels: " + ", ".join(f"{n} {s:.3f}" for n, s in zip(dataset.SURFACES, share)), flush=True)
 
-    net = surface_net.build()
+    widths = tuple(int(v) for v in a.widths.split(","))
+    net = surface_net.build(widths)
     parent = None
     if a.init:
         ck = torch.load(a.init, map_location="cpu", weights_only=True)
         try:
             net.load_state_dict(ck["state_dict"])
         except (KeyError, RuntimeError) as e:
-            raise SystemExit(f"--init {a.init}: not a surface network of widths {surface_net.DEFAULT_WIDTHS} ({e})")
+            raise SystemExit(f"--init {a.init}: not a surface network of widths {widths} ({e})")
         parent = json.loads(ck["summary"]) if isinstance(ck.get("summary"), str) else None
         print(f"starting from {a.init}", flush=True)
     params = sum(p.numel() for p in net.parameters())
@@ -184,7 +187,7 @@ def main(argv=None) -> int:
             row = sc
             if sc["floor_wall_iou"] > best:
                 best, best_scores = sc["floor_wall_iou"], {"step": step, **sc}
-                surface_net.save(net, run / "best.pt")
+                surface_net.save(net, run / "best.pt", widths=widths)
             print(f"step {step} loss {np.mean(running[-50:]):.4f} val {sc} {time.time() - t0:.0f} s", flush=True)
         if step % 10 == 0 or row is not None:
             with log_csv.open("a", newline="") as f:
@@ -200,9 +203,9 @@ def main(argv=None) -> int:
     summary = {"command": "python scripts/train_surface.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "parameters": params,
                "train_frames": len(xtr), "val_frames": len(xva), "data": [str(d) for d in a.data],
-               "size": list(size), "time_s": round(elapsed, 1), "best": best_scores,
+               "size": list(size), "widths": list(widths), "time_s": round(elapsed, 1), "best": best_scores,
                "labels": list(dataset.SURFACES), "init": a.init, "parent": parent}
-    surface_net.save(net, out, extra={"summary": json.dumps(summary)})
+    surface_net.save(net, out, widths=widths, extra={"summary": json.dumps(summary)})
     out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
     (out.parent / (out.stem + "-log.csv")).write_text(log_csv.read_text())
     plot(log_csv, out.with_suffix(".png"))

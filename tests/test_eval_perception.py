@@ -275,5 +275,6 @@ def test_depth_by_geometry_is_scored_with_the_renderers_labels(heldout):
     assert alone["geometry"] == {"mode": "none", "surface": None}
     g = put["geometry"]
     assert g["mode"] == "upright" and g["surface"] == "truth" and g["floor_share"] > 0.05 and g["wall_share"] > 0.1
+    assert 0.0 <= g["extended_share"] < g["wall_share"], "walls put on their wall's line are counted apart"
     assert put["vs_truth"]["mae_cm"] < 0.5 * alone["vs_truth"]["mae_cm"], (put["vs_truth"], alone["vs_truth"])
     assert put["by_surface"]["floor"]["mae_cm"] < 5.0

@@ -685,7 +685,8 @@ def format_table(r: dict) -> str:
         g = dp.get("geometry") or {}
         if g.get("mode", "none") != "none":
             lines.insert(-1, f"  geometry {g['mode']} (labels: {g['surface']}): floor {g.get('floor_share', 0):.1%} "
-                             f"and wall {g.get('wall_share', 0):.1%} of the pixels put by it")
+                             f"and wall {g.get('wall_share', 0):.1%} of the pixels put by it, "
+                             f"{g.get('extended_share', 0):.1%} on their wall's line")
         for key, label in (("vs_truth", "simulator depth (as run)"),
                            ("vs_truth_aligned_per_frame", "simulator depth (aligned per frame)"),
                            ("vs_tof", "front ToF (map at the beam)"), ("tof_vs_truth", "ToF itself vs truth")):
