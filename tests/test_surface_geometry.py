@@ -125,12 +125,35 @@ def test_a_slanted_wall_into_the_bottom_edge_is_put_on_its_line():
 
 def test_a_line_far_from_what_the_network_reads_is_refused():
     """Behind furniture there may be a corner or a door: a wall's line that puts the
-    hidden wall at more than twice (or under half) the network's depth is not used."""
+    hidden wall at more than 1.5 times (or under half) the network's depth is not used."""
     true, surf = _room(panel=(1.3, 0.3, 0.5))
-    near_map = np.full_like(true, 1.0)  # the wall behind is 2.5 m and more: the line says 2.5x
+    near_map = np.full_like(true, 1.5)  # the wall behind is 2.5 m and more: the line says 1.7x
     out, _ = G.floor_and_walls(near_map, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
     top = np.where(surf[:, 160] == G.OBJECT)[0].min()
-    assert np.all(out[top - 20:top - 2, 150:170] == 1.0)
+    assert np.all(out[top - 20:top - 2, 150:170] == 1.5)
+
+
+def test_a_wall_at_the_bottom_edge_is_not_put_far_beyond_the_network():
+    """Right in front of the camera the network is rescaled to the front ToF and the
+    shield reads its range: a wall's line that says the wall running out of the
+    bottom edge is over 1.2 times farther than the network reads it is not used
+    there, while the same wall standing on its contact higher up still is."""
+    true, surf = _room(wall_fwd_m=1.2, wall_yaw_deg=55.0)
+    wall = (surf == G.WALL) & (true <= 4.0)
+    at_bottom = wall[H - 1]
+    near_map = (true * 0.7).astype(np.float32)  # the line says 1.43x the network
+    on, _ = G.floor_and_walls(near_map, surf, FX, FY, CX, CY, FloorView(CAM_H, PITCH))
+    near = np.zeros_like(wall)
+    near[H - 60:, at_bottom] = True  # the bottom rows of the columns the wall runs out of
+    near &= wall
+    assert near.sum() > 1000
+    pushed = on[near] > 1.2 * near_map[near] + 1e-6
+    assert pushed.mean() < 0.01, "never pushed far out at the bottom edge (but where it meets the floor)"
+    assert np.median(on[near] / true[near]) < 0.8
+    standing = wall & ~at_bottom[None, :]  # columns where the wall stands on the floor in view
+    with np.errstate(invalid="ignore"):  # rays above the horizon that never meet the wall: inf - inf
+        good = np.abs(on - true) <= 0.02 * true
+    assert good[standing].mean() > 0.9, "the contacts in view still place the wall"
 
 
 def test_a_wall_into_the_bottom_edge_is_cut_to_the_floor_there_never_pushed_out():

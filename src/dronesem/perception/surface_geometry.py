@@ -76,12 +76,16 @@ def _remap(a: np.ndarray, cols: np.ndarray, nan: bool = False) -> np.ndarray:
 # it, as long as they are straight to LINE_TOL_M + LINE_TOL_REL of their range; a
 # line read at a grazing angle (|cos| under LINE_MIN_COS) is not extrapolated, and
 # a range that is not within NET_RATIO of the network's own is refused (a corner or
-# a door between them). Chosen on the generated val houses (README "Walls along
-# their line").
+# a door between them). A run at the image's bottom edge, right in front of the
+# camera, is not put more than BOTTOM_NET_MAX times farther than the network reads
+# it: there the network is rescaled to the front ToF, and the shield reads that
+# range (a wall read too far ahead is a collision; too near, a detour). Chosen on
+# the generated val houses (README "Walls along their line").
 LINE_POINTS = 25
 LINE_TOL_M, LINE_TOL_REL = 0.03, 0.01
 LINE_MIN_COS = 0.05
-NET_RATIO = (0.5, 2.0)
+NET_RATIO = (0.5, 1.5)
+BOTTOM_NET_MAX = 1.2
 
 
 def _side_lines(pts: np.ndarray, chain: np.ndarray, reverse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -135,8 +139,8 @@ def _extend_walls(z: np.ndarray, up: np.ndarray, start: np.ndarray, bottom_range
     stretch of them on each side of a hidden run, in the same wall region (the runs
     of neighbouring columns overlap in height), is extended to its bearing. Inside a
     room the nearer of the two is the wall seen (a corner). A run that starts at the
-    image's bottom edge must be nearer than the floor seen there; any range far from
-    the network's is refused."""
+    image's bottom edge must be nearer than the floor seen there, and not much
+    farther than the network reads it; any range far from the network's is refused."""
     h, w = up.shape
     wall = up == WALL
     has = wall.any(0)
@@ -181,6 +185,7 @@ def _extend_walls(z: np.ndarray, up: np.ndarray, start: np.ndarray, bottom_range
         ok = ask.copy()
         ok &= ~((first == 0) & np.isfinite(bottom_range) & (r > bottom_range * 1.02))
         ok &= ~np.isfinite(r_net) | ((r >= NET_RATIO[0] * r_net) & (r <= NET_RATIO[1] * r_net))
+        ok &= ~((first == 0) & np.isfinite(r_net) & (r > BOTTOM_NET_MAX * r_net))
     fill = run & ok[None, :]
     z[fill] = (np.broadcast_to(r[None, :], (h, w)) / hz)[fill]
     return int(fill.sum())
