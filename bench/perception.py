@@ -182,8 +182,9 @@ def bench_convert(quick: bool) -> list[dict]:
 
 
 def bench_geometry(quick: bool) -> list[dict]:
-    """The surface network (its shipped widths at 160 x 120) and the floor and upright
-    geometry on a 320 x 240 map, as the depth process runs them after the network."""
+    """The surface network (the shipped one, models/surface-unet-sim.pt, or the default
+    widths untrained without it) at 160 x 120 and the floor and upright geometry on a
+    320 x 240 map, as the depth process runs them after the network."""
     import math
 
     import torch
@@ -192,7 +193,8 @@ def bench_geometry(quick: bool) -> list[dict]:
     from dronesem.perception.ground import FloorView
 
     torch.manual_seed(0)
-    net = surface_net.build().eval()
+    shipped = ROOT / "models" / "surface-unet-sim.pt"
+    net = surface_net.SurfaceNet(shipped).net if shipped.is_file() else surface_net.build().eval()
     params = sum(p.numel() for p in net.parameters()) / 1e6
     img = scene(320, 240)
 
