@@ -201,6 +201,26 @@ def test_geometry_modes_resolve_and_wrong_ones_are_refused():
         G.floor_and_walls(np.ones((4, 4)), np.ones((5, 4), np.uint8), FX, FY, CX, CY, FloorView(1, 0.1))
 
 
+def test_a_speck_of_a_wrong_label_no_longer_cuts_a_wall_off_its_contact():
+    """The U-Net's labels are cleaned by their most common value around each pixel: a
+    few pixels of "object" across a wall, just above its contact, would leave the
+    wall above them with no floor under it (left to the network's wrong depth)."""
+    true, surf = _room()
+    wrong = np.full_like(true, 1.7)
+    specked = surf.copy()
+    contact = np.argmax(surf[::-1] == G.WALL, axis=0)  # rows up from the bottom to the wall, per column
+    rows = H - 1 - contact
+    for c in range(100, 220, 4):  # a dotted band of 2 x 2 specks on the wall, 3 px above the floor
+        specked[rows[c] - 4:rows[c] - 2, c:c + 2] = G.OBJECT
+    cut, _ = G.floor_and_walls(wrong, specked, FX, FY, CX, CY, FloorView(CAM_H, PITCH), extend=False)
+    clean = surface_net.mode_filter(specked)
+    assert np.array_equal(clean, surf) or (clean != surf).mean() < 0.002
+    fixed, _ = G.floor_and_walls(wrong, clean, FX, FY, CX, CY, FloorView(CAM_H, PITCH), extend=False)
+    wall = (surf == G.WALL) & (np.arange(W)[None, :] >= 100) & (np.arange(W)[None, :] < 220)
+    assert (cut[wall] == 1.7).mean() > 0.3, "the specks cut the wall above them off its contact"
+    assert np.allclose(fixed[wall], true[wall], rtol=0.01)
+
+
 # --- the surface network's file -------------------------------------------------------------
 def test_a_saved_surface_network_loads_and_labels_every_pixel(tmp_path):
     path = tiny_models.surface_net(tmp_path)

@@ -123,4 +123,24 @@ class SurfaceNet:
         p = self.probabilities(bgr)
         best, label = p.max(0), p.argmax(0).astype(np.uint8)
         label[best < min_prob] = 0
-        return cv2.resize(label, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+        return mode_filter(cv2.resize(label, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST))
+
+
+# A speck of a wrong label inside a wall cuts its run of pixels: the run above no
+# longer stands on the floor and loses its contact. The most common label in a
+# MODE_PX square (at the map's size) takes it out. 5 px: the generated val houses'
+# MAE 16.7 -> 16.2 cm, the corridor ahead read too far 12.3 -> 11.6 % (README
+# "Walls along their line").
+MODE_PX = 5
+
+
+def mode_filter(labels: np.ndarray, size: int = MODE_PX) -> np.ndarray:
+    """Each pixel's most common SURFACES index in the ``size`` square around it (the
+    lowest index on a tie)."""
+    import cv2
+
+    if size <= 1:
+        return labels
+    one_hot = (labels[..., None] == np.arange(len(SURFACES), dtype=np.uint8)).astype(np.uint8)
+    counts = cv2.boxFilter(one_hot, -1, (size, size), normalize=False, borderType=cv2.BORDER_REPLICATE)
+    return counts.argmax(2).astype(np.uint8)
