@@ -129,7 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--run", default="runs/train/surface", help="checkpoints and log")
     ap.add_argument("--out", default=str(OUT_MODEL), help="where the best network is installed")
     ap.add_argument("--widths", default=",".join(map(str, surface_net.DEFAULT_WIDTHS)),
-                    help="channels of the U-Net's four levels (comma-separated)")
+                    help="channels of the U-Net's levels, one per level (comma-separated)")
     ap.add_argument("--init", default=None, help="a surface network (.pt) to start from, of the same widths: "
                                                  "a second phase; its summary is kept as the parent")
     a = ap.parse_args(argv)

@@ -22,7 +22,7 @@ from ..sim.dataset import SURFACES
 
 FORMAT = "dronesem-surface-unet-1"
 DEFAULT_SIZE = (160, 120)  # width, height: half the camera's 320 x 240
-DEFAULT_WIDTHS = (12, 24, 48, 64)
+DEFAULT_WIDTHS = (16, 32, 64, 96, 128)  # the shipped network's five levels (models/README.md)
 
 
 class SurfaceLoadError(ValueError):
