@@ -355,7 +355,9 @@ def main() -> int:
         "load_avg_1min": f"{load_start:.1f} at start, {os.getloadavg()[0]:.1f} at end",
         "torch": torch.__version__,
         "opencv": cv2.__version__,
-        "weights": "random (timing only)",
+        "weights": "random (timing only)" + ("; the surface U-Net the shipped one"
+                                              if "geometry" in chosen and (ROOT / "models" / "surface-unet-sim.pt").is_file()
+                                              else ""),
         "repetitions": "quick" if args.quick else "full",
     }
     print_table(
