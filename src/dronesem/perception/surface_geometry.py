@@ -184,8 +184,8 @@ def _extend_walls(z: np.ndarray, up: np.ndarray, start: np.ndarray, bottom_range
     with np.errstate(invalid="ignore"):
         ok = ask.copy()
         ok &= ~((first == 0) & np.isfinite(bottom_range) & (r > bottom_range * 1.02))
-        ok &= ~np.isfinite(r_net) | ((r >= NET_RATIO[0] * r_net) & (r <= NET_RATIO[1] * r_net))
-        ok &= ~((first == 0) & np.isfinite(r_net) & (r > BOTTOM_NET_MAX * r_net))
+        farthest = np.where(first == 0, BOTTOM_NET_MAX, NET_RATIO[1])
+        ok &= ~np.isfinite(r_net) | ((r >= NET_RATIO[0] * r_net) & (r <= farthest * r_net))
     fill = run & ok[None, :]
     z[fill] = (np.broadcast_to(r[None, :], (h, w)) / hz)[fill]
     return int(fill.sum())
