@@ -149,12 +149,15 @@ def main(argv=None) -> int:
     net = surface_net.build(widths)
     parent = None
     if a.init:
-        ck = torch.load(a.init, map_location="cpu", weights_only=True)
         try:
-            net.load_state_dict(ck["state_dict"])
-        except (KeyError, RuntimeError) as e:
-            raise SystemExit(f"--init {a.init}: not a surface network of widths {widths} ({e})")
-        parent = json.loads(ck["summary"]) if isinstance(ck.get("summary"), str) else None
+            init = surface_net.SurfaceNet(a.init)
+        except surface_net.SurfaceLoadError as e:
+            raise SystemExit(f"--init: {e}")
+        if init.widths != widths:
+            raise SystemExit(f"--init {a.init}: a network of widths {init.widths}, not {widths}: "
+                             f"pass --widths {','.join(map(str, init.widths))}")
+        net.load_state_dict(init.net.state_dict())
+        parent = init.summary
         print(f"starting from {a.init}", flush=True)
     params = sum(p.numel() for p in net.parameters())
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)

@@ -14,6 +14,7 @@ ceiling above it, which the flat colours alone do not say.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -98,7 +99,10 @@ class SurfaceNet:
             raise SurfaceLoadError(f"{p}: trained for classes {ck.get('classes')}, this version has "
                                    f"{list(SURFACES)}: train it again with scripts/train_surface.py")
         self.size = tuple(int(v) for v in ck["size"])
-        self.net = build(tuple(ck["widths"]))
+        self.widths = tuple(int(v) for v in ck["widths"])
+        # scripts/train_surface.py's summary of its training, when it wrote the file
+        self.summary = json.loads(ck["summary"]) if isinstance(ck.get("summary"), str) else None
+        self.net = build(self.widths)
         try:
             self.net.load_state_dict(ck["state_dict"])
         except RuntimeError as e:
