@@ -181,6 +181,14 @@ def bench_convert(quick: bool) -> list[dict]:
     return rows
 
 
+def shipped_surface() -> Path:
+    """The surface network the depth process loads in mode sim (models.py's role)."""
+    from dronesem import models
+    from dronesem.config import defaults
+
+    return ROOT / models.configured_path(defaults(), "depth_surface", mode="sim")
+
+
 def bench_geometry(quick: bool) -> list[dict]:
     """The surface network (the shipped one, models/surface-unet-sim.pt, or the default
     widths untrained without it) at 160 x 120 and the floor and upright geometry on a
@@ -193,7 +201,7 @@ def bench_geometry(quick: bool) -> list[dict]:
     from dronesem.perception.ground import FloorView
 
     torch.manual_seed(0)
-    shipped = ROOT / "models" / "surface-unet-sim.pt"
+    shipped = shipped_surface()
     net = surface_net.SurfaceNet(shipped).net if shipped.is_file() else surface_net.build().eval()
     params = sum(p.numel() for p in net.parameters()) / 1e6
     img = scene(320, 240)
@@ -356,8 +364,7 @@ def main() -> int:
         "torch": torch.__version__,
         "opencv": cv2.__version__,
         "weights": "random (timing only)" + ("; the surface U-Net the shipped one"
-                                              if "geometry" in chosen and (ROOT / "models" / "surface-unet-sim.pt").is_file()
-                                              else ""),
+                                              if "geometry" in chosen and shipped_surface().is_file() else ""),
         "repetitions": "quick" if args.quick else "full",
     }
     print_table(
