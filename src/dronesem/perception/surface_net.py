@@ -134,7 +134,7 @@ class SurfaceNet:
 # longer stands on the floor and loses its contact. The most common label in a
 # MODE_PX square (at the map's size) takes it out. 5 px: the generated val houses'
 # MAE 16.7 -> 16.2 cm, the corridor ahead read too far 12.3 -> 11.6 % (README
-# "Walls along their line").
+# "Depth by geometry" under "Evaluation: perception").
 MODE_PX = 5
 
 
